@@ -1,0 +1,125 @@
+"""The ``kinsens`` command line.
+
+Every sub-command's arguments are declared here; its work is done by a
+``cli_<command>(args) -> int`` function in the module that owns the concept
+(the table ``_HANDLERS``), imported only when the command runs so start-up
+stays fast.  Input errors (:class:`~kinsens.errors.KinsensError`) become one
+line ``error: ...`` on stderr and exit status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .errors import KinsensError
+
+__all__ = ["main", "build_parser"]
+
+#: command -> (module, function)
+_HANDLERS: dict[str, tuple[str, str]] = {
+    "derive": ("kinsens.reports", "cli_derive"),
+    "check-paper": ("kinsens.paper", "cli_check_paper"),
+    "generate": ("kinsens.codegen", "cli_generate"),
+    "sigma": ("kinsens.workspace", "cli_sigma"),
+    "reproduce": ("kinsens.reproduce", "cli_reproduce"),
+    "mc": ("kinsens.montecarlo", "cli_mc"),
+    "plot": ("kinsens.plots", "cli_plot"),
+    "batch": ("kinsens.batch", "cli_batch"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"error: {self.prog}: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``kinsens`` command."""
+    parser = _Parser(prog="kinsens", description="Error propagation through stacks of precision stages.")
+    parser.add_argument("--version", action="version", version=f"kinsens {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser("derive", help="closed-form d, R, J_v, J_w of a chain")
+    p.add_argument("chain", metavar="CHAIN", help="built-in chain name or path to a .toml")
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--latex", action="store_true", help="LaTeX output")
+    fmt.add_argument("--json", action="store_true", help="JSON output")
+    p.add_argument("--base", action="store_true", help="express in the base frame (base_rotation)")
+
+    p = sub.add_parser("check-paper", help="compare the PPPP-Rt-Rz derivation with the paper's Eqs. 1-4")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("generate", help="generate numpy kernels")
+    p.add_argument("chains", metavar="CHAIN", nargs="*", help="chain files (none: every built-in)")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./generated)")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if anything is missing or stale")
+
+    p = sub.add_parser("sigma", help="certified worst-case sigma_r, sigma_p of a chain")
+    p.add_argument("chain", metavar="CHAIN")
+    act = p.add_mutually_exclusive_group()
+    act.add_argument("--scenario", metavar="NAME")
+    act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--markdown", action="store_true")
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="also write a chart of paper vs computed")
+
+    p = sub.add_parser("mc", help="Monte Carlo check through the nonlinear forward kinematics")
+    p.add_argument("chain", metavar="CHAIN")
+    p.add_argument("--scenario", metavar="NAME")
+    p.add_argument("--samples", metavar="N", type=int, default=100_000)
+    p.add_argument("--seed", metavar="K", type=int, default=0)
+    p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("plot", help="heat map of sigma_p or sigma_r over the workspace")
+    p.add_argument("chain", metavar="CHAIN")
+    p.add_argument("--scenario", metavar="NAME")
+    p.add_argument("--index", choices=("sigma_p", "sigma_r"), default="sigma_p")
+    p.add_argument("--out", metavar="FILE.png", required=True)
+
+    p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--out", metavar="PATH", default=None)
+    p.add_argument("--workers", metavar="N", type=int, default=1)
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None)
+    p.add_argument("--resume", action="store_true")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``kinsens`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    module_name, func_name = _HANDLERS[args.command]
+    try:
+        handler = getattr(importlib.import_module(module_name), func_name)
+        return int(handler(args) or 0)
+    except KinsensError as exc:
+        sys.stderr.write(f"error: {_one_line(str(exc))}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("error: interrupted\n")
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

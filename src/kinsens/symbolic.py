@@ -1,0 +1,194 @@
+"""Symbolic forward kinematics and Jacobian of a chain (sympy).
+
+:func:`derive` multiplies the D-H transforms of a :class:`~kinsens.chain.Chain`
+into the closed-form end-effector position ``d(q)`` and orientation ``R(q)``
+in D-H frame 0 and forms the Jacobian ``J = [J_v; J_w]``:
+
+* ``J_v = d(position)/dq`` (3 x n),
+* ``J_w = vee(dR/dq_i R^T)`` column by column (3 x n).
+
+``J_w`` is computed from the joint axes (``z`` of the frame the joint rotates
+about, times ``d theta/d q``), which equals ``vee(dR/dq R^T)`` identically and
+gives compact expressions; the test-suite checks the identity symbolically on
+the built-in chains and numerically on random ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import sympy
+
+from .chain import Chain
+
+__all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies"]
+
+
+def _rot_z(t: sympy.Expr) -> sympy.Matrix:
+    c, s = sympy.cos(t), sympy.sin(t)
+    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+
+def _rot_x(t: sympy.Expr) -> sympy.Matrix:
+    c, s = sympy.cos(t), sympy.sin(t)
+    return sympy.Matrix([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+
+
+def _trans(x: sympy.Expr = 0, y: sympy.Expr = 0, z: sympy.Expr = 0) -> sympy.Matrix:
+    return sympy.Matrix([[1, 0, 0, x], [0, 1, 0, y], [0, 0, 1, z], [0, 0, 0, 1]])
+
+
+def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str = "standard") -> sympy.Matrix:
+    """Homogeneous transform of one D-H row.
+
+    Parameters
+    ----------
+    a, alpha, d, theta : sympy.Expr
+        Link length (m), twist (rad), offset (m), joint angle (rad).
+    convention : {"standard", "modified"}
+        ``standard``: ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``;
+        ``modified`` (Craig): ``Rx(alpha) Tx(a) Rz(theta) Tz(d)``.
+
+    Returns
+    -------
+    sympy.Matrix
+        4 x 4 transform from the frame before the row to the frame after it.
+    """
+    if convention == "standard":
+        return _rot_z(theta) * _trans(z=d) * _trans(x=a) * _rot_x(alpha)
+    if convention == "modified":
+        return _rot_x(alpha) * _trans(x=a) * _rot_z(theta) * _trans(z=d)
+    raise ValueError(f"unknown convention {convention!r}")
+
+
+def vee(omega_hat: sympy.Matrix) -> sympy.Matrix:
+    """Vector of a 3 x 3 skew-symmetric matrix: ``vee([w]x) = w`` (3 x 1)."""
+    return sympy.Matrix([omega_hat[2, 1], omega_hat[0, 2], omega_hat[1, 0]])
+
+
+@dataclass(frozen=True)
+class Model:
+    """Closed-form kinematics of a chain, in D-H frame 0 (or the base frame).
+
+    Attributes
+    ----------
+    chain : Chain
+        The chain it was derived from.
+    position : sympy.ImmutableMatrix
+        3 x 1 end-effector position, metres.
+    rotation : sympy.ImmutableMatrix
+        3 x 3 end-effector orientation.
+    jacobian_v : sympy.ImmutableMatrix
+        3 x n translational Jacobian (rows vx vy vz; m per joint unit).
+    jacobian_w : sympy.ImmutableMatrix
+        3 x n rotational Jacobian (rows wx wy wz; rad per joint unit).
+    frame : {"dh0", "base"}
+        The frame the matrices are expressed in.
+    """
+
+    chain: Chain
+    position: sympy.ImmutableMatrix
+    rotation: sympy.ImmutableMatrix
+    jacobian_v: sympy.ImmutableMatrix
+    jacobian_w: sympy.ImmutableMatrix
+    frame: str = "dh0"
+
+    @property
+    def jacobian(self) -> sympy.ImmutableMatrix:
+        """6 x n Jacobian ``[J_v; J_w]``."""
+        return sympy.ImmutableMatrix.vstack(self.jacobian_v, self.jacobian_w)
+
+    @property
+    def symbols(self) -> tuple[sympy.Symbol, ...]:
+        """Joint variable symbols in stage order."""
+        return self.chain.symbols
+
+    def in_base(self) -> Model:
+        """The same model rotated by the chain's ``base_rotation`` into the user's base frame."""
+        if self.frame == "base":
+            return self
+        b = sympy.ImmutableMatrix([[_exact(x) for x in row] for row in self.chain.base_rotation])
+        return Model(
+            chain=self.chain,
+            position=sympy.ImmutableMatrix(b * self.position),
+            rotation=sympy.ImmutableMatrix(b * self.rotation),
+            jacobian_v=sympy.ImmutableMatrix(b * self.jacobian_v),
+            jacobian_w=sympy.ImmutableMatrix(b * self.jacobian_w),
+            frame="base",
+        )
+
+    def dependencies(self) -> tuple[str, ...]:
+        """Joint variables the Jacobian depends on, in stage order."""
+        return jacobian_dependencies(self)
+
+
+def _exact(x: float) -> sympy.Expr:
+    return sympy.Integer(int(x)) if float(x).is_integer() else sympy.Float(x)
+
+
+def _tidy(e: sympy.Expr, simplify: bool) -> sympy.Expr:
+    if not simplify:
+        return e
+    return sympy.trigsimp(sympy.expand(e))
+
+
+def derive(chain: Chain, *, simplify: bool = True) -> Model:
+    """Derive position, orientation and Jacobian of *chain* symbolically.
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+    simplify : bool, default True
+        Apply trigonometric simplification to every entry (slower for long
+        chains with general twists; the result is mathematically the same).
+
+    Returns
+    -------
+    Model
+        Matrices in D-H frame 0, in real symbols named after the chain's
+        variables and parameters.  Use :meth:`Model.in_base` for the user's
+        base frame.
+    """
+    return _derive_cached(chain, simplify)
+
+
+@lru_cache(maxsize=64)
+def _derive_cached(chain: Chain, simplify: bool) -> Model:
+    q = chain.symbols
+    t = sympy.eye(4)
+    w_columns: list[sympy.Matrix] = []
+    for stage in chain.stages:
+        frame_before = t
+        a_i = dh_transform(stage.a, stage.alpha, stage.d, stage.theta, chain.convention)
+        t = t * a_i
+        if stage.joint == "revolute":
+            rate = sympy.diff(stage.theta, stage.symbol)
+            if chain.convention == "standard":
+                axis = frame_before[:3, 2]
+            else:
+                axis = (frame_before * _rot_x(stage.alpha))[:3, 2]
+            w_columns.append(axis * rate)
+        else:
+            w_columns.append(sympy.zeros(3, 1))
+    position = t[:3, 3].applyfunc(lambda e: _tidy(e, simplify))
+    rotation = t[:3, :3].applyfunc(lambda e: _tidy(e, simplify))
+    jacobian_v = position.jacobian(sympy.Matrix(q)).applyfunc(lambda e: _tidy(e, simplify))
+    jacobian_w = sympy.Matrix.hstack(*w_columns).applyfunc(lambda e: _tidy(e, simplify))
+    return Model(
+        chain=chain,
+        position=sympy.ImmutableMatrix(position),
+        rotation=sympy.ImmutableMatrix(rotation),
+        jacobian_v=sympy.ImmutableMatrix(jacobian_v),
+        jacobian_w=sympy.ImmutableMatrix(jacobian_w),
+    )
+
+
+def jacobian_dependencies(model: Model) -> tuple[str, ...]:
+    """Joint variables that appear in the Jacobian, in stage order.
+
+    The sensitivity indices depend on these only: the others need no search.
+    """
+    free = model.jacobian.free_symbols
+    return tuple(s.variable for s in model.chain.stages if s.symbol in free)
