@@ -1,0 +1,397 @@
+"""Vectorized, outward-rounded interval arithmetic over sympy expressions.
+
+Used by :mod:`kinsens.workspace` to bound the sensitivity indices over boxes
+of joint values.  An :class:`Interval` holds two float64 arrays ``lo`` and
+``hi`` (any broadcastable shape, one interval per element); every operation
+returns an enclosure of the exact real result for all real numbers in the
+operands:
+
+* ``+ - *`` and ``/``: IEEE round-to-nearest results moved one ulp outward
+  with :func:`numpy.nextafter` (the rounding error is at most half an ulp);
+* ``sqrt``: correctly rounded by IEEE 754, moved one ulp outward;
+* ``sin``/``cos``: the end-point values widened by a relative 1e-15 (libm's
+  error is below one ulp, about 2.2e-16 relative) plus the extrema ``+-1``
+  whenever the interval may contain a point where they are attained (the test
+  is made generous, which can only widen the result);
+* integer powers by repeated outward-rounded multiplication (even powers of
+  intervals containing zero start at zero).
+
+Constants: integers below 2**53 are exact, every other number (rationals,
+floats from sympy, ``pi``) is enclosed by its nearest double widened one ulp
+each way.  Chain parameters are taken as exact doubles (the SI value *is* the
+parameter).
+
+:func:`compile_intervals` turns a list of sympy expressions into an
+:class:`IntervalProgram`, a straight-line program whose common
+subexpressions are evaluated once; it never calls ``eval``/``exec``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import sympy
+
+__all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "isqrt"]
+
+_INF = np.inf
+_TWO_PI = 2.0 * np.pi
+_TRIG_REL = 1e-15
+
+
+def _down(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, -_INF)
+
+
+def _up(x: np.ndarray) -> np.ndarray:
+    return np.nextafter(x, _INF)
+
+
+class Interval:
+    """Closed intervals ``[lo, hi]`` elementwise (float64 arrays).
+
+    Parameters
+    ----------
+    lo, hi : array_like
+        Lower and upper ends, broadcastable to a common shape, ``lo <= hi``.
+    """
+
+    __slots__ = ("lo", "hi")
+    __array_priority__ = 1000
+
+    def __init__(self, lo: Any, hi: Any | None = None):
+        lo = np.asarray(lo, dtype=float)
+        hi = lo if hi is None else np.asarray(hi, dtype=float)
+        if lo.shape != hi.shape:
+            lo, hi = np.broadcast_arrays(lo, hi)
+        self.lo, self.hi = lo, hi
+
+    # ---- construction -------------------------------------------------------
+    @staticmethod
+    def point(x: Any) -> Interval:
+        """Degenerate intervals ``[x, x]`` (exact doubles)."""
+        x = np.asarray(x, dtype=float)
+        return Interval(x, x)
+
+    @staticmethod
+    def around(x: float) -> Interval:
+        """Scalar enclosure of a real known only to the nearest double *x* (one ulp each way)."""
+        return Interval(_down(np.float64(x)), _up(np.float64(x)))
+
+    # ---- helpers -----------------------------------------------------------
+    @property
+    def mid(self) -> np.ndarray:
+        """Midpoints (rounded)."""
+        return 0.5 * (self.lo + self.hi)
+
+    @property
+    def mag(self) -> np.ndarray:
+        """Magnitude ``max |x|`` over each interval."""
+        return np.maximum(np.abs(self.lo), np.abs(self.hi))
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.lo.shape
+
+    def contains(self, x: Any) -> np.ndarray:
+        """Elementwise ``lo <= x <= hi``."""
+        x = np.asarray(x, dtype=float)
+        return (self.lo <= x) & (x <= self.hi)
+
+    def __repr__(self) -> str:
+        return f"Interval(lo={self.lo!r}, hi={self.hi!r})"
+
+    def __getitem__(self, item: Any) -> Interval:
+        return Interval(self.lo[item], self.hi[item])
+
+    # ---- arithmetic -----------------------------------------------------------
+    @staticmethod
+    def _coerce(other: Any) -> Interval:
+        if isinstance(other, Interval):
+            return other
+        return Interval.point(other)
+
+    def __neg__(self) -> Interval:
+        return Interval(-self.hi, -self.lo)
+
+    def __add__(self, other: Any) -> Interval:
+        o = Interval._coerce(other)
+        return Interval(_down(self.lo + o.lo), _up(self.hi + o.hi))
+
+    __radd__ = __add__
+
+    def __sub__(self, other: Any) -> Interval:
+        o = Interval._coerce(other)
+        return Interval(_down(self.lo - o.hi), _up(self.hi - o.lo))
+
+    def __rsub__(self, other: Any) -> Interval:
+        return Interval._coerce(other) - self
+
+    def __mul__(self, other: Any) -> Interval:
+        o = Interval._coerce(other)
+        p1 = self.lo * o.lo
+        p2 = self.lo * o.hi
+        p3 = self.hi * o.lo
+        p4 = self.hi * o.hi
+        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
+        return Interval(_down(lo), _up(hi))
+
+    __rmul__ = __mul__
+
+    def reciprocal(self) -> Interval:
+        """``1/x``; the whole real line where an interval contains zero."""
+        has_zero = (self.lo <= 0) & (self.hi >= 0)
+        with np.errstate(divide="ignore"):
+            lo = np.where(has_zero, -_INF, _down(1.0 / self.hi))
+            hi = np.where(has_zero, _INF, _up(1.0 / self.lo))
+        return Interval(lo, hi)
+
+    def __truediv__(self, other: Any) -> Interval:
+        return self * Interval._coerce(other).reciprocal()
+
+    def __rtruediv__(self, other: Any) -> Interval:
+        return Interval._coerce(other) * self.reciprocal()
+
+    def abs(self) -> Interval:
+        """``|x|``."""
+        lo = np.where(self.lo >= 0, self.lo, np.where(self.hi <= 0, -self.hi, 0.0))
+        return Interval(lo, self.mag)
+
+    def __pow__(self, n: int) -> Interval:
+        if not isinstance(n, (int, np.integer)):
+            raise TypeError("Interval ** n needs an integer n (use isqrt for 1/2)")
+        n = int(n)
+        if n < 0:
+            return (self ** (-n)).reciprocal()
+        if n == 0:
+            return Interval(np.ones_like(self.lo))
+        if n == 1:
+            return self
+        base = self.abs() if n % 2 == 0 else self
+        if n % 2 == 0:
+            # nonnegative base: products of monotone nonnegative intervals
+            result = base
+            for _ in range(n - 1):
+                result = Interval(_down(result.lo * base.lo), _up(result.hi * base.hi))
+            return Interval(np.maximum(result.lo, 0.0), result.hi)
+        return self * (self ** (n - 1))
+
+
+def isqrt(x: Interval) -> Interval:
+    """Enclosure of ``sqrt(x)`` (negative parts clipped at 0)."""
+    lo = np.maximum(x.lo, 0.0)
+    hi = np.maximum(x.hi, 0.0)
+    return Interval(np.maximum(_down(np.sqrt(lo)), 0.0), _up(np.sqrt(hi)))
+
+
+def _trig(x: Interval, f: Any, max_phase: float, min_phase: float) -> Interval:
+    lo, hi = x.lo, x.hi
+    with np.errstate(invalid="ignore"):
+        a, b = f(lo), f(hi)
+    rlo = np.minimum(a, b)
+    rhi = np.maximum(a, b)
+    rlo = rlo - np.abs(rlo) * _TRIG_REL - 5e-324
+    rhi = rhi + np.abs(rhi) * _TRIG_REL + 5e-324
+    tol = 1e-12 * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
+
+    def attains(phase: float) -> np.ndarray:
+        # the first point phase + 2 k pi >= lo - tol; rounding in k can only pick
+        # one below lo (a spurious hit, which widens: sound) or the right one
+        k = np.ceil((lo - tol - phase) / _TWO_PI)
+        return phase + k * _TWO_PI <= hi + tol
+
+    full = (hi - lo) >= _TWO_PI
+    rhi = np.where(full | attains(max_phase), 1.0, np.minimum(rhi, 1.0))
+    rlo = np.where(full | attains(min_phase), -1.0, np.maximum(rlo, -1.0))
+    return Interval(rlo, rhi)
+
+
+def isin(x: Interval) -> Interval:
+    """Enclosure of ``sin(x)``, extrema inside the interval included."""
+    return _trig(x, np.sin, 0.5 * np.pi, -0.5 * np.pi)
+
+
+def icos(x: Interval) -> Interval:
+    """Enclosure of ``cos(x)``, extrema inside the interval included."""
+    return _trig(x, np.cos, 0.0, np.pi)
+
+
+# ---------------------------------------------------------------------------
+# compiling sympy expressions
+
+
+def _constant(value: sympy.Expr) -> tuple[float, float]:
+    if value.is_Integer and abs(int(value)) < 2**53:
+        v = float(int(value))
+        return v, v
+    if value.is_Float:
+        # a sympy Float built from a double is that double exactly; widen in case it is not
+        v = float(value)
+        if value._prec <= 53:
+            return v, v
+        return float(_down(np.float64(v))), float(_up(np.float64(v)))
+    if value.is_number and value.is_real:
+        v = float(sympy.N(value, 30))
+        return float(_down(np.float64(v))), float(_up(np.float64(v)))
+    raise ValueError(f"not a real constant: {value}")
+
+
+class IntervalProgram:
+    """Straight-line interval evaluation of several sympy expressions.
+
+    Built by :func:`compile_intervals`; call it with one :class:`Interval`
+    per variable (all broadcastable to a common shape) to get one
+    :class:`Interval` per expression.
+    """
+
+    def __init__(self, variables: Sequence[str], ops: list[tuple[str, Any]], outputs: list[int]):
+        self.variables = tuple(variables)
+        self._ops = ops
+        self._outputs = outputs
+
+    @property
+    def size(self) -> int:
+        """Number of instructions."""
+        return len(self._ops)
+
+    def __call__(self, *args: Interval, shape: tuple[int, ...] | None = None) -> list[Interval]:
+        """Evaluate; every output is broadcast to the common shape of the arguments (and *shape*)."""
+        if len(args) != len(self.variables):
+            raise TypeError(f"expected {len(self.variables)} intervals, got {len(args)}")
+        shapes = [a.shape for a in args] + ([tuple(shape)] if shape is not None else [])
+        shape = np.broadcast_shapes(*shapes) if shapes else ()
+        regs: list[Interval] = []
+        for op, arg in self._ops:
+            if op == "var":
+                r = args[arg]
+            elif op == "const":
+                r = Interval(np.float64(arg[0]), np.float64(arg[1]))
+            elif op == "add":
+                r = regs[arg[0]]
+                for j in arg[1:]:
+                    r = r + regs[j]
+            elif op == "mul":
+                r = regs[arg[0]]
+                for j in arg[1:]:
+                    r = r * regs[j]
+            elif op == "neg":
+                r = -regs[arg]
+            elif op == "pow":
+                r = regs[arg[0]] ** arg[1]
+            elif op == "sqrt":
+                r = isqrt(regs[arg])
+            elif op == "rsqrt":
+                r = isqrt(regs[arg]).reciprocal()
+            elif op == "sin":
+                r = isin(regs[arg])
+            elif op == "cos":
+                r = icos(regs[arg])
+            elif op == "abs":
+                r = regs[arg].abs()
+            else:  # pragma: no cover - compile_intervals emits only the ops above
+                raise AssertionError(op)
+            regs.append(r)
+        out = []
+        for i in self._outputs:
+            r = regs[i]
+            if r.lo.shape != shape:
+                r = Interval(np.broadcast_to(r.lo, shape), np.broadcast_to(r.hi, shape))
+            out.append(r)
+        return out
+
+
+def compile_intervals(
+    exprs: Iterable[sympy.Expr],
+    variables: Sequence[str],
+    parameters: Mapping[str, float] | None = None,
+) -> IntervalProgram:
+    """Compile sympy expressions into an interval program.
+
+    Parameters
+    ----------
+    exprs : iterable of sympy.Expr
+        Real expressions in the symbols *variables* and *parameters*, built
+        from ``+ * **`` (integer or half-integer exponents), ``sin``, ``cos``,
+        ``Abs`` and real constants.
+    variables : sequence of str
+        Names of the symbols supplied as intervals at call time, in order.
+    parameters : mapping str -> float, optional
+        Symbols replaced by exact double constants.
+
+    Returns
+    -------
+    IntervalProgram
+
+    Raises
+    ------
+    ValueError
+        For an unknown symbol or an unsupported function.
+    """
+    params = dict(parameters or {})
+    var_index = {v: i for i, v in enumerate(variables)}
+    ops: list[tuple[str, Any]] = []
+    memo: dict[sympy.Expr, int] = {}
+
+    def emit(op: str, arg: Any) -> int:
+        ops.append((op, arg))
+        return len(ops) - 1
+
+    def visit(e: sympy.Expr) -> int:
+        if e in memo:
+            return memo[e]
+        if e.is_Symbol:
+            name = e.name
+            if name in var_index:
+                r = emit("var", var_index[name])
+            elif name in params:
+                v = float(params[name])
+                r = emit("const", (v, v))
+            else:
+                raise ValueError(f"unknown symbol {name!r} in expression")
+        elif e.is_number:
+            r = emit("const", _constant(e))
+        elif e.is_Add:
+            r = emit("add", [visit(a) for a in e.args])
+        elif e.is_Mul:
+            coeff, rest = e.as_coeff_Mul()
+            if coeff == -1:
+                r = emit("neg", visit(rest))
+            else:
+                r = emit("mul", [visit(a) for a in e.args])
+        elif e.is_Pow:
+            base, ex = e.args
+            if ex.is_Integer:
+                r = emit("pow", (visit(base), int(ex)))
+            elif ex == sympy.Rational(1, 2):
+                r = emit("sqrt", visit(base))
+            elif ex == sympy.Rational(-1, 2):
+                r = emit("rsqrt", visit(base))
+            elif ex.is_Rational and ex.q == 2:
+                s = emit("sqrt", visit(base))
+                r = emit("pow", (s, int(ex.p)))
+            else:
+                raise ValueError(f"unsupported exponent in {e}")
+        elif isinstance(e, sympy.sin):
+            r = emit("sin", visit(e.args[0]))
+        elif isinstance(e, sympy.cos):
+            r = emit("cos", visit(e.args[0]))
+        elif isinstance(e, sympy.Abs):
+            r = emit("abs", visit(e.args[0]))
+        else:
+            raise ValueError(f"unsupported function in interval expression: {type(e).__name__}")
+        memo[e] = r
+        return r
+
+    outputs = []
+    for e in exprs:
+        if isinstance(e, bool) or not isinstance(e, (sympy.Basic, int, float)):
+            raise ValueError(f"not a sympy expression: {e!r}")
+        if isinstance(e, int):
+            e = sympy.Integer(e)
+        elif isinstance(e, float):
+            e = sympy.Float(e)
+        outputs.append(visit(e))
+    return IntervalProgram(variables, ops, outputs)

@@ -1,0 +1,800 @@
+"""Certified worst case of the sensitivity indices over the workspace.
+
+:func:`worst_case` maximizes ``sigma_r(q) = max ||J_w(q) rho||`` and
+``sigma_p(q) = max ||J_v(q) rho||`` (``|rho_i| <= repeatability_i`` of the
+active stages) over the box of joint travels and returns, for each index, the
+maximum, a configuration attaining it, and an upper bound proven over the
+whole box.
+
+Method
+------
+For one index write ``G(q) = J_x(q)[:, A] diag(rho_A)`` (3 x m, the active
+non-zero columns) and ``M(q) = J_x^T J_x`` restricted to ``A`` (the Gram
+matrix of the columns, simplified symbolically).  For a sign vector ``s``,
+``F_s(q) = ||G(q) s||^2 = sum_ij s_i s_j rho_i rho_j M_ij(q)`` and
+``sigma(q)^2 = max_s F_s(q)`` (the maximum of the convex norm over the box
+``|rho_i| <= rho_i`` is at a vertex).  The indices depend only on the joint
+variables in ``M`` (a subset of those of the active columns), so only these
+are searched; the others are set at the middle of their travel.
+
+Branch and bound over the box of searched variables, with, per sub-box ``B``
+(centre ``c``, half-widths ``h``) and sign vector ``s``, the upper bound
+
+    F_s(B) <= min( F_s[B],  F_s(c) + sum_k |dF_s/dq_k [B]| h_k )
+
+(interval enclosure and centred mean-value form; ``dM/dq`` is derived
+symbolically, everything is evaluated in outward-rounded interval arithmetic,
+:mod:`kinsens.interval`, so the bound is rigorous including rounding).  The
+mean-value form's gap shrinks quadratically near an interior maximum, so the
+relative gap reaches 1e-6 after a few dozen bisections.  Sign vectors whose
+bound falls below the incumbent are dropped for the box and all its children;
+boxes with no sign vector left are discarded.  Lower bounds: the rigorous lower
+end of ``F(c)`` at every box centre, a seed grid, and a bounded local search
+(L-BFGS-B) from the best point.  The reported value is always ``sigma``
+computed at the returned configuration (:func:`kinsens.sensitivity.sigma`).
+
+With more than :data:`MAX_ENUMERATED` active columns the sign vectors are not
+enumerated; the bound is then first order, ``sigma(B) <= sigma(c) +
+sum_i rho_i ||J_i[B] - J_i(c)||`` with ``sigma(c)`` exact (zonotope method),
+which converges more slowly: within the time budget a valid bound and the gap
+are returned, ``certified`` only if the gap closed.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+import sympy
+
+from .chain import Chain
+from .interval import Interval, IntervalProgram, compile_intervals
+from .symbolic import derive
+
+__all__ = ["WorstCase", "IndexMax", "worst_case", "maximize_index", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
+
+#: Relative gap ``(bound - value) / value`` at which a maximum counts as certified.
+RTOL = 1e-6
+#: Largest number of active non-zero columns whose sign vectors the bound enumerates.
+MAX_ENUMERATED = 10
+
+_U = 2.0**-53
+_RAD_TO_MDEG = 180.0 / math.pi * 1e3
+
+
+# ---------------------------------------------------------------------------
+# results
+
+
+@dataclass(frozen=True)
+class IndexMax:
+    """Maximum of one index (sigma_r or sigma_p) over the workspace.
+
+    Attributes
+    ----------
+    value : float
+        ``sigma`` at :attr:`q` (rad for sigma_r, m for sigma_p).
+    bound : float
+        Proven upper bound of the index over the whole box of travels.
+    q : Mapping[str, float]
+        Full in-range configuration (variable -> SI value) attaining :attr:`value`.
+    certified : bool
+        ``(bound - value) / value <= RTOL`` (0 with bound 0 counts as certified).
+    gap : float
+        ``(bound - value) / value`` (0 when both are 0).
+    searched : tuple of str
+        Variables searched (those the Gram matrix of the active columns depends on).
+    column_dependencies : tuple of str
+        Variables the active columns of the Jacobian block depend on.
+    boxes : int
+        Boxes evaluated.
+    method : str
+        ``"zero"``, ``"constant"``, ``"gram"`` (sign vectors enumerated) or ``"first-order"``.
+    seconds : float
+        Wall time.
+    """
+
+    value: float
+    bound: float
+    q: Mapping[str, float]
+    certified: bool
+    gap: float
+    searched: tuple[str, ...]
+    column_dependencies: tuple[str, ...]
+    boxes: int
+    method: str
+    seconds: float
+
+
+@dataclass(frozen=True)
+class WorstCase:
+    """Certified worst case of sigma_r and sigma_p over the workspace.
+
+    Attributes
+    ----------
+    chain : str
+        Chain name.
+    active : tuple of str
+        Active stage names (the others are locked and contribute no error).
+    sigma_r, sigma_p : float
+        Maximum rotation (rad) and point displacement (m), each computed by
+        :func:`kinsens.sensitivity.sigma` at :attr:`q_r` / :attr:`q_p`.
+    q_r, q_p : Mapping[str, float]
+        Full in-range configurations (variable -> SI value) attaining them.
+    bound_r, bound_p : float
+        Upper bounds proven over the whole box of travels (rad, m).
+    certified : bool
+        Both relative gaps ``(bound - value) / value`` are <= :data:`RTOL`.
+    r, p : IndexMax
+        The details of each index (gap, searched variables, boxes, method, time).
+    seconds : float
+        Total wall time.
+    """
+
+    chain: str
+    active: tuple[str, ...]
+    sigma_r: float
+    sigma_p: float
+    q_r: Mapping[str, float]
+    q_p: Mapping[str, float]
+    bound_r: float
+    bound_p: float
+    certified: bool
+    r: IndexMax = field(repr=False)
+    p: IndexMax = field(repr=False)
+    seconds: float = 0.0
+
+    @property
+    def gap(self) -> float:
+        """Largest relative gap of the two indices."""
+        return max(self.r.gap, self.p.gap)
+
+    @property
+    def gap_r(self) -> float:
+        return self.r.gap
+
+    @property
+    def gap_p(self) -> float:
+        return self.p.gap
+
+    @property
+    def searched_r(self) -> tuple[str, ...]:
+        return self.r.searched
+
+    @property
+    def searched_p(self) -> tuple[str, ...]:
+        return self.p.searched
+
+    @property
+    def boxes(self) -> int:
+        return self.r.boxes + self.p.boxes
+
+
+# ---------------------------------------------------------------------------
+# symbolic preparation
+
+
+@dataclass(frozen=True)
+class _Prep:
+    which: str
+    cols: tuple[int, ...]
+    column_dependencies: tuple[str, ...]
+    searched: tuple[str, ...]
+    searched_idx: tuple[int, ...]
+    method: str
+    pairs: tuple[tuple[int, int], ...] = ()
+    box_program: IntervalProgram | None = None
+    point_program: IntervalProgram | None = None
+
+
+def _simplify(e: sympy.Expr) -> sympy.Expr:
+    """Canonical form of a polynomial in sines and cosines.
+
+    Expands (``expand_trig`` splits sums of angles) and reduces modulo
+    ``cos(a)^2 + sin(a)^2 - 1`` for every angle ``a`` (lex order, cosines
+    first: a Groebner basis, so the remainder is canonical and identities such
+    as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
+    the value is mathematically unchanged.
+    """
+    e = sympy.expand(sympy.expand_trig(e))
+    angles = sorted({a.args[0] for a in e.atoms(sympy.sin, sympy.cos)}, key=sympy.default_sort_key)
+    if not angles:
+        return e
+    sines = [sympy.sin(a) for a in angles]
+    cosines = [sympy.cos(a) for a in angles]
+    relations = [c**2 + s**2 - 1 for c, s in zip(cosines, sines)]
+    try:
+        _, rem = sympy.reduced(e, relations, *cosines, *sines, order="lex")
+    except (sympy.PolynomialError, sympy.polys.polyerrors.PolificationFailed, NotImplementedError):
+        return e
+    return sympy.expand(rem)
+
+
+def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
+    """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form)."""
+    key = (chain.structure_hash(), tuple(chain.parameters.items()), which, moving)
+    return _prepare_cached(key, chain)
+
+
+_PREP_CACHE: dict[Any, _Prep] = {}
+
+
+def _prepare_cached(key: Any, chain: Chain) -> _Prep:
+    hit = _PREP_CACHE.get(key)
+    if hit is not None:
+        return hit
+    _, _, which, moving = key
+    model = derive(chain)
+    block = model.jacobian_w if which == "r" else model.jacobian_v
+    cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
+    columns = [sympy.Matrix(block[:, i]) for i in cols]
+    joint = {s.symbol: s.variable for s in chain.stages}
+    col_free: set[sympy.Symbol] = set()
+    for c in columns:
+        col_free |= c.free_symbols
+    column_deps = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in col_free)
+    params = dict(chain.parameters)
+    if not cols:
+        prep = _Prep(which, cols, column_deps, (), (), "zero")
+    elif len(cols) > MAX_ENUMERATED:
+        searched = column_deps
+        idx = tuple(chain.variables.index(v) for v in searched)
+        entries = [e for c in columns for e in c]
+        syms = {v: s for s, v in joint.items()}
+        derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
+        box = compile_intervals(entries + derivs, searched, params)
+        point = compile_intervals(entries, searched, params)
+        prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point)
+    else:
+        m = len(cols)
+        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
+        gram = [_simplify((columns[i].T * columns[j])[0, 0]) for i, j in pairs]
+        free: set[sympy.Symbol] = set()
+        for g in gram:
+            free |= g.free_symbols
+        searched = tuple(v for s, v in joint.items() if s in free)
+        idx = tuple(chain.variables.index(v) for v in searched)
+        syms = {v: s for s, v in joint.items()}
+        derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
+        point = compile_intervals(gram, searched, params)
+        box = compile_intervals(gram + derivs, searched, params) if searched else None
+        prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point)
+    _PREP_CACHE[key] = prep
+    return prep
+
+
+# ---------------------------------------------------------------------------
+# numeric bounds
+
+
+class _GramBounder:
+    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated)."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray):
+        m = len(prep.cols)
+        self.prep = prep
+        self.k = len(prep.searched)
+        self.P = len(prep.pairs)
+        # sign vectors with s_0 = +1 (F_s = F_{-s})
+        ns = 1 << (m - 1)
+        bits = (np.arange(ns)[:, None] >> np.arange(m - 1)[None, :]) & 1
+        signs = np.hstack([np.ones((ns, 1)), 1.0 - 2.0 * bits])
+        self.signs = signs
+        coef = np.empty((ns, self.P))
+        for p, (i, j) in enumerate(prep.pairs):
+            coef[:, p] = rho[i] * rho[j] * (1.0 if i == j else 2.0 * signs[:, i] * signs[:, j])
+        self.cp = np.maximum(coef, 0.0).T
+        self.cn = np.minimum(coef, 0.0).T
+        self.ca = np.abs(coef).T
+        self.ns = ns
+        self.pad = (2 * self.P + 8) * 2.0 * _U
+
+    def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
+        mag = np.maximum(np.abs(lo), np.abs(hi))
+        err = self.pad * (mag @ self.ca) + 1e-300
+        up = hi @ self.cp + lo @ self.cn
+        dn = lo @ self.cp + hi @ self.cn
+        return np.nextafter(dn - err, -np.inf), np.nextafter(up + err, np.inf)
+
+    def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, shape=(n,))
+        # stack by blocks of P
+        res = []
+        for b in range(len(out) // self.P):
+            chunk = out[b * self.P : (b + 1) * self.P]
+            lo = np.stack([c.lo for c in chunk], axis=-1).reshape(n, self.P)
+            hi = np.stack([c.hi for c in chunk], axis=-1).reshape(n, self.P)
+            res.append((lo, hi))
+        return res
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rigorous lower ends and upper ends of ``max_s F_s`` at points C (N, k) -> (N,), (N,)."""
+        n = C.shape[0]
+        X = [Interval.point(C[:, j]) for j in range(self.k)]
+        if self.k == 0:
+            X = []
+        (lo, hi), = self._gram(self.prep.point_program, X, n)
+        flo, fhi = self._combine(lo, hi)
+        return flo.max(axis=1), fhi.max(axis=1)
+
+    def point_value(self, c: np.ndarray) -> float:
+        """Float value of ``max_s F_s`` at one point (for the local search)."""
+        lo, hi = self.point_lower(c[None, :])
+        return float(0.5 * (lo[0] + hi[0]))
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds over boxes ``[lo, hi]`` (N, k).
+
+        Returns
+        -------
+        ub : (N, nS) upper bounds of F_s over each box
+        lower : (N,) rigorous lower bounds of max_s F_s at the centres
+        centres : (N, k)
+        score : (N, nS, k) contribution of each variable to the mean-value term
+        """
+        n = lo.shape[0]
+        c = 0.5 * (lo + hi)
+        c = np.minimum(np.maximum(c, lo), hi)
+        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
+        blocks = self._gram(self.prep.box_program, Xb, n)
+        (glo, ghi) = blocks[0]
+        _, fb_hi = self._combine(glo, ghi)
+        Xc = [Interval.point(c[:, j]) for j in range(self.k)]
+        (clo, chi), = self._gram(self.prep.point_program, Xc, n)
+        fc_lo, fc_hi = self._combine(clo, chi)
+        score = np.empty((n, self.ns, self.k))
+        for j in range(self.k):
+            dlo, dhi = blocks[1 + j]
+            d_lo, d_hi = self._combine(dlo, dhi)
+            score[:, :, j] = np.maximum(np.abs(d_lo), np.abs(d_hi)) * h[:, j : j + 1]
+        mv = fc_hi + score.sum(axis=2)
+        mv = np.nextafter(mv * (1.0 + (self.k + 2) * 2.0 * _U), np.inf)
+        ub = np.minimum(fb_hi, mv)
+        return ub, fc_lo.max(axis=1), c, score
+
+
+class _FirstOrderBounder:
+    """First-order bounds of sigma (not squared) for many active columns."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray):
+        self.prep = prep
+        self.k = len(prep.searched)
+        self.m = len(prep.cols)
+        self.rho = rho
+        self.ns = 1
+
+    def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, shape=(n,))
+        size = 3 * self.m
+        res = []
+        for b in range(blocks):
+            chunk = out[b * size : (b + 1) * size]
+            lo = np.stack([c.lo for c in chunk], axis=-1).reshape(n, self.m, 3)
+            hi = np.stack([c.hi for c in chunk], axis=-1).reshape(n, self.m, 3)
+            res.append((lo.transpose(0, 2, 1), hi.transpose(0, 2, 1)))
+        return res
+
+    def _sigma_centre(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = C.shape[0]
+        X = [Interval.point(C[:, j]) for j in range(self.k)]
+        ((lo, hi),) = self._J(self.prep.point_program, X, n, 1)
+        mid = 0.5 * (lo + hi)
+        rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
+        val = _exact_sigma(mid, self.rho)
+        slack = (np.sqrt((rad**2).sum(axis=1)) * self.rho[None, :]).sum(axis=1)
+        return val * (1 - 1e-12) - slack, val * (1 + 1e-12) + slack
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._sigma_centre(C)
+
+    def point_value(self, c: np.ndarray) -> float:
+        lo, hi = self._sigma_centre(c[None, :])
+        return float(0.5 * (lo[0] + hi[0]))
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        n = lo.shape[0]
+        c = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
+        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
+        blocks = self._J(self.prep.box_program, Xb, n, 1 + self.k)
+        per = np.zeros((n, self.k, 3, self.m))
+        for j in range(self.k):
+            dlo, dhi = blocks[1 + j]
+            per[:, j] = np.maximum(np.abs(dlo), np.abs(dhi)) * h[:, j, None, None]
+        dev = per.sum(axis=1)  # (n, 3, m) bound of |J(q) - J(c)| entrywise
+        e = np.sqrt((dev**2).sum(axis=1)) * (1 + 1e-14)  # (n, m)
+        s_lo, s_hi = self._sigma_centre(c)
+        ub = s_hi + (e * self.rho[None, :]).sum(axis=1) * (1 + 1e-14)
+        # score: contribution of each variable
+        score = (np.sqrt((per**2).sum(axis=2)) * self.rho[None, None, :]).sum(axis=2)
+        return ub[:, None], s_lo, c, score[:, None, :]
+
+
+def _exact_sigma(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """``max ||J rho||`` over the box, J (N, 3, m) -> (N,), exact."""
+    try:
+        from .sensitivity import sigma_from_jacobian
+    except ImportError:  # pragma: no cover - until kinsens.sensitivity lands
+        return _brute_sigma3(J, rho)
+    n, _, m = J.shape
+    J6 = np.zeros((n, 6, m))
+    J6[:, 3:, :] = J
+    return np.asarray(sigma_from_jacobian(J6, rho))[:, 0]
+
+
+def _brute_sigma3(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    m = J.shape[2]
+    nz = [i for i in range(m) if rho[i] > 0]
+    if not nz:
+        return np.zeros(J.shape[0])
+    G = J[:, :, nz] * rho[nz]
+    q = len(nz)
+    ns = 1 << (q - 1)
+    bits = (np.arange(ns)[:, None] >> np.arange(q - 1)[None, :]) & 1
+    S = np.hstack([np.ones((ns, 1)), 1.0 - 2.0 * bits])
+    V = np.einsum("nij,sj->nsi", G, S)
+    return np.sqrt((V**2).sum(axis=2)).max(axis=1)
+
+
+# ---------------------------------------------------------------------------
+# branch and bound
+
+
+def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 2048) -> np.ndarray:
+    k = lo.size
+    g = max(3, int(total ** (1.0 / k)))
+    axes = [np.linspace(lo[j], hi[j], g) for j in range(k)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
+
+
+def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 40) -> np.ndarray:
+    """Bounded multi-scale compass search for a local maximum from *x0*.
+
+    Each round evaluates, in one batch, steps of 2**-j (j = 0..44) of the
+    travel along every coordinate direction and its opposite, and moves to
+    the best point; it stops when no step improves.
+    """
+    k = lo.size
+    scale = hi - lo
+    steps = 2.0 ** -np.arange(45)
+    dirs = np.vstack([np.eye(k), -np.eye(k)]) * scale[None, :]
+    offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
+    x = x0.copy()
+    flo, fhi = bounder.point_lower(x[None, :])
+    fx = 0.5 * (flo[0] + fhi[0])
+    for _ in range(rounds):
+        cand = np.clip(x[None, :] + offsets, lo, hi)
+        clo, chi = bounder.point_lower(cand)
+        vals = 0.5 * (clo + chi)
+        j = int(np.argmax(vals))
+        if not vals[j] > fx:
+            break
+        x, fx = cand[j], vals[j]
+    return x
+
+
+@dataclass
+class _BBResult:
+    q: np.ndarray
+    lower: float
+    bound: float
+    boxes: int
+    finished: bool
+
+
+def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: float, rtol: float) -> _BBResult:
+    """Maximize the bounder's objective over the box ``[lo0, hi0]`` (vectorized best-first).
+
+    The queue holds boxes with, per box, the sign vectors still alive and the
+    largest upper bound among them.  Each round bisects the best boxes
+    (along the variable contributing most to the mean-value term), bounds the
+    children, raises the incumbent with their centres, and drops sign vectors
+    (and boxes) whose bound is within ``rtol`` of the incumbent; the largest
+    dropped bound is kept (``settled``) so the final bound covers everything.
+    """
+    k = lo0.size
+    seeds = _seed_grid(lo0, hi0)
+    s_lo, _ = bounder.point_lower(seeds)
+    best = int(np.argmax(s_lo))
+    inc, inc_q = float(s_lo[best]), seeds[best].copy()
+    x = _local_search(bounder, inc_q, lo0, hi0)
+    x_lo, _ = bounder.point_lower(x[None, :])
+    if x_lo[0] > inc:
+        inc, inc_q = float(x_lo[0]), x
+    settled = -np.inf
+    Qlo, Qhi = lo0[None, :].copy(), hi0[None, :].copy()
+    Qmask = np.ones((1, bounder.ns), dtype=bool)
+    Qub = np.full(1, np.inf)
+    Qdim = np.zeros(1, dtype=int)
+    boxes = 0
+    batch = 512
+    finished = True
+    first = True
+    while Qub.size:
+        if time.perf_counter() > deadline or Qub.size > 2_000_000:
+            finished = False
+            break
+        if first:
+            lo, hi, masks = Qlo, Qhi, Qmask
+            Qlo, Qhi = np.empty((0, k)), np.empty((0, k))
+            Qmask, Qub, Qdim = np.empty((0, bounder.ns), dtype=bool), np.empty(0), np.empty(0, dtype=int)
+            first = False
+        else:
+            if Qub.size > batch:
+                sel = np.argpartition(-Qub, batch)[:batch]
+                rest = np.ones(Qub.size, dtype=bool)
+                rest[sel] = False
+            else:
+                sel = np.arange(Qub.size)
+                rest = np.zeros(Qub.size, dtype=bool)
+            plo, phi, pm, pd = Qlo[sel], Qhi[sel], Qmask[sel], Qdim[sel]
+            Qlo, Qhi, Qmask, Qub, Qdim = Qlo[rest], Qhi[rest], Qmask[rest], Qub[rest], Qdim[rest]
+            n = plo.shape[0]
+            rows = np.arange(n)
+            mid = 0.5 * (plo[rows, pd] + phi[rows, pd])
+            lo = np.repeat(plo, 2, axis=0)
+            hi = np.repeat(phi, 2, axis=0)
+            hi[2 * rows, pd] = mid
+            lo[2 * rows + 1, pd] = mid
+            masks = np.repeat(pm, 2, axis=0)
+        ub, c_lo, cen, score = bounder.boxes(lo, hi)
+        boxes += lo.shape[0]
+        j = int(np.argmax(c_lo))
+        if c_lo[j] > inc:
+            inc, inc_q = float(c_lo[j]), cen[j].copy()
+        thresh = inc * (1.0 + rtol)
+        ub = np.where(masks, ub, -np.inf)
+        keep = ub > thresh
+        dropped = masks & ~keep
+        if dropped.any():
+            settled = max(settled, float(ub[dropped].max()))
+        alive = keep.any(axis=1)
+        if alive.any():
+            kp = keep[alive]
+            u = np.where(kp, ub[alive], -np.inf).max(axis=1)
+            sc = np.where(kp[:, :, None], score[alive], -np.inf).max(axis=1)
+            dim = np.argmax(sc, axis=1) if k else np.zeros(u.size, dtype=int)
+            Qlo = np.vstack([Qlo, lo[alive]])
+            Qhi = np.vstack([Qhi, hi[alive]])
+            Qmask = np.vstack([Qmask, kp])
+            Qub = np.concatenate([Qub, u])
+            Qdim = np.concatenate([Qdim, dim])
+        # re-prune the queue against the (possibly raised) incumbent
+        low = Qub <= thresh
+        if low.any():
+            settled = max(settled, float(Qub[low].max()))
+            Qlo, Qhi, Qmask, Qub, Qdim = Qlo[~low], Qhi[~low], Qmask[~low], Qub[~low], Qdim[~low]
+    rest_ub = float(Qub.max()) if Qub.size else -np.inf
+    x = _local_search(bounder, inc_q, lo0, hi0)
+    x_lo, _ = bounder.point_lower(x[None, :])
+    if x_lo[0] > inc:
+        inc, inc_q = float(x_lo[0]), x
+    bound = max(inc, settled, rest_ub)
+    return _BBResult(inc_q, inc, bound, boxes, finished and Qub.size == 0)
+
+
+# ---------------------------------------------------------------------------
+# public API
+
+
+def _sigma_values(chain: Chain, q: np.ndarray, active: tuple[str, ...]) -> tuple[float, float]:
+    try:
+        from .sensitivity import sigma
+    except ImportError:  # pragma: no cover - until kinsens.sensitivity lands
+        from .kernels import load
+
+        J = load(chain).jacobian(q[None, :], dict(chain.parameters))
+        rho = np.asarray(chain.rho(active))
+        return float(_brute_sigma3(J[:, 3:, :], rho)[0]), float(_brute_sigma3(J[:, :3, :], rho)[0])
+    sr, sp = sigma(chain, q, active=active)
+    return float(sr), float(sp)
+
+
+def maximize_index(
+    chain: Chain,
+    which: str,
+    active: str | Iterable[str] | None = None,
+    *,
+    time_budget: float = 5.0,
+    evaluate: bool = True,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+    rtol: float = RTOL,
+) -> IndexMax:
+    """Certified maximum of one index over the workspace.
+
+    Parameters
+    ----------
+    chain : Chain
+    which : {"r", "p"}
+        ``"r"``: sigma_r from J_w (rad); ``"p"``: sigma_p from J_v (m).
+    active : None, scenario name or stage names
+    time_budget : float
+        Seconds for the branch and bound.
+    evaluate : bool, default True
+        Compute the value with :func:`kinsens.sensitivity.sigma` at the
+        returned configuration (else the rigorous lower bound from the Gram
+        evaluation at that configuration, which agrees to rounding).
+    ranges : mapping variable -> (lo, hi), optional
+        Travels (SI) replacing the chain's for some variables (what-if studies).
+    rtol : float, default RTOL
+        Relative gap at which the search stops (``certified`` is still judged
+        against :data:`RTOL`).
+
+    Returns
+    -------
+    IndexMax
+    """
+    if which not in ("r", "p"):
+        raise ValueError("which must be 'r' or 'p'")
+    t0 = time.perf_counter()
+    names = chain.resolve_active(active)
+    rho_all = np.asarray(chain.rho(names), dtype=float)
+    prep = _prepare(chain, which, tuple(bool(r > 0) for r in rho_all))
+    rho = rho_all[list(prep.cols)]
+    box = np.asarray(chain.ranges, dtype=float)
+    for var, (lo, hi) in (ranges or {}).items():
+        i = chain.variables.index(var)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"bad range for {var}: {(lo, hi)}")
+        box[i] = (lo, hi)
+    q = 0.5 * (box[:, 0] + box[:, 1])
+    boxes = 0
+    if prep.method == "zero":
+        lower = bound = 0.0
+        finished = True
+        sq = False
+    else:
+        bounder: Any = _GramBounder(prep, rho) if prep.method in ("gram", "constant") else _FirstOrderBounder(prep, rho)
+        sq = prep.method != "first-order"
+        if prep.method == "constant":
+            lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
+            lower, bound, finished, boxes = float(lo_[0]), float(hi_[0]), True, 1
+        else:
+            idx = list(prep.searched_idx)
+            lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
+            # stop tolerance on the objective: F = sigma^2 (gram) or sigma (first order)
+            tol = 1.6 * rtol if sq else 0.8 * rtol
+            res = _branch_and_bound(bounder, lo0, hi0, t0 + time_budget, tol)
+            q[idx] = res.q
+            lower, bound, finished, boxes = res.lower, res.bound, res.finished, res.boxes
+    if sq:
+        lower_s = math.sqrt(max(lower, 0.0))
+        bound_s = float(np.nextafter(math.sqrt(max(bound, 0.0)), np.inf)) if bound > 0 else 0.0
+    else:
+        lower_s, bound_s = max(lower, 0.0), max(bound, 0.0)
+    if evaluate:
+        sr, sp = _sigma_values(chain, q, names)
+        value = sr if which == "r" else sp
+    else:
+        value = lower_s
+    bound_s = max(bound_s, value)
+    if value > 0:
+        gap = (bound_s - value) / value
+    else:
+        gap = 0.0 if bound_s == 0 else math.inf
+    certified = gap <= RTOL
+    return IndexMax(
+        value=value,
+        bound=bound_s,
+        q=MappingProxyType({v: float(x) for v, x in zip(chain.variables, q)}),
+        certified=bool(certified),
+        gap=float(gap),
+        searched=prep.searched,
+        column_dependencies=prep.column_dependencies,
+        boxes=boxes,
+        method=prep.method,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def worst_case(chain: Chain, active: str | Iterable[str] | None = None, *, time_budget: float = 10.0) -> WorstCase:
+    """Certified worst case of sigma_r and sigma_p over the workspace.
+
+    Parameters
+    ----------
+    chain : Chain
+        The chain; its stage travels (``range``) define the workspace box.
+    active : None, str or iterable of str
+        None (every stage), a scenario name, or stage names; locked stages
+        contribute no error.
+    time_budget : float, default 10.0
+        Seconds for both searches together (half for sigma_r first, the rest
+        for sigma_p).  Chains whose Jacobian depends on up to 3 variables
+        certify in well under a second.
+
+    Returns
+    -------
+    WorstCase
+        Values (rad, m), in-range configurations attaining them, proven
+        bounds over the whole box, and ``certified``.
+
+    Raises
+    ------
+    UsageError
+        For an unknown scenario or stage name.
+    """
+    t0 = time.perf_counter()
+    names = chain.resolve_active(active)
+    r = maximize_index(chain, "r", names, time_budget=0.5 * time_budget)
+    remaining = max(time_budget - (time.perf_counter() - t0), 0.05 * time_budget)
+    p = maximize_index(chain, "p", names, time_budget=remaining)
+    return WorstCase(
+        chain=chain.name,
+        active=names,
+        sigma_r=r.value,
+        sigma_p=p.value,
+        q_r=r.q,
+        q_p=p.q,
+        bound_r=r.bound,
+        bound_p=p.bound,
+        certified=r.certified and p.certified,
+        r=r,
+        p=p,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+# ---------------------------------------------------------------------------
+# command line
+
+
+def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
+    parts = []
+    for s in chain.stages:
+        v = q[s.variable]
+        parts.append(f"{s.variable}={math.degrees(v):.4f} deg" if s.joint == "revolute" else f"{s.variable}={v * 1e3:.4f} mm")
+    return ", ".join(parts)
+
+
+def cli_sigma(args: Any) -> int:
+    """``kinsens sigma CHAIN [--scenario NAME | --active a,b,...] [--json]``."""
+    import json
+
+    from .chain import load_chain
+
+    chain = load_chain(args.chain)
+    scenario = getattr(args, "scenario", None)
+    active_arg = getattr(args, "active", None)
+    if active_arg is not None:
+        active: Any = [a.strip() for a in active_arg.split(",") if a.strip()]
+        if not active:
+            from .errors import UsageError
+
+            raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
+    else:
+        active = scenario
+    w = worst_case(chain, active)
+    if getattr(args, "json", False):
+        data = {
+            "chain": chain.name,
+            "scenario": scenario,
+            "active": list(w.active),
+            "sigma_r_mdeg": w.sigma_r * _RAD_TO_MDEG,
+            "sigma_p_um": w.sigma_p * 1e6,
+            "bound_r_mdeg": w.bound_r * _RAD_TO_MDEG,
+            "bound_p_um": w.bound_p * 1e6,
+            "certified": w.certified,
+            "q_r": dict(w.q_r),
+            "q_p": dict(w.q_p),
+        }
+        print(json.dumps(data, indent=2))
+        return 0
+    label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
+    lines = [
+        f"{chain.name}, {label}",
+        f"  sigma_r = {w.sigma_r * _RAD_TO_MDEG:.6g} mdeg  (bound {w.bound_r * _RAD_TO_MDEG:.6g}, gap {w.r.gap:.1e}, searched: {', '.join(w.r.searched) or 'none'})",
+        f"    at {_fmt_q(chain, w.q_r)}",
+        f"  sigma_p = {w.sigma_p * 1e6:.6g} um    (bound {w.bound_p * 1e6:.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
+        f"    at {_fmt_q(chain, w.q_p)}",
+        f"  {'certified' if w.certified else 'NOT certified'} (relative gap <= {RTOL:g}) in {w.seconds:.2f} s",
+    ]
+    print("\n".join(lines))
+    return 0
