@@ -631,6 +631,9 @@ def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TAS
     chunks: list[list[_TASK]] = []
     for ref, cases in by_chain.items():
         source = batch.sources[ref]
+        # the cases of one set of overrides run together (whatever their
+        # scenario), so a worker's caches keyed on the chain serve them all
+        cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.index))
         size = max(1, min(16, math.ceil(len(cases) / (4 * max(1, parallel)))))
         for start in range(0, len(cases), size):
             chunks.append(
@@ -695,7 +698,8 @@ def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator
         pool.shutdown(wait=ok, cancel_futures=not ok)
 
 
-def _run_dask(chunks: list[list[_TASK]], rec: _Recorder, address: str, evaluator: str) -> None:
+def _connect(address: str) -> Any:
+    """A dask.distributed client of the scheduler at *address* (:class:`UsageError` if impossible)."""
     try:
         import distributed
     except ImportError:
@@ -703,17 +707,31 @@ def _run_dask(chunks: list[list[_TASK]], rec: _Recorder, address: str, evaluator
             "--scheduler needs dask.distributed, which is not installed (pip install 'kinsens[dask]')"
         ) from None
     try:
-        client = distributed.Client(address, timeout="10s", set_as_default=False)
+        return distributed.Client(address, timeout="10s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         raise UsageError(f"cannot connect to the dask scheduler at {address} ({exc})") from None
+
+
+def _cluster_threads(client: Any) -> int:
+    try:
+        workers = client.scheduler_info().get("workers", {})
+        return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+    except Exception:  # only a chunk-size hint
+        return 1
+
+
+def _run_dask(chunks: list[list[_TASK]], rec: _Recorder, client: Any, evaluator: str) -> None:
+    import distributed
+
     futures: list[Any] = []
     try:
         futures = [client.submit(_evaluate_chunk, chunk, evaluator, pure=False) for chunk in chunks]
-        for fut in distributed.as_completed(futures):
+        for fut in distributed.as_completed(futures, loop=client.loop):
             rec.add(fut.result())
     finally:
-        client.cancel([f for f in futures if not f.done()])
-        client.close()
+        unfinished = [f for f in futures if not f.done()]
+        if unfinished:
+            client.cancel(unfinished)
 
 
 def run_batch(
@@ -742,7 +760,8 @@ def run_batch(
         not used: the cluster's workers run the cases).
     resume : bool, default False
         Skip the cases recorded in the progress file ``OUT.partial.jsonl`` of
-        an interrupted run.  Without it an existing progress file is an error.
+        an interrupted run.  Without it, a progress file holding finished
+        cases of this batch is an error (so that no work is discarded silently).
     progress : bool, default True
         Show a tqdm progress bar on stderr.
 
@@ -768,11 +787,14 @@ def run_batch(
     if not out_path.parent.is_dir():
         raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
     partial = partial_path(out_path)
-    if partial.exists() and not resume:
+    finished = _read_partial(partial, {c.key for c in batch.cases}) if partial.exists() else {}
+    if finished and not resume:
         raise UsageError(
-            f"{partial} holds the finished cases of an interrupted run: pass --resume to continue it, or delete it"
+            f"{partial} holds {len(finished)} finished cases of an interrupted run: "
+            "pass --resume to continue it, or delete it"
         )
-    resumed = _read_partial(partial, {c.key for c in batch.cases}) if resume else {}
+    resumed = finished if resume else {}
+    client = _connect(scheduler) if scheduler is not None else None
 
     from tqdm import tqdm
 
@@ -786,9 +808,6 @@ def run_batch(
         disable=not progress,
         dynamic_ncols=True,
     )
-    rec = _Recorder(batch, partial, resumed, bar)
-    resumed_count = len(rec.results)
-    todo = [c for c in batch.cases if c.index not in rec.results]
     if scheduler is not None:
         where = f"dask scheduler {scheduler}"
     elif workers == 1:
@@ -796,16 +815,23 @@ def run_batch(
     else:
         where = f"{workers} worker processes"
     try:
-        if todo:
-            if scheduler is not None:
-                _run_dask(_chunks(batch, todo, 8), rec, scheduler, _evaluator)
-            elif workers == 1:
-                _run_local(_chunks(batch, todo, 1), rec, _evaluator)
-            else:
-                _run_pool(_chunks(batch, todo, workers), rec, workers, _evaluator)
+        rec = _Recorder(batch, partial, resumed, bar)
+        resumed_count = len(rec.results)
+        todo = [c for c in batch.cases if c.index not in rec.results]
+        try:
+            if todo:
+                if client is not None:
+                    _run_dask(_chunks(batch, todo, _cluster_threads(client)), rec, client, _evaluator)
+                elif workers == 1:
+                    _run_local(_chunks(batch, todo, 1), rec, _evaluator)
+                else:
+                    _run_pool(_chunks(batch, todo, workers), rec, workers, _evaluator)
+        finally:
+            rec.close()
     finally:
-        rec.close()
         bar.close()
+        if client is not None:
+            client.close()
     missing = [c.index for c in batch.cases if c.index not in rec.results]
     if missing:  # pragma: no cover - every path above either fills all or raises
         raise KinsensError(f"{len(missing)} cases did not finish")
