@@ -89,10 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
     p.add_argument("file", metavar="FILE")
-    p.add_argument("--out", metavar="PATH", default=None)
-    p.add_argument("--workers", metavar="N", type=int, default=1)
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None)
-    p.add_argument("--resume", action="store_true")
+    p.add_argument("--out", metavar="PATH", default=None, help="CSV, or JSON if PATH ends in .json (default: FILE's stem + .csv beside FILE)")
+    p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask')")
+    p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl)")
     return parser
 
 
