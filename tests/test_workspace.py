@@ -1,0 +1,293 @@
+"""Tests of the certified worst case (kinsens.workspace) and its interval arithmetic."""
+
+from __future__ import annotations
+
+import json
+import math
+from fractions import Fraction
+
+import mpmath
+import numpy as np
+import pytest
+import sympy
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import kinsens
+from kinsens.chain import chain_from_rows, load_chain
+from kinsens.cli import main
+from kinsens.interval import Interval, compile_intervals, icos, isin
+from kinsens.kernels import load
+from kinsens.workspace import RTOL, WorstCase, maximize_index, worst_case
+
+
+# ---------------------------------------------------------------------------
+# independent reference: brute-force vertex enumeration on the kernels' Jacobian
+
+
+def brute_sigma(chain, Q, active):
+    """(sr, sp) at configurations Q (N, n) by enumerating every vertex of the box."""
+    J = load(chain).jacobian(np.atleast_2d(Q), dict(chain.parameters))
+    rho = np.asarray(chain.rho(active))
+    idx = [i for i in range(chain.n) if rho[i] > 0]
+    m = len(idx)
+    V = np.array([[1.0 if (b >> j) & 1 else -1.0 for j in range(m)] for b in range(1 << m)])  # (2^m, m)
+    D = np.einsum("nij,vj->nvi", J[:, :, idx] * rho[idx], V)  # (N, 2^m, 6)
+    sp = np.sqrt((D[:, :, :3] ** 2).sum(axis=2)).max(axis=1)
+    sr = np.sqrt((D[:, :, 3:] ** 2).sum(axis=2)).max(axis=1)
+    return sr, sp
+
+
+def grid(chain, variables, per_axis, q0=None):
+    """Dense grid over the travels of *variables*, others at their middle."""
+    mid = np.array([0.5 * (lo + hi) for lo, hi in chain.ranges]) if q0 is None else np.asarray(q0, float)
+    axes = [np.linspace(*chain.ranges[chain.variables.index(v)], per_axis) for v in variables]
+    mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(variables))
+    Q = np.tile(mid, (mesh.shape[0], 1))
+    for j, v in enumerate(variables):
+        Q[:, chain.variables.index(v)] = mesh[:, j]
+    return Q
+
+
+def check_worst_case(chain, active, w: WorstCase, per_axis):
+    names = chain.resolve_active(active)
+    for which, value, bound, q, idx in (("r", w.sigma_r, w.bound_r, w.q_r, w.r), ("p", w.sigma_p, w.bound_p, w.q_p, w.p)):
+        # bound >= value
+        assert bound >= value >= 0
+        # the configuration is complete and in range
+        assert set(q) == set(chain.variables)
+        for s in chain.stages:
+            lo, hi = s.range
+            assert lo <= q[s.variable] <= hi
+        # sigma at the argmax reproduces the value (independent brute force)
+        qv = np.array([q[v] for v in chain.variables])
+        sr, sp = brute_sigma(chain, qv, names)
+        ref = sr[0] if which == "r" else sp[0]
+        assert ref == pytest.approx(value, rel=1e-12, abs=1e-300)
+        # value >= dense sampling maximum over the searched variables (and the bound too)
+        variables = idx.searched or chain.variables[:1]
+        G = grid(chain, variables, per_axis)
+        sr, sp = brute_sigma(chain, G, names)
+        dense = (sr if which == "r" else sp).max()
+        assert value >= dense * (1 - 1e-12)
+        assert bound >= dense
+        # searched variables are those J depends on (a subset of the Jacobian's dependencies)
+        assert set(idx.searched) <= set(kinsens.derive(chain).dependencies())
+
+
+# ---------------------------------------------------------------------------
+# interval arithmetic
+
+x_, y_ = sympy.symbols("x y", real=True)
+EXPRESSIONS = [
+    sympy.sin(x_) * sympy.cos(y_) + x_**2 - 3 * x_ * y_,
+    sympy.sin(3 * x_ - y_) ** 2 - sympy.cos(x_) ** 3 / 7,
+    sympy.sqrt(1 + x_**2) / (2 + sympy.cos(y_)) - sympy.pi * y_**3,
+    (x_ - y_) ** 4 - sympy.Rational(1, 3) * sympy.Abs(x_ * y_) + sympy.Float(0.1) * x_,
+]
+PROGRAM = compile_intervals(EXPRESSIONS, ["x", "y"])
+
+
+_MP = [sympy.lambdify((x_, y_), e, "mpmath") for e in EXPRESSIONS]
+
+
+def _exact(k, xv, yv):
+    with mpmath.workdps(50):
+        return _MP[k](mpmath.mpf(xv), mpmath.mpf(yv))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(-10, 10),
+    st.floats(0, 8),
+    st.floats(-10, 10),
+    st.floats(0, 8),
+    st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=1, max_size=6),
+)
+def test_interval_enclosure_contains_every_point(xl, xw, yl, yw, fractions):
+    xlo, xhi = xl, xl + xw
+    ylo, yhi = yl, yl + yw
+    out = PROGRAM(Interval(xlo, xhi), Interval(ylo, yhi))
+    for fx, fy in fractions:
+        xv = min(max(xlo + fx * (xhi - xlo), xlo), xhi)
+        yv = min(max(ylo + fy * (yhi - ylo), ylo), yhi)
+        for k, enc in enumerate(out):
+            v = _exact(k, xv, yv)
+            assert mpmath.mpf(float(enc.lo)) <= v <= mpmath.mpf(float(enc.hi)), (EXPRESSIONS[k], xv, yv, enc)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-50, 50), st.floats(0, 7))
+def test_sin_cos_enclosures_include_extrema(lo, width):
+    hi = lo + width
+    s, c = isin(Interval(lo, hi)), icos(Interval(lo, hi))
+    t = np.linspace(lo, hi, 2001)
+    assert s.lo <= np.sin(t).min() and np.sin(t).max() <= s.hi
+    assert c.lo <= np.cos(t).min() and np.cos(t).max() <= c.hi
+    # and they are tight where no extremum is inside: within 1e-12 of the sampled range
+    if width < 1e-3:
+        assert s.hi - s.lo <= abs(np.sin(hi) - np.sin(lo)) + 1e-12
+
+
+def test_interval_rounding_is_outward():
+    # 1/10 + 2/10 is enclosed around the exact 3/10 (floats alone give 0.30000000000000004)
+    prog = compile_intervals([sympy.Rational(1, 10) + sympy.Rational(2, 10) * x_], ["x"])
+    (r,) = prog(Interval.point(1.0))
+    assert Fraction(float(r.lo)) <= Fraction(3, 10) <= Fraction(float(r.hi))
+    assert float(r.lo) < float(r.hi)
+    # pi is enclosed strictly
+    (p,) = compile_intervals([sympy.pi * x_], ["x"])(Interval.point(1.0))
+    assert float(p.lo) < float(mpmath.pi) or float(p.lo) <= mpmath.pi <= float(p.hi)
+    assert mpmath.mpf(float(p.lo)) <= mpmath.pi <= mpmath.mpf(float(p.hi))
+    # even powers of an interval containing 0 start at 0
+    sq = Interval(-1.0, 2.0) ** 2
+    assert float(sq.lo) == 0.0 and float(sq.hi) >= 4.0
+
+
+def test_interval_rejects_unknown_symbols_and_functions():
+    with pytest.raises(ValueError, match="unknown symbol"):
+        compile_intervals([x_ + y_], ["x"])
+    with pytest.raises(ValueError, match="unsupported"):
+        compile_intervals([sympy.exp(x_)], ["x"])
+
+
+# ---------------------------------------------------------------------------
+# worst case on the built-in chains
+
+
+@pytest.mark.parametrize(
+    "name, scenario, per_axis",
+    [
+        ("PPPP-Rt-Rz", "all-fine", 4001),
+        ("PPPP-Rt-Rz", "all-coarse", 4001),
+        ("PPPP-Rt-Rz", "tilt", 11),
+        ("PPPP-Rz-Rt", "all-coarse", 181),
+        ("PPPP-Rz-Rt", "rotary", 401),
+        ("PPP-Rz-P-Rt", "all-fine", 181),
+    ],
+)
+def test_worst_case_builtin(name, scenario, per_axis):
+    chain = load_chain(name)
+    w = worst_case(chain, scenario)
+    assert w.certified
+    assert (w.bound_r - w.sigma_r) <= RTOL * w.sigma_r
+    assert (w.bound_p - w.sigma_p) <= RTOL * w.sigma_p
+    check_worst_case(chain, scenario, w, per_axis)
+
+
+def test_searched_variables_are_those_of_the_active_columns():
+    chain = load_chain("PPPP-Rt-Rz")
+    # sigma_r of PPPP-Rt-Rz: the tilt and rot columns of J_w are orthogonal unit vectors: nothing to search
+    w = worst_case(chain, "all-coarse")
+    assert w.searched_r == ()
+    assert w.searched_p == ("theta_t",)
+    assert set(w.p.column_dependencies) == {"theta_t"}
+    # linear stages only: J_w columns vanish, sigma_r is exactly 0 and certified
+    w = worst_case(chain, "linear-coarse")
+    assert w.sigma_r == 0.0 and w.bound_r == 0.0 and w.certified
+    # locked stages: variables not in J are set at the middle of their travel
+    for s in chain.stages:
+        if s.variable not in w.searched_p:
+            assert w.q_p[s.variable] == pytest.approx(0.5 * (s.range[0] + s.range[1]))
+
+
+def test_time_budget_gives_a_valid_bound_and_honest_flag():
+    chain = load_chain("PPPP-Rz-Rt")
+    r = maximize_index(chain, "p", "all-coarse", time_budget=0.0)
+    # stopped before convergence: not certified, but the bound is still an upper bound
+    assert not r.certified
+    assert r.gap > RTOL
+    G = grid(chain, r.searched, 121)
+    _, sp = brute_sigma(chain, G, chain.resolve_active("all-coarse"))
+    assert r.bound >= sp.max()
+    assert r.value <= sp.max() * (1 + 1e-9) or r.value <= r.bound
+
+
+def test_pppp_rz_rt_equals_ppp_rz_p_rt():
+    a, b = load_chain("PPPP-Rz-Rt"), load_chain("PPP-Rz-P-Rt")
+    for scenario in a.scenarios:
+        wa, wb = worst_case(a, scenario), worst_case(b, scenario)
+        assert wa.sigma_r == pytest.approx(wb.sigma_r, rel=1e-9, abs=1e-18)
+        assert wa.sigma_p == pytest.approx(wb.sigma_p, rel=1e-9, abs=1e-18)
+
+
+# ---------------------------------------------------------------------------
+# random chains
+
+
+def _random_chain(rng, n_rev, n_pri, name):
+    rows = []
+    # prismatic stages below the revolute ones: J then depends on the revolute variables only
+    kinds = ["prismatic"] * n_pri + ["revolute"] * n_rev
+    for i, kind in enumerate(kinds):
+        a = f"{rng.uniform(-0.2, 0.2):.3f}"
+        alpha = rng.choice(["0", "pi/2", "-pi/2", "pi"])
+        if kind == "revolute":
+            row = dict(name=f"s{i}", joint=kind, variable=f"q{i}", a=a, alpha=alpha, d=f"{rng.uniform(0, 0.1):.3f}", theta=f"q{i}")
+            lo = rng.uniform(-3.0, 0.0)
+            row["range"] = [f"{lo:.3f} rad", f"{lo + rng.uniform(0.5, 3.0):.3f} rad"]
+            row["repeatability"] = f"{rng.uniform(10, 100):.1f} urad"
+        else:
+            row = dict(name=f"s{i}", joint=kind, variable=f"q{i}", a=a, alpha=alpha, d=f"q{i}", theta=rng.choice(["0", "pi/2"]))
+            row["range"] = ["0 mm", f"{rng.uniform(10, 100):.1f} mm"]
+            row["repeatability"] = f"{rng.uniform(0.1, 3):.2f} um"
+        rows.append(row)
+    return chain_from_rows(name, rows)
+
+
+@pytest.mark.parametrize("seed, n_rev", [(1, 2), (2, 3), (3, 2)])
+def test_random_chain_certified(seed, n_rev):
+    rng = np.random.default_rng(seed)
+    chain = _random_chain(rng, n_rev, 2, f"rand{seed}")
+    deps = kinsens.derive(chain).dependencies()
+    assert 1 <= len(deps) <= 3
+    w = worst_case(chain)
+    assert w.certified, (w.r.gap, w.p.gap)
+    per_axis = {1: 2001, 2: 151, 3: 31}
+    check_worst_case(chain, None, w, per_axis[max(len(w.searched_p), len(w.searched_r), 1)])
+
+
+def test_many_columns_first_order_bound_is_valid():
+    rng = np.random.default_rng(7)
+    chain = _random_chain(rng, 1, 10, "long")
+    w = maximize_index(chain, "p", None, time_budget=1.0)
+    assert w.method == "first-order"
+    assert w.bound >= w.value > 0
+    G = grid(chain, w.searched, 301)
+    _, sp = brute_sigma(chain, G, chain.stage_names)
+    assert w.bound >= sp.max()
+    assert w.value >= sp.max() * (1 - 1e-9) or not w.certified
+
+
+# ---------------------------------------------------------------------------
+# command line
+
+SIGMA_KEYS = {"chain", "scenario", "active", "sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "q_r", "q_p"}
+
+
+def test_cli_sigma_json(capsys):
+    assert main(["sigma", "PPPP-Rt-Rz", "--scenario", "all-fine", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert set(data) == SIGMA_KEYS
+    assert data["scenario"] == "all-fine"
+    assert data["active"] == ["y", "x_fine", "z", "tilt", "rot"]
+    assert data["certified"] is True
+    assert round(data["sigma_p_um"], 2) == 6.96
+    assert set(data["q_p"]) == set(load_chain("PPPP-Rt-Rz").variables)
+    assert data["bound_p_um"] >= data["sigma_p_um"]
+
+
+def test_cli_sigma_active_and_text(capsys):
+    assert main(["sigma", "PPPP-Rt-Rz", "--active", "tilt,rot", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["scenario"] is None and data["active"] == ["tilt", "rot"]
+    assert main(["sigma", "PPPP-Rt-Rz"]) == 0
+    out = capsys.readouterr().out
+    assert "sigma_r" in out and "sigma_p" in out and "certified" in out
+
+
+@pytest.mark.parametrize("args, word", [(["--scenario", "nope"], "all-coarse"), (["--active", "tilt,bogus"], "x_coarse")])
+def test_cli_sigma_unknown_names_exit_2(capsys, args, word):
+    assert main(["sigma", "PPPP-Rt-Rz", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and word in err
