@@ -1,0 +1,446 @@
+"""Kinematic-sensitivity indices sigma_r and sigma_p, exact for any number of stages.
+
+For a configuration ``q`` with Jacobian ``J = [J_v; J_w]`` (6 x n, D-H frame 0)
+and error half-widths ``rho`` (one per stage, 0 for a locked stage)::
+
+    sigma_r = max ||J_w e||_2,   sigma_p = max ||J_v e||_2   over   |e_i| <= rho_i.
+
+The image of the box under a 3 x n block ``B`` of ``J`` is the zonotope
+``Z = sum_i [-g_i, g_i]`` with generators ``g_i = B[:, i] * rho_i`` (m or rad).
+``||x||`` is convex, so its maximum over ``Z`` is attained at a vertex, i.e. at
+``x = G s`` for a sign vector ``s`` in ``{-1, +1}^n``.  Two exact methods:
+
+* **brute force** over the ``2^(n-1)`` sign vectors (``s`` and ``-s`` give the
+  same norm), used when few columns are left after the reductions below;
+* **zonotope**: the vertices of ``Z`` are the support points
+  ``x(u) = sum_i sign(g_i . u) g_i`` of the directions ``u`` in the cells of the
+  arrangement of great circles ``g_i . u = 0`` on the unit sphere.  Every cell
+  touches an intersection point ``v = g_i x g_j``; the cells around ``v`` are
+  reached by moving from ``v`` along one of the circles ``k`` through it
+  (direction ``w = +-(v x g_k)``) and then off it to either side
+  (``+-g_k``).  The sign of ``g_l . u`` at that point is decided
+  lexicographically by ``g_l . v``, then ``g_l . w``, then ``g_l . g_k``
+  (``v, w, g_k`` are orthogonal, so one of the three is nonzero for every
+  nonzero ``g_l``).  Candidates from ``-v`` are negations of those from ``v``,
+  so only ``i < j`` is needed: ``8 n(n-1)/2`` candidates, plus the sign vector
+  aligned with the largest generator (which covers generators that are all
+  parallel).  Every candidate is a sign vector, hence a point of ``Z``: the
+  maximum over them never exceeds the true maximum, and since the candidates
+  include the vertex sign vector of every cell it equals it.  Zero, parallel
+  (also opposite) and coplanar generators are handled by the same rule.  The
+  arrangement of ``n`` great circles has at most ``n^2 - n + 2`` cells, so ``Z``
+  has at most ``n^2 - n + 2`` vertices (the bound in the paper notes); the
+  method costs ``O(n^3)`` per configuration instead of ``O(3 n 2^n)``.
+
+Before either method, columns with ``rho_i = 0`` or that are zero at every
+configuration of the batch are dropped, and columns parallel at every
+configuration are merged (``[-a, a] + [-c a, c a] = [-(1+|c|) a, (1+|c|) a]``,
+exact): for the paper's chains this leaves only a few columns.
+
+:func:`sigma` evaluates the indices of a :class:`~kinsens.chain.Chain` on a
+batch of configurations through its numeric kernel (:mod:`kinsens.kernels`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from .chain import Chain
+from .errors import UsageError
+
+__all__ = [
+    "sigma",
+    "sigma_from_jacobian",
+    "brute_force_sigma",
+    "max_norm_zonotope",
+    "max_norm_brute",
+    "max_norm_vertex",
+    "configurations",
+    "BRUTE_FORCE_MAX",
+    "FUSED_MAX",
+]
+
+#: Largest number of (reduced) columns for which :func:`sigma_from_jacobian`
+#: enumerates all sign vectors; above it the zonotope method is used.
+BRUTE_FORCE_MAX = 12
+
+#: :func:`sigma` uses a generated kernel's fused ``sigma`` only when its
+#: ``SIGMA_ENUMERATED`` (the most columns it enumerates) is at most this.
+FUSED_MAX = 12
+
+#: Relative tolerance of the sign and parallelism decisions.
+TOL = 1e-12
+
+# elements per temporary array: bounds the memory of one chunk (~8 MB of float64)
+_CHUNK_ELEMENTS = 1 << 20
+
+
+# ---------------------------------------------------------------------------
+# chain level
+
+
+def configurations(chain: Chain, Q: Any) -> np.ndarray:
+    """Configurations as a float array in stage order.
+
+    Parameters
+    ----------
+    chain : Chain
+    Q : array_like of shape (N, n) or (n,), or Mapping
+        Joint values in SI (metres, radians) in stage order, or a mapping
+        variable name -> value (scalar or array of shape (N,)) naming every
+        variable of the chain.
+
+    Returns
+    -------
+    ndarray, shape (N, n) or (n,)
+
+    Raises
+    ------
+    UsageError
+        If the shape does not match the chain or a variable is missing or unknown.
+    """
+    if isinstance(Q, Mapping):
+        unknown = sorted(set(Q) - set(chain.variables))
+        missing = [v for v in chain.variables if v not in Q]
+        if unknown or missing:
+            raise UsageError(
+                f"configuration of chain {chain.name}: "
+                + (f"unknown variables {', '.join(unknown)}; " if unknown else "")
+                + (f"missing variables {', '.join(missing)}; " if missing else "")
+                + f"variables are {', '.join(chain.variables)}"
+            )
+        cols = np.broadcast_arrays(*[np.asarray(Q[v], dtype=float) for v in chain.variables])
+        return np.stack(cols, axis=-1)
+    arr = np.asarray(Q, dtype=float)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != chain.n:
+        raise UsageError(f"configurations of chain {chain.name} must have shape (N, {chain.n}) or ({chain.n},), got {arr.shape}")
+    return arr
+
+
+def _parameters(chain: Chain, params: Mapping[str, float] | None) -> dict[str, float]:
+    values = dict(chain.parameters)
+    for key, value in (params or {}).items():
+        if key not in values:
+            known = ", ".join(values) or "none"
+            raise UsageError(f"unknown parameter {key!r} of chain {chain.name} (known: {known})")
+        values[key] = float(value)
+    return values
+
+
+def sigma(
+    chain: Chain,
+    Q: Any,
+    active: str | Iterable[str] | None = None,
+    params: Mapping[str, float] | None = None,
+) -> tuple[Any, Any]:
+    """Sensitivity indices of *chain* at configurations *Q*.
+
+    Parameters
+    ----------
+    chain : Chain
+    Q : array_like of shape (N, n) or (n,), or Mapping
+        Joint values, SI (metres, radians), stage order; or a mapping
+        variable -> value (see :func:`configurations`).
+    active : None, str or iterable of str
+        Stages that move: None for all, a scenario name, or stage names.
+        Locked stages contribute no error.
+    params : Mapping[str, float], optional
+        Geometry parameter values (metres) replacing the chain's.
+
+    Returns
+    -------
+    sigma_r, sigma_p : ndarray of shape (N,), or float for a single (n,) configuration
+        ``max ||J_w e||`` (rad) and ``max ||J_v e||`` (m) over ``|e_i| <= rho_i``,
+        ``rho = chain.rho(active)``.
+
+    Raises
+    ------
+    UsageError
+        For an unknown scenario, stage or parameter name, or a bad shape.
+    """
+    from . import kernels  # numeric kernels are loaded on first use
+
+    rho = np.asarray(chain.rho(active), dtype=float)
+    values = _parameters(chain, params)
+    arr = configurations(chain, Q)
+    single = arr.ndim == 1
+    Q2 = np.atleast_2d(arr)
+    kernel = kernels.load(chain)
+    enumerated = getattr(kernel, "SIGMA_ENUMERATED", None)
+    fused = getattr(kernel, "sigma", None)
+    if fused is not None and enumerated is not None and int(enumerated) <= FUSED_MAX:
+        out = np.asarray(fused(Q2, rho, values), dtype=float).reshape(Q2.shape[0], 2)
+    else:
+        out = sigma_from_jacobian(kernel.jacobian(Q2, values), rho)
+    if single:
+        return float(out[0, 0]), float(out[0, 1])
+    return out[:, 0].copy(), out[:, 1].copy()
+
+
+# ---------------------------------------------------------------------------
+# Jacobian level
+
+
+def _as_batch(J: Any, rho: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+    J = np.asarray(J, dtype=float)
+    single = J.ndim == 2
+    J3 = J[None] if single else J
+    if J3.ndim != 3 or J3.shape[1] != 6:
+        raise ValueError(f"J must have shape (N, 6, n) or (6, n), got {J.shape}")
+    rho = np.asarray(rho, dtype=float).reshape(-1)
+    if rho.shape[0] != J3.shape[2]:
+        raise ValueError(f"rho has {rho.shape[0]} entries, J has {J3.shape[2]} columns")
+    if np.any(rho < 0) or not np.all(np.isfinite(rho)):
+        raise ValueError("rho must be finite and non-negative")
+    return J3, rho, single
+
+
+def sigma_from_jacobian(J: Any, rho: Any, *, method: str = "auto", tol: float = TOL) -> np.ndarray:
+    """Exact sigma_r, sigma_p from Jacobians, for any number of columns.
+
+    Parameters
+    ----------
+    J : array_like, shape (N, 6, n) or (6, n)
+        Jacobians, rows vx vy vz wx wy wz (any common frame; the norms do not
+        depend on it), columns per stage (m or rad per joint unit).
+    rho : array_like, shape (n,)
+        Error half-widths per stage (SI), 0 for a locked stage.
+    method : {"auto", "brute", "zonotope"}
+        ``auto`` enumerates sign vectors when at most :data:`BRUTE_FORCE_MAX`
+        columns remain after the reductions, else uses the zonotope method.
+    tol : float
+        Relative tolerance of the sign and parallelism decisions.
+
+    Returns
+    -------
+    ndarray, shape (N, 2) or (2,)
+        Columns sigma_r [rad], sigma_p [m].
+    """
+    if method not in ("auto", "brute", "zonotope"):
+        raise ValueError(f"unknown method {method!r}")
+    J3, rho, single = _as_batch(J, rho)
+    out = np.empty((J3.shape[0], 2))
+    for col, rows in ((0, slice(3, 6)), (1, slice(0, 3))):
+        G = _reduce(J3[:, rows, :] * rho, tol)
+        out[:, col] = max_norm_vertex(G, method=method, tol=tol)
+    return out[0] if single else out
+
+
+def brute_force_sigma(J: Any, rho: Any) -> np.ndarray:
+    """Reference sigma_r, sigma_p by enumerating every vertex of the box.
+
+    No reductions, no shortcuts: ``max_s ||J_w diag(rho) s||`` and
+    ``max_s ||J_v diag(rho) s||`` over all ``2^(n-1)`` sign vectors with
+    ``s_0 = +1`` (``-s`` gives the same norm).
+
+    Parameters
+    ----------
+    J : array_like, shape (N, 6, n) or (6, n)
+    rho : array_like, shape (n,)
+
+    Returns
+    -------
+    ndarray, shape (N, 2) or (2,)
+        Columns sigma_r [rad], sigma_p [m].
+    """
+    J3, rho, single = _as_batch(J, rho)
+    out = np.empty((J3.shape[0], 2))
+    out[:, 0] = max_norm_brute(J3[:, 3:6, :] * rho)
+    out[:, 1] = max_norm_brute(J3[:, 0:3, :] * rho)
+    return out[0] if single else out
+
+
+# ---------------------------------------------------------------------------
+# max ||G s|| over sign vectors
+
+
+def max_norm_vertex(G: Any, *, method: str = "auto", tol: float = TOL) -> np.ndarray:
+    """``max ||G[k] s||_2`` over ``s`` in ``{-1, +1}^m``, for every ``k``.
+
+    Parameters
+    ----------
+    G : array_like, shape (N, 3, m)
+        Zonotope generators (columns) per configuration.
+    method : {"auto", "brute", "zonotope"}
+    tol : float
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    G = np.asarray(G, dtype=float)
+    m = G.shape[2]
+    if m == 0:
+        return np.zeros(G.shape[0])
+    if m == 1:
+        return np.linalg.norm(G[:, :, 0], axis=1)
+    if method == "brute" or (method == "auto" and m <= BRUTE_FORCE_MAX):
+        return max_norm_brute(G)
+    return max_norm_zonotope(G, tol=tol)
+
+
+def _sign_vectors(m: int) -> np.ndarray:
+    """All sign vectors of length m with the first entry +1, shape (2^(m-1), m)."""
+    if m == 0:
+        return np.zeros((1, 0))
+    k = np.arange(1 << (m - 1))[:, None]
+    bits = (k >> np.arange(m - 2, -1, -1)[None, :]) & 1  # (2^(m-1), m-1), first row all 0
+    return np.hstack([np.ones((k.shape[0], 1)), 1.0 - 2.0 * bits])
+
+
+def max_norm_brute(G: Any) -> np.ndarray:
+    """``max ||G[k] s||`` by enumerating the ``2^(m-1)`` sign vectors (``s_0 = +1``).
+
+    Parameters
+    ----------
+    G : array_like, shape (N, 3, m)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    G = np.asarray(G, dtype=float)
+    N, _, m = G.shape
+    if m == 0:
+        return np.zeros(N)
+    if m > 24:
+        raise ValueError(f"brute force over 2^{m - 1} sign vectors is not feasible")
+    best = np.zeros(N)
+    # chunk the sign vectors so one temporary (N, 3, chunk) stays bounded
+    per = max(1, _CHUNK_ELEMENTS // max(1, 3 * N))
+    total = 1 << (m - 1)
+    if total <= per:
+        blocks: Iterable[np.ndarray] = [_sign_vectors(m)]
+    else:
+        low = min(m - 1, max(1, per.bit_length() - 1))  # the low bits enumerate in one block
+        inner = _sign_vectors(low + 1)[:, 1:]  # (2^low, low)
+        blocks = (
+            np.hstack([np.ones((inner.shape[0], 1)), np.broadcast_to(hi, (inner.shape[0], hi.size)), inner])
+            for hi in _sign_vectors(m - low)[:, 1:]
+        )
+    for S in blocks:
+        X = G @ S.T  # (N, 3, M)
+        np.maximum(best, np.einsum("nck,nck->nk", X, X).max(axis=1), out=best)
+    return np.sqrt(best)
+
+
+def _signs(x: np.ndarray) -> np.ndarray:
+    s = np.sign(x)
+    s[s == 0] = 1.0
+    return s
+
+
+def max_norm_zonotope(G: Any, *, tol: float = TOL) -> np.ndarray:
+    """``max ||G[k] s||`` over sign vectors by the exact zonotope-vertex method.
+
+    See the module docstring: candidates from every pair of generators (the
+    cells of the great-circle arrangement around ``g_i x g_j``) and the sign
+    vector aligned with the largest generator.  ``O(m^3)`` per configuration.
+
+    Parameters
+    ----------
+    G : array_like, shape (N, 3, m)
+        Generators per configuration.  Zero, parallel and coplanar generators
+        are allowed.
+    tol : float
+        A dot product ``g_l . v`` counts as zero when
+        ``|g_l . v| <= tol |g_l| |v|``; two generators count as parallel
+        when the sine of their angle is at most ``tol``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    G = np.asarray(G, dtype=float)
+    N, _, m = G.shape
+    if m == 0:
+        return np.zeros(N)
+    if m == 1:
+        return np.linalg.norm(G[:, :, 0], axis=1)
+    ii, jj = np.triu_indices(m, 1)
+    P = ii.size
+    chunk = max(1, (_CHUNK_ELEMENTS // 2) // (P * m))
+    out = np.empty(N)
+    for start in range(0, N, chunk):
+        out[start : start + chunk] = _zonotope_chunk(G[start : start + chunk], ii, jj, tol)
+    return out
+
+
+def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -> np.ndarray:
+    GT = np.ascontiguousarray(np.swapaxes(G, 1, 2))  # (N, m, 3): generators as rows
+    gn = np.linalg.norm(GT, axis=2)  # (N, m)
+    # unit generators (zero ones stay zero): the sign tests are then plain |dot| > tol
+    UT = GT / np.where(gn > 0, gn, 1.0)[:, :, None]
+    U = np.swapaxes(UT, 1, 2)  # (N, 3, m)
+    Ui, Uj = UT[:, ii, :], UT[:, jj, :]  # (N, P, 3)
+    V = np.cross(Ui, Uj)  # intersection points of circles i and j (|V| = sin of the angle)
+    vn = np.linalg.norm(V, axis=2, keepdims=True)
+    V = np.where(vn > tol, V / np.where(vn > 0, vn, 1.0), 0.0)  # parallel pairs: no point
+    D = V @ U  # (N, P, m): cosine between g_l and v
+    decided1 = np.abs(D) > tol
+    X1 = (np.sign(D) * decided1) @ GT  # (N, P, 3): the entries fixed by v
+    best = np.zeros(G.shape[0])
+    for Uk in (Ui, Uj):
+        W = np.cross(V, Uk)  # unit tangent of circle k at v (zero if v is)
+        DW = W @ U
+        decided2 = (np.abs(DW) > tol) & ~decided1
+        X2 = (np.sign(DW) * decided2) @ GT  # the entries fixed by w
+        # the rest is parallel to g_k (or zero): s_l = s_k sign(g_l . g_k)
+        rest = ~(decided1 | decided2)
+        X3 = np.copysign(rest, Uk @ U) @ GT
+        for ws in (1.0, -1.0):
+            base = X1 + ws * X2
+            for ks in (1.0, -1.0):
+                X = base + ks * X3
+                np.maximum(best, np.einsum("npc,npc->np", X, X).max(axis=1), out=best)
+    # the sign vector aligned with the largest generator (all-parallel sets have no v)
+    kmax = np.argmax(gn, axis=1)
+    gk = GT[np.arange(G.shape[0]), kmax]  # (N, 3)
+    s = _signs(np.einsum("nmc,nc->nm", GT, gk))
+    x = np.einsum("nmc,nm->nc", GT, s)
+    np.maximum(best, np.einsum("nc,nc->n", x, x), out=best)
+    return np.sqrt(best)
+
+
+def _reduce(G: np.ndarray, tol: float) -> np.ndarray:
+    """Drop zero columns and merge columns parallel at every configuration (exact).
+
+    Parameters
+    ----------
+    G : ndarray, shape (N, 3, m)
+
+    Returns
+    -------
+    ndarray, shape (N, 3, m') with m' <= m
+        Generators whose zonotope equals that of *G* at every configuration.
+    """
+    N, _, m = G.shape
+    if N == 0 or m == 0:
+        return G[:, :, :0] if m == 0 else G
+    norms = np.linalg.norm(G, axis=1)  # (N, m)
+    scale = norms.sum(axis=1)  # (N,)
+    keep = [i for i in range(m) if np.any(norms[:, i] > 1e-15 * scale)]
+    cols = [G[:, :, i].copy() for i in keep]
+    merged: list[np.ndarray] = []
+    used = [False] * len(cols)
+    for a in range(len(cols)):
+        if used[a]:
+            continue
+        ga = cols[a]
+        for b in range(a + 1, len(cols)):
+            if used[b]:
+                continue
+            gb = cols[b]
+            cross = np.linalg.norm(np.cross(ga, gb), axis=1)
+            if np.all(cross <= tol * np.linalg.norm(ga, axis=1) * np.linalg.norm(gb, axis=1)):
+                # [-ga, ga] + [-gb, gb] with gb = c ga is [-(ga + sign(c) gb), ga + sign(c) gb]
+                dots = np.einsum("nc,nc->n", ga, gb)
+                ga = ga + np.where(dots >= 0, 1.0, -1.0)[:, None] * gb
+                used[b] = True
+        merged.append(ga)
+    if not merged:
+        return G[:, :, :0]
+    return np.stack(merged, axis=2)
