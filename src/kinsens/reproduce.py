@@ -85,8 +85,8 @@ PAPER: tuple[PaperRow, ...] = (
 
 #: Largest widening of a travel tried when looking for the travel that gives a printed value.
 MAX_TRAVEL_FACTOR = 2.0
-_BISECTIONS = 9
-_TRAVEL_RTOL = 1e-5
+_BISECTIONS = 8
+_TRAVEL_RTOL = 1e-4
 
 
 def _rounds_to(value: float, printed: float, digits: int) -> bool:
@@ -115,8 +115,27 @@ def kinematically_identical(a: Chain, b: Chain) -> bool:
     return _identical_cached(a, b)
 
 
+def _numerically_identical(a: Chain, b: Chain, points: int = 3) -> bool:
+    """Quick rejection: d and J (columns by stage name) at a few pseudo-random in-range points."""
+    import numpy as np
+
+    from .kernels import load
+
+    rng = np.random.default_rng(12345)
+    Qa = np.array([[rng.uniform(*s.range) for s in a.stages] for _ in range(points)])
+    order = [a.stage_index(s.name) for s in b.stages]  # b's stage k is a's stage order[k]
+    Qb = Qa[:, order]
+    ka, kb = load(a), load(b)
+    pa, pb = ka.position(Qa, dict(a.parameters)), kb.position(Qb, dict(b.parameters))
+    Ja, Jb = ka.jacobian(Qa, dict(a.parameters)), kb.jacobian(Qb, dict(b.parameters))
+    scale = 1.0 + np.abs(pa).max() + np.abs(Ja).max()
+    return bool(np.allclose(pa, pb, rtol=0, atol=1e-9 * scale) and np.allclose(Ja[:, :, order], Jb, rtol=0, atol=1e-9 * scale))
+
+
 @lru_cache(maxsize=16)
 def _identical_cached(a: Chain, b: Chain) -> bool:
+    if not _numerically_identical(a, b):
+        return False
     ma, mb = derive(a), derive(b)
     rename = {b.stages[b.stage_index(s.name)].symbol: s.symbol for s in a.stages}
 

@@ -65,6 +65,7 @@ RTOL = 1e-6
 MAX_ENUMERATED = 10
 
 _U = 2.0**-53
+_WAYS = 8
 _RAD_TO_MDEG = 180.0 / math.pi * 1e3
 
 
@@ -191,6 +192,7 @@ class _Prep:
     pairs: tuple[tuple[int, int], ...] = ()
     box_program: IntervalProgram | None = None
     point_program: IntervalProgram | None = None
+    parameters: tuple[str, ...] = ()
 
 
 def _simplify(e: sympy.Expr) -> sympy.Expr:
@@ -218,7 +220,7 @@ def _simplify(e: sympy.Expr) -> sympy.Expr:
 
 def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
     """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form)."""
-    key = (chain.structure_hash(), tuple(chain.parameters.items()), which, moving)
+    key = (chain.structure_hash(), which, moving)
     return _prepare_cached(key, chain)
 
 
@@ -229,7 +231,7 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     hit = _PREP_CACHE.get(key)
     if hit is not None:
         return hit
-    _, _, which, moving = key
+    _, which, moving = key
     model = derive(chain)
     block = model.jacobian_w if which == "r" else model.jacobian_v
     cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
@@ -239,7 +241,7 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     for c in columns:
         col_free |= c.free_symbols
     column_deps = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in col_free)
-    params = dict(chain.parameters)
+    pnames = tuple(chain.parameters)
     if not cols:
         prep = _Prep(which, cols, column_deps, (), (), "zero")
     elif len(cols) > MAX_ENUMERATED:
@@ -248,9 +250,9 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
         entries = [e for c in columns for e in c]
         syms = {v: s for s, v in joint.items()}
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched, params)
-        point = compile_intervals(entries, searched, params)
-        prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point)
+        box = compile_intervals(entries + derivs, searched + pnames)
+        point = compile_intervals(entries, searched + pnames)
+        prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point, pnames)
     else:
         m = len(cols)
         pairs = tuple((i, j) for i in range(m) for j in range(i, m))
@@ -262,9 +264,9 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
         idx = tuple(chain.variables.index(v) for v in searched)
         syms = {v: s for s, v in joint.items()}
         derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
-        point = compile_intervals(gram, searched, params)
-        box = compile_intervals(gram + derivs, searched, params) if searched else None
-        prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point)
+        point = compile_intervals(gram, searched + pnames)
+        box = compile_intervals(gram + derivs, searched + pnames) if searched else None
+        prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, pnames)
     _PREP_CACHE[key] = prep
     return prep
 
@@ -276,8 +278,9 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
 class _GramBounder:
     """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated)."""
 
-    def __init__(self, prep: _Prep, rho: np.ndarray):
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
         m = len(prep.cols)
+        self.pvals = pvals
         self.prep = prep
         self.k = len(prep.searched)
         self.P = len(prep.pairs)
@@ -304,7 +307,7 @@ class _GramBounder:
         return np.nextafter(dn - err, -np.inf), np.nextafter(up + err, np.inf)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, shape=(n,))
+        out = program(*X, *self.pvals, shape=(n,))
         # stack by blocks of P
         res = []
         for b in range(len(out) // self.P):
@@ -320,7 +323,7 @@ class _GramBounder:
         X = [Interval.point(C[:, j]) for j in range(self.k)]
         if self.k == 0:
             X = []
-        (lo, hi), = self._gram(self.prep.point_program, X, n)
+        ((lo, hi),) = self._gram(self.prep.point_program, X, n)
         flo, fhi = self._combine(lo, hi)
         return flo.max(axis=1), fhi.max(axis=1)
 
@@ -348,7 +351,7 @@ class _GramBounder:
         (glo, ghi) = blocks[0]
         _, fb_hi = self._combine(glo, ghi)
         Xc = [Interval.point(c[:, j]) for j in range(self.k)]
-        (clo, chi), = self._gram(self.prep.point_program, Xc, n)
+        ((clo, chi),) = self._gram(self.prep.point_program, Xc, n)
         fc_lo, fc_hi = self._combine(clo, chi)
         score = np.empty((n, self.ns, self.k))
         for j in range(self.k):
@@ -364,7 +367,8 @@ class _GramBounder:
 class _FirstOrderBounder:
     """First-order bounds of sigma (not squared) for many active columns."""
 
-    def __init__(self, prep: _Prep, rho: np.ndarray):
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+        self.pvals = pvals
         self.prep = prep
         self.k = len(prep.searched)
         self.m = len(prep.cols)
@@ -372,7 +376,7 @@ class _FirstOrderBounder:
         self.ns = 1
 
     def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, shape=(n,))
+        out = program(*X, *self.pvals, shape=(n,))
         size = 3 * self.m
         res = []
         for b in range(blocks):
@@ -449,7 +453,12 @@ def _brute_sigma3(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
 
 
 def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 2048) -> np.ndarray:
+    """Seed points for the incumbent: a grid (few variables) or reproducible pseudo-random points."""
     k = lo.size
+    if 3**k > total:
+        rng = np.random.default_rng(0)
+        pts = lo + rng.random((total, k)) * (hi - lo)
+        return np.vstack([0.5 * (lo + hi), pts])
     g = max(3, int(total ** (1.0 / k)))
     axes = [np.linspace(lo[j], hi[j], g) for j in range(k)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
@@ -515,11 +524,12 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     Qub = np.full(1, np.inf)
     Qdim = np.zeros(1, dtype=int)
     boxes = 0
-    batch = 512
+    batch = 1024
+    ways = _WAYS
     finished = True
     first = True
     while Qub.size:
-        if time.perf_counter() > deadline or Qub.size > 2_000_000:
+        if time.perf_counter() > deadline or Qub.size * max(bounder.ns, 8) > 40_000_000:
             finished = False
             break
         if first:
@@ -539,12 +549,16 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
             Qlo, Qhi, Qmask, Qub, Qdim = Qlo[rest], Qhi[rest], Qmask[rest], Qub[rest], Qdim[rest]
             n = plo.shape[0]
             rows = np.arange(n)
-            mid = 0.5 * (plo[rows, pd] + phi[rows, pd])
-            lo = np.repeat(plo, 2, axis=0)
-            hi = np.repeat(phi, 2, axis=0)
-            hi[2 * rows, pd] = mid
-            lo[2 * rows + 1, pd] = mid
-            masks = np.repeat(pm, 2, axis=0)
+            # split into `ways` equal parts along the chosen variable (fewer rounds, same soundness:
+            # the parts share their end points, so they cover the box)
+            a, b = plo[rows, pd], phi[rows, pd]
+            cuts = [a] + [a + (b - a) * (j / ways) for j in range(1, ways)] + [b]
+            lo = np.repeat(plo, ways, axis=0)
+            hi = np.repeat(phi, ways, axis=0)
+            for j in range(ways):
+                lo[ways * rows + j, pd] = cuts[j]
+                hi[ways * rows + j, pd] = cuts[j + 1]
+            masks = np.repeat(pm, ways, axis=0)
         ub, c_lo, cen, score = bounder.boxes(lo, hi)
         boxes += lo.shape[0]
         j = int(np.argmax(c_lo))
@@ -638,6 +652,7 @@ def maximize_index(
     names = chain.resolve_active(active)
     rho_all = np.asarray(chain.rho(names), dtype=float)
     prep = _prepare(chain, which, tuple(bool(r > 0) for r in rho_all))
+    pvals = [Interval.point(float(chain.parameters[p])) for p in prep.parameters]
     rho = rho_all[list(prep.cols)]
     box = np.asarray(chain.ranges, dtype=float)
     for var, (lo, hi) in (ranges or {}).items():
@@ -652,7 +667,9 @@ def maximize_index(
         finished = True
         sq = False
     else:
-        bounder: Any = _GramBounder(prep, rho) if prep.method in ("gram", "constant") else _FirstOrderBounder(prep, rho)
+        bounder: Any = (
+            _GramBounder(prep, rho, pvals) if prep.method in ("gram", "constant") else _FirstOrderBounder(prep, rho, pvals)
+        )
         sq = prep.method != "first-order"
         if prep.method == "constant":
             lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
