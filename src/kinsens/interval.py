@@ -257,8 +257,11 @@ class IntervalProgram:
         """Number of instructions."""
         return len(self._ops)
 
-    def __call__(self, *args: Interval, shape: tuple[int, ...] | None = None) -> list[Interval]:
-        """Evaluate; every output is broadcast to the common shape of the arguments (and *shape*)."""
+    def __call__(self, *args: Interval, shape: tuple[int, ...] | None = None, broadcast: bool = True) -> list[Interval]:
+        """Evaluate; every output is broadcast to the common shape of the arguments (and *shape*).
+
+        With ``broadcast=False`` outputs may keep a smaller broadcastable shape (constants: ``()``).
+        """
         if len(args) != len(self.variables):
             raise TypeError(f"expected {len(self.variables)} intervals, got {len(args)}")
         shapes = [a.shape for a in args] + ([tuple(shape)] if shape is not None else [])
@@ -297,7 +300,7 @@ class IntervalProgram:
         out = []
         for i in self._outputs:
             r = regs[i]
-            if r.lo.shape != shape:
+            if broadcast and r.lo.shape != shape:
                 r = Interval(np.broadcast_to(r.lo, shape), np.broadcast_to(r.hi, shape))
             out.append(r)
         return out

@@ -47,7 +47,7 @@ import math
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -65,7 +65,7 @@ RTOL = 1e-6
 MAX_ENUMERATED = 10
 
 _U = 2.0**-53
-_WAYS = 8
+_WAYS = 4
 _RAD_TO_MDEG = 180.0 / math.pi * 1e3
 
 
@@ -220,11 +220,16 @@ def _simplify(e: sympy.Expr) -> sympy.Expr:
 
 def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
     """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form)."""
-    key = (chain.structure_hash(), which, moving)
+    key = (_structure_hash(chain), which, moving)
     return _prepare_cached(key, chain)
 
 
 _PREP_CACHE: dict[Any, _Prep] = {}
+
+
+@lru_cache(maxsize=256)
+def _structure_hash(chain: Chain) -> str:
+    return chain.structure_hash()
 
 
 def _prepare_cached(key: Any, chain: Chain) -> _Prep:
@@ -307,13 +312,15 @@ class _GramBounder:
         return np.nextafter(dn - err, -np.inf), np.nextafter(up + err, np.inf)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, *self.pvals, shape=(n,))
-        # stack by blocks of P
+        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        # stack by blocks of P (assignment broadcasts constant entries)
         res = []
         for b in range(len(out) // self.P):
-            chunk = out[b * self.P : (b + 1) * self.P]
-            lo = np.stack([c.lo for c in chunk], axis=-1).reshape(n, self.P)
-            hi = np.stack([c.hi for c in chunk], axis=-1).reshape(n, self.P)
+            lo = np.empty((n, self.P))
+            hi = np.empty((n, self.P))
+            for j, c in enumerate(out[b * self.P : (b + 1) * self.P]):
+                lo[:, j] = c.lo
+                hi[:, j] = c.hi
             res.append((lo, hi))
         return res
 
@@ -358,8 +365,10 @@ class _GramBounder:
             dlo, dhi = blocks[1 + j]
             d_lo, d_hi = self._combine(dlo, dhi)
             score[:, :, j] = np.maximum(np.abs(d_lo), np.abs(d_hi)) * h[:, j : j + 1]
-        mv = fc_hi + score.sum(axis=2)
-        mv = np.nextafter(mv * (1.0 + (self.k + 2) * 2.0 * _U), np.inf)
+        terms = score.sum(axis=2)
+        mv = fc_hi + terms
+        # rounding of the k products, the sums and the addition: relative to the magnitudes summed
+        mv = np.nextafter(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300, np.inf)
         ub = np.minimum(fb_hi, mv)
         return ub, fc_lo.max(axis=1), c, score
 
@@ -701,7 +710,7 @@ def maximize_index(
     return IndexMax(
         value=value,
         bound=bound_s,
-        q=MappingProxyType({v: float(x) for v, x in zip(chain.variables, q)}),
+        q={v: float(x) for v, x in zip(chain.variables, q)},
         certified=bool(certified),
         gap=float(gap),
         searched=prep.searched,
