@@ -15,22 +15,25 @@ The image of the box under a 3 x n block ``B`` of ``J`` is the zonotope
 * **zonotope**: the vertices of ``Z`` are the support points
   ``x(u) = sum_i sign(g_i . u) g_i`` of the directions ``u`` in the cells of the
   arrangement of great circles ``g_i . u = 0`` on the unit sphere.  Every cell
-  touches an intersection point ``v = g_i x g_j``; the cells around ``v`` are
-  reached by moving from ``v`` along one of the circles ``k`` through it
-  (direction ``w = +-(v x g_k)``) and then off it to either side
-  (``+-g_k``).  The sign of ``g_l . u`` at that point is decided
-  lexicographically by ``g_l . v``, then ``g_l . w``, then ``g_l . g_k``
-  (``v, w, g_k`` are orthogonal, so one of the three is nonzero for every
-  nonzero ``g_l``).  Candidates from ``-v`` are negations of those from ``v``,
-  so only ``i < j`` is needed: ``8 n(n-1)/2`` candidates, plus the sign vector
-  aligned with the largest generator (which covers generators that are all
+  touches an intersection point ``v = g_i x g_j`` (i < j, non-parallel).  A
+  cell around ``v`` lies between two consecutive rays of two different circles
+  through ``v``; take the one of lower index, ``i`` of a pair meeting at ``v``:
+  the cell is reached from ``v`` by moving along circle ``i`` (direction
+  ``w = +-(v x g_i)``) and then off it to one side (``+-g_i``).  The sign of
+  ``g_l . u`` at that point is decided lexicographically by ``g_l . v``, then
+  ``g_l . w``, then ``g_l . g_i`` (``v, w, g_i`` are orthogonal, so one of the
+  three is nonzero for every nonzero ``g_l``; the third decides exactly the
+  generators parallel to ``g_i``).  Candidates from ``-v`` are negations of
+  those from ``v``, so 4 candidates per pair suffice, ``2 n(n-1)`` in all,
+  plus the sign vector aligned with the largest generator (all generators
   parallel).  Every candidate is a sign vector, hence a point of ``Z``: the
-  maximum over them never exceeds the true maximum, and since the candidates
-  include the vertex sign vector of every cell it equals it.  Zero, parallel
-  (also opposite) and coplanar generators are handled by the same rule.  The
-  arrangement of ``n`` great circles has at most ``n^2 - n + 2`` cells, so ``Z``
-  has at most ``n^2 - n + 2`` vertices (the bound in the paper notes); the
-  method costs ``O(n^3)`` per configuration instead of ``O(3 n 2^n)``.
+  maximum over them never exceeds the true maximum, and since they include
+  the sign vector of every cell it equals it.  Zero, parallel (also opposite)
+  and coplanar generators are handled by the same rule, with decisions
+  ``|cos| <= tol`` counted as zero.  The arrangement of ``n`` great circles has
+  at most ``n^2 - n + 2`` cells, so ``Z`` has at most ``n^2 - n + 2`` vertices
+  (the bound in the paper notes, checked in the tests with a convex hull);
+  the method costs ``O(n^3)`` per configuration instead of ``O(n 2^n)``.
 
 Before either method, columns with ``rho_i = 0`` or that are zero at every
 configuration of the batch are dropped, and columns parallel at every
@@ -336,9 +339,11 @@ def _signs(x: np.ndarray) -> np.ndarray:
 def max_norm_zonotope(G: Any, *, tol: float = TOL) -> np.ndarray:
     """``max ||G[k] s||`` over sign vectors by the exact zonotope-vertex method.
 
-    See the module docstring: candidates from every pair of generators (the
-    cells of the great-circle arrangement around ``g_i x g_j``) and the sign
-    vector aligned with the largest generator.  ``O(m^3)`` per configuration.
+    See the module docstring: 4 candidate sign vectors from every pair of
+    generators (the cells of the great-circle arrangement around
+    ``g_i x g_j``) and the sign vector aligned with the largest generator.
+    ``O(m^3)`` time per configuration; the batch is processed in chunks of
+    bounded memory.
 
     Parameters
     ----------
@@ -383,19 +388,20 @@ def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -
     decided1 = np.abs(D) > tol
     X1 = (np.sign(D) * decided1) @ GT  # (N, P, 3): the entries fixed by v
     best = np.zeros(G.shape[0])
-    for Uk in (Ui, Uj):
-        W = np.cross(V, Uk)  # unit tangent of circle k at v (zero if v is)
-        DW = W @ U
-        decided2 = (np.abs(DW) > tol) & ~decided1
-        X2 = (np.sign(DW) * decided2) @ GT  # the entries fixed by w
-        # the rest is parallel to g_k (or zero): s_l = s_k sign(g_l . g_k)
-        rest = ~(decided1 | decided2)
-        X3 = np.copysign(rest, Uk @ U) @ GT
-        for ws in (1.0, -1.0):
-            base = X1 + ws * X2
-            for ks in (1.0, -1.0):
-                X = base + ks * X3
-                np.maximum(best, np.einsum("npc,npc->np", X, X).max(axis=1), out=best)
+    # moving along circle i only is enough: every cell around v is bounded by two
+    # circles through v, and the one of lower index is "i" of a pair at v
+    W = np.cross(V, Ui)  # unit tangent of circle i at v (zero if v is)
+    DW = W @ U
+    decided2 = (np.abs(DW) > tol) & ~decided1
+    X2 = (np.sign(DW) * decided2) @ GT  # the entries fixed by w
+    # the rest is parallel to g_i (or zero): s_l = s_i sign(g_l . g_i)
+    rest = ~(decided1 | decided2)
+    X3 = np.copysign(rest, Ui @ U) @ GT
+    for ws in (1.0, -1.0):
+        base = X1 + ws * X2
+        for ks in (1.0, -1.0):
+            X = base + ks * X3
+            np.maximum(best, np.einsum("npc,npc->np", X, X).max(axis=1), out=best)
     # the sign vector aligned with the largest generator (all-parallel sets have no v)
     kmax = np.argmax(gn, axis=1)
     gk = GT[np.arange(G.shape[0]), kmax]  # (N, 3)
