@@ -187,7 +187,7 @@ def _travel_text(chain: Chain, ranges: Mapping[str, tuple[float, float]]) -> str
             txt = f"+-{b:.1f} deg" if abs(a + b) < 1e-9 else f"{a:.1f} to {b:.1f} deg"
         else:
             txt = f"{lo * 1e3:.2f} to {hi * 1e3:.2f} mm"
-        parts.append(f"{st.name} travel {txt}")
+        parts.append(txt if len(ranges) == 1 else f"{st.name} {txt}")
     return ", ".join(parts)
 
 
@@ -234,23 +234,23 @@ def _travel_note(chain: Chain, which: str, active: tuple[str, ...], computed: fl
     if f_in is None:
         return (
             f"the maximum depends on the {names} travel (assumed {assumed}; the paper's Table 1 is lost); "
-            f"no travel up to {widest} gives the printed {printed:.{digits}f} {unit}"
+            f"no {names} travel up to {widest} gives the printed {printed:.{digits}f} {unit}"
         )
     if f_out is not None and f_out <= f_in:
         return (
             f"the maximum depends on the {names} travel (assumed {assumed}; the paper's Table 1 is lost); "
-            f"it passes the printed {printed:.{digits}f} {unit} between roundings, no travel gives it"
+            f"it passes the printed {printed:.{digits}f} {unit} between roundings, no {names} travel gives it"
         )
     head = f"the maximum depends on the {names} travel (assumed {assumed}; the paper's Table 1 is lost); the printed {printed:.{digits}f} {unit}"
     below = None if f_out is None else _travel_text(chain, _scaled(chain, variables, f_out))
     above = _travel_text(chain, _scaled(chain, variables, f_in))
     if f_in > 0 and below is not None:
-        return f"{head} is obtained with a travel between about {above} and {below}"
+        return f"{head} is obtained with a {names} travel between about {above} and {below}"
     if f_in > 0:
-        return f"{head} needs at least about {above}"
+        return f"{head} needs a {names} travel of at least about {above}"
     if below is not None:
-        return f"{head} holds only for a travel below about {below}"
-    return f"{head} holds for any travel up to {widest}"
+        return f"{head} holds only for a {names} travel below about {below}"
+    return f"{head} holds for any {names} travel up to {widest}"
 
 
 # ---------------------------------------------------------------------------
@@ -304,7 +304,8 @@ def _row(chain: Chain, paper: PaperRow, w: WorstCase, identical_peer: tuple[str,
                 f"{chain.name} and {peer_name} are kinematically identical (symbolic d and J equal, columns matched by "
                 f"stage name), so they must have identical indices; the paper prints "
                 f"{paper.sigma_r_mdeg:g} mdeg, {paper.sigma_p_um:g} um here and {peer.sigma_r_mdeg:g} mdeg, "
-                f"{peer.sigma_p_um:g} um for {peer_name}, so at least one printed entry cannot be reproduced"
+                f"{peer.sigma_p_um:g} um for {peer_name}, so at least one printed entry cannot be reproduced "
+                f"(the paper's search, MATLAB fsolve, is local)"
             )
     if status == "match" and not parts:
         parts.append("computed values round to the printed ones")
