@@ -84,6 +84,7 @@ EXPRESSIONS = [
     sympy.sin(3 * x_ - y_) ** 2 - sympy.cos(x_) ** 3 / 7,
     sympy.sqrt(1 + x_**2) / (2 + sympy.cos(y_)) - sympy.pi * y_**3,
     (x_ - y_) ** 4 - sympy.Rational(1, 3) * sympy.Abs(x_ * y_) + sympy.Float(0.1) * x_,
+    (2 + sympy.sin(x_)) ** sympy.Float(0.7) + sympy.exp(-(y_**2) / 10) * sympy.log(1 + x_**2),
 ]
 PROGRAM = compile_intervals(EXPRESSIONS, ["x", "y"])
 
@@ -148,7 +149,7 @@ def test_interval_rejects_unknown_symbols_and_functions():
     with pytest.raises(ValueError, match="unknown symbol"):
         compile_intervals([x_ + y_], ["x"])
     with pytest.raises(ValueError, match="unsupported"):
-        compile_intervals([sympy.exp(x_)], ["x"])
+        compile_intervals([sympy.tan(x_)], ["x"])
 
 
 # ---------------------------------------------------------------------------

@@ -14,7 +14,9 @@ operands:
   whenever the interval may contain a point where they are attained (the test
   is made generous, which can only widen the result);
 * integer powers by repeated outward-rounded multiplication (even powers of
-  intervals containing zero start at zero).
+  intervals containing zero start at zero); other powers as ``exp(b log a)``
+  (``exp``/``log`` widened by a relative 1e-15; ``log`` of a non-positive
+  part is ``-inf``).
 
 Constants: integers below 2**53 are exact, every other number (rationals,
 floats from sympy, ``pi``) is enclosed by its nearest double widened one ulp
@@ -34,7 +36,7 @@ from typing import Any
 import numpy as np
 import sympy
 
-__all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "isqrt"]
+__all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "isqrt", "iexp", "ilog"]
 
 _INF = np.inf
 _TWO_PI = 2.0 * np.pi
@@ -187,6 +189,26 @@ def isqrt(x: Interval) -> Interval:
     return Interval(np.maximum(_down(np.sqrt(lo)), 0.0), _up(np.sqrt(hi)))
 
 
+_MONO_REL = 1e-15
+
+
+def iexp(x: Interval) -> Interval:
+    """Enclosure of ``exp(x)`` (libm error below one ulp, widened by a relative 1e-15)."""
+    with np.errstate(over="ignore"):
+        lo, hi = np.exp(x.lo), np.exp(x.hi)
+    return Interval(np.maximum(lo * (1 - _MONO_REL), 0.0), hi * (1 + _MONO_REL) + 5e-324)
+
+
+def ilog(x: Interval) -> Interval:
+    """Enclosure of ``log(x)``; ``-inf`` below where an interval reaches 0, NaN-free."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(x.lo > 0, np.log(np.maximum(x.lo, 5e-324)), -_INF)
+        hi = np.where(x.hi > 0, np.log(np.maximum(x.hi, 5e-324)), -_INF)
+    lo = lo - np.abs(lo) * _MONO_REL - 5e-324
+    hi = hi + np.abs(hi) * _MONO_REL + 5e-324
+    return Interval(lo, hi)
+
+
 def _trig(x: Interval, f: Any, max_phase: float, min_phase: float) -> Interval:
     lo, hi = x.lo, x.hi
     with np.errstate(invalid="ignore"):
@@ -294,6 +316,10 @@ class IntervalProgram:
                 r = icos(regs[arg])
             elif op == "abs":
                 r = regs[arg].abs()
+            elif op == "exp":
+                r = iexp(regs[arg])
+            elif op == "log":
+                r = ilog(regs[arg])
             else:  # pragma: no cover - compile_intervals emits only the ops above
                 raise AssertionError(op)
             regs.append(r)
@@ -376,11 +402,17 @@ def compile_intervals(
                 s = emit("sqrt", visit(base))
                 r = emit("pow", (s, int(ex.p)))
             else:
-                raise ValueError(f"unsupported exponent in {e}")
+                # general power of a positive base: exp(ex * log(base))
+                lg = emit("log", visit(base))
+                r = emit("exp", emit("mul", [visit(ex), lg]))
         elif isinstance(e, sympy.sin):
             r = emit("sin", visit(e.args[0]))
         elif isinstance(e, sympy.cos):
             r = emit("cos", visit(e.args[0]))
+        elif isinstance(e, sympy.exp):
+            r = emit("exp", visit(e.args[0]))
+        elif isinstance(e, sympy.log) and len(e.args) == 1:
+            r = emit("log", visit(e.args[0]))
         elif isinstance(e, sympy.Abs):
             r = emit("abs", visit(e.args[0]))
         else:
