@@ -9,13 +9,14 @@ operands:
 * ``+ - *`` and ``/``: IEEE round-to-nearest results moved one ulp outward
   with :func:`numpy.nextafter` (the rounding error is at most half an ulp);
 * ``sqrt``: correctly rounded by IEEE 754, moved one ulp outward;
-* ``sin``/``cos``: the end-point values widened by a relative 1e-15 (libm's
-  error is below one ulp, about 2.2e-16 relative) plus the extrema ``+-1``
+* ``sin``/``cos``: the end-point values widened by a relative 4e-15 (numpy's
+  float64 sin/cos, scalar libm or SIMD, are accurate to a few ulp; 4e-15 is
+  at least 18 ulp) plus the extrema ``+-1``
   whenever the interval may contain a point where they are attained (the test
   is made generous, which can only widen the result);
 * integer powers by repeated outward-rounded multiplication (even powers of
   intervals containing zero start at zero); other powers as ``exp(b log a)``
-  (``exp``/``log`` widened by a relative 1e-15; ``log`` of a non-positive
+  (``exp``/``log`` widened by a relative 4e-15; ``log`` of a non-positive
   part is ``-inf``).
 
 Constants: integers below 2**53 are exact, every other number (rationals,
@@ -40,7 +41,7 @@ __all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "
 
 _INF = np.inf
 _TWO_PI = 2.0 * np.pi
-_TRIG_REL = 1e-15
+_TRIG_REL = 4e-15
 
 
 def _down(x: np.ndarray) -> np.ndarray:
@@ -189,11 +190,11 @@ def isqrt(x: Interval) -> Interval:
     return Interval(np.maximum(_down(np.sqrt(lo)), 0.0), _up(np.sqrt(hi)))
 
 
-_MONO_REL = 1e-15
+_MONO_REL = 4e-15
 
 
 def iexp(x: Interval) -> Interval:
-    """Enclosure of ``exp(x)`` (libm error below one ulp, widened by a relative 1e-15)."""
+    """Enclosure of ``exp(x)`` (widened by a relative 4e-15, many ulp)."""
     with np.errstate(over="ignore"):
         lo, hi = np.exp(x.lo), np.exp(x.hi)
     return Interval(np.maximum(lo * (1 - _MONO_REL), 0.0), hi * (1 + _MONO_REL) + 5e-324)
