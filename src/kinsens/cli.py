@@ -79,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", metavar="N", type=int, default=100_000)
     p.add_argument("--seed", metavar="K", type=int, default=0)
     p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace")
+    p.add_argument("--vertex-fraction", metavar="F", type=float, default=0.0,
+                   help="fraction of error samples put at random vertices of the box (default 0: uniform)")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("plot", help="heat map of sigma_p or sigma_r over the workspace")
