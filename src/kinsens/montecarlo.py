@@ -1,0 +1,483 @@
+"""Monte Carlo check of the linear worst case through the nonlinear kinematics.
+
+Joint errors ``e`` are drawn uniformly in the box ``|e_i| <= rho_i`` (locked
+stages: ``rho_i = 0``) and pushed through the full forward kinematics of the
+kernel (``position``, ``rotation``; not the Jacobian):
+
+* displacement ``p = d(q + e) - d(q)`` (m, D-H frame 0);
+* rotation error ``r = |log(R(q + e) R(q)^T)|``, the angle of the rotation
+  vector (rad), computed as ``atan2(|vee(A - A^T)| / 2, (tr A - 1) / 2)``,
+  accurate for tiny angles.
+
+They are drawn at the certified worst-case configurations ``q_p`` and ``q_r``
+of :func:`kinsens.workspace.worst_case` and, with ``workspace=True``, at
+configurations drawn uniformly over the stages' travels too.
+
+Second-order allowance.  Taylor's theorem gives
+``|d(q+e) - d(q) - J_v e| <= 1/2 sum_ij |e_i| |e_j| sup ||d^2 d / dq_i dq_j||``,
+and for the rotation vector ``phi(e) = J_w e + 1/2 sum_ij e_i e_j dJ_w[:, j]/dq_i
++ O(|e|^3)`` (from ``d phi / d e_j = J_l(phi)^-1 omega_j(q + e)`` with the left
+Jacobian ``J_l = I + [phi]/2 + ...``; the cross terms are antisymmetric and drop
+out of the quadratic form).  So with ``H_ij = dJ[:, j] / dq_i`` at ``q``::
+
+    allowance = 1.01 * 1/2 * sum_ij rho_i rho_j ||H_ij||  +  1e-9 * sigma  +  rounding
+
+where ``H`` comes from central differences of the kernel's Jacobian (step
+1e-5 SI; truncation and rounding errors ~1e-10 relative), the factor 1.01
+covers the change of the second derivatives over the error box and the
+third-order terms (both relative ``O(max rho)``, about 1e-4 for the paper's
+stages), and ``rounding = 64 eps (|d(q)| + 1 m)`` (metres) or ``64 eps`` (rad)
+covers the cancellation in ``d(q + e) - d(q)``.  Then every sample obeys
+``|p| <= sigma_p(q) + allowance_p(q)``; and at the box vertex ``s* rho`` that
+attains the linear maximum, ``|p| >= sigma_p - allowance_p``: the sampled
+maximum approaches sigma from below.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .chain import Chain
+from .errors import UsageError
+from .sensitivity import configurations, max_norm_brute, sigma
+
+__all__ = [
+    "MonteCarlo",
+    "monte_carlo",
+    "second_order_allowance",
+    "rotation_angle",
+    "worst_signs",
+    "cli_mc",
+]
+
+RAD_TO_MDEG = 180.0 / math.pi * 1e3
+#: samples per chunk: bounds memory (a chunk holds a few (chunk, 3, 3) arrays)
+CHUNK = 50_000
+#: relative margin on the second-order term (see the module docstring)
+MARGIN = 1.01
+_FD_STEP = 1e-5
+_EPS = np.finfo(float).eps
+#: the argmax vertex is found by enumeration up to this many moving columns
+_MAX_VERTEX_COLUMNS = 22
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """Result of :func:`monte_carlo` (SI units: metres, radians).
+
+    Attributes
+    ----------
+    chain : str
+    active : tuple of str
+        Active stages.
+    samples : int
+        Error samples drawn at each worst-case configuration.
+    seed : int
+    vertex_fraction : float
+        Fraction of those samples put at random vertices of the box.
+    max_p, max_r : float
+        Largest sampled displacement (m) and rotation error (rad), over all
+        samples (worst-case configurations and, if drawn, the workspace).
+    sigma_p, sigma_r : float
+        Linear worst case over the workspace (from ``worst_case``).
+    allowance_p, allowance_r : float
+        Largest second-order allowance at the configurations sampled.
+    vertex_p, vertex_r : float or None
+        Nonlinear displacement / rotation at the box vertex that attains the
+        linear maximum at ``q_p`` / ``q_r`` (None above 22 moving columns).
+    within_bound : bool
+        Every sample satisfied ``|p| <= sigma_p(q) + allowance_p(q)`` and
+        ``r <= sigma_r(q) + allowance_r(q)`` at its own configuration ``q``.
+    vertex_within_allowance : bool or None
+        ``|vertex - sigma| <= allowance`` for both indices.
+    q_p, q_r : Mapping[str, float]
+        The worst-case configurations.
+    workspace : dict or None
+        With ``workspace=True``: ``samples``, ``max_p``, ``max_r``,
+        ``max_ratio_p``, ``max_ratio_r`` (sampled / (sigma(q) + allowance(q))),
+        ``allowance_p``, ``allowance_r``.
+    """
+
+    chain: str
+    active: tuple[str, ...]
+    samples: int
+    seed: int
+    vertex_fraction: float
+    max_p: float
+    max_r: float
+    sigma_p: float
+    sigma_r: float
+    allowance_p: float
+    allowance_r: float
+    vertex_p: float | None
+    vertex_r: float | None
+    within_bound: bool
+    vertex_within_allowance: bool | None
+    q_p: Mapping[str, float] = field(default_factory=dict)
+    q_r: Mapping[str, float] = field(default_factory=dict)
+    workspace: dict[str, Any] | None = None
+
+    def to_json(self, scenario: str | None = None) -> dict[str, Any]:
+        """The ``kinsens mc --json`` document (micrometres and millidegrees)."""
+        um = lambda x: None if x is None else x * 1e6  # noqa: E731
+        md = lambda x: None if x is None else x * RAD_TO_MDEG  # noqa: E731
+        data: dict[str, Any] = {
+            "chain": self.chain,
+            "scenario": scenario,
+            "active": list(self.active),
+            "samples": self.samples,
+            "seed": self.seed,
+            "vertex_fraction": self.vertex_fraction,
+            "max_p_um": um(self.max_p),
+            "max_r_mdeg": md(self.max_r),
+            "sigma_p_um": um(self.sigma_p),
+            "sigma_r_mdeg": md(self.sigma_r),
+            "allowance_p_um": um(self.allowance_p),
+            "allowance_r_mdeg": md(self.allowance_r),
+            "bound_p_um": um(self.sigma_p + self.allowance_p),
+            "bound_r_mdeg": md(self.sigma_r + self.allowance_r),
+            "ratio_p": self.max_p / self.sigma_p if self.sigma_p > 0 else None,
+            "ratio_r": self.max_r / self.sigma_r if self.sigma_r > 0 else None,
+            "vertex_p_um": um(self.vertex_p),
+            "vertex_r_mdeg": md(self.vertex_r),
+            "within_bound": self.within_bound,
+            "vertex_within_allowance": self.vertex_within_allowance,
+            "q_p": dict(self.q_p),
+            "q_r": dict(self.q_r),
+        }
+        if self.workspace is not None:
+            w = self.workspace
+            data["workspace"] = {
+                "samples": w["samples"],
+                "max_p_um": um(w["max_p"]),
+                "max_r_mdeg": md(w["max_r"]),
+                "max_ratio_p": w["max_ratio_p"],
+                "max_ratio_r": w["max_ratio_r"],
+                "allowance_p_um": um(w["allowance_p"]),
+                "allowance_r_mdeg": md(w["allowance_r"]),
+            }
+        return data
+
+
+# ---------------------------------------------------------------------------
+# pieces
+
+
+def rotation_angle(A: np.ndarray) -> np.ndarray:
+    """Angle (rad) of rotation matrices: the norm of the rotation vector ``log(A)``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (..., 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (...)
+        In ``[0, pi]``; accurate to rounding also for tiny angles.
+    """
+    skew = np.stack([A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]], axis=-1)
+    s = 0.5 * np.linalg.norm(skew, axis=-1)
+    c = 0.5 * (np.trace(A, axis1=-2, axis2=-1) - 1.0)
+    return np.arctan2(s, c)
+
+
+def second_order_allowance(kernel: Any, Q: np.ndarray, rho: np.ndarray, params: Mapping[str, float]) -> np.ndarray:
+    """Second-order allowance of the linear model at configurations *Q*.
+
+    Parameters
+    ----------
+    kernel : kernel module (see :mod:`kinsens.kernels`)
+    Q : ndarray, shape (N, n)
+        Configurations, SI.
+    rho : ndarray, shape (n,)
+        Error half-widths, SI, 0 for locked stages.
+    params : Mapping[str, float]
+        Parameter values, metres.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Columns: rotation (rad), displacement (m); the formula is in the
+        module docstring (without the ``1e-9 sigma`` and rounding terms).
+    """
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    acc = np.zeros((Q.shape[0], 2))
+    for i in np.flatnonzero(rho > 0):
+        step = np.zeros(Q.shape[1])
+        step[i] = _FD_STEP
+        dJ = (np.asarray(kernel.jacobian(Q + step, params)) - np.asarray(kernel.jacobian(Q - step, params))) / (2 * _FD_STEP)
+        acc[:, 0] += rho[i] * (np.linalg.norm(dJ[:, 3:6, :], axis=1) @ rho)
+        acc[:, 1] += rho[i] * (np.linalg.norm(dJ[:, 0:3, :], axis=1) @ rho)
+    return 0.5 * MARGIN * acc
+
+
+def worst_signs(J: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Box vertices attaining sigma_r and sigma_p at one configuration.
+
+    Parameters
+    ----------
+    J : ndarray, shape (6, n)
+    rho : ndarray, shape (n,)
+
+    Returns
+    -------
+    (s_r, s_p) : ndarrays of shape (n,) with entries +-1 (0 for locked stages)
+        or None when more than 22 stages move (enumeration too long).
+    """
+    moving = np.flatnonzero(rho > 0)
+    if moving.size > _MAX_VERTEX_COLUMNS:
+        return None
+    out = []
+    for rows in (slice(3, 6), slice(0, 3)):
+        s = np.zeros(J.shape[1])
+        if moving.size:
+            G = J[rows][:, moving] * rho[moving]
+            m = moving.size
+            best, best_s = -1.0, np.ones(m)
+            for start in range(0, 1 << (m - 1), 1 << 16):
+                k = np.arange(start, min(start + (1 << 16), 1 << (m - 1)))[:, None]
+                S = np.hstack([np.ones((k.shape[0], 1)), 1.0 - 2.0 * ((k >> np.arange(m - 2, -1, -1)) & 1)])
+                norms = np.einsum("ck,ck->k", G @ S.T, G @ S.T)
+                j = int(np.argmax(norms))
+                if norms[j] > best:
+                    best, best_s = float(norms[j]), S[j]
+            s[moving] = best_s
+        out.append(s)
+    return out[0], out[1]
+
+
+def _draw_errors(rng: np.random.Generator, count: int, rho: np.ndarray, vertex_fraction: float) -> np.ndarray:
+    e = rng.uniform(-1.0, 1.0, size=(count, rho.size))
+    if vertex_fraction > 0:
+        at_vertex = rng.random(count) < vertex_fraction
+        e[at_vertex] = np.where(e[at_vertex] < 0, -1.0, 1.0)
+    return e * rho
+
+
+class _Errors:
+    """Nonlinear displacement and rotation errors at configurations."""
+
+    def __init__(self, kernel: Any, params: Mapping[str, float]):
+        self.kernel = kernel
+        self.params = params
+
+    def __call__(self, Q0: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|p| (m) and rotation angle (rad) of the errors E at the rows Q0."""
+        k, prm = self.kernel, self.params
+        d0 = np.asarray(k.position(Q0, prm))
+        R0 = np.asarray(k.rotation(Q0, prm))
+        d1 = np.asarray(k.position(Q0 + E, prm))
+        R1 = np.asarray(k.rotation(Q0 + E, prm))
+        p = np.linalg.norm(d1 - d0, axis=-1)
+        r = rotation_angle(R1 @ np.swapaxes(R0, -1, -2))
+        return p, r
+
+
+# ---------------------------------------------------------------------------
+# the check
+
+
+def monte_carlo(
+    chain: Chain,
+    active: str | Iterable[str] | None = None,
+    *,
+    samples: int = 100_000,
+    seed: int = 0,
+    workspace: bool = False,
+    vertex_fraction: float = 0.0,
+    worst: Any = None,
+) -> MonteCarlo:
+    """Sample joint errors through the nonlinear kinematics and compare with sigma.
+
+    Parameters
+    ----------
+    chain : Chain
+    active : None, str or iterable of str
+        Stages that move (scenario name or stage names; None: all).
+    samples : int
+        Error samples at each worst-case configuration (and, with
+        *workspace*, the number of workspace configurations drawn, one error
+        sample each).
+    seed : int
+        Seed of :func:`numpy.random.default_rng`.
+    workspace : bool
+        Also draw configurations uniformly over the travels.
+    vertex_fraction : float
+        Fraction of the error samples put at random vertices of the box
+        (0: plain uniform sampling).
+    worst : WorstCase, optional
+        A precomputed :func:`kinsens.workspace.worst_case` result for *chain*
+        and *active* (computed when omitted).
+
+    Returns
+    -------
+    MonteCarlo
+
+    Raises
+    ------
+    UsageError
+        For unknown stage or scenario names, ``samples < 1`` or a vertex
+        fraction outside [0, 1].
+    """
+    from . import kernels
+
+    names = chain.resolve_active(active)
+    if samples < 1:
+        raise UsageError(f"--samples must be at least 1, got {samples}")
+    if not 0.0 <= vertex_fraction <= 1.0:
+        raise UsageError(f"the vertex fraction must be in [0, 1], got {vertex_fraction}")
+    if worst is None:
+        from .workspace import worst_case
+
+        worst = worst_case(chain, names)
+    rho = np.asarray(chain.rho(names), dtype=float)
+    params = dict(chain.parameters)
+    kernel = kernels.load(chain)
+    errors = _Errors(kernel, params)
+    rng = np.random.default_rng(seed)
+
+    sig = {"r": float(worst.sigma_r), "p": float(worst.sigma_p)}
+
+    def allowances(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Full allowances (rad, m) at rows Q: second order, 1e-9 sigma, rounding."""
+        a = second_order_allowance(kernel, Q, rho, params)
+        floor = 64 * _EPS * (np.linalg.norm(np.asarray(kernel.position(Q, params)), axis=-1) + 1.0)
+        return a[:, 0] + 1e-9 * sig["r"] + 64 * _EPS, a[:, 1] + 1e-9 * sig["p"] + floor
+
+    q = {"p": configurations(chain, dict(worst.q_p)), "r": configurations(chain, dict(worst.q_r))}
+    allow = {which: allowances(q[which][None]) for which in q}
+    allowance = {"r": 0.0, "p": 0.0}
+    # the same configuration need not be sampled twice
+    points = ["p"] if np.array_equal(q["p"], q["r"]) else ["p", "r"]
+    max_p = max_r = 0.0
+    within = True
+    for which in points:
+        q0 = q[which]
+        a_r, a_p = float(allow[which][0][0]), float(allow[which][1][0])
+        allowance["r"], allowance["p"] = max(allowance["r"], a_r), max(allowance["p"], a_p)
+        lin_r, lin_p = sigma(chain, q0, names)
+        for start in range(0, samples, CHUNK):
+            count = min(CHUNK, samples - start)
+            E = _draw_errors(rng, count, rho, vertex_fraction)
+            p, r = errors(np.broadcast_to(q0, E.shape), E)
+            max_p, max_r = max(max_p, float(p.max())), max(max_r, float(r.max()))
+            within &= bool(np.all(p <= lin_p + a_p)) and bool(np.all(r <= lin_r + a_r))
+
+    # the vertex attaining the linear maximum: the nonlinear value is sigma within the allowance
+    vertex: dict[str, float | None] = {"p": None, "r": None}
+    for which, col in (("r", 0), ("p", 1)):
+        J = np.asarray(kernel.jacobian(q[which], params))
+        signs = worst_signs(J, rho)
+        if signs is not None:
+            e = signs[col] * rho
+            p, r = errors(q[which][None], e[None])
+            vertex[which] = float(p[0]) if which == "p" else float(r[0])
+    vertex_ok: bool | None = None
+    if vertex["p"] is not None and vertex["r"] is not None:
+        vertex_ok = (
+            abs(vertex["p"] - sig["p"]) <= float(allow["p"][1][0])
+            and abs(vertex["r"] - sig["r"]) <= float(allow["r"][0][0])
+        )
+
+    ws: dict[str, Any] | None = None
+    if workspace:
+        ws = {"samples": samples, "max_p": 0.0, "max_r": 0.0, "max_ratio_p": 0.0, "max_ratio_r": 0.0,
+              "allowance_p": 0.0, "allowance_r": 0.0}
+        lo = np.array([r[0] for r in chain.ranges])
+        hi = np.array([r[1] for r in chain.ranges])
+        for start in range(0, samples, CHUNK):
+            count = min(CHUNK, samples - start)
+            Qw = rng.uniform(lo, hi, size=(count, chain.n))
+            E = _draw_errors(rng, count, rho, vertex_fraction)
+            p, r = errors(Qw, E)
+            lin_r, lin_p = sigma(chain, Qw, names)
+            a_r, a_p = allowances(Qw)
+            within &= bool(np.all(p <= lin_p + a_p)) and bool(np.all(r <= lin_r + a_r))
+            ws["max_p"] = max(ws["max_p"], float(p.max()))
+            ws["max_r"] = max(ws["max_r"], float(r.max()))
+            ws["max_ratio_p"] = max(ws["max_ratio_p"], float(np.max(p / (lin_p + a_p))))
+            ws["max_ratio_r"] = max(ws["max_ratio_r"], float(np.max(r / (lin_r + a_r))))
+            ws["allowance_p"] = max(ws["allowance_p"], float(a_p.max()))
+            ws["allowance_r"] = max(ws["allowance_r"], float(a_r.max()))
+        max_p, max_r = max(max_p, ws["max_p"]), max(max_r, ws["max_r"])
+        allowance["p"] = max(allowance["p"], ws["allowance_p"])
+        allowance["r"] = max(allowance["r"], ws["allowance_r"])
+
+    return MonteCarlo(
+        chain=chain.name,
+        active=names,
+        samples=samples,
+        seed=seed,
+        vertex_fraction=vertex_fraction,
+        max_p=max_p,
+        max_r=max_r,
+        sigma_p=sig["p"],
+        sigma_r=sig["r"],
+        allowance_p=allowance["p"],
+        allowance_r=allowance["r"],
+        vertex_p=vertex["p"],
+        vertex_r=vertex["r"],
+        within_bound=within,
+        vertex_within_allowance=vertex_ok,
+        q_p=dict(worst.q_p),
+        q_r=dict(worst.q_r),
+        workspace=ws,
+    )
+
+
+def cli_mc(args: Any) -> int:
+    """``kinsens mc CHAIN [--scenario NAME] [--samples N] [--seed K] [--workspace] [--json]``.
+
+    Exit status 0 when every sample stays within the linear worst case plus the
+    second-order allowance (and the argmax vertex reproduces sigma within it), 1 otherwise.
+    """
+    from .chain import load_chain
+
+    chain = load_chain(args.chain)
+    scenario = getattr(args, "scenario", None)
+    result = monte_carlo(
+        chain,
+        scenario,
+        samples=int(args.samples),
+        seed=int(args.seed),
+        workspace=bool(getattr(args, "workspace", False)),
+        vertex_fraction=float(getattr(args, "vertex_fraction", 0.0) or 0.0),
+    )
+    ok = result.within_bound and result.vertex_within_allowance is not False
+    if getattr(args, "json", False):
+        print(json.dumps(result.to_json(scenario), indent=2))
+        return 0 if ok else 1
+    d = result.to_json(scenario)
+    label = f"scenario {scenario}" if scenario else "all stages"
+    lines = [
+        f"{chain.name}, {label}: {result.samples} error samples per worst-case configuration (seed {result.seed})",
+        f"  displacement: max {d['max_p_um']:.6g} um   linear worst case {d['sigma_p_um']:.6g} um"
+        f"   (+ second-order allowance {d['allowance_p_um']:.3g} um; ratio {_fmt(d['ratio_p'])})",
+        f"  rotation:     max {d['max_r_mdeg']:.6g} mdeg linear worst case {d['sigma_r_mdeg']:.6g} mdeg"
+        f" (+ second-order allowance {d['allowance_r_mdeg']:.3g} mdeg; ratio {_fmt(d['ratio_r'])})",
+    ]
+    if d["vertex_p_um"] is not None:
+        lines.append(
+            f"  at the worst vertex of the box: {d['vertex_p_um']:.6g} um, {d['vertex_r_mdeg']:.6g} mdeg"
+            f" ({'equal to sigma within the allowance' if result.vertex_within_allowance else 'NOT equal to sigma within the allowance'})"
+        )
+    if result.workspace is not None:
+        w = d["workspace"]
+        lines.append(
+            f"  over the workspace ({w['samples']} configurations): max {w['max_p_um']:.6g} um, {w['max_r_mdeg']:.6g} mdeg;"
+            f" largest sample / (sigma(q) + allowance): {w['max_ratio_p']:.4f} (p), {w['max_ratio_r']:.4f} (r)"
+        )
+    lines.append("  within the linear worst case up to second order" if ok else "  OUTSIDE the linear worst case plus the second-order allowance")
+    print("\n".join(lines))
+    return 0 if ok else 1
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.4f}"
+
