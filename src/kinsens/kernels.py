@@ -1,63 +1,201 @@
-"""Numeric kernels of a chain (interim implementation: sympy lambdify per entry).
+"""Loading the generated numpy kernels of a chain.
 
-TO BE REPLACED by the generated-kernel loader (issue 3): ``load(chain)`` will
-return the generated module for the chain.  The interface below is the one
-the rest of kinsens uses and stays.
+:func:`load` returns a :class:`Kernel`: the chain's generated module (see
+:mod:`kinsens.codegen`) with the chain's parameter values bound as defaults.
+
+Where the module comes from:
+
+1. the committed kernels of the built-in chains in
+   :func:`kinsens.resources.generated_dir` (``generated/`` in a checkout);
+2. else the user cache: ``$KINSENS_CACHE`` if set, else the platform cache
+   folder (``platformdirs.user_cache_dir("kinsens")``), file
+   ``<module>_<kernel-hash[:16]>.py``;
+3. else it is generated into the user cache (atomically: temporary file, then
+   rename) and imported from there.
+
+A module is used only when its header's ``kernel-hash`` equals
+:func:`kinsens.codegen.kernel_hash` of the chain (the chain's structure, the
+templates, the printer settings and the versions: everything that determines
+the code) and its body matches its ``body-hash``: a stale or edited kernel is
+never used.  Parameter values, travels and repeatabilities are not part of the
+kernel: they are passed at call time, so chains that differ only in them share
+one module (one import per process).
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+import importlib.util
+import os
+import threading
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from types import MappingProxyType, ModuleType
 from typing import Any
 
 import numpy as np
-import sympy
 
+from . import codegen
 from .chain import Chain
-from .symbolic import derive
+from .resources import generated_dir
 
-__all__ = ["load", "jacobian"]
+__all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "evaluate_chunked"]
+
+_MODULES: dict[str, ModuleType] = {}
+_KERNELS: dict[tuple[str, tuple[tuple[str, float], ...]], Kernel] = {}
+_LOCK = threading.RLock()
 
 
-class _Kernel:
-    def __init__(self, chain: Chain):
-        model = derive(chain)
+def cache_dir() -> Path:
+    """Folder of the kernels generated at run time: ``$KINSENS_CACHE`` or the platform cache."""
+    env = os.environ.get("KINSENS_CACHE")
+    if env:
+        return Path(env)
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("kinsens"))
+
+
+def _usable(path: Path, expected: str) -> bool:
+    header = codegen.read_header(path)
+    return header is not None and header["kernel-hash"] == expected and header["body-ok"] == "yes"
+
+
+def _import(path: Path, expected: str) -> ModuleType:
+    name = f"kinsens_kernel_{path.stem}_{expected[:12]}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:  # pragma: no cover - importlib always finds a .py
+        raise ImportError(f"cannot import kernel {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if getattr(module, "KERNEL_HASH", None) != expected:
+        raise ImportError(f"kernel {path} changed while it was imported")
+    return module
+
+
+def candidates(chain: Chain) -> tuple[Path, Path]:
+    """The committed-kernel path and the user-cache path for *chain*."""
+    kh = codegen.kernel_hash(chain)
+    return (
+        codegen.module_path(chain, generated_dir()),
+        cache_dir() / f"{chain.module_name}_{kh[:16]}.py",
+    )
+
+
+def load_module(chain: Chain) -> ModuleType:
+    """The generated module for *chain*'s structure (imported once per process).
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+
+    Returns
+    -------
+    module
+        With ``position``, ``rotation``, ``jacobian``, ``sigma`` and the
+        constants ``VARIABLES``, ``STAGES``, ``PARAMETERS`` (defaults of the
+        chain it was generated from), ``SOURCE_HASH``, ``STRUCTURE_HASH``,
+        ``KERNEL_HASH``, ``SIGMA_ENUMERATED``.
+    """
+    kh = codegen.kernel_hash(chain)
+    with _LOCK:
+        module = _MODULES.get(kh)
+        if module is not None:
+            return module
+        committed, cached = candidates(chain)
+        for path in (committed, cached):
+            if _usable(path, kh):
+                module = _import(path, kh)
+                break
+        else:
+            codegen.write_atomic(cached, codegen.render(chain))
+            module = _import(cached, kh)
+        _MODULES[kh] = module
+        return module
+
+
+class Kernel:
+    """A chain's generated kernel with the chain's parameter values as defaults.
+
+    Attributes
+    ----------
+    chain : Chain
+        The chain.
+    module : module
+        The generated module (shared by every chain of the same structure).
+    VARIABLES, STAGES : tuple of str
+        Joint variables (columns of Q) and stage names (entries of rho).
+    PARAMETERS : Mapping[str, float]
+        The chain's parameter values, metres (the call-time defaults).
+    SOURCE_HASH, STRUCTURE_HASH, KERNEL_HASH : str
+        Of the module (``STRUCTURE_HASH`` equals ``chain.structure_hash()``).
+    SIGMA_ENUMERATED : int
+        Most columns the fused sigma enumerates by sign vectors.
+    """
+
+    def __init__(self, chain: Chain, module: ModuleType):
         self.chain = chain
+        self.module = module
         self.n = chain.n
-        args = [*chain.symbols, *chain.parameter_symbols]
-        self._pos = [sympy.lambdify(args, e, "numpy") for e in model.position]
-        self._rot = [sympy.lambdify(args, e, "numpy") for e in model.rotation]
-        self._jac = [sympy.lambdify(args, e, "numpy") for e in model.jacobian]
-        self.defaults = dict(chain.parameters)
+        self.VARIABLES: tuple[str, ...] = module.VARIABLES
+        self.STAGES: tuple[str, ...] = module.STAGES
+        self.PARAMETERS: Mapping[str, float] = MappingProxyType(dict(chain.parameters))
+        self.SOURCE_HASH: str = module.SOURCE_HASH
+        self.STRUCTURE_HASH: str = module.STRUCTURE_HASH
+        self.KERNEL_HASH: str = module.KERNEL_HASH
+        self.SIGMA_ENUMERATED: int = module.SIGMA_ENUMERATED
 
-    def _eval(self, funcs: list[Any], shape: tuple[int, ...], Q: Any, params: Any) -> np.ndarray:
-        Q = np.asarray(Q, dtype=float)
-        single = Q.ndim == 1
-        Q2 = np.atleast_2d(Q)
-        p = dict(self.defaults)
+    def _params(self, params: Mapping[str, Any] | None) -> dict[str, Any]:
+        values: dict[str, Any] = dict(self.chain.parameters)
         if params:
-            p.update(params)
-        cols = [Q2[:, i] for i in range(self.n)] + [np.asarray(p[k], float) for k in self.defaults]
-        out = np.empty((Q2.shape[0], int(np.prod(shape))))
-        for k, f in enumerate(funcs):
-            out[:, k] = np.broadcast_to(f(*cols), (Q2.shape[0],))
-        out = out.reshape((Q2.shape[0], *shape))
-        return out[0] if single else out
+            values.update(params)
+        return values
 
-    def position(self, Q: Any, params: Any = None, out: Any = None) -> np.ndarray:
-        return self._eval(self._pos, (3,), Q, params)
+    def position(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """End-effector position, (N, 3) or (3,), metres, D-H frame 0."""
+        return self.module.position(Q, self._params(params), out)
 
-    def rotation(self, Q: Any, params: Any = None, out: Any = None) -> np.ndarray:
-        return self._eval(self._rot, (3, 3), Q, params)
+    def rotation(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """End-effector orientation, (N, 3, 3) or (3, 3), D-H frame 0."""
+        return self.module.rotation(Q, self._params(params), out)
 
-    def jacobian(self, Q: Any, params: Any = None, out: Any = None) -> np.ndarray:
-        return self._eval(self._jac, (6, self.n), Q, params)
+    def jacobian(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """Jacobian [J_v; J_w], (N, 6, n) or (6, n), D-H frame 0."""
+        return self.module.jacobian(Q, self._params(params), out)
+
+    def sigma(
+        self, Q: Any, rho: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Exact (sigma_r [rad], sigma_p [m]), (N, 2) or (2,), for half-widths *rho* (n,)."""
+        return self.module.sigma(Q, rho, self._params(params), out)
+
+    def __repr__(self) -> str:
+        return f"<kinsens kernel of {self.chain.name} from {getattr(self.module, '__file__', '?')}>"
 
 
-@lru_cache(maxsize=32)
-def load(chain: Chain) -> _Kernel:
-    """Numeric kernel of *chain* (position, rotation, jacobian over batches)."""
-    return _Kernel(chain)
+def load(chain: Chain) -> Kernel:
+    """The numeric kernel of *chain* (generated numpy code).
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+
+    Returns
+    -------
+    Kernel
+        ``position(Q, params=None, out=None)``, ``rotation(...)``,
+        ``jacobian(...)`` and ``sigma(Q, rho, params=None, out=None)``, with
+        the chain's parameter values as defaults.  Chains differing only in
+        parameter values, travels or repeatabilities share one module.
+    """
+    key = (codegen.kernel_hash(chain), tuple(sorted(chain.parameters.items())))
+    with _LOCK:
+        kernel = _KERNELS.get(key)
+        if kernel is None or kernel.module is not _MODULES.get(key[0]):
+            kernel = Kernel(chain, load_module(chain))
+            _KERNELS[key] = kernel
+        return kernel
 
 
 def jacobian(chain: Chain, Q: Any) -> np.ndarray:
@@ -74,4 +212,50 @@ def jacobian(chain: Chain, Q: Any) -> np.ndarray:
     ndarray, shape (N, 6, n) or (6, n)
         Rows vx vy vz wx wy wz, in D-H frame 0, with the chain's parameter values.
     """
-    return load(chain).jacobian(Q, dict(chain.parameters))
+    return load(chain).jacobian(Q)
+
+
+def evaluate_chunked(
+    func: Callable[..., np.ndarray],
+    Q: Any,
+    *args: Any,
+    chunk: int = 1 << 16,
+    out: np.ndarray | None = None,
+    **kwargs: Any,
+) -> np.ndarray:
+    """Evaluate a kernel function over a large batch in chunks (bounded memory).
+
+    Parameters
+    ----------
+    func : callable
+        A kernel function taking ``(Q, *args, out=..., **kwargs)``, e.g.
+        ``load(chain).sigma`` or ``load(chain).jacobian``.
+    Q : array_like, shape (N, n)
+        Configurations.
+    *args
+        Further positional arguments (e.g. ``rho`` for sigma).
+    chunk : int, default 65536
+        Configurations per call; the temporaries of one call are about
+        ``chunk * 8`` bytes each.
+    out : ndarray, optional
+        Output of shape (N, ...) to fill (allocated when None).
+    **kwargs
+        Passed to *func* (e.g. ``params``).
+
+    Returns
+    -------
+    ndarray
+        The same as ``func(Q, *args, **kwargs)``, written chunk by chunk.
+    """
+    q = np.asarray(Q, dtype=float)
+    if q.ndim != 2:
+        raise ValueError(f"Q must have shape (N, n), got {q.shape}")
+    if chunk < 1:
+        raise ValueError("chunk must be positive")
+    if out is None:
+        tail = func(q[:0], *args, **kwargs).shape[1:]
+        out = np.empty((q.shape[0], *tail))
+    for start in range(0, q.shape[0], chunk):
+        stop = min(start + chunk, q.shape[0])
+        func(q[start:stop], *args, out=out[start:stop], **kwargs)
+    return out

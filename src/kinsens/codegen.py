@@ -1,0 +1,545 @@
+"""Generation of the numpy kernel module of a chain (jinja2 templates + sympy).
+
+One module per chain, ``<module_name>.py`` (``PPPP-Rt-Rz`` -> ``pppp_rt_rz.py``).
+The pipeline:
+
+1. :func:`kinsens.symbolic.derive` gives the closed-form ``d(q)``, ``R(q)``,
+   ``J = [J_v; J_w]`` in D-H frame 0, in the chain's variable and parameter
+   symbols (parameters stay symbolic: they are call-time inputs).
+2. For each generated function, one :func:`sympy.cse` pass over all of its
+   outputs; the temporaries and outputs are printed by
+   :class:`kinsens.printer.KernelPrinter` (never edited afterwards).
+3. The fused ``sigma`` reads the structure of the symbolic ``J_w`` and ``J_v``
+   (see :func:`sigma_structure`): zero columns are dropped, axis-aligned
+   columns form a box (closed-form farthest point), parallel constant columns
+   are merged, the rest are enumerated over sign vectors at run time.
+4. The templates in ``templates/`` (jinja2, ``StrictUndefined``) lay the
+   printed pieces out; they compute nothing.
+
+The header of every module records the chain, the versions and three sha256
+digests:
+
+``source-hash``
+    over everything that determines the text: canonical chain content
+    (:meth:`Chain.canonical`), the displayed chain file, the templates, the
+    printer settings, the simplification flag and the kinsens, codegen and
+    sympy versions.  ``kinsens generate --check`` compares it.
+``kernel-hash``
+    the same with the chain's *structure* (:meth:`Chain.structure`) instead of
+    its whole content: it determines the code of the functions, which does not
+    depend on parameter values, travels or repeatabilities.
+    :mod:`kinsens.kernels` keys its cache on it.
+``body-hash``
+    over the text below the header, so hand edits are detected without
+    regenerating.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import sympy
+
+from . import __version__
+from .chain import BUILTIN_FILES, Chain, builtin_chains, load_chain
+from .errors import UsageError
+from .expr import is_identifier
+from .printer import PRINTER_SETTINGS, PRINTER_VERSION, CopySign1, KernelPrinter
+from .resources import chains_dir, generated_dir, templates_dir
+from .symbolic import derive
+
+__all__ = [
+    "CODEGEN_VERSION",
+    "TEMPLATES",
+    "SigmaBlock",
+    "sigma_structure",
+    "default_simplify",
+    "source_hash",
+    "kernel_hash",
+    "render",
+    "generate",
+    "module_path",
+    "read_header",
+    "check_module",
+    "write_atomic",
+    "cli_generate",
+]
+
+#: Bump when this module's generation logic changes (part of every hash).
+CODEGEN_VERSION = 1
+#: Template files (in :func:`kinsens.resources.templates_dir`), all part of every hash.
+TEMPLATES = ("header.py.j2", "kernel.py.j2")
+#: Names a chain may not use because the generated code needs them.
+RESERVED_NAMES = frozenset({"numpy"})
+_HEADER_KEYS = ("source-hash", "kernel-hash", "body-hash")
+
+
+# ---------------------------------------------------------------------------
+# hashing
+
+
+def _digest(payload: Any) -> str:
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _template_texts() -> dict[str, str]:
+    folder = templates_dir()
+    return {name: (folder / name).read_text(encoding="utf-8") for name in TEMPLATES}
+
+
+def _tooling() -> dict[str, Any]:
+    return {
+        "templates": _template_texts(),
+        "printer": {"class": "KernelPrinter", "version": PRINTER_VERSION, "settings": PRINTER_SETTINGS},
+        "kinsens": __version__,
+        "codegen": CODEGEN_VERSION,
+        "sympy": sympy.__version__,
+    }
+
+
+@lru_cache(maxsize=8)
+def _builtin_structure_hash(name: str) -> str:
+    return load_chain(name).structure_hash()
+
+
+def default_simplify(chain: Chain) -> bool:
+    """Whether kernels of *chain* are generated from trigsimp-simplified expressions.
+
+    True for the built-in chains' structures (simplification takes about a
+    second and gives short, readable code); False otherwise, because
+    ``trigsimp`` of a general chain can take minutes.  Both are exact.
+    """
+    return chain.name in BUILTIN_FILES and chain.structure_hash() == _builtin_structure_hash(chain.name)
+
+
+def _display_file(chain: Chain) -> str:
+    if chain.source is None:
+        return "<memory>"
+    try:
+        path = Path(chain.source).resolve()
+        base = chains_dir().resolve()
+        if path.parent == base:
+            return f"kinsens/chains/{path.name}"
+    except OSError:  # pragma: no cover - unreadable path
+        pass
+    return chain.source
+
+
+def source_hash(chain: Chain, simplify: bool | None = None) -> str:
+    """sha256 over everything that determines the text of *chain*'s module."""
+    simplify = default_simplify(chain) if simplify is None else simplify
+    return _digest(
+        {"chain": chain.canonical(), "file": _display_file(chain), "simplify": simplify, **_tooling()}
+    )
+
+
+def kernel_hash(chain: Chain, simplify: bool | None = None) -> str:
+    """sha256 over everything that determines the code of *chain*'s kernel functions."""
+    simplify = default_simplify(chain) if simplify is None else simplify
+    return _digest({"structure": chain.structure(), "simplify": simplify, **_tooling()})
+
+
+# ---------------------------------------------------------------------------
+# structure of the Jacobian for the fused sigma
+
+
+def _is_zero(e: sympy.Expr) -> bool:
+    """Provably zero (structurally; entries come simplified when it matters)."""
+    return bool(e == 0)
+
+
+def _proven_zero(e: sympy.Expr) -> bool:
+    if e == 0:
+        return True
+    if sympy.count_ops(e) > 200:
+        return False
+    return bool(sympy.simplify(e) == 0)
+
+
+def _parallel(a: Sequence[sympy.Expr], b: Sequence[sympy.Expr]) -> bool:
+    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return all(_proven_zero(c) for c in cross)
+
+
+@dataclass
+class SigmaBlock:
+    """How the fused sigma evaluates one index (read off the symbolic J at generation time).
+
+    Attributes
+    ----------
+    label : str
+        ``"sigma_r"`` (from J_w) or ``"sigma_p"`` (from J_v).
+    column : int
+        Output column (0 sigma_r [rad], 1 sigma_p [m]).
+    zero : list of str
+        Stages whose column is identically zero (dropped).
+    box_columns : list of str
+        Stages whose column has one nonzero component (an axis-aligned box).
+    merged : list of str
+        Groups of parallel q-independent columns merged into one generator.
+    enumerated : list of str
+        The generators enumerated over sign vectors (stage names or merged groups).
+    box : list of sympy.Expr
+        Half-widths of the box along x, y, z (in the rho symbols ``_r<i>``).
+    generators : list of (list of str, list of sympy.Expr)
+        Per generator: the rho symbols that switch it on, and its 3 components.
+    """
+
+    label: str
+    column: int
+    zero: list[str] = field(default_factory=list)
+    box_columns: list[str] = field(default_factory=list)
+    merged: list[str] = field(default_factory=list)
+    enumerated: list[str] = field(default_factory=list)
+    box: list[sympy.Expr] = field(default_factory=lambda: [sympy.Integer(0)] * 3)
+    generators: list[tuple[list[str], list[sympy.Expr]]] = field(default_factory=list)
+
+
+def rho_symbols(chain: Chain) -> tuple[sympy.Symbol, ...]:
+    """The symbols ``_r0 .. _r{n-1}`` of the half-widths in the generated sigma."""
+    return tuple(sympy.Symbol(f"_r{i}", nonnegative=True) for i in range(chain.n))
+
+
+def sigma_structure(chain: Chain, block: sympy.Matrix, label: str, column: int) -> SigmaBlock:
+    """Classify the columns of a 3 x n Jacobian block for the fused sigma.
+
+    Parameters
+    ----------
+    chain : Chain
+        The chain (stage names, variable symbols).
+    block : sympy.Matrix, shape (3, n)
+        ``J_w`` (for sigma_r) or ``J_v`` (for sigma_p).
+    label, column : str, int
+        See :class:`SigmaBlock`.
+
+    Returns
+    -------
+    SigmaBlock
+        ``max_{|e_i| <= r_i} ||block e|| = max over sign vectors s of the
+        generators of sqrt(sum_c (|sum_k s_k g_k|_c + box_c)^2)``, exactly.
+    """
+    out = SigmaBlock(label=label, column=column)
+    r = rho_symbols(chain)
+    qset = set(chain.symbols)
+    groups: list[list[tuple[int, list[sympy.Expr]]]] = []
+    box = [sympy.Integer(0)] * 3
+    for i, stage in enumerate(chain.stages):
+        col = [block[c, i] for c in range(3)]
+        nonzero = [c for c in range(3) if not _is_zero(col[c])]
+        if not nonzero:
+            out.zero.append(stage.name)
+        elif len(nonzero) == 1:
+            c = nonzero[0]
+            box[c] = box[c] + sympy.Abs(col[c]) * r[i]
+            out.box_columns.append(stage.name)
+        elif not (set().union(*(e.free_symbols for e in col)) & qset):
+            for group in groups:
+                if _parallel(group[0][1], col):
+                    group.append((i, col))
+                    break
+            else:
+                groups.append([(i, col)])
+        else:
+            out.generators.append(([r[i].name], [e * r[i] for e in col]))
+            out.enumerated.append(stage.name)
+    for group in groups:
+        i0, c0 = group[0]
+        acc = [e * r[i0] for e in c0]
+        for j, cj in group[1:]:
+            # parallel: align each column with the running sum (sign of the dot product)
+            sign = CopySign1(sum((acc[k] * cj[k] for k in range(3)), sympy.Integer(0)))
+            acc = [acc[k] + sign * r[j] * cj[k] for k in range(3)]
+        names = [chain.stages[i].name for i, _ in group]
+        if len(group) > 1:
+            out.merged.append(" + ".join(names))
+        out.generators.append(([r[i].name for i, _ in group], acc))
+        out.enumerated.append(" + ".join(names))
+    out.box = box
+    return out
+
+
+# ---------------------------------------------------------------------------
+# rendering
+
+
+def _check_names(chain: Chain) -> None:
+    names = [*chain.variables, *chain.parameters, *chain.stage_names]
+    for name in names:
+        # chain.py validates these; generated code relies on it, so assert again
+        assert is_identifier(name), f"name {name!r} is not a validated identifier"
+        if name in RESERVED_NAMES:
+            raise UsageError(f"chain {chain.name}: the name {name!r} is reserved in generated kernels")
+    assert isinstance(chain.name, str) and '"' not in chain.name and "\\" not in chain.name and "\n" not in chain.name
+
+
+def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sympy.Expr]]) -> dict[str, Any]:
+    """One cse pass over the outputs of one function, printed."""
+    exprs = [sympy.sympify(e) for _, e in outputs]
+    temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_x"), order="canonical")
+    free: set[sympy.Basic] = set()
+    for _, value in temps:
+        free |= value.free_symbols
+    for e in reduced:
+        free |= e.free_symbols
+    return {
+        "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
+        "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
+        "temps": [(printer.doprint(sym), printer.doprint(value)) for sym, value in temps],
+        "entries": [(index, printer.doprint(e)) for (index, _), e in zip(outputs, reduced)],
+    }
+
+
+def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
+    _check_names(chain)
+    model = derive(chain, simplify=simplify)
+    printer = KernelPrinter()
+    n = chain.n
+    position = [(f"{i}", model.position[i, 0]) for i in range(3)]
+    rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
+    jac = model.jacobian
+    jacobian = [(f"{i}, {j}", jac[i, j]) for i in range(6) for j in range(n)]
+    blocks = [
+        sigma_structure(chain, sympy.Matrix(model.jacobian_w), "sigma_r", 0),
+        sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1),
+    ]
+    # one cse pass over every output of sigma: generator components and box half-widths
+    sigma_outputs: list[tuple[str, sympy.Expr]] = []
+    for b, block in enumerate(blocks):
+        for g, (_, comps) in enumerate(block.generators):
+            sigma_outputs += [(f"g{b}.{g}.{c}", e) for c, e in enumerate(comps)]
+        sigma_outputs += [(f"b{b}.{c}", e) for c, e in enumerate(block.box)]
+    sigma_fn = _function(chain, printer, sigma_outputs)
+    printed = dict(sigma_fn["entries"])
+    sigma_blocks = []
+    for b, block in enumerate(blocks):
+        sigma_blocks.append(
+            {
+                "label": block.label,
+                "column": block.column,
+                "zero": block.zero,
+                "box_columns": block.box_columns,
+                "merged": block.merged,
+                "enumerated": block.enumerated,
+                "generators": [
+                    (cond, *(printed[f"g{b}.{g}.{c}"] for c in range(3)))
+                    for g, (cond, _) in enumerate(block.generators)
+                ],
+                "box": [printed[f"b{b}.{c}"] for c in range(3)],
+            }
+        )
+    sigma_fn["blocks"] = sigma_blocks
+    return {
+        "chain_name": chain.name,
+        "chain_file": _display_file(chain),
+        "n": n,
+        "variables": list(chain.variables),
+        "stages": list(chain.stage_names),
+        "parameters": [(name, repr(float(value))) for name, value in chain.parameters.items()],
+        "structure_hash": chain.structure_hash(),
+        "kernel_hash": kernel_hash(chain, simplify),
+        "source_hash": source_hash(chain, simplify),
+        "sigma_enumerated": max(len(block.generators) for block in blocks),
+        "rho_names": [s.name for s in rho_symbols(chain)],
+        "position": _function(chain, printer, position),
+        "rotation": _function(chain, printer, rotation),
+        "jacobian": _function(chain, printer, jacobian),
+        "sigma": sigma_fn,
+        "kinsens_version": __version__,
+        "sympy_version": sympy.__version__,
+    }
+
+
+def _environment() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(templates_dir())),
+        undefined=jinja2.StrictUndefined,
+        autoescape=False,
+        keep_trailing_newline=True,
+        trim_blocks=False,
+        lstrip_blocks=False,
+    )
+
+
+def render(chain: Chain, simplify: bool | None = None) -> str:
+    """The full text of *chain*'s kernel module (header + body).
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+    simplify : bool, optional
+        Generate from simplified expressions (default: :func:`default_simplify`).
+
+    Returns
+    -------
+    str
+        Python source importing numpy only.
+    """
+    simplify = default_simplify(chain) if simplify is None else simplify
+    ctx = _context(chain, simplify)
+    env = _environment()
+    body = env.get_template("kernel.py.j2").render(**ctx)
+    if not body.endswith("\n"):
+        body += "\n"
+    header = env.get_template("header.py.j2").render(**ctx, body_hash=_sha256(body))
+    if not header.endswith("\n"):
+        header += "\n"
+    return header + body
+
+
+def module_path(chain: Chain, out_dir: str | Path) -> Path:
+    """Where *chain*'s module goes in *out_dir*."""
+    return Path(out_dir) / f"{chain.module_name}.py"
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write *text* to *path* atomically (temporary file in the same folder, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def generate(chain: Chain, out_dir: str | Path | None = None, simplify: bool | None = None) -> Path:
+    """Generate *chain*'s kernel module into *out_dir* (atomically).
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+    out_dir : str or Path, optional
+        Output folder (default: :func:`kinsens.resources.generated_dir`).
+    simplify : bool, optional
+        See :func:`render`.
+
+    Returns
+    -------
+    Path
+        The module written (left untouched when its text is already current).
+    """
+    path = module_path(chain, generated_dir() if out_dir is None else out_dir)
+    text = render(chain, simplify)
+    try:
+        if path.read_text(encoding="utf-8") == text:
+            return path
+    except OSError:
+        pass
+    write_atomic(path, text)
+    return path
+
+
+def read_header(path: str | Path) -> dict[str, str] | None:
+    """The ``# key: value`` header of a kernel module, with ``body-ok`` ("yes"/"no").
+
+    Returns None when the file is missing or has no kinsens header.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    lines = text.splitlines(keepends=True)
+    header: dict[str, str] = {}
+    count = 0
+    for line in lines:
+        if not line.startswith("# "):
+            break
+        count += 1
+        key, sep, value = line[2:].partition(": ")
+        if sep:
+            header[key.strip()] = value.strip()
+    if not all(k in header for k in _HEADER_KEYS):
+        return None
+    body = "".join(lines[count:])
+    header["body-ok"] = "yes" if _sha256(body) == header["body-hash"] else "no"
+    return header
+
+
+def check_module(chain: Chain, path: str | Path, simplify: bool | None = None) -> str | None:
+    """Why the module at *path* is not current for *chain*, or None when it is.
+
+    Compares hashes only (no symbolic work): the header's ``source-hash``
+    with :func:`source_hash`, and the body with its ``body-hash``.
+    """
+    header = read_header(path)
+    if header is None:
+        return "missing" if not Path(path).exists() else "not a kinsens kernel (no valid header)"
+    if header["source-hash"] != source_hash(chain, simplify):
+        return "stale (source-hash differs: the chain, templates, printer or versions changed)"
+    if header["body-ok"] != "yes":
+        return "edited by hand (body-hash differs)"
+    return None
+
+
+# ---------------------------------------------------------------------------
+# command line
+
+
+def _chains(names: Iterable[str]) -> list[Chain]:
+    chains = [load_chain(n) for n in names]
+    seen: dict[str, str] = {}
+    for c in chains:
+        if c.module_name in seen:
+            raise UsageError(f"chains {seen[c.module_name]} and {c.name} would both write {c.module_name}.py")
+        seen[c.module_name] = c.name
+    return chains
+
+
+def cli_generate(args: argparse.Namespace) -> int:
+    """``kinsens generate [CHAIN ...] [--out DIR] [--check]``.
+
+    No CHAIN: every built-in chain into :func:`~kinsens.resources.generated_dir`
+    (the top-level ``generated/`` of a source checkout) or ``--out``.  With
+    CHAIN paths (or built-in names): into ``--out`` (default ``./generated``).
+    ``--check`` writes nothing; it exits 1 naming each missing or stale
+    module, 0 when everything is current.
+    """
+    if args.chains:
+        chains = _chains(args.chains)
+        out_dir = Path(args.out) if args.out else Path("generated")
+    else:
+        chains = _chains(builtin_chains())
+        out_dir = Path(args.out) if args.out else generated_dir()
+    if args.check:
+        problems = []
+        for chain in chains:
+            path = module_path(chain, out_dir)
+            reason = check_module(chain, path)
+            if reason:
+                problems.append(f"{path}: {reason}")
+        for line in problems:
+            sys.stderr.write(f"stale: {line}\n")
+        if problems:
+            sys.stderr.write("run `kinsens generate` to regenerate\n")
+            return 1
+        print(f"{len(chains)} kernel module(s) current in {out_dir}")
+        return 0
+    for chain in chains:
+        path = generate(chain, out_dir)
+        print(f"{chain.name}: {path}")
+    return 0

@@ -1,0 +1,95 @@
+"""The expression printer of the generated kernels.
+
+:class:`KernelPrinter` subclasses sympy's :class:`~sympy.printing.numpy.NumPyPrinter`
+and changes only how a few node types are printed, so the printed code is
+never edited afterwards (no string replacement, no regular expressions):
+
+* every function is fully qualified (``numpy.cos``), so the generated module
+  needs ``import numpy`` and nothing else;
+* ``Abs`` prints as ``numpy.absolute`` (not the built-in ``abs``, which a chain
+  variable could shadow);
+* negative integer powers print as a division (``1/x**2``) instead of sympy's
+  default float power ``x**(-2.0)``;
+* :class:`CopySign1` (``+1`` or ``-1`` by the sign bit of its argument) prints
+  as ``numpy.copysign(1.0, x)``;
+* symbols must be plain identifiers: chain names are validated by
+  :mod:`kinsens.chain`, and the generator's own names start with ``_``; any
+  other name is refused.
+
+:data:`PRINTER_SETTINGS` is part of every kernel's source hash.
+"""
+
+from __future__ import annotations
+
+import keyword
+import re
+from typing import Any
+
+import sympy
+from sympy.printing.numpy import NumPyPrinter
+
+__all__ = ["KernelPrinter", "CopySign1", "PRINTER_SETTINGS", "PRINTER_VERSION", "print_expr"]
+
+#: Bump when the printing rules below change (part of the source hash).
+PRINTER_VERSION = 1
+
+#: Settings the kernel printer runs with (part of the source hash).
+PRINTER_SETTINGS: dict[str, Any] = {
+    "fully_qualified_modules": True,
+    "strict": True,
+    "allow_unknown_functions": False,
+    "full_prec": "auto",
+    "precision": 17,
+    "standard": "python3",
+}
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,79}\Z")
+
+
+class CopySign1(sympy.Function):
+    """``+1`` where the argument's sign bit is clear, ``-1`` where it is set.
+
+    Used to merge parallel generators: ``a + CopySign1(a . b) b`` has norm
+    ``|a| + |b|`` whenever ``a`` and ``b`` are parallel (including when one is 0).
+    It is only ever printed, never evaluated symbolically.
+    """
+
+    nargs = 1
+    is_real = True
+
+
+class KernelPrinter(NumPyPrinter):
+    """NumPy printer for the kinsens generated kernels (see the module docstring)."""
+
+    printmethod = "_kinsens_kernel"
+
+    def __init__(self, settings: dict[str, Any] | None = None):
+        merged = dict(PRINTER_SETTINGS)
+        if settings:
+            merged.update(settings)
+        super().__init__(settings=merged)
+
+    def _print_Symbol(self, expr: sympy.Symbol) -> str:
+        name = expr.name
+        if not (_NAME.match(name) and not keyword.iskeyword(name) and name != "numpy"):
+            raise ValueError(f"refusing to print symbol {name!r}: not a plain identifier")
+        return name
+
+    def _print_Abs(self, expr: sympy.Abs) -> str:
+        return f"{self._module_format('numpy.absolute')}({self._print(expr.args[0])})"
+
+    def _print_CopySign1(self, expr: CopySign1) -> str:
+        return f"{self._module_format('numpy.copysign')}(1.0, {self._print(expr.args[0])})"
+
+    def _print_Pow(self, expr: sympy.Pow, rational: bool = False) -> str:
+        base, exp = expr.args
+        if exp.is_Integer and exp.is_negative:
+            if exp == -1:
+                return f"1/{self.parenthesize(base, sympy.printing.precedence.PRECEDENCE['Pow'])}"
+            return f"1/{self._print(sympy.Pow(base, -exp, evaluate=False))}"
+        return super()._print_Pow(expr, rational=rational)
+
+
+def print_expr(expr: sympy.Expr, printer: KernelPrinter | None = None) -> str:
+    """Print one sympy expression as numpy source (one line)."""
+    return (printer or KernelPrinter()).doprint(expr)
