@@ -65,6 +65,8 @@ RTOL = 1e-6
 MAX_ENUMERATED = 10
 
 _U = 2.0**-53
+_SIMPLIFY_MAX_OPS = 600
+_SIMPLIFY_MAX_STAGES = 8
 _WAYS = 4
 _RAD_TO_MDEG = 180.0 / math.pi * 1e3
 
@@ -204,6 +206,8 @@ def _simplify(e: sympy.Expr) -> sympy.Expr:
     as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
     the value is mathematically unchanged.
     """
+    if sympy.count_ops(e) > _SIMPLIFY_MAX_OPS:
+        return e  # too large to expand cheaply; bounds stay valid, only less tight
     e = sympy.expand(sympy.expand_trig(e))
     angles = sorted({a.args[0] for a in e.atoms(sympy.sin, sympy.cos)}, key=sympy.default_sort_key)
     if not angles:
@@ -237,7 +241,8 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     if hit is not None:
         return hit
     _, which, moving = key
-    model = derive(chain)
+    # trigsimp of long chains is slow; the Gram entries are canonicalized here anyway
+    model = derive(chain) if chain.n <= _SIMPLIFY_MAX_STAGES else derive(chain, simplify=False)
     block = model.jacobian_w if which == "r" else model.jacobian_v
     cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
     columns = [sympy.Matrix(block[:, i]) for i in cols]
@@ -473,7 +478,9 @@ def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 2048) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
 
 
-def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 40) -> np.ndarray:
+def _local_search(
+    bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 40, deadline: float = math.inf
+) -> np.ndarray:
     """Bounded multi-scale compass search for a local maximum from *x0*.
 
     Each round evaluates, in one batch, steps of 2**-j (j = 0..44) of the
@@ -489,6 +496,8 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     flo, fhi = bounder.point_lower(x[None, :])
     fx = 0.5 * (flo[0] + fhi[0])
     for _ in range(rounds):
+        if time.perf_counter() > deadline:
+            break
         cand = np.clip(x[None, :] + offsets, lo, hi)
         clo, chi = bounder.point_lower(cand)
         vals = 0.5 * (clo + chi)
@@ -523,7 +532,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     s_lo, _ = bounder.point_lower(seeds)
     best = int(np.argmax(s_lo))
     inc, inc_q = float(s_lo[best]), seeds[best].copy()
-    x = _local_search(bounder, inc_q, lo0, hi0)
+    start = time.perf_counter()
+    x = _local_search(bounder, inc_q, lo0, hi0, deadline=start + 0.1 * max(deadline - start, 0.0))
     x_lo, _ = bounder.point_lower(x[None, :])
     if x_lo[0] > inc:
         inc, inc_q = float(x_lo[0]), x
@@ -538,7 +548,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     finished = True
     first = True
     while Qub.size:
-        if time.perf_counter() > deadline or Qub.size * max(bounder.ns, 8) > 40_000_000:
+        if not first and (time.perf_counter() > deadline or Qub.size * max(bounder.ns, 8) > 40_000_000):
             finished = False
             break
         if first:
@@ -568,8 +578,15 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
                 lo[ways * rows + j, pd] = cuts[j]
                 hi[ways * rows + j, pd] = cuts[j + 1]
             masks = np.repeat(pm, ways, axis=0)
+        t_round = time.perf_counter()
         ub, c_lo, cen, score = bounder.boxes(lo, hi)
         boxes += lo.shape[0]
+        # keep one round to a small part of the time left, so the deadline is kept
+        t_round = time.perf_counter() - t_round
+        if t_round > 0.05 * max(deadline - start, 1e-3) and batch > 8:
+            batch //= 2
+        elif t_round < 0.01 * max(deadline - start, 1e-3) and batch < 1024:
+            batch *= 2
         j = int(np.argmax(c_lo))
         if c_lo[j] > inc:
             inc, inc_q = float(c_lo[j]), cen[j].copy()
@@ -596,7 +613,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
             settled = max(settled, float(Qub[low].max()))
             Qlo, Qhi, Qmask, Qub, Qdim = Qlo[~low], Qhi[~low], Qmask[~low], Qub[~low], Qdim[~low]
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
-    x = _local_search(bounder, inc_q, lo0, hi0)
+    # polish the incumbent (a little past the deadline at most)
+    x = _local_search(bounder, inc_q, lo0, hi0, deadline=max(deadline, time.perf_counter()) + 0.05 * max(deadline - start, 0.0))
     x_lo, _ = bounder.point_lower(x[None, :])
     if x_lo[0] > inc:
         inc, inc_q = float(x_lo[0]), x
@@ -688,7 +706,9 @@ def maximize_index(
             lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
             # stop tolerance on the objective: F = sigma^2 (gram) or sigma (first order)
             tol = 1.6 * rtol if sq else 0.8 * rtol
-            res = _branch_and_bound(bounder, lo0, hi0, t0 + time_budget, tol)
+            # the symbolic preparation cannot be interrupted: leave the search at least a fifth of the budget
+            deadline = max(t0 + time_budget, time.perf_counter() + 0.2 * time_budget)
+            res = _branch_and_bound(bounder, lo0, hi0, deadline, tol)
             q[idx] = res.q
             lower, bound, finished, boxes = res.lower, res.bound, res.finished, res.boxes
     if sq:
