@@ -54,7 +54,7 @@ BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
     }
 )
 
-MAX_STAGES = 64
+MAX_STAGES = 12  # derive() cost grows about 2x per general stage (sympy products)
 MAX_FILE_BYTES = 1 << 20
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
@@ -368,6 +368,8 @@ def load_chain(name_or_path: str | Path) -> Chain:
         raise ChainError(f"no such chain file (built-in chains: {known})", label) from None
     except OSError as exc:
         raise ChainError(f"cannot read file ({exc.strerror or exc})", label) from None
+    except ValueError:  # e.g. a NUL character in the path
+        raise ChainError("not a valid file path", label) from None
     if len(raw) > MAX_FILE_BYTES:
         raise ChainError(f"file larger than {MAX_FILE_BYTES} bytes", label)
     try:
@@ -385,6 +387,8 @@ def parse_chain(text: str, file: str = "<string>") -> Chain:
         raise ChainError(f"invalid TOML ({exc})", file) from None
     except RecursionError:
         raise ChainError("invalid TOML (nested too deeply)", file) from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise ChainError(f"invalid TOML ({' '.join(str(exc).split())[:120]})", file) from None
     return _Validator(file).chain(data)
 
 

@@ -180,6 +180,13 @@ def parse_expression(
     result = walk(tree.body, 0)
     if result.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
         raise fail("expression is not finite")
+    # sympy combines factors (l1**16 * l1**16 -> l1**32, 1e12*1e12*... -> one
+    # rational) after the per-operator checks: check the whole result again
+    _check_size(result, fail)
+    if result.has(sympy.I) or any(
+        p.base.is_negative and not p.exp.is_integer for p in result.atoms(sympy.Pow)
+    ):
+        raise fail("expression is not real (a root of a negative number)")
     return result
 
 
@@ -189,6 +196,9 @@ def _check_size(value: sympy.Expr, fail) -> None:
         if max(abs(value.p), value.q) > 10**40:
             raise fail("number in expression too large")
         return
+    for number in value.atoms(sympy.Rational):
+        if max(abs(number.p), number.q) > 10**40:
+            raise fail("number in expression too large")
     for power in value.atoms(sympy.Pow):
         exponent = power.exp
         if not exponent.is_Rational or abs(exponent) > MAX_EXPONENT:

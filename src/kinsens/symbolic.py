@@ -127,10 +127,71 @@ def _exact(x: float) -> sympy.Expr:
     return sympy.Integer(int(x)) if float(x).is_integer() else sympy.Float(x)
 
 
+#: Most terms an entry may have once expanded for :func:`_tidy` to simplify it.
+MAX_SIMPLIFY_TERMS = 24
+#: Largest operation count of an expanded entry that :func:`_tidy` simplifies.
+MAX_SIMPLIFY_OPS = 100
+#: Most terms of a sum inside a sin/cos that :func:`_tidy` still simplifies
+#: (trigsimp splits sin(a + b + ...) into 2**(terms-1) products).
+MAX_TRIG_TERMS = 2
+
+
 def _tidy(e: sympy.Expr, simplify: bool) -> sympy.Expr:
-    if not simplify:
+    """Trigonometric simplification of one entry, when it is cheap enough.
+
+    ``trigsimp`` takes minutes (or overflows the stack) on the entries of a
+    long chain with general twists or on sums of many terms inside a sin or
+    cos, and ``expand`` is exponential in the depth of a product of sums, so
+    such entries are returned unchanged (mathematically the same).
+    """
+    if not simplify or not _simplifiable(e):
         return e
-    return sympy.trigsimp(sympy.expand(e))
+    expanded = sympy.expand(e)
+    if sympy.count_ops(expanded) > MAX_SIMPLIFY_OPS:
+        return e
+    try:
+        return sympy.trigsimp(expanded)
+    except RecursionError:  # pragma: no cover - guarded by the size checks above
+        return e
+
+
+def _simplifiable(e: sympy.Expr) -> bool:
+    """Whether *e* is small enough to expand and trigsimp (cheap: a capped walk of its DAG)."""
+    cap = MAX_SIMPLIFY_TERMS
+    memo: dict[sympy.Basic, int] = {}
+
+    def terms(x: sympy.Basic) -> int:
+        # an upper bound of the number of terms of expand(x), capped at cap + 1
+        if x in memo:
+            return memo[x]
+        if x.is_Atom:
+            n = 1
+        elif x.is_Add:
+            n = 0
+            for arg in x.args:
+                n += terms(arg)
+                if n > cap:
+                    break
+        elif x.is_Mul:
+            n = 1
+            for arg in x.args:
+                n *= terms(arg)
+                if n > cap:
+                    break
+        elif x.is_Pow:
+            k = x.exp
+            base = terms(x.base)
+            n = base ** int(abs(k)) if (k.is_Integer and base > 1) else base
+        elif isinstance(x, (sympy.sin, sympy.cos)):
+            arg = x.args[0]
+            n = 1 if len(sympy.Add.make_args(arg)) <= MAX_TRIG_TERMS and terms(arg) <= cap else cap + 1
+        else:
+            n = max((terms(a) for a in x.args), default=1)
+        n = min(n, cap + 1)
+        memo[x] = n
+        return n
+
+    return terms(e) <= cap
 
 
 def derive(chain: Chain, *, simplify: bool = True) -> Model:
@@ -141,8 +202,9 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
     chain : Chain
         A validated chain.
     simplify : bool, default True
-        Apply trigonometric simplification to every entry (slower for long
-        chains with general twists; the result is mathematically the same).
+        Apply trigonometric simplification to every entry that is small
+        enough for it (see :func:`_tidy`; entries of long chains with general
+        twists stay unsimplified); the result is mathematically the same.
 
     Returns
     -------
@@ -156,12 +218,15 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
 
 @lru_cache(maxsize=64)
 def _derive_cached(chain: Chain, simplify: bool) -> Model:
-    q = chain.symbols
     t = sympy.eye(4)
     w_columns: list[sympy.Matrix] = []
+    prefixes: list[sympy.Matrix] = []  # transform from frame 0 to the frame before stage i
+    transforms: list[sympy.Matrix] = []
     for stage in chain.stages:
         frame_before = t
         a_i = dh_transform(stage.a, stage.alpha, stage.d, stage.theta, chain.convention)
+        prefixes.append(frame_before)
+        transforms.append(a_i)
         t = t * a_i
         if stage.joint == "revolute":
             rate = sympy.diff(stage.theta, stage.symbol)
@@ -172,9 +237,21 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
             w_columns.append(axis * rate)
         else:
             w_columns.append(sympy.zeros(3, 1))
+    # J_v by the chain rule through the product: q_i appears in A_i only (the
+    # chain validation guarantees it), so d(position)/dq_i is
+    # T_{0,i-1} (dA_i/dq_i) (A_{i+1} ... A_n origin).  Exactly the derivative of
+    # the position, without differentiating the (exponentially large when
+    # expanded) product expression.
+    v_columns: list[sympy.Matrix] = [sympy.zeros(3, 1)] * chain.n
+    tail = sympy.Matrix([0, 0, 0, 1])  # tool origin in the frame after stage i
+    for i in range(chain.n - 1, -1, -1):
+        stage = chain.stages[i]
+        d_a = transforms[i].diff(stage.symbol)
+        v_columns[i] = (prefixes[i] * (d_a * tail))[:3, 0]
+        tail = transforms[i] * tail
     position = t[:3, 3].applyfunc(lambda e: _tidy(e, simplify))
     rotation = t[:3, :3].applyfunc(lambda e: _tidy(e, simplify))
-    jacobian_v = position.jacobian(sympy.Matrix(q)).applyfunc(lambda e: _tidy(e, simplify))
+    jacobian_v = sympy.Matrix.hstack(*v_columns).applyfunc(lambda e: _tidy(e, simplify))
     jacobian_w = sympy.Matrix.hstack(*w_columns).applyfunc(lambda e: _tidy(e, simplify))
     return Model(
         chain=chain,

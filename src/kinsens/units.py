@@ -93,20 +93,17 @@ def parse_quantity(
     except Exception:  # pint raises assorted errors on odd unit text
         raise fail(f"unknown unit {unit_text!r}") from None
     quantity = ureg.Quantity(value, unit)
+    # the unit must reduce to exactly metre or exactly radian: pint treats the
+    # radian as dimensionless, so a dimensionality test alone would take
+    # "3 m*rad" for a length
+    _, root = ureg.get_root_units(unit)
+    root_units = dict(root._units)
     if dimension == "length":
-        if quantity.dimensionality != ureg.meter.dimensionality:
+        if root_units != {"meter": 1} or quantity.dimensionality != ureg.meter.dimensionality:
             raise fail(f"{text!r} is not a length")
         si = quantity.to(ureg.meter).magnitude
     else:
-        roots = [ureg.get_root_units(name) for name in dict(quantity._units)]
-        exponents = list(dict(quantity._units).values())
-        is_angle = (
-            quantity.dimensionless
-            and len(roots) == 1
-            and exponents == [1]
-            and str(roots[0][1]) == "radian"
-        )
-        if not is_angle:
+        if root_units != {"radian": 1} or not quantity.dimensionless:
             raise fail(f"{text!r} is not an angle")
         si = quantity.to(ureg.radian).magnitude
     si = float(si)
