@@ -79,6 +79,8 @@ TOL = 1e-12
 
 # elements per temporary array: bounds the memory of one chunk (~8 MB of float64)
 _CHUNK_ELEMENTS = 1 << 20
+# configurations per block of sigma_from_jacobian (the column reductions are per block)
+_CONFIG_CHUNK = 1 << 15
 
 
 # ---------------------------------------------------------------------------
@@ -225,10 +227,14 @@ def sigma_from_jacobian(J: Any, rho: Any, *, method: str = "auto", tol: float = 
     if method not in ("auto", "brute", "zonotope"):
         raise ValueError(f"unknown method {method!r}")
     J3, rho, single = _as_batch(J, rho)
-    out = np.empty((J3.shape[0], 2))
-    for col, rows in ((0, slice(3, 6)), (1, slice(0, 3))):
-        G = _reduce(J3[:, rows, :] * rho, tol)
-        out[:, col] = max_norm_vertex(G, method=method, tol=tol)
+    N = J3.shape[0]
+    out = np.empty((N, 2))
+    moving = np.flatnonzero(rho > 0)  # locked stages contribute nothing
+    for start in range(0, N, _CONFIG_CHUNK):
+        Jc = J3[start : start + _CONFIG_CHUNK][:, :, moving] * rho[moving]
+        for col, rows in ((0, slice(3, 6)), (1, slice(0, 3))):
+            G = _reduce(Jc[:, rows, :], tol)
+            out[start : start + _CONFIG_CHUNK, col] = max_norm_vertex(G, method=method, tol=tol)
     return out[0] if single else out
 
 
@@ -312,21 +318,16 @@ def max_norm_brute(G: Any) -> np.ndarray:
     if m > 24:
         raise ValueError(f"brute force over 2^{m - 1} sign vectors is not feasible")
     best = np.zeros(N)
-    # chunk the sign vectors so one temporary (N, 3, chunk) stays bounded
-    per = max(1, _CHUNK_ELEMENTS // max(1, 3 * N))
-    total = 1 << (m - 1)
-    if total <= per:
-        blocks: Iterable[np.ndarray] = [_sign_vectors(m)]
-    else:
-        low = min(m - 1, max(1, per.bit_length() - 1))  # the low bits enumerate in one block
-        inner = _sign_vectors(low + 1)[:, 1:]  # (2^low, low)
-        blocks = (
-            np.hstack([np.ones((inner.shape[0], 1)), np.broadcast_to(hi, (inner.shape[0], hi.size)), inner])
-            for hi in _sign_vectors(m - low)[:, 1:]
-        )
-    for S in blocks:
-        X = G @ S.T  # (N, 3, M)
-        np.maximum(best, np.einsum("nck,nck->nk", X, X).max(axis=1), out=best)
+    low = min(m - 1, 16)  # sign vectors in blocks of at most 2^16
+    inner = _sign_vectors(low + 1)[:, 1:]  # (2^low, low)
+    highs = _sign_vectors(m - low)[:, 1:]  # (2^(m-1-low), m-1-low)
+    rows = max(1, _CHUNK_ELEMENTS // (3 * inner.shape[0]))
+    for hi in highs:
+        S = np.hstack([np.ones((inner.shape[0], 1)), np.broadcast_to(hi, (inner.shape[0], hi.size)), inner])
+        for start in range(0, N, rows):
+            Gc = np.ascontiguousarray(G[start : start + rows])
+            X = (Gc.reshape(-1, m) @ S.T).reshape(Gc.shape[0], 3, S.shape[0])  # one GEMM
+            np.maximum(best[start : start + rows], np.einsum("nck,nck->nk", X, X).max(axis=1), out=best[start : start + rows])
     return np.sqrt(best)
 
 
@@ -425,28 +426,36 @@ def _reduce(G: np.ndarray, tol: float) -> np.ndarray:
     """
     N, _, m = G.shape
     if N == 0 or m == 0:
-        return G[:, :, :0] if m == 0 else G
-    norms = np.linalg.norm(G, axis=1)  # (N, m)
-    scale = norms.sum(axis=1)  # (N,)
-    keep = [i for i in range(m) if np.any(norms[:, i] > 1e-15 * scale)]
-    cols = [G[:, :, i].copy() for i in keep]
+        return G
+    cols = np.moveaxis(G, 2, 0).copy()  # (m, N, 3): one contiguous array per column
+    norms = np.sqrt(np.einsum("mnc,mnc->mn", cols, cols))  # (m, N)
+    scale = norms.sum(axis=0)  # (N,)
+    keep = [i for i in range(m) if np.any(norms[i] > 1e-15 * scale)]
+    probe = slice(0, min(N, 16))  # most pairs are told apart by a few configurations
+
+    def parallel(a: np.ndarray, b: np.ndarray, rows: slice) -> bool:
+        cross = np.linalg.norm(np.cross(a[rows], b[rows]), axis=1)
+        na, nb = np.linalg.norm(a[rows], axis=1), np.linalg.norm(b[rows], axis=1)
+        return bool(np.all(cross <= tol * na * nb))
+
     merged: list[np.ndarray] = []
-    used = [False] * len(cols)
-    for a in range(len(cols)):
-        if used[a]:
+    used = set()
+    for pos, a in enumerate(keep):
+        if a in used:
             continue
         ga = cols[a]
-        for b in range(a + 1, len(cols)):
-            if used[b]:
+        for b in keep[pos + 1 :]:
+            if b in used:
                 continue
             gb = cols[b]
-            cross = np.linalg.norm(np.cross(ga, gb), axis=1)
-            if np.all(cross <= tol * np.linalg.norm(ga, axis=1) * np.linalg.norm(gb, axis=1)):
+            if parallel(ga, gb, probe) and parallel(ga, gb, slice(None)):
                 # [-ga, ga] + [-gb, gb] with gb = c ga is [-(ga + sign(c) gb), ga + sign(c) gb]
                 dots = np.einsum("nc,nc->n", ga, gb)
                 ga = ga + np.where(dots >= 0, 1.0, -1.0)[:, None] * gb
-                used[b] = True
+                used.add(b)
         merged.append(ga)
+    if len(merged) == m:
+        return G
     if not merged:
         return G[:, :, :0]
     return np.stack(merged, axis=2)
