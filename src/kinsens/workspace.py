@@ -437,29 +437,13 @@ class _FirstOrderBounder:
 
 
 def _exact_sigma(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """``max ||J rho||`` over the box, J (N, 3, m) -> (N,), exact."""
-    try:
-        from .sensitivity import sigma_from_jacobian
-    except ImportError:  # pragma: no cover - until kinsens.sensitivity lands
-        return _brute_sigma3(J, rho)
+    """``max ||J rho||`` over the box, J (N, 3, m) -> (N,), by :func:`kinsens.sensitivity.sigma_from_jacobian`."""
+    from .sensitivity import sigma_from_jacobian
+
     n, _, m = J.shape
     J6 = np.zeros((n, 6, m))
     J6[:, 3:, :] = J
     return np.asarray(sigma_from_jacobian(J6, rho))[:, 0]
-
-
-def _brute_sigma3(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    m = J.shape[2]
-    nz = [i for i in range(m) if rho[i] > 0]
-    if not nz:
-        return np.zeros(J.shape[0])
-    G = J[:, :, nz] * rho[nz]
-    q = len(nz)
-    ns = 1 << (q - 1)
-    bits = (np.arange(ns)[:, None] >> np.arange(q - 1)[None, :]) & 1
-    S = np.hstack([np.ones((ns, 1)), 1.0 - 2.0 * bits])
-    V = np.einsum("nij,sj->nsi", G, S)
-    return np.sqrt((V**2).sum(axis=2)).max(axis=1)
 
 
 # ---------------------------------------------------------------------------
@@ -627,14 +611,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
 
 
 def _sigma_values(chain: Chain, q: np.ndarray, active: tuple[str, ...]) -> tuple[float, float]:
-    try:
-        from .sensitivity import sigma
-    except ImportError:  # pragma: no cover - until kinsens.sensitivity lands
-        from .kernels import load
+    """(sigma_r, sigma_p) at one configuration by :func:`kinsens.sensitivity.sigma`."""
+    from .sensitivity import sigma
 
-        J = load(chain).jacobian(q[None, :], dict(chain.parameters))
-        rho = np.asarray(chain.rho(active))
-        return float(_brute_sigma3(J[:, 3:, :], rho)[0]), float(_brute_sigma3(J[:, :3, :], rho)[0])
     sr, sp = sigma(chain, q, active=active)
     return float(sr), float(sp)
 
