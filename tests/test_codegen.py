@@ -1,0 +1,373 @@
+"""Generated kernels: every function against direct sympy evaluation, the fused
+sigma against brute-force vertex enumeration, the header and hashes, the
+numpy-only import, and the drift check of ``kinsens generate``."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jinja2
+import numpy as np
+import pytest
+import sympy
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from kinsens import codegen, kernels
+from kinsens.chain import builtin_chains, builtin_path, chain_from_rows, load_chain
+from kinsens.cli import main
+from kinsens.errors import UsageError
+from kinsens.resources import generated_dir
+from kinsens.symbolic import derive
+
+BUILTINS = builtin_chains()
+RTOL = 1e-12
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("KINSENS_CACHE", str(tmp_path_factory.getbasetemp() / "kinsens-cache"))
+
+
+# ---------------------------------------------------------------------------
+# references
+
+
+def sympy_eval(chain, simplify, Q, params=None):
+    """position (N,3), rotation (N,3,3), jacobian (N,6,n) by sympy evalf at 30 digits."""
+    model = derive(chain, simplify=simplify)
+    values = dict(chain.parameters)
+    values.update(params or {})
+    pos, rot, jac = [], [], []
+    for q in np.atleast_2d(Q):
+        subs = {s: sympy.Float(float(v), 30) for s, v in zip(chain.symbols, q)}
+        subs.update({sympy.Symbol(k, real=True): sympy.Float(v, 30) for k, v in values.items()})
+
+        def ev(m):
+            return np.array([[float(e.evalf(30, subs=subs)) for e in row] for row in m.tolist()])
+
+        pos.append(ev(model.position)[:, 0])
+        rot.append(ev(model.rotation))
+        jac.append(ev(model.jacobian))
+    return np.array(pos), np.array(rot), np.array(jac)
+
+
+def brute_sigma(J, rho):
+    """max over all 2^n vertices of the box of ||J_w e|| and ||J_v e|| -> (N, 2)."""
+    n = J.shape[-1]
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=n)))  # (2^n, n)
+    e = signs * np.asarray(rho)  # (2^n, n)
+    v = np.einsum("Nrn,kn->Nkr", J, e)  # (N, 2^n, 6)
+    sp = np.linalg.norm(v[..., :3], axis=-1).max(axis=1)
+    sr = np.linalg.norm(v[..., 3:], axis=-1).max(axis=1)
+    return np.stack([sr, sp], axis=1)
+
+
+def assert_rel(actual, expected):
+    scale = max(1.0, float(np.max(np.abs(expected)))) if expected.size else 1.0
+    np.testing.assert_allclose(actual, expected, rtol=RTOL, atol=RTOL * scale)
+
+
+def random_configs(chain, count, rng):
+    lo = np.array([r[0] for r in chain.ranges])
+    hi = np.array([r[1] for r in chain.ranges])
+    return lo + (hi - lo) * rng.random((count, chain.n))
+
+
+# ---------------------------------------------------------------------------
+# built-in chains
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_functions_match_sympy(name):
+    chain = load_chain(name)
+    module = kernels.load_module(chain)
+    rng = np.random.default_rng(1)
+    Q = random_configs(chain, 4, rng)
+    pos, rot, jac = sympy_eval(chain, True, Q)
+    assert_rel(module.position(Q), pos)
+    assert_rel(module.rotation(Q), rot)
+    assert_rel(module.jacobian(Q), jac)
+    # parameters are call-time inputs
+    params = {"l1": 0.3, "l2": 0.11}
+    pos, rot, jac = sympy_eval(chain, True, Q, params)
+    assert_rel(module.position(Q, params), pos)
+    assert_rel(module.jacobian(Q, params), jac)
+    # parameter arrays broadcast over the batch
+    l2 = np.array([0.01, 0.02, 0.03, 0.04])
+    got = module.jacobian(Q, {"l2": l2})
+    for i in range(len(Q)):
+        assert_rel(got[i], module.jacobian(Q[i], {"l2": float(l2[i])}))
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_sigma_matches_brute_force(name):
+    chain = load_chain(name)
+    module = kernels.load_module(chain)
+    rng = np.random.default_rng(2)
+    Q = random_configs(chain, 200, rng)
+    J = module.jacobian(Q)
+    for scenario in [None, *chain.scenarios]:
+        rho = np.array(chain.rho(scenario))
+        assert_rel(module.sigma(Q, rho), brute_sigma(J, rho))
+    # random half-widths, some stages locked
+    for _ in range(5):
+        rho = rng.random(chain.n) * (rng.random(chain.n) < 0.7)
+        assert_rel(module.sigma(Q, rho), brute_sigma(J, rho))
+    # and against sympy's J (independent of the generated jacobian)
+    rho = np.array(chain.rho("all-coarse"))
+    _, _, jac = sympy_eval(chain, True, Q[:3])
+    assert_rel(module.sigma(Q[:3], rho), brute_sigma(jac, rho))
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_batch_shapes_and_out(name):
+    chain = load_chain(name)
+    m = kernels.load_module(chain)
+    n = chain.n
+    rho = np.array(chain.rho(None))
+    Q = random_configs(chain, 7, np.random.default_rng(3))
+    shapes = {"position": (3,), "rotation": (3, 3), "jacobian": (6, n), "sigma": (2,)}
+    for fname, tail in shapes.items():
+        f = getattr(m, fname)
+        call = (lambda q, **kw: f(q, rho, **kw)) if fname == "sigma" else f
+        many = call(Q)
+        assert many.shape == (7, *tail)
+        assert call(Q[:0]).shape == (0, *tail)
+        assert call(Q[:1]).shape == (1, *tail)
+        one = call(Q[3])
+        assert one.shape == tail
+        np.testing.assert_array_equal(one, many[3])
+        out = np.full((7, *tail), np.nan)
+        assert call(Q, out=out) is out
+        np.testing.assert_array_equal(out, many)
+        out1 = np.full(tail, np.nan)
+        call(Q[3], out=out1)
+        np.testing.assert_array_equal(out1, many[3])
+        with pytest.raises(ValueError):
+            call(Q, out=np.empty((6, *tail)))
+    with pytest.raises(ValueError):
+        m.jacobian(np.zeros((3, n + 1)))
+    with pytest.raises(ValueError):
+        m.jacobian(Q, {"nope": 1.0})
+    with pytest.raises(ValueError):
+        m.sigma(Q, -rho)
+    with pytest.raises(ValueError):
+        m.sigma(Q, rho[:-1])
+
+
+def test_builtin_structure_in_sigma():
+    chain = load_chain("PPPP-Rt-Rz")
+    m = kernels.load_module(chain)
+    assert m.SIGMA_ENUMERATED == 1
+    model = derive(chain)
+    r = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_w), "sigma_r", 0)
+    p = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1)
+    assert r.zero == ["x_coarse", "y", "x_fine", "z"] and r.box_columns == ["tilt"] and r.enumerated == ["rot"]
+    assert p.zero == ["rot"] and p.box_columns == ["x_coarse", "y", "x_fine", "z"] and p.enumerated == ["tilt"]
+
+
+def test_header_and_constants():
+    chain = load_chain("PPPP-Rt-Rz")
+    path = codegen.module_path(chain, generated_dir())
+    lines = path.read_text().splitlines()
+    assert "do not edit" in lines[0].lower()
+    assert lines[1] == "# chain: PPPP-Rt-Rz"
+    assert lines[2] == "# file: kinsens/chains/pppp_rt_rz.toml"
+    assert lines[3].startswith("# kinsens-version: ")
+    assert lines[4] == f"# sympy-version: {sympy.__version__}"
+    assert lines[5] == f"# source-hash: {codegen.source_hash(chain)}"
+    m = kernels.load_module(chain)
+    assert m.SOURCE_HASH == codegen.source_hash(chain)
+    assert m.STRUCTURE_HASH == chain.structure_hash()
+    assert m.VARIABLES == chain.variables and m.STAGES == chain.stage_names
+    assert m.PARAMETERS == dict(chain.parameters)
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_committed_kernels_current(name):
+    chain = load_chain(name)
+    assert codegen.check_module(chain, codegen.module_path(chain, generated_dir())) is None
+
+
+def test_hashes_track_what_they_cover():
+    chain = load_chain("PPPP-Rt-Rz")
+    other = chain.with_parameters({"l2": 0.07})
+    assert codegen.kernel_hash(other) == codegen.kernel_hash(chain)
+    assert codegen.source_hash(other) != codegen.source_hash(chain)
+    assert codegen.kernel_hash(chain, simplify=False) != codegen.kernel_hash(chain, simplify=True)
+    assert codegen.kernel_hash(load_chain("PPPP-Rz-Rt")) != codegen.kernel_hash(chain)
+
+
+def test_templates_strict_undefined():
+    env = codegen._environment()
+    assert env.undefined is jinja2.StrictUndefined
+    with pytest.raises(jinja2.UndefinedError):
+        env.get_template("header.py.j2").render()
+
+
+def test_reserved_name_refused():
+    rows = [dict(name="s", joint="prismatic", variable="numpy", a="0", alpha="0", d="numpy", theta="0",
+                 range=["0 m", "1 m"], repeatability="1 um")]
+    chain = chain_from_rows("reserved", rows)
+    with pytest.raises(UsageError):
+        codegen.render(chain)
+
+
+# ---------------------------------------------------------------------------
+# random chains
+
+ALPHAS = ["0", "pi/2", "-pi/2", "pi", "0.7", "-1.3"]
+
+
+@st.composite
+def chains(draw):
+    n = draw(st.integers(2, 4))
+    rows = []
+    for i in range(n):
+        joint = draw(st.sampled_from(["prismatic", "revolute"]))
+        v = f"q{i}"
+        a = draw(st.sampled_from(["0", "a1", "0.05", "0.2"]))
+        alpha = draw(st.sampled_from(ALPHAS))
+        off = draw(st.sampled_from(["0", "0.3", "-1.1"]))
+        if joint == "prismatic":
+            d, theta, rng, rep = f"{v} + a1", off, ["0 mm", "100 mm"], "1 um"
+        else:
+            d, theta, rng, rep = draw(st.sampled_from(["0", "a1", "0.1"])), f"{v} + {off}", ["-90 deg", "90 deg"], "20 urad"
+        rows.append(dict(name=f"s{i}", joint=joint, variable=v, a=a, alpha=alpha, d=d, theta=theta,
+                         range=rng, repeatability=rep))
+    tag = draw(st.integers(0, 10**9))
+    convention = draw(st.sampled_from(["standard", "modified"]))
+    return chain_from_rows(f"rand-{n}-{tag}", rows, parameters={"a1": "4 cm"}, convention=convention)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(chain=chains(), seed=st.integers(0, 2**32 - 1))
+def test_random_chains_match_sympy_and_brute_force(chain, seed):
+    assert not codegen.default_simplify(chain)
+    module = kernels.load_module(chain)
+    rng = np.random.default_rng(seed)
+    Q = random_configs(chain, 3, rng)
+    params = {"a1": float(rng.uniform(0.01, 0.2))}
+    pos, rot, jac = sympy_eval(chain, False, Q, params)
+    assert_rel(module.position(Q, params), pos)
+    assert_rel(module.rotation(Q, params), rot)
+    assert_rel(module.jacobian(Q, params), jac)
+    for rho in (np.array(chain.repeatabilities), rng.random(chain.n) * (rng.random(chain.n) < 0.6)):
+        assert_rel(module.sigma(Q, rho, params), brute_sigma(jac, rho))
+    # many configurations, against the generated jacobian
+    Q = random_configs(chain, 300, rng)
+    rho = np.array(chain.repeatabilities)
+    assert_rel(module.sigma(Q, rho, params), brute_sigma(module.jacobian(Q, params), rho))
+
+
+def test_parallel_constant_columns_merge_exactly():
+    # three prismatic joints along the same tilted (constant, not axis-aligned) axis, then two revolutes
+    rows = [
+        dict(name="p0", joint="prismatic", variable="u0", a="0", alpha="pi/5", d="u0", theta="0",
+             range=["0 m", "1 m"], repeatability="2 um"),
+        dict(name="p1", joint="prismatic", variable="u1", a="0.1", alpha="0", d="u1", theta="0",
+             range=["0 m", "1 m"], repeatability="1 um"),
+        dict(name="p2", joint="prismatic", variable="u2", a="0", alpha="0", d="-u2", theta="0",
+             range=["0 m", "1 m"], repeatability="3 um"),
+        dict(name="r0", joint="revolute", variable="t0", a="0.2", alpha="pi/3", d="0", theta="t0",
+             range=["-3 rad", "3 rad"], repeatability="10 urad"),
+        dict(name="r1", joint="revolute", variable="t1", a="0.1", alpha="0", d="0.05", theta="t1",
+             range=["-3 rad", "3 rad"], repeatability="10 urad"),
+    ]
+    chain = chain_from_rows("merge-test", rows)
+    model = derive(chain, simplify=False)
+    p = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1)
+    assert p.merged == ["p1 + p2"]
+    module = kernels.load_module(chain)
+    rng = np.random.default_rng(5)
+    Q = random_configs(chain, 500, rng)
+    J = module.jacobian(Q)
+    for rho in (np.array(chain.repeatabilities), np.array([0, 1e-6, 0, 1e-5, 0]), np.array([1e-6, 0, 3e-6, 0, 1e-5])):
+        assert_rel(module.sigma(Q, rho), brute_sigma(J, rho))
+
+
+# ---------------------------------------------------------------------------
+# numpy-only import
+
+
+def test_module_imports_without_kinsens_or_sympy(tmp_path):
+    path = codegen.module_path(load_chain("PPPP-Rt-Rz"), generated_dir())
+    code = textwrap.dedent(
+        f"""
+        import importlib.abc, importlib.util, sys
+
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in ("kinsens", "sympy", "mpmath"):
+                    raise ImportError("blocked: " + name)
+                return None
+
+        sys.meta_path.insert(0, Block())
+        for name in ("kinsens", "sympy"):
+            try:
+                __import__(name)
+            except ImportError:
+                pass
+            else:
+                raise SystemExit(name + " was importable")
+        spec = importlib.util.spec_from_file_location("k", {str(path)!r})
+        m = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(m)
+        import numpy
+        q = numpy.zeros((4, 6))
+        print(m.jacobian(q).shape, m.sigma(q, [1e-6] * 6).shape, m.position(q[0]).shape)
+        print(sorted(n for n in sys.modules if n.split(".")[0] in ("kinsens", "sympy")))
+        """
+    )
+    result = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == ["(4, 6, 6) (4, 2) (3,)", "[]"]
+
+
+# ---------------------------------------------------------------------------
+# drift check
+
+
+def test_drift_check_fails_after_edit_and_passes_after_regeneration(tmp_path, capsys):
+    spec = tmp_path / "my_chain.toml"
+    text = builtin_path("PPPP-Rt-Rz").read_text().replace('name = "PPPP-Rt-Rz"', 'name = "my-chain"')
+    spec.write_text(text)
+    out = tmp_path / "gen"
+    assert main(["generate", str(spec), "--out", str(out), "--check"]) == 1
+    assert "my_chain.py: missing" in capsys.readouterr().err
+    assert not out.exists()  # --check writes nothing
+    assert main(["generate", str(spec), "--out", str(out)]) == 0
+    assert (out / "my_chain.py").is_file()
+    assert main(["generate", str(spec), "--out", str(out), "--check"]) == 0
+    capsys.readouterr()
+    spec.write_text(text.replace('l2 = "6 cm"', 'l2 = "7 cm"'))
+    before = (out / "my_chain.py").read_text()
+    assert main(["generate", str(spec), "--out", str(out), "--check"]) == 1
+    err = capsys.readouterr().err
+    assert "my_chain.py: stale" in err
+    assert (out / "my_chain.py").read_text() == before
+    assert main(["generate", str(spec), "--out", str(out)]) == 0
+    assert main(["generate", str(spec), "--out", str(out), "--check"]) == 0
+    assert 'PARAMETERS = {"l1": 0.45, "l2": 0.07}' in (out / "my_chain.py").read_text()
+    # a hand edit of the body is caught too
+    path = out / "my_chain.py"
+    path.write_text(path.read_text().replace("SIGMA_ENUMERATED = 1", "SIGMA_ENUMERATED = 2"))
+    assert main(["generate", str(spec), "--out", str(out), "--check"]) == 1
+    assert "edited by hand" in capsys.readouterr().err
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_generate_builtins_into_out_dir(tmp_path, capsys):
+    assert main(["generate", "--out", str(tmp_path)]) == 0
+    for name in BUILTINS:
+        chain = load_chain(name)
+        written = codegen.module_path(chain, tmp_path).read_text()
+        assert written == codegen.module_path(chain, generated_dir()).read_text()
+    assert main(["generate", "--out", str(tmp_path), "--check"]) == 0
+    assert main(["generate", "no/such/chain.toml"]) == 2
