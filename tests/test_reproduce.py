@@ -106,3 +106,27 @@ def test_cli_reproduce_json_and_markdown(capsys):
 def test_cli_reproduce_plot_needs_png(capsys, tmp_path):
     assert main(["reproduce", "--plot", str(tmp_path / "x.pdf")]) == 2
     assert capsys.readouterr().err.startswith("error:")
+
+
+def test_cli_reproduce_plot_calls_reproduce_chart(monkeypatch, capsys, tmp_path, rows):
+    import kinsens.plots
+    import kinsens.reproduce
+
+    calls = []
+    monkeypatch.setattr(kinsens.reproduce, "reproduce_rows", lambda: rows)
+    monkeypatch.setattr(kinsens.plots, "reproduce_chart", lambda r, path: calls.append((r, path)))
+    out = tmp_path / "chart.png"
+    assert main(["reproduce", "--plot", str(out)]) == 0
+    assert calls == [(rows, str(out))]
+    assert "PPPP-Rt-Rz" in capsys.readouterr().out
+
+
+def test_cli_reproduce_plot_without_chart_function_exits_2(monkeypatch, capsys, tmp_path, rows):
+    import kinsens.plots
+    import kinsens.reproduce
+
+    monkeypatch.setattr(kinsens.reproduce, "reproduce_rows", lambda: rows)
+    monkeypatch.delattr(kinsens.plots, "reproduce_chart")
+    assert main(["reproduce", "--plot", str(tmp_path / "chart.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "reproduce_chart" in err
