@@ -367,3 +367,50 @@ def test_usage_errors():
         sigma(chain, {v: 0.0 for v in chain.variables if v != "theta_z"})
     with pytest.raises(ValueError):
         sigma_from_jacobian(np.zeros((6, 3)), [1.0, 2.0])
+
+
+def test_fused_kernel_is_used_when_it_enumerates_few_columns(monkeypatch):
+    """sigma() calls a generated kernel's fused sigma (with the parameters passed explicitly)
+    when its SIGMA_ENUMERATED is small, and the Jacobian path otherwise."""
+    from kinsens import kernels
+
+    chain = kinsens.load_chain("PPPP-Rt-Rz")
+    real = kernels.load(chain)
+    calls: list[tuple[str, dict]] = []
+
+    class Kernel:
+        SIGMA_ENUMERATED = 4
+
+        def jacobian(self, Q, params=None, out=None):
+            calls.append(("jacobian", dict(params)))
+            return real.jacobian(Q, params)
+
+        def sigma(self, Q, rho, params=None, out=None):
+            calls.append(("sigma", dict(params)))
+            return brute_force_sigma(real.jacobian(Q, params), rho)
+
+    monkeypatch.setattr(kernels, "load", lambda c: Kernel())
+    Q = np.array([[0.0, 0.0, 0.0, 0.0, 0.2, 0.1], [0.1, 0.0, 0.0, 0.0, -0.5, 2.0]])
+    fused = sigma(chain, Q, "all-fine", params={"l2": 0.1})
+    assert calls == [("sigma", {"l1": 0.45, "l2": 0.1})]
+    Kernel.SIGMA_ENUMERATED = 40  # enumerating that many columns would be slow: use the Jacobian
+    generic = sigma(chain, Q, "all-fine", params={"l2": 0.1})
+    assert calls[-1] == ("jacobian", {"l1": 0.45, "l2": 0.1})
+    assert_rel(generic[1], fused[1])
+    assert_rel(generic[0], fused[0])
+
+
+def test_chain_sigma_through_the_zonotope_path(monkeypatch):
+    """The paper chains with the zonotope method forced (instead of brute force)."""
+    import kinsens.sensitivity as sens
+
+    chain = kinsens.load_chain("PPPP-Rt-Rz")
+    rng = np.random.default_rng(0)
+    Q = np.column_stack([rng.uniform(lo, hi, 40) for lo, hi in chain.ranges])
+    ref = {sc: sigma(chain, Q, sc) for sc in chain.scenarios}
+    monkeypatch.setattr(sens, "BRUTE_FORCE_MAX", 0)
+    monkeypatch.setattr(sens, "FUSED_MAX", -1)
+    for sc, (sr, sp) in ref.items():
+        zr, zp = sigma(chain, Q, sc)
+        assert_rel(zr, sr)
+        assert_rel(zp, sp)
