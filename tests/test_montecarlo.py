@@ -38,6 +38,7 @@ def test_cli_json_within_linear_worst_case(capsys, worst_all_coarse):
     assert status == 0
     assert KEYS <= set(d)
     assert d["samples"] == 4000
+    assert d["certified"] is True
     # sigma_* is the certified linear worst case of the workspace module
     assert d["sigma_p_um"] == pytest.approx(w.sigma_p * 1e6, rel=1e-12)
     assert d["sigma_r_mdeg"] == pytest.approx(math.degrees(w.sigma_r) * 1e3, rel=1e-12)

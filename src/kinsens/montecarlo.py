@@ -96,6 +96,8 @@ class MonteCarlo:
         ``r <= sigma_r(q) + allowance_r(q)`` at its own configuration ``q``.
     vertex_within_allowance : bool or None
         ``|vertex - sigma| <= allowance`` for both indices.
+    certified : bool or None
+        Whether ``worst_case`` certified sigma (relative gap <= 1e-6).
     q_p, q_r : Mapping[str, float]
         The worst-case configurations.
     workspace : dict or None
@@ -119,6 +121,7 @@ class MonteCarlo:
     vertex_r: float | None
     within_bound: bool
     vertex_within_allowance: bool | None
+    certified: bool | None = None
     q_p: Mapping[str, float] = field(default_factory=dict)
     q_r: Mapping[str, float] = field(default_factory=dict)
     workspace: dict[str, Any] | None = None
@@ -138,6 +141,7 @@ class MonteCarlo:
             "max_r_mdeg": md(self.max_r),
             "sigma_p_um": um(self.sigma_p),
             "sigma_r_mdeg": md(self.sigma_r),
+            "certified": self.certified,
             "allowance_p_um": um(self.allowance_p),
             "allowance_r_mdeg": md(self.allowance_r),
             "bound_p_um": um(self.sigma_p + self.allowance_p),
@@ -425,6 +429,7 @@ def monte_carlo(
         vertex_r=vertex["r"],
         within_bound=within,
         vertex_within_allowance=vertex_ok,
+        certified=getattr(worst, "certified", None),
         q_p=dict(worst.q_p),
         q_r=dict(worst.q_r),
         workspace=ws,
