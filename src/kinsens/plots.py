@@ -1,0 +1,877 @@
+"""Pictures of a chain's sensitivity: workspace maps, design sweeps, the paper reproduced.
+
+Every function here draws on a :class:`matplotlib.figure.Figure` made directly
+(never through :mod:`matplotlib.pyplot`) and renders PNG files with the Agg
+canvas, so importing or using this module neither selects nor changes
+matplotlib's global backend: in a notebook (``%matplotlib inline``) the
+returned figures display as usual; on the command line no display is needed.
+
+Units on the pictures: sigma_p in micrometres, sigma_r in millidegrees,
+angles in degrees, lengths in millimetres.  Computations are in SI.
+
+Main entry points
+-----------------
+* :func:`plot_index` -- the picture of ``kinsens plot``: the index over the
+  joint variables it depends on (heat map for two, line for one, slices
+  through the worst case for more, a statement for none), worst case marked.
+* :func:`plot_map` / :func:`plot_maps` -- heat maps over chosen variables
+  (e.g. the rotary angles of several arrangements on one colour scale).
+* :func:`design_sweep` / :func:`plot_sweep` -- certified worst case as a
+  parameter or a repeatability changes.
+* :func:`reproduce_chart` -- the paper's figures beside the computed ones.
+* :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import sympy
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from .chain import Chain, Stage, load_chain
+from .errors import UsageError
+from .symbolic import derive
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .workspace import WorstCase
+
+__all__ = [
+    "INDICES",
+    "IndexInfo",
+    "index_dependencies",
+    "index_values",
+    "plot_index",
+    "plot_map",
+    "plot_maps",
+    "plot_line",
+    "design_sweep",
+    "plot_sweep",
+    "reproduce_chart",
+    "save_png",
+    "check_png_path",
+    "cli_plot",
+]
+
+#: Size of the figures of :func:`plot_index` (inches) and their resolution (dots per inch).
+FIGSIZE = (9.0, 6.0)
+DPI = 100
+
+
+@dataclass(frozen=True)
+class IndexInfo:
+    """How an index is named and displayed.
+
+    Attributes
+    ----------
+    name : {"sigma_p", "sigma_r"}
+    half : {"v", "w"}
+        The Jacobian half it is computed from (``J_v`` or ``J_w``).
+    unit : str
+        Display unit.
+    scale : float
+        Display value = SI value * scale.
+    tex : str
+        Mathtext symbol.
+    json_key : str
+        Key of the value in ``kinsens reproduce --json`` rows.
+    """
+
+    name: str
+    half: str
+    unit: str
+    scale: float
+    tex: str
+    json_key: str
+
+    def fmt(self, si_value: float) -> str:
+        """Display text of an SI value, e.g. ``"6.78 µm"``."""
+        return f"{si_value * self.scale:.2f} {self.unit}"
+
+
+#: The two indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg.
+INDICES: Mapping[str, IndexInfo] = {
+    "sigma_p": IndexInfo("sigma_p", "v", "µm", 1e6, r"$\sigma_p$", "sigma_p_um"),
+    "sigma_r": IndexInfo("sigma_r", "w", "mdeg", 180.0 / math.pi * 1e3, r"$\sigma_r$", "sigma_r_mdeg"),
+}
+
+
+def _info(index: str) -> IndexInfo:
+    try:
+        return INDICES[index]
+    except KeyError:
+        raise UsageError(f"unknown index {index!r} (known: {', '.join(INDICES)})") from None
+
+
+# ---------------------------------------------------------------------------
+# units and labels of joint variables
+
+
+def _var_scale(stage: Stage) -> float:
+    """Display value per SI value: degrees for angles, millimetres for lengths."""
+    return 180.0 / math.pi if stage.dimension == "angle" else 1e3
+
+
+def _var_unit(stage: Stage) -> str:
+    return "deg" if stage.dimension == "angle" else "mm"
+
+
+def _var_tex(stage: Stage) -> str:
+    return f"${sympy.latex(stage.symbol)}$"
+
+
+def _var_label(stage: Stage) -> str:
+    """Axis label, e.g. ``$\\theta_{t}$ (tilt) [deg]``."""
+    return f"{_var_tex(stage)} ({stage.name}) [{_var_unit(stage)}]"
+
+
+def _stage_of(chain: Chain, variable: str) -> Stage:
+    for s in chain.stages:
+        if s.variable == variable:
+            return s
+    raise UsageError(f"unknown variable {variable!r} of chain {chain.name} (known: {', '.join(chain.variables)})")
+
+
+def _fmt_var(stage: Stage, value_si: float) -> str:
+    unit = "°" if stage.dimension == "angle" else " mm"
+    return f"{_var_tex(stage)} = {value_si * _var_scale(stage):.1f}{unit}"
+
+
+# ---------------------------------------------------------------------------
+# numbers behind the pictures
+
+
+def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, index: str = "sigma_p") -> tuple[str, ...]:
+    """Joint variables the index can depend on.
+
+    Read off the symbolic Jacobian: the variables that appear in the half of
+    ``J`` the index uses (``J_v`` for sigma_p, ``J_w`` for sigma_r),
+    restricted to the columns of the active stages.
+
+    Parameters
+    ----------
+    chain : Chain
+    active : None, str or iterable of str
+        Every stage, a scenario name or stage names.
+    index : {"sigma_p", "sigma_r"}
+
+    Returns
+    -------
+    tuple of str
+        Variable names in stage order.
+    """
+    info = _info(index)
+    names = set(chain.resolve_active(active))
+    model = derive(chain)
+    half = model.jacobian_v if info.half == "v" else model.jacobian_w
+    free: set[sympy.Symbol] = set()
+    for j, stage in enumerate(chain.stages):
+        if stage.name in names:
+            free |= half[:, j].free_symbols
+    return tuple(s.variable for s in chain.stages if s.symbol in free)
+
+
+def index_values(
+    chain: Chain,
+    Q: Any,
+    active: str | Iterable[str] | None = None,
+    index: str = "sigma_p",
+    params: Mapping[str, float] | None = None,
+) -> np.ndarray:
+    """The index at configurations *Q* (through :func:`kinsens.sensitivity.sigma`).
+
+    Parameters
+    ----------
+    chain : Chain
+    Q : array_like, shape (N, n)
+        Joint values, SI, stage order.
+    active, index, params
+        As in :func:`kinsens.sensitivity.sigma`; *index* picks the output.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        sigma_p [m] or sigma_r [rad].
+    """
+    from .sensitivity import sigma
+
+    info = _info(index)
+    sr, sp = sigma(chain, np.asarray(Q, dtype=float), active, params)
+    return np.asarray(sp if info.name == "sigma_p" else sr, dtype=float)
+
+
+@dataclass(frozen=True)
+class _Worst:
+    """The worst case of one index, in SI."""
+
+    value: float
+    bound: float
+    certified: bool
+    q: Mapping[str, float]
+
+
+def _worst(chain: Chain, active: str | Iterable[str] | None, index: str, worst: WorstCase | None = None) -> _Worst:
+    if worst is None:
+        from .workspace import worst_case
+
+        worst = worst_case(chain, active)
+    # per-index certification when the result carries it (WorstCase.p / .r), else the joint flag
+    if _info(index).name == "sigma_p":
+        part = getattr(worst, "p", None)
+        cert = bool(getattr(part, "certified", worst.certified))
+        return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p))
+    part = getattr(worst, "r", None)
+    cert = bool(getattr(part, "certified", worst.certified))
+    return _Worst(float(worst.sigma_r), float(worst.bound_r), cert, dict(worst.q_r))
+
+
+def _base_configuration(chain: Chain, q: Mapping[str, float] | None) -> np.ndarray:
+    """A configuration (n,) from *q* (variable -> SI), mid-range where *q* says nothing."""
+    base = np.array([0.5 * (lo + hi) for lo, hi in chain.ranges], dtype=float)
+    if q:
+        for i, v in enumerate(chain.variables):
+            if v in q:
+                base[i] = float(q[v])
+    return base
+
+
+def _grid_axis(stage: Stage, resolution: int) -> np.ndarray:
+    lo, hi = stage.range
+    return np.linspace(lo, hi, resolution)
+
+
+def _scenario_text(chain: Chain, active: str | Iterable[str] | None) -> str:
+    names = chain.resolve_active(active)
+    if active is None:
+        return "all stages"
+    if isinstance(active, str):
+        return f"scenario {active}"
+    return "active: " + ", ".join(names)
+
+
+def _worst_text(info: IndexInfo, chain: Chain, w: _Worst, variables: Sequence[str]) -> str:
+    where = ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in variables if v in w.q)
+    head = f"worst case {info.fmt(w.value)}"
+    if w.certified:
+        head += " (certified)"
+    else:
+        head += f", bound {info.fmt(w.bound)} (not certified)"
+    return head + (f"\nat {where}" if where else "")
+
+
+# ---------------------------------------------------------------------------
+# drawing
+
+
+def _new_figure(figsize: tuple[float, float] = FIGSIZE) -> Figure:
+    fig = Figure(figsize=figsize, dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _annotate_worst(ax: Axes, x: float, y: float, text: str, at: tuple[float, float] | None = None) -> None:
+    """Star at (x, y) and a boxed label pointing at it.
+
+    The label goes at axes fraction *at* (centred) when given, else offset
+    from the star towards the middle of the axes.
+    """
+    ax.plot([x], [y], marker="*", markersize=17, color="red", markeredgecolor="white", markeredgewidth=1.2, clip_on=False, zorder=6, linestyle="none")
+    box = {"boxstyle": "round,pad=0.3", "facecolor": "white", "edgecolor": "0.4", "alpha": 0.92}
+    arrow = {"arrowstyle": "->", "color": "0.15", "linewidth": 1.0}
+    if at is None:
+        # inside the axes, at the top or bottom edge away from the star
+        y0, y1 = ax.get_ylim()
+        fy = (y - y0) / (y1 - y0) if y1 != y0 else 0.5
+        at = (0.5, 0.1 if fy > 0.5 else 0.9)
+    ann = ax.annotate(text, xy=(x, y), xytext=at, textcoords="axes fraction", ha="center", va="center", fontsize=9, bbox=box, arrowprops=arrow, zorder=7)
+    ann.set_in_layout(False)
+
+
+def _color_limits(values: np.ndarray) -> tuple[float, float, bool]:
+    """Colour limits; flat maps get a narrow band around the value instead of a noise-driven scale."""
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    scale = max(abs(lo), abs(hi), 1e-300)
+    if hi - lo <= 1e-9 * scale:
+        mid = 0.5 * (lo + hi)
+        pad = 0.01 * abs(mid) if mid != 0 else 1.0
+        return mid - pad, mid + pad, True
+    return lo, hi, False
+
+
+def _map_values(
+    chain: Chain,
+    variables: tuple[str, str],
+    active: str | Iterable[str] | None,
+    index: str,
+    base: np.ndarray,
+    resolution: int,
+    params: Mapping[str, float] | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grid axes (SI) and index values (display units), shape (len(y), len(x))."""
+    info = _info(index)
+    sx, sy = _stage_of(chain, variables[0]), _stage_of(chain, variables[1])
+    ix, iy = chain.variables.index(sx.variable), chain.variables.index(sy.variable)
+    gx, gy = _grid_axis(sx, resolution), _grid_axis(sy, resolution)
+    X, Y = np.meshgrid(gx, gy)
+    Q = np.tile(base, (X.size, 1))
+    Q[:, ix] = X.ravel()
+    Q[:, iy] = Y.ravel()
+    Z = index_values(chain, Q, active, index, params).reshape(X.shape) * info.scale
+    return gx, gy, Z
+
+
+def plot_map(
+    chain: Chain,
+    variables: Sequence[str],
+    active: str | Iterable[str] | None = None,
+    *,
+    index: str = "sigma_p",
+    worst: WorstCase | None | bool = None,
+    fixed: Mapping[str, float] | None = None,
+    params: Mapping[str, float] | None = None,
+    resolution: int = 121,
+    ax: Axes | None = None,
+    norm: Normalize | None = None,
+    colorbar: bool = True,
+    title: str | None = None,
+) -> Figure:
+    """Heat map of an index over two joint variables.
+
+    Parameters
+    ----------
+    chain : Chain
+    variables : pair of str
+        The variables on the x and y axes (over their full travel).
+    active : None, str or iterable of str
+        Every stage, a scenario name or stage names.
+    index : {"sigma_p", "sigma_r"}
+    worst : WorstCase, None or bool
+        The worst case to mark: a :class:`~kinsens.workspace.WorstCase`, or
+        None/True to compute it with :func:`kinsens.workspace.worst_case`,
+        or False for no mark.  The variables not plotted are held at the
+        worst-case configuration (so the map is a slice through it).
+    fixed : mapping, optional
+        Values (SI) of variables not plotted, overriding the worst case's.
+    params : mapping, optional
+        Parameter values (SI) passed to :func:`kinsens.sensitivity.sigma`.
+    resolution : int
+        Grid points per axis.
+    ax : Axes, optional
+        Draw into these axes (their figure is returned); default a new figure.
+    norm : Normalize, optional
+        Colour scale (share one between panels); default the map's range.
+    colorbar : bool
+        Add a colour bar to the axes.
+    title : str, optional
+        Axes title; default ``"<chain>, <scenario>"``.
+
+    Returns
+    -------
+    Figure
+    """
+    info = _info(index)
+    if len(variables) != 2:
+        raise UsageError(f"a heat map needs two variables, got {len(variables)}")
+    stages = [_stage_of(chain, v) for v in variables]
+    w = _worst(chain, active, index, None if worst is True else worst) if worst is not False else None
+    base = _base_configuration(chain, w.q if w else None)
+    if fixed:
+        base = _base_configuration(chain, {**dict(zip(chain.variables, base)), **fixed})
+    fig = ax.figure if ax is not None else _new_figure()
+    if ax is None:
+        ax = fig.add_subplot()
+    gx, gy, Z = _map_values(chain, (variables[0], variables[1]), active, index, base, resolution, params)
+    if norm is None:
+        lo, hi, flat = _color_limits(Z)
+        norm = Normalize(lo, hi)
+    else:
+        flat = _color_limits(Z)[2]
+    mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
+    ax.set_xlabel(_var_label(stages[0]))
+    ax.set_ylabel(_var_label(stages[1]))
+    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11)
+    if colorbar:
+        cb = fig.colorbar(mesh, ax=ax)
+        cb.set_label(f"{info.tex} [{info.unit}]")
+    if flat:
+        ax.text(0.5, 0.04, f"constant over this map: {float(Z.mean()):.2f} {info.unit}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9, bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
+    if w is not None:
+        ax.set_xlim(gx[0] * _var_scale(stages[0]), gx[-1] * _var_scale(stages[0]))
+        ax.set_ylim(gy[0] * _var_scale(stages[1]), gy[-1] * _var_scale(stages[1]))
+        wx, wy = w.q.get(variables[0], base[chain.variables.index(variables[0])]), w.q.get(variables[1], base[chain.variables.index(variables[1])])
+        _annotate_worst(ax, wx * _var_scale(stages[0]), wy * _var_scale(stages[1]), _worst_text(info, chain, w, variables))
+    ax._kinsens_mesh = mesh  # type: ignore[attr-defined]  # for callers sharing a colour bar
+    return fig
+
+
+def plot_line(
+    chain: Chain,
+    variable: str,
+    active: str | Iterable[str] | None = None,
+    *,
+    index: str = "sigma_p",
+    worst: WorstCase | None | bool = None,
+    fixed: Mapping[str, float] | None = None,
+    params: Mapping[str, float] | None = None,
+    resolution: int = 401,
+    ax: Axes | None = None,
+    title: str | None = None,
+) -> Figure:
+    """An index along one joint variable (the others held at the worst case).
+
+    Parameters are as in :func:`plot_map`, with one *variable*.
+
+    Returns
+    -------
+    Figure
+    """
+    info = _info(index)
+    stage = _stage_of(chain, variable)
+    w = _worst(chain, active, index, None if worst is True else worst) if worst is not False else None
+    base = _base_configuration(chain, w.q if w else None)
+    if fixed:
+        base = _base_configuration(chain, {**dict(zip(chain.variables, base)), **fixed})
+    fig = ax.figure if ax is not None else _new_figure()
+    if ax is None:
+        ax = fig.add_subplot()
+    g = _grid_axis(stage, resolution)
+    i = chain.variables.index(variable)
+    Q = np.tile(base, (g.size, 1))
+    Q[:, i] = g
+    y = index_values(chain, Q, active, index, params) * info.scale
+    ax.plot(g * _var_scale(stage), y, color="tab:blue", linewidth=2)
+    ax.set_xlabel(_var_label(stage))
+    ax.set_ylabel(f"{info.tex} [{info.unit}]")
+    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11)
+    ax.grid(True, alpha=0.3)
+    ax.set_xlim(g[0] * _var_scale(stage), g[-1] * _var_scale(stage))
+    lo, hi, flat = _color_limits(y)
+    top = max(float(y.max()), w.value * info.scale if w else float(y.max()))
+    bottom = float(y.min())
+    if flat:
+        ax.set_ylim(0.0, top * 1.3 if top > 0 else 1.0)
+        ax.text(0.5, 0.04, f"constant along {_var_tex(stage)}: {float(y.mean()):.2f} {info.unit}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9)
+    else:
+        span = top - bottom
+        ax.set_ylim(bottom - 0.55 * span, top + 0.12 * span)
+    if w is not None:
+        _annotate_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale, _worst_text(info, chain, w, [variable]), at=(0.5, 0.45 if flat else 0.13))
+    return fig
+
+
+def plot_maps(
+    chains: Sequence[Chain],
+    variables: Sequence[str],
+    active: str | Iterable[str] | None = None,
+    *,
+    index: str = "sigma_p",
+    worst: Sequence[WorstCase | None] | bool = True,
+    resolution: int = 91,
+    title: str | None = None,
+) -> Figure:
+    """Heat maps of one index for several chains, side by side on one colour scale.
+
+    Parameters
+    ----------
+    chains : sequence of Chain
+        Each must have the *variables* and the *active* scenario/stages.
+    variables : pair of str
+        x and y variables (e.g. ``("theta_t", "theta_z")``, the rotary angles).
+    active, index, resolution
+        As in :func:`plot_map`.
+    worst : sequence of WorstCase, or bool
+        Worst cases to mark (computed when True; none when False).
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    Figure
+    """
+    info = _info(index)
+    if worst is True:
+        from .workspace import worst_case
+
+        worsts: list[Any] = [worst_case(c, active) for c in chains]
+    elif worst is False:
+        worsts = [False] * len(chains)
+    else:
+        worsts = list(worst)
+    # one colour scale: the range over all maps
+    zs = []
+    for c, wc in zip(chains, worsts):
+        base = _base_configuration(c, _worst(c, active, index, wc).q if wc is not False else None)
+        zs.append(_map_values(c, (variables[0], variables[1]), active, index, base, resolution, None)[2])
+    lo = min(float(z.min()) for z in zs)
+    hi = max(float(z.max()) for z in zs)
+    lo, hi, _ = _color_limits(np.array([lo, hi]))
+    norm = Normalize(lo, hi)
+    fig = _new_figure((5.2 * len(chains) + 1.2, 5.4))
+    axes = fig.subplots(1, len(chains), squeeze=False)[0]
+    for ax, c, wc in zip(axes, chains, worsts):
+        plot_map(c, variables, active, index=index, worst=wc, resolution=resolution, ax=ax, norm=norm, colorbar=False, title=c.name)
+    cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes), shrink=0.9)
+    cb.set_label(f"{info.tex} [{info.unit}]")
+    scen = _scenario_text(chains[0], active)
+    fig.suptitle(title if title is not None else f"{info.tex} over the workspace, {scen}", fontsize=13)
+    return fig
+
+
+def _constant_figure(chain: Chain, active: str | Iterable[str] | None, index: str) -> Figure:
+    info = _info(index)
+    base = _base_configuration(chain, None)
+    value = float(index_values(chain, base[None, :], active, index)[0])
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    ax.set_axis_off()
+    half = "J_v" if info.half == "v" else r"J_\omega"
+    what = "no active stage moves it" if value == 0.0 else "it is constant over the workspace"
+    ax.text(0.5, 0.62, f"{info.tex} = {info.fmt(value)}", ha="center", va="center", fontsize=28, transform=ax.transAxes)
+    ax.text(
+        0.5,
+        0.38,
+        f"{what}:\nthe columns of ${half}$ of the active stages depend on no joint variable.",
+        ha="center",
+        va="center",
+        fontsize=13,
+        transform=ax.transAxes,
+    )
+    ax.set_title(f"{info.tex} of {chain.name}, {_scenario_text(chain, active)}", fontsize=14)
+    return fig
+
+
+def plot_index(
+    chain: Chain,
+    active: str | Iterable[str] | None = None,
+    *,
+    index: str = "sigma_p",
+    worst: WorstCase | None = None,
+    resolution: int | None = None,
+) -> Figure:
+    """The picture of ``kinsens plot``: an index over the variables it depends on.
+
+    * no variable: a statement of the constant value;
+    * one: the index along it (line);
+    * two: a heat map;
+    * more: heat-map slices through the worst-case point for each pair of
+      variables (up to four variables), or line slices (more than four).
+
+    The worst case (from :func:`kinsens.workspace.worst_case`) is marked and
+    labelled; figures are 900 x 600 pixels or larger.
+
+    Parameters
+    ----------
+    chain : Chain
+    active : None, str or iterable of str
+        Every stage, a scenario name or stage names.
+    index : {"sigma_p", "sigma_r"}
+    worst : WorstCase, optional
+        Precomputed worst case of (chain, active).
+    resolution : int, optional
+        Grid points per axis (default 161 for maps, 401 for lines).
+
+    Returns
+    -------
+    Figure
+    """
+    info = _info(index)
+    chain.resolve_active(active)
+    if worst is None:
+        from .workspace import worst_case
+
+        worst = worst_case(chain, active)
+    # the worst case has read the dependencies off the symbolic Jacobian already
+    part = getattr(worst, "p" if info.name == "sigma_p" else "r", None)
+    deps = tuple(getattr(part, "column_dependencies", None) or ()) if part is not None else index_dependencies(chain, active, index)
+    if not deps:
+        return _constant_figure(chain, active, index)
+    title = f"{info.tex} of {chain.name}, {_scenario_text(chain, active)}"
+    if len(deps) == 1:
+        fig = plot_line(chain, deps[0], active, index=index, worst=worst, resolution=resolution or 401, title=title)
+        return fig
+    if len(deps) == 2:
+        return plot_map(chain, deps, active, index=index, worst=worst, resolution=resolution or 161, title=title)
+    w = _worst(chain, active, index, worst)
+    if len(deps) <= 4:
+        pairs = list(itertools.combinations(deps, 2))
+        ncols = min(3, len(pairs))
+        nrows = math.ceil(len(pairs) / ncols)
+        fig = _new_figure((4.6 * ncols + 1.4, 4.0 * nrows + 0.9))
+        axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+        res = resolution or 81
+        base = _base_configuration(chain, w.q)
+        zs = [_map_values(chain, p, active, index, base, res, None)[2] for p in pairs]
+        lo, hi, _ = _color_limits(np.array([min(z.min() for z in zs), max(z.max() for z in zs)]))
+        norm = Normalize(lo, hi)
+        for ax, pair in zip(axes, pairs):
+            others = [v for v in deps if v not in pair]
+            sub = "slice at " + ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in others if v in w.q)
+            plot_map(chain, pair, active, index=index, worst=worst, resolution=res, ax=ax, norm=norm, colorbar=False, title=sub)
+            # one label for the whole figure is enough; keep the star on every panel
+            for t in ax.texts[:]:
+                t.remove()
+            ax.plot([w.q.get(pair[0], 0.0) * _var_scale(_stage_of(chain, pair[0]))], [w.q.get(pair[1], 0.0) * _var_scale(_stage_of(chain, pair[1]))], marker="*", markersize=15, color="red", markeredgecolor="white", linestyle="none", clip_on=False, zorder=6)
+        for ax in axes[len(pairs):]:
+            ax.set_axis_off()
+        cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes[: len(pairs)]), shrink=0.9)
+        cb.set_label(f"{info.tex} [{info.unit}]")
+        fig.suptitle(f"{title}\n★ {_worst_text(info, chain, w, deps)}", fontsize=11)
+        return fig
+    ncols = 3
+    nrows = math.ceil(len(deps) / ncols)
+    fig = _new_figure((4.4 * ncols, 3.3 * nrows + 0.9))
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, v in zip(axes, deps):
+        plot_line(chain, v, active, index=index, worst=worst, resolution=resolution or 201, ax=ax, title=f"slice along {_var_tex(_stage_of(chain, v))}")
+        for t in ax.texts[:]:
+            t.remove()
+    for ax in axes[len(deps):]:
+        ax.set_axis_off()
+    fig.suptitle(f"{title}: slices through the worst case\n★ {_worst_text(info, chain, w, []).splitlines()[0]}", fontsize=11)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# design sweeps
+
+
+def design_sweep(
+    chain: Chain,
+    values: Sequence[float],
+    *,
+    parameter: str | None = None,
+    stage: str | None = None,
+    active: str | Iterable[str] | None = None,
+) -> dict[str, np.ndarray]:
+    """Certified worst case as one parameter or one stage's repeatability changes.
+
+    Parameters
+    ----------
+    chain : Chain
+    values : sequence of float
+        SI values of the parameter (m) or repeatability (m or rad).
+    parameter : str, optional
+        Parameter name (e.g. ``"l2"``), varied with :meth:`Chain.with_parameters`.
+    stage : str, optional
+        Stage name (e.g. ``"tilt"``) whose repeatability varies
+        (:meth:`Chain.with_repeatabilities`).  Exactly one of the two.
+    active : None, str or iterable of str
+
+    Returns
+    -------
+    dict of ndarray, each shape (len(values),)
+        ``values`` (SI), ``sigma_p`` [m], ``sigma_r`` [rad], ``bound_p``,
+        ``bound_r`` and ``certified`` (bool).
+    """
+    from .workspace import worst_case
+
+    if (parameter is None) == (stage is None):
+        raise UsageError("give exactly one of parameter= and stage=")
+    rows = []
+    for v in values:
+        c = chain.with_parameters({parameter: float(v)}) if parameter is not None else chain.with_repeatabilities({stage: float(v)})  # type: ignore[dict-item]
+        w = worst_case(c, active)
+        rows.append((float(v), w.sigma_p, w.sigma_r, w.bound_p, w.bound_r, bool(w.certified)))
+    arr = list(zip(*rows)) if rows else [[]] * 6
+    keys = ("values", "sigma_p", "sigma_r", "bound_p", "bound_r", "certified")
+    return {k: np.asarray(a, dtype=bool if k == "certified" else float) for k, a in zip(keys, arr)}
+
+
+def plot_sweep(
+    x: Sequence[float],
+    series: Mapping[str, Sequence[float]],
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    ax: Axes | None = None,
+    markers: bool = True,
+) -> Figure:
+    """Lines of several series against one design variable (values already in display units).
+
+    Parameters
+    ----------
+    x : sequence of float, shape (M,)
+    series : mapping label -> sequence of float, each shape (M,)
+    xlabel, ylabel, title : str
+    ax : Axes, optional
+    markers : bool
+        Mark the computed points.
+
+    Returns
+    -------
+    Figure
+    """
+    fig = ax.figure if ax is not None else _new_figure((8.0, 5.0))
+    if ax is None:
+        ax = fig.add_subplot()
+    for label, y in series.items():
+        ax.plot(x, y, marker="o" if markers else None, markersize=4, linewidth=1.8, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=11)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9)
+    ax.set_ylim(bottom=0)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# the paper reproduced
+
+
+def _row_value(part: Any, key: str) -> float | None:
+    if not isinstance(part, Mapping):
+        return None
+    v = part.get(key)
+    return None if v is None else float(v)
+
+
+def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path: str | os.PathLike[str] | None = None) -> Figure:
+    """Paper and computed values side by side for every row of ``kinsens reproduce``.
+
+    Parameters
+    ----------
+    rows : sequence of mapping, or mapping with key ``"rows"``
+        The rows of ``kinsens reproduce --json``: ``arrangement``,
+        ``scenario``, ``paper`` and ``computed`` (each with ``sigma_r_mdeg``
+        and ``sigma_p_um``) and ``status`` (``"match"`` or ``"differs"``).
+    path : str or PathLike, optional
+        Also write the chart there as PNG (atomically); must end in ``.png``.
+
+    Returns
+    -------
+    Figure
+        Two panels (sigma_r in mdeg, sigma_p in µm), one pair of bars per row;
+        rows whose status is "differs" are labelled in red with "≠".
+    """
+    if isinstance(rows, Mapping):
+        rows = rows["rows"]
+    rows = list(rows)
+    target = check_png_path(path) if path is not None else None
+    if not rows:
+        raise UsageError("no rows to chart")
+    labels = []
+    for r in rows:
+        mark = "  ≠" if r.get("status") == "differs" else ""
+        labels.append(f"{r.get('arrangement', '?')}  {r.get('scenario', '?')}{mark}")
+    m = len(rows)
+    fig = _new_figure((13.0, 1.6 + 0.42 * m))
+    axes = fig.subplots(1, 2, sharey=True)
+    y = np.arange(m)[::-1].astype(float)
+    h = 0.38
+    for ax, index in zip(axes, ("sigma_r", "sigma_p")):
+        info = INDICES[index]
+        paper = [_row_value(r.get("paper"), info.json_key) for r in rows]
+        comp = [_row_value(r.get("computed"), info.json_key) for r in rows]
+        pv = np.array([np.nan if v is None else v for v in paper])
+        cv = np.array([np.nan if v is None else v for v in comp])
+        ax.barh(y + h / 2, np.nan_to_num(pv), height=h, color="0.65", label="paper")
+        ax.barh(y - h / 2, np.nan_to_num(cv), height=h, color="tab:blue", label="computed (kinsens)")
+        top = float(np.nanmax(np.concatenate([pv, cv, [0.0]])))
+        top = top if top > 0 else 1.0
+        # printed precision for the paper, one more digit for the computed value
+        digits = 1 if index == "sigma_r" else 2
+        for yy, v in zip(y + h / 2, pv):
+            ax.text((0 if np.isnan(v) else v) + 0.01 * top, yy, "n/a" if np.isnan(v) else f"{v:.{digits}f}", va="center", fontsize=7.5, color="0.3")
+        for yy, v in zip(y - h / 2, cv):
+            ax.text((0 if np.isnan(v) else v) + 0.01 * top, yy, "n/a" if np.isnan(v) else f"{v:.{digits + 1}f}", va="center", fontsize=7.5, color="tab:blue")
+        ax.set_xlim(0, top * 1.18)
+        ax.set_xlabel(f"{info.tex} [{info.unit}]")
+        ax.set_title("orientation, " + info.tex if index == "sigma_r" else "position, " + info.tex, fontsize=11)
+        ax.grid(True, axis="x", alpha=0.3)
+        for k in range(1, m):
+            if rows[k].get("arrangement") != rows[k - 1].get("arrangement"):
+                ax.axhline(0.5 * (y[k] + y[k - 1]), color="0.5", linewidth=0.8, linestyle="--")
+    axes[0].set_yticks(y)
+    axes[0].set_yticklabels(labels, fontsize=9)
+    axes[0].set_ylim(-0.7, m - 0.3)
+    for tick, r in zip(axes[0].get_yticklabels(), rows):
+        if r.get("status") == "differs":
+            tick.set_color("firebrick")
+    n_diff = sum(1 for r in rows if r.get("status") == "differs")
+    fig.suptitle(f"The paper's Eqs. 11-16 and Table 3 reproduced: {m - n_diff} of {m} rows match, {n_diff} differ (≠, red)", fontsize=12)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
+    if target is not None:
+        save_png(fig, target)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# files and the command
+
+
+def check_png_path(path: str | os.PathLike[str]) -> Path:
+    """Validate an output path for a PNG: ``.png`` suffix, existing writable folder.
+
+    Raises
+    ------
+    UsageError
+        When the name does not end in ``.png``, names a folder, or its folder
+        does not exist or is not writable.
+    """
+    p = Path(os.fspath(path))
+    if p.suffix.lower() != ".png":
+        raise UsageError(f"output {str(p)!r} must be a .png file")
+    if p.is_dir():
+        raise UsageError(f"output {str(p)!r} is a folder, not a .png file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"output folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"output folder {str(parent)!r} is not writable")
+    return p
+
+
+def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    """Write *fig* as PNG atomically (temporary file in the same folder, then ``os.replace``).
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    UsageError
+        For a bad path (see :func:`check_png_path`) or when writing fails.
+    """
+    p = check_png_path(path)
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=fig.dpi)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, p)
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return p
+
+
+def cli_plot(args: argparse.Namespace) -> int:
+    """``kinsens plot CHAIN [--scenario NAME] [--index sigma_p|sigma_r] --out FILE.png``."""
+    out = check_png_path(args.out)
+    chain = load_chain(args.chain)
+    chain.resolve_active(args.scenario)
+    fig = plot_index(chain, args.scenario, index=args.index)
+    save_png(fig, out)
+    print(f"wrote {out}")
+    return 0
