@@ -272,7 +272,7 @@ class _Errors:
         self.params = params
 
     def __call__(self, Q0: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """|p| (m) and rotation angle (rad) of the errors E at the rows Q0."""
+        """|p| (m) and rotation angle (rad) of errors E (N, n) at rows Q0 (N, n) or (1, n)."""
         k, prm = self.kernel, self.params
         d0 = np.asarray(k.position(Q0, prm))
         R0 = np.asarray(k.rotation(Q0, prm))
@@ -369,7 +369,7 @@ def monte_carlo(
         for start in range(0, samples, CHUNK):
             count = min(CHUNK, samples - start)
             E = _draw_errors(rng, count, rho, vertex_fraction)
-            p, r = errors(np.broadcast_to(q0, E.shape), E)
+            p, r = errors(q0[None], E)  # d(q0), R(q0) once per chunk, broadcast
             max_p, max_r = max(max_p, float(p.max())), max(max_r, float(r.max()))
             within &= bool(np.all(p <= lin_p + a_p)) and bool(np.all(r <= lin_r + a_r))
 
