@@ -163,6 +163,9 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     assert "no such folder" in capsys.readouterr().err
     assert cli.main(["batch", str(tmp_path / "missing.toml")]) == 2
     assert "no such batch file" in capsys.readouterr().err
+    assert cli.main(["batch", str(path), "--out", str(path)]) == 2
+    assert "is an input of the batch" in capsys.readouterr().err
+    assert path.read_text(encoding="utf-8") == GOOD_RUN0
     assert sorted(os.listdir(tmp_path)) == before
 
 

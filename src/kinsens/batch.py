@@ -634,7 +634,7 @@ def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TAS
         # the cases of one set of overrides run together (whatever their
         # scenario), so a worker's caches keyed on the chain serve them all
         cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.index))
-        size = max(1, min(16, math.ceil(len(cases) / (4 * max(1, parallel)))))
+        size = max(1, min(8, math.ceil(len(cases) / (4 * max(1, parallel)))))
         for start in range(0, len(cases), size):
             chunks.append(
                 [(c.index, ref, source, c.scenario, c.parameters, c.repeatability) for c in cases[start : start + size]]
@@ -683,9 +683,32 @@ def _run_local(chunks: list[list[_TASK]], rec: _Recorder, evaluator: str) -> Non
             rec.add(_evaluate_chunk([task], evaluator))
 
 
+def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker processes
+    """Worker initializer: exit when the batch process is gone.
+
+    A pool worker blocked on its task queue never sees the parent die (it
+    holds both ends of the queue's pipe), so a killed batch would leave its
+    workers running forever; a daemon thread checks the parent every second.
+    """
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="kinsens-batch-watch-parent", daemon=True).start()
+
+
 def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator: str) -> None:
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(chunks)),
+        mp_context=ctx,
+        initializer=_watch_parent,
+        initargs=(os.getpid(),),
+    )
     ok = False
     try:
         pending: set[Future[Any]] = {pool.submit(_evaluate_chunk, chunk, evaluator) for chunk in chunks}
@@ -786,6 +809,9 @@ def run_batch(
         raise UsageError(f"--out {out_path} is a directory")
     if not out_path.parent.is_dir():
         raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
+    inputs = [Path(batch.file), *(Path(s.label) for s in batch.sources.values() if s.builtin is None)]
+    if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
+        raise UsageError(f"--out {out_path} is an input of the batch")
     partial = partial_path(out_path)
     finished = _read_partial(partial, {c.key for c in batch.cases}) if partial.exists() else {}
     if finished and not resume:
