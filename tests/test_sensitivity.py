@@ -89,6 +89,8 @@ NICE = {"0": 0.0, "pi/2": math.pi / 2, "pi": math.pi, "3*pi/2": 3 * math.pi / 2,
 def numeric_rows(draw, min_n=1, max_n=8, nice=False):
     """Random D-H rows as numbers (and the chain-file strings for them)."""
     n = draw(st.integers(min_n, max_n))
+    if nice is None:  # either
+        nice = draw(st.booleans())
     rows = []
     for i in range(n):
         joint = draw(st.sampled_from(["prismatic", "revolute"]))
@@ -158,10 +160,10 @@ def test_sigma_from_jacobian_matches_brute_force_on_random_chains(rows, conventi
         assert_rel(sigma_from_jacobian(J, rho, method=method), ref)
 
 
-# each new chain is derived symbolically (about a second): few examples, short chains;
-# the Jacobian-level test above covers 1-8 stages with arbitrary twists
+# each new chain is derived symbolically (up to a second): few examples, short chains
+# (right angles or arbitrary twists); the Jacobian-level test above covers 1-8 stages
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(rows=numeric_rows(1, 4, nice=True), convention=st.sampled_from(["standard", "modified"]),
+@given(rows=numeric_rows(1, 4, nice=None), convention=st.sampled_from(["standard", "modified"]),
        seed=st.integers(0, 2**32 - 1), data=st.data())
 def test_chain_sigma_matches_brute_force_on_independent_jacobian(rows, convention, seed, data):
     names = [r["name"] for r in rows]
