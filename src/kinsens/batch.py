@@ -48,7 +48,7 @@ import os
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -442,7 +442,9 @@ def _case_key(content_hash: str, scenario: str | None, params: Sequence[tuple[st
 # ---------------------------------------------------------------------------
 # evaluation (runs in workers)
 
-_TASK = tuple  # (index, chain_ref, source, scenario, params, reps)
+#: One case as sent to a worker: (index, chain as written, chain source,
+#: scenario, parameter overrides, repeatability overrides), plain picklable data.
+_TASK = tuple[int, str, _ChainSource, "str | None", tuple[tuple[str, float], ...], tuple[tuple[str, float], ...]]
 _LOADED: dict[tuple[str, str], Chain] = {}
 
 
