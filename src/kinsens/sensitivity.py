@@ -46,6 +46,7 @@ batch of configurations through its numeric kernel (:mod:`kinsens.kernels`).
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -256,9 +257,22 @@ def brute_force_sigma(J: Any, rho: Any) -> np.ndarray:
         Columns sigma_r [rad], sigma_p [m].
     """
     J3, rho, single = _as_batch(J, rho)
-    out = np.empty((J3.shape[0], 2))
-    out[:, 0] = max_norm_brute(J3[:, 3:6, :] * rho)
-    out[:, 1] = max_norm_brute(J3[:, 0:3, :] * rho)
+    n = J3.shape[2]
+    if n > 24:
+        raise ValueError(f"brute force over 2^{n - 1} sign vectors is not feasible")
+    best = np.zeros((J3.shape[0], 2))
+    # deliberately plain (shares no code with the methods it checks): all sign
+    # vectors with s_0 = +1, 4096 at a time
+    signs = itertools.product((1.0, -1.0), repeat=max(n - 1, 0))
+    while True:
+        block = [(1.0, *rest) for rest in itertools.islice(signs, 4096)]
+        if not block:
+            break
+        E = np.array(block)[:, :n] * rho  # (M, n) vertices of the box
+        X = np.einsum("nrk,mk->nmr", J3, E)  # (N, M, 6)
+        best[:, 0] = np.maximum(best[:, 0], np.sum(X[:, :, 3:6] ** 2, axis=2).max(axis=1))
+        best[:, 1] = np.maximum(best[:, 1], np.sum(X[:, :, 0:3] ** 2, axis=2).max(axis=1))
+    out = np.sqrt(best)
     return out[0] if single else out
 
 
