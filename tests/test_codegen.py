@@ -98,11 +98,9 @@ def test_builtin_functions_match_sympy(name):
     pos, rot, jac = sympy_eval(chain, True, Q, params)
     assert_rel(module.position(Q, params), pos)
     assert_rel(module.jacobian(Q, params), jac)
-    # parameter arrays broadcast over the batch
-    l2 = np.array([0.01, 0.02, 0.03, 0.04])
-    got = module.jacobian(Q, {"l2": l2})
-    for i in range(len(Q)):
-        assert_rel(got[i], module.jacobian(Q[i], {"l2": float(l2[i])}))
+    # parameters are scalars (a sweep calls the same kernel once per value)
+    with pytest.raises(ValueError):
+        module.jacobian(Q, {"l2": np.array([0.01, 0.02, 0.03, 0.04])})
 
 
 @pytest.mark.parametrize("name", BUILTINS)
@@ -151,6 +149,9 @@ def test_batch_shapes_and_out(name):
         np.testing.assert_array_equal(out1, many[3])
         with pytest.raises(ValueError):
             call(Q, out=np.empty((6, *tail)))
+        with pytest.raises(ValueError):  # not C-contiguous
+            call(Q, out=np.empty((7, 2 * tail[-1]))[:, ::2].reshape((7, *tail)) if len(tail) == 1
+                 else np.empty((7, *tail[:-1], 2 * tail[-1]))[..., ::2])
     with pytest.raises(ValueError):
         m.jacobian(np.zeros((3, n + 1)))
     with pytest.raises(ValueError):
@@ -371,3 +372,19 @@ def test_generate_builtins_into_out_dir(tmp_path, capsys):
         assert written == codegen.module_path(chain, generated_dir()).read_text()
     assert main(["generate", "--out", str(tmp_path), "--check"]) == 0
     assert main(["generate", "no/such/chain.toml"]) == 2
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_blocks_cover_the_batch(name, monkeypatch):
+    chain = load_chain(name)
+    m = kernels.load_module(chain)
+    Q = random_configs(chain, 2 * m._BLOCK + 3, np.random.default_rng(4))
+    rho = np.array(chain.rho(None))
+    whole = [m.position(Q), m.rotation(Q), m.jacobian(Q), m.sigma(Q, rho)]
+    monkeypatch.setattr(m, "_BLOCK", 7)
+    small = [m.position(Q), m.rotation(Q), m.jacobian(Q), m.sigma(Q, rho)]
+    for a, b in zip(whole, small):
+        np.testing.assert_array_equal(a, b)
+    for i in (0, 6, 7, len(Q) - 1):
+        np.testing.assert_array_equal(m.jacobian(Q[i]), whole[2][i])
+        np.testing.assert_array_equal(m.sigma(Q[i], rho), whole[3][i])

@@ -289,19 +289,41 @@ def _check_names(chain: Chain) -> None:
 
 
 def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sympy.Expr]]) -> dict[str, Any]:
-    """One cse pass over the outputs of one function, printed."""
+    """One cse pass over the outputs of one function, printed.
+
+    Temporaries and outputs are split into those that depend on the joint
+    variables (evaluated per block of configurations) and those that do not
+    (evaluated once per call, from the parameters and half-widths).
+    """
     exprs = [sympy.sympify(e) for _, e in outputs]
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_x"), order="canonical")
+    varying: set[sympy.Basic] = set(chain.symbols)
+    fixed_temps, block_temps = [], []
     free: set[sympy.Basic] = set()
-    for _, value in temps:
+    for sym, value in temps:
         free |= value.free_symbols
-    for e in reduced:
+        printed = (printer.doprint(sym), printer.doprint(value))
+        if value.free_symbols & varying:
+            varying.add(sym)
+            block_temps.append(printed)
+        else:
+            fixed_temps.append(printed)
+    fixed_entries, block_entries = [], []
+    for (index, _), e in zip(outputs, reduced):
         free |= e.free_symbols
+        if e.free_symbols & varying:
+            block_entries.append((index, printer.doprint(e)))
+        elif e != 0:  # the fixed part starts at zero
+            fixed_entries.append((index, printer.doprint(e)))
     return {
         "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
         "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
-        "temps": [(printer.doprint(sym), printer.doprint(value)) for sym, value in temps],
-        "entries": [(index, printer.doprint(e)) for (index, _), e in zip(outputs, reduced)],
+        "fixed_temps": fixed_temps,
+        "block_temps": block_temps,
+        "fixed_entries": fixed_entries,
+        "block_entries": block_entries,
+        "all_varying": len(block_entries) == len(outputs),
+        "entries": {index: printer.doprint(e) for (index, _), e in zip(outputs, reduced)},
     }
 
 
@@ -325,7 +347,7 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
             sigma_outputs += [(f"g{b}.{g}.{c}", e) for c, e in enumerate(comps)]
         sigma_outputs += [(f"b{b}.{c}", e) for c, e in enumerate(block.box)]
     sigma_fn = _function(chain, printer, sigma_outputs)
-    printed = dict(sigma_fn["entries"])
+    printed = sigma_fn["entries"]
     sigma_blocks = []
     for b, block in enumerate(blocks):
         sigma_blocks.append(
