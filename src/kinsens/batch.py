@@ -21,10 +21,13 @@ problem is reported as one line naming the file and the place, e.g.
 Cases are evaluated in this process, in ``N`` local worker processes
 (``spawn``-safe) or on a running dask.distributed scheduler
 (:func:`run_batch`).  Workers receive a chain by built-in name or by the text
-of its file, plus the overrides as SI floats, and keep the loaded chain (and
-so the kinematic kernel, which :func:`kinsens.kernels.load` shares between
-chains that differ only in values) for every later case of that chain; cases
-are sent in chunks of one chain.  Each case is computed independently from
+of its file (no sympy objects are pickled), plus the overrides as SI floats,
+and keep the loaded chain (and so the kinematic kernel, which
+:func:`kinsens.kernels.load` shares between chains that differ only in
+values) for every later case of that chain; cases are sent in chunks of one
+chain, the scenarios of one set of overrides together.  For local workers
+each chain's kernel is generated once in the parent process first, and the
+workers import it from the kernel cache.  Each case is computed independently from
 its inputs alone, so the numbers do not depend on which process ran it or in
 what order.
 
@@ -703,7 +706,24 @@ def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker pro
     threading.Thread(target=watch, name="kinsens-batch-watch-parent", daemon=True).start()
 
 
+def _prepare_kernels(chunks: list[list[_TASK]]) -> None:
+    """Generate each chain's kernel once, here, before the workers start.
+
+    The workers then import it from the kernel cache instead of each
+    rendering the same module (and racing to write it).
+    """
+    from . import kernels
+
+    seen: set[str] = set()
+    for chunk in chunks:
+        ref, source = chunk[0][1], chunk[0][2]
+        if ref not in seen:
+            seen.add(ref)
+            kernels.load(_worker_chain(ref, source))
+
+
 def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator: str) -> None:
+    _prepare_kernels(chunks)
     ctx = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(chunks)),
