@@ -156,8 +156,8 @@ def _fmt_var(stage: Stage, value_si: float) -> str:
 def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, index: str = "sigma_p") -> tuple[str, ...]:
     """Joint variables the index can depend on.
 
-    Read off the symbolic Jacobian: the variables that appear in the half of
-    ``J`` the index uses (``J_v`` for sigma_p, ``J_w`` for sigma_r),
+    Read off the symbolic Jacobian (unsimplified, as the worst-case search
+    reads them): the variables that appear in the half of ``J`` the index uses (``J_v`` for sigma_p, ``J_w`` for sigma_r),
     restricted to the columns of the active stages.
 
     Parameters
@@ -174,7 +174,8 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     """
     info = _info(index)
     names = set(chain.resolve_active(active))
-    model = derive(chain)
+    # unsimplified, as kinsens.workspace reads them (trigsimp of general chains is slow)
+    model = derive(chain, simplify=False)
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
     free: set[sympy.Symbol] = set()
     for j, stage in enumerate(chain.stages):
@@ -768,7 +769,7 @@ def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path:
         mark = "  ≠" if r.get("status") == "differs" else ""
         labels.append(f"{r.get('arrangement', '?')}  {r.get('scenario', '?')}{mark}")
     m = len(rows)
-    fig = _new_figure((13.0, 1.6 + 0.42 * m))
+    fig = _new_figure((13.0, max(6.0, 1.6 + 0.42 * m)))
     axes = fig.subplots(1, 2, sharey=True)
     y = np.arange(m)[::-1].astype(float)
     h = 0.38

@@ -1,0 +1,291 @@
+"""Tests of kinsens.plots and ``kinsens plot``: valid PNGs of the promised size, the plotted
+numbers against the worst case and closed forms, bad arguments -> ``error:`` and exit 2."""
+
+from __future__ import annotations
+
+import math
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinsens import load_chain
+from kinsens.chain import chain_from_rows
+from kinsens.cli import main
+from kinsens.errors import UsageError
+
+plots = pytest.importorskip("kinsens.plots")
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """Width and height from the IHDR chunk, after checking the signature; also decoded by PIL/matplotlib."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE, f"{path} is not a PNG"
+    assert data[12:16] == b"IHDR"
+    width, height = struct.unpack(">II", data[16:24])
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            im.load()  # decodes the whole image: catches truncated files
+            assert im.size == (width, height)
+    except ImportError:  # pragma: no cover - PIL ships with matplotlib
+        import matplotlib.image
+
+        assert matplotlib.image.imread(path).shape[:2] == (height, width)
+    return width, height
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# ---------------------------------------------------------------------------
+# the command
+
+
+@pytest.mark.parametrize(
+    ("chain", "scenario", "index"),
+    [
+        ("PPPP-Rt-Rz", "all-coarse", "sigma_p"),  # one variable: line
+        ("PPPP-Rz-Rt", "all-coarse", "sigma_p"),  # two variables: heat map
+        ("PPPP-Rt-Rz", "linear-coarse", "sigma_p"),  # none: constant
+        ("PPP-Rz-P-Rt", "rotary", "sigma_r"),
+    ],
+)
+def test_plot_writes_png_of_expected_size(tmp_path, capsys, chain, scenario, index):
+    out = tmp_path / "map.png"
+    code, stdout, err = run_cli(capsys, "plot", chain, "--scenario", scenario, "--index", index, "--out", str(out))
+    assert code == 0, err
+    assert str(out) in stdout
+    w, h = png_size(out)
+    assert w >= 600 and h >= 400
+    # written atomically: nothing but the picture is left in the folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.png"]
+
+
+def test_plot_replaces_existing_file(tmp_path, capsys):
+    out = tmp_path / "again.png"
+    out.write_bytes(b"old contents")
+    code, _, err = run_cli(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(out))
+    assert code == 0, err
+    png_size(out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again.png"]
+
+
+def test_unknown_scenario_lists_known_ones(tmp_path, capsys):
+    out = tmp_path / "x.png"
+    code, _, err = run_cli(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "nope", "--out", str(out))
+    assert code == 2
+    assert err.startswith("error:") and "unknown scenario" in err and "all-coarse" in err
+    assert not out.exists()
+
+
+def test_bad_outputs_are_usage_errors(tmp_path, capsys):
+    cases = [
+        (str(tmp_path / "x.jpg"), ".png"),
+        (str(tmp_path / "x"), ".png"),
+        (str(tmp_path / "missing" / "x.png"), "does not exist"),
+    ]
+    folder = tmp_path / "dir.png"
+    folder.mkdir()
+    cases.append((str(folder), "folder"))
+    for out, fragment in cases:
+        code, _, err = run_cli(capsys, "plot", "PPPP-Rt-Rz", "--out", out)
+        assert code == 2, out
+        assert err.startswith("error:") and fragment in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir.png"]
+
+
+def test_unknown_chain_and_index(tmp_path, capsys):
+    code, _, err = run_cli(capsys, "plot", "NO-SUCH-CHAIN", "--out", str(tmp_path / "x.png"))
+    assert code == 2 and err.startswith("error:")
+    with pytest.raises(SystemExit) as exc:
+        main(["plot", "PPPP-Rt-Rz", "--index", "sigma_q", "--out", str(tmp_path / "x.png")])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.startswith("error:")
+    with pytest.raises(UsageError):
+        plots.plot_index(load_chain("PPPP-Rt-Rz"), index="sigma_q")
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() == 0, reason="root can write anywhere")
+def test_unwritable_folder(tmp_path, capsys):  # pragma: no cover - CI runs as a user
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o555)
+    code, _, err = run_cli(capsys, "plot", "PPPP-Rt-Rz", "--out", str(ro / "x.png"))
+    assert code == 2 and "not writable" in err
+
+
+def test_check_png_path_rejects_unwritable_folder(tmp_path, monkeypatch):
+    # os.access is what the check consults (root would pass a chmod test)
+    monkeypatch.setattr(plots.os, "access", lambda *a, **k: False)
+    with pytest.raises(UsageError, match="not writable"):
+        plots.check_png_path(tmp_path / "x.png")
+
+
+# ---------------------------------------------------------------------------
+# the numbers on the pictures
+
+
+def test_dependencies_read_off_the_jacobian():
+    from kinsens.workspace import worst_case
+
+    a, b = load_chain("PPPP-Rt-Rz"), load_chain("PPPP-Rz-Rt")
+    assert plots.index_dependencies(a, "all-coarse", "sigma_p") == ("theta_t",)
+    assert plots.index_dependencies(a, "linear-coarse", "sigma_p") == ()
+    assert plots.index_dependencies(a, "linear-coarse", "sigma_r") == ()
+    assert plots.index_dependencies(b, "all-coarse", "sigma_p") == ("theta_z", "theta_t")
+    assert plots.index_dependencies(b, "rotary", "sigma_r") == ("theta_z",)
+    # the same variables the worst-case search reads off
+    for chain, scen in ((a, "all-coarse"), (b, "all-fine"), (b, "rotary")):
+        w = worst_case(chain, scen)
+        assert plots.index_dependencies(chain, scen, "sigma_p") == tuple(w.p.column_dependencies)
+        assert plots.index_dependencies(chain, scen, "sigma_r") == tuple(w.r.column_dependencies)
+
+
+def test_tilt_line_is_l2_times_tilt_repeatability():
+    """PPPP-Rt-Rz, tilt only: sigma_p = l2 * rho_tilt everywhere (|J_v tilt column| = l2)."""
+    chain = load_chain("PPPP-Rt-Rz")
+    fig = plots.plot_index(chain, "tilt", index="sigma_p")
+    (ax,) = [a for a in fig.axes if a.lines]
+    y = np.asarray(ax.lines[0].get_ydata())
+    expected = chain.parameters["l2"] * chain.stages[chain.stage_index("tilt")].repeatability * 1e6
+    assert expected == pytest.approx(6.78, abs=0.005)
+    np.testing.assert_allclose(y, expected, rtol=1e-12)
+    x = np.asarray(ax.lines[0].get_xdata())
+    assert x[0] == pytest.approx(-45.0) and x[-1] == pytest.approx(45.0)  # degrees
+
+
+def test_heat_map_within_bound_and_star_at_worst_case():
+    from kinsens.workspace import worst_case
+
+    chain = load_chain("PPPP-Rz-Rt")
+    w = worst_case(chain, "all-coarse")
+    fig = plots.plot_index(chain, "all-coarse", index="sigma_p", worst=w, resolution=61)
+    ax = fig.axes[0]
+    z = np.asarray(ax._kinsens_mesh.get_array())
+    assert z.max() <= w.bound_p * 1e6 * (1 + 1e-9)
+    assert z.max() >= 0.99 * w.sigma_p * 1e6  # a 61 x 61 grid comes close to the maximum
+    star = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    assert len(star) == 1
+    sx, sy = star[0].get_xdata()[0], star[0].get_ydata()[0]
+    assert sx == pytest.approx(math.degrees(w.q_p["theta_z"]))
+    assert sy == pytest.approx(math.degrees(w.q_p["theta_t"]))
+    labels = " ".join(t.get_text() for t in ax.texts)
+    assert f"{w.sigma_p * 1e6:.2f} µm" in labels
+    assert ax.get_xlabel().endswith("[deg]") and "µm" in fig.axes[1].get_ylabel()
+    assert "PPPP-Rz-Rt" in ax.get_title() and "all-coarse" in ax.get_title()
+
+
+def test_constant_statement_has_the_value():
+    chain = load_chain("PPPP-Rt-Rz")
+    fig = plots.plot_index(chain, "linear-coarse", index="sigma_p")
+    texts = " ".join(t.get_text() for a in fig.axes for t in a.texts)
+    # three orthogonal unit columns: sqrt(3^2 + 0.15^2 + 0.1^2) um
+    assert f"{math.sqrt(3**2 + 0.15**2 + 0.1**2):.2f} µm" in texts
+    assert "constant" in texts
+    fig = plots.plot_index(chain, "linear-coarse", index="sigma_r")
+    assert "0.00 mdeg" in " ".join(t.get_text() for a in fig.axes for t in a.texts)
+
+
+def _three_joint_chain():
+    def rev(name, var, a, alpha, d):
+        return dict(name=name, joint="revolute", variable=var, a=a, alpha=alpha, d=d, theta=var, range=["-60 deg", "60 deg"], repeatability="50 urad")
+
+    return chain_from_rows("R3", [rev("r1", "q1", "0.1", "pi/3", "0"), rev("r2", "q2", "0.2", "pi/4", "0.05"), rev("r3", "q3", "0.1", "pi/2", "0")])
+
+
+def test_more_than_two_variables_gives_slices(tmp_path):
+    from kinsens.workspace import worst_case
+
+    chain = _three_joint_chain()
+    deps = plots.index_dependencies(chain, None, "sigma_p")
+    assert len(deps) == 3
+    w = worst_case(chain, None, time_budget=5.0)
+    fig = plots.plot_index(chain, None, index="sigma_p", worst=w, resolution=31)
+    maps = [a for a in fig.axes if hasattr(a, "_kinsens_mesh")]
+    assert len(maps) == 3  # every pair of the three variables
+    for ax in maps:
+        assert ax.get_title().startswith("slice at")
+        assert np.asarray(ax._kinsens_mesh.get_array()).max() <= w.bound_p * 1e6 * (1 + 1e-9)
+    out = plots.save_png(fig, tmp_path / "slices.png")
+    width, height = png_size(out)
+    assert width >= 600 and height >= 400
+
+
+# ---------------------------------------------------------------------------
+# the reproduce chart
+
+
+def _rows():
+    return [
+        {"arrangement": "PPPP-Rt-Rz", "scenario": "all-coarse", "paper": {"sigma_r_mdeg": 6.8, "sigma_p_um": 9.78}, "computed": {"sigma_r_mdeg": 6.8091, "sigma_p_um": 9.7811}, "status": "match", "note": ""},
+        {"arrangement": "PPPP-Rz-Rt", "scenario": "all-coarse", "paper": {"sigma_r_mdeg": 6.8, "sigma_p_um": 10.04}, "computed": {"sigma_r_mdeg": 6.8091, "sigma_p_um": 9.79}, "status": "differs", "note": "identical kinematics"},
+        {"arrangement": "PPPP-Rt-Rz", "scenario": "linear-fine", "paper": {"sigma_r_mdeg": 0.0, "sigma_p_um": 0.23}, "computed": {"sigma_r_mdeg": 0.0, "sigma_p_um": 0.2291}, "status": "match", "note": ""},
+    ]
+
+
+def test_reproduce_chart_writes_png(tmp_path):
+    out = tmp_path / "chart.png"
+    fig = plots.reproduce_chart(_rows(), out)
+    w, h = png_size(out)
+    assert w >= 600 and h >= 400
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chart.png"]
+    ax_r, ax_p = fig.axes[:2]
+    # one paper bar and one computed bar per row, with the row's values
+    widths_p = sorted(round(p.get_width(), 4) for p in ax_p.patches)
+    assert widths_p == sorted([9.78, 9.7811, 10.04, 9.79, 0.23, 0.2291])
+    labels = [t.get_text() for t in ax_r.get_yticklabels()]
+    assert any("PPPP-Rz-Rt" in s and "≠" in s for s in labels)
+    assert sum("≠" in s for s in labels) == 1
+    # the {"rows": [...]} form of --json is accepted as well
+    plots.reproduce_chart({"rows": _rows()})
+
+
+def test_reproduce_chart_bad_path(tmp_path):
+    with pytest.raises(UsageError):
+        plots.reproduce_chart(_rows(), tmp_path / "chart.svg")
+    with pytest.raises(UsageError):
+        plots.reproduce_chart(_rows(), tmp_path / "no" / "chart.png")
+    with pytest.raises(UsageError):
+        plots.reproduce_chart([], tmp_path / "chart.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reproduce_plot_command(tmp_path, capsys):
+    out = tmp_path / "reproduce.png"
+    code, stdout, err = run_cli(capsys, "reproduce", "--json", "--plot", str(out))
+    assert code == 0, err
+    w, h = png_size(out)
+    assert w >= 600 and h >= 400
+    code, _, err = run_cli(capsys, "reproduce", "--plot", str(tmp_path / "r.jpg"))
+    assert code == 2 and err.startswith("error:")
+
+
+# ---------------------------------------------------------------------------
+# matplotlib's global state
+
+
+def test_plots_leave_pyplot_and_backend_alone(tmp_path):
+    """Making and saving a picture imports no pyplot and selects no backend (notebooks keep inline)."""
+    code = (
+        "import sys, matplotlib\n"
+        "before = dict.__getitem__(matplotlib.rcParams, 'backend')\n"
+        "from kinsens import load_chain, plots\n"
+        "fig = plots.plot_index(load_chain('PPPP-Rt-Rz'), 'tilt')\n"
+        f"plots.save_png(fig, {str(tmp_path / 'p.png')!r})\n"
+        "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
+        "assert dict.__getitem__(matplotlib.rcParams, 'backend') == before, 'backend changed'\n"
+        "print('ok')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "ok"
+    png_size(tmp_path / "p.png")
