@@ -292,3 +292,42 @@ def test_cli_sigma_unknown_names_exit_2(capsys, args, word):
     assert main(["sigma", "PPPP-Rt-Rz", *args]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and word in err
+
+
+@pytest.fixture
+def numeric_gram(monkeypatch):
+    """Force the interval-formed Gram matrix (the path for large column expressions)."""
+    import kinsens.workspace as ws
+
+    monkeypatch.setattr(ws, "_SYMBOLIC_GRAM_MAX_OPS", -1)
+    monkeypatch.setattr(ws, "_PREP_CACHE", {})
+    return ws
+
+
+def test_numeric_gram_agrees_with_symbolic_gram(numeric_gram):
+    chain = load_chain("PPPP-Rz-Rt")
+    w = numeric_gram.maximize_index(chain, "p", "all-fine")
+    assert w.method == "gram-numeric"
+    assert w.certified
+    numeric_gram._PREP_CACHE.clear()
+    numeric_gram._SYMBOLIC_GRAM_MAX_OPS = 10**9
+    s = numeric_gram.maximize_index(chain, "p", "all-fine")
+    assert s.method == "gram"
+    assert w.value == pytest.approx(s.value, rel=2e-6)
+    G = grid(chain, w.searched, 181)
+    _, sp = brute_sigma(chain, G, chain.resolve_active("all-fine"))
+    assert w.bound >= sp.max() and w.value >= sp.max() * (1 - 1e-12)
+
+
+def test_numeric_gram_drops_the_first_rotation(numeric_gram):
+    # all stages revolute: the first one turns the whole chain rigidly, sigma does not depend on it
+    rng = np.random.default_rng(4)
+    chain = _random_chain(rng, 3, 0, "rrr")
+    w = numeric_gram.maximize_index(chain, "p", None)
+    assert w.method == "gram-numeric"
+    assert chain.variables[0] in w.column_dependencies and chain.variables[0] not in w.searched
+    assert w.certified
+    # the dense grid also varies the dropped variable
+    G = grid(chain, w.column_dependencies, 41)
+    _, sp = brute_sigma(chain, G, chain.stage_names)
+    assert w.bound >= sp.max() and w.value >= sp.max() * (1 - 1e-9)

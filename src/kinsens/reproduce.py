@@ -35,7 +35,7 @@ import sympy
 from .chain import Chain, load_chain
 from .errors import UsageError
 from .symbolic import derive
-from .workspace import RTOL, WorstCase, maximize_index, worst_case
+from .workspace import RTOL, WorstCase, maximize_index, trig_canonical, worst_case
 
 __all__ = ["PAPER", "PaperRow", "reproduce_rows", "kinematically_identical", "cli_reproduce"]
 
@@ -136,11 +136,12 @@ def _numerically_identical(a: Chain, b: Chain, points: int = 3) -> bool:
 def _identical_cached(a: Chain, b: Chain) -> bool:
     if not _numerically_identical(a, b):
         return False
-    ma, mb = derive(a), derive(b)
+    ma, mb = derive(a, simplify=False), derive(b, simplify=False)
     rename = {b.stages[b.stage_index(s.name)].symbol: s.symbol for s in a.stages}
 
     def same(x: sympy.Expr, y: sympy.Expr) -> bool:
-        d = sympy.expand(sympy.expand_trig(x - y.xreplace(rename)))
+        # canonical remainder modulo sin^2 + cos^2 = 1: zero exactly when the difference is identically zero
+        d = trig_canonical(x - y.xreplace(rename))
         return d == 0 or sympy.simplify(d) == 0
 
     if not all(same(x, y) for x, y in zip(ma.position, mb.position)):

@@ -57,7 +57,7 @@ from .chain import Chain
 from .interval import Interval, IntervalProgram, compile_intervals
 from .symbolic import derive
 
-__all__ = ["WorstCase", "IndexMax", "worst_case", "maximize_index", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
+__all__ = ["WorstCase", "IndexMax", "worst_case", "maximize_index", "trig_canonical", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
 
 #: Relative gap ``(bound - value) / value`` at which a maximum counts as certified.
 RTOL = 1e-6
@@ -66,7 +66,8 @@ MAX_ENUMERATED = 10
 
 _U = 2.0**-53
 _SIMPLIFY_MAX_OPS = 600
-_SIMPLIFY_MAX_STAGES = 8
+#: Above this many operations in the active columns the Gram matrix is not formed symbolically.
+_SYMBOLIC_GRAM_MAX_OPS = 600
 _WAYS = 4
 _RAD_TO_MDEG = 180.0 / math.pi * 1e3
 
@@ -98,7 +99,9 @@ class IndexMax:
     boxes : int
         Boxes evaluated.
     method : str
-        ``"zero"``, ``"constant"``, ``"gram"`` (sign vectors enumerated) or ``"first-order"``.
+        ``"zero"``, ``"constant"``, ``"gram"`` (sign vectors enumerated, Gram matrix
+        symbolic), ``"gram-numeric"`` (Gram matrix formed in interval arithmetic
+        from large column expressions) or ``"first-order"`` (many columns).
     seconds : float
         Wall time.
     """
@@ -197,7 +200,7 @@ class _Prep:
     parameters: tuple[str, ...] = ()
 
 
-def _simplify(e: sympy.Expr) -> sympy.Expr:
+def trig_canonical(e: sympy.Expr) -> sympy.Expr:
     """Canonical form of a polynomial in sines and cosines.
 
     Expands (``expand_trig`` splits sums of angles) and reduces modulo
@@ -241,8 +244,8 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     if hit is not None:
         return hit
     _, which, moving = key
-    # trigsimp of long chains is slow; the Gram entries are canonicalized here anyway
-    model = derive(chain) if chain.n <= _SIMPLIFY_MAX_STAGES else derive(chain, simplify=False)
+    # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
+    model = derive(chain, simplify=False)
     block = model.jacobian_w if which == "r" else model.jacobian_v
     cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
     columns = [sympy.Matrix(block[:, i]) for i in cols]
@@ -263,10 +266,31 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
         box = compile_intervals(entries + derivs, searched + pnames)
         point = compile_intervals(entries, searched + pnames)
         prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point, pnames)
+    elif sum(sympy.count_ops(e) for c in columns for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+        # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
+        # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
+        m = len(cols)
+        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
+        searched = column_deps
+        # the first revolute stage turns everything above it rigidly about a fixed axis: when no active
+        # column lies below it, the Gram matrix (hence sigma) does not depend on its variable
+        first_rev = next((i for i, st in enumerate(chain.stages) if st.joint == "revolute"), None)
+        entries = [e for c in columns for e in c]
+        if first_rev is not None and min(cols) >= first_rev and chain.variables[first_rev] in searched:
+            st = chain.stages[first_rev]
+            searched = tuple(v for v in searched if v != st.variable)
+            fixed = sympy.Float(0.5 * (st.range[0] + st.range[1]))  # any value: it is set at mid-travel
+            entries = [e.xreplace({st.symbol: fixed}) for e in entries]
+        idx = tuple(chain.variables.index(v) for v in searched)
+        syms = {v: s for s, v in joint.items()}
+        derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
+        box = compile_intervals(entries + derivs, searched + pnames)
+        point = compile_intervals(entries, searched + pnames)
+        prep = _Prep(which, cols, column_deps, searched, idx, "gram-numeric", pairs, box, point, pnames)
     else:
         m = len(cols)
         pairs = tuple((i, j) for i in range(m) for j in range(i, m))
-        gram = [_simplify((columns[i].T * columns[j])[0, 0]) for i, j in pairs]
+        gram = [trig_canonical((columns[i].T * columns[j])[0, 0]) for i, j in pairs]
         free: set[sympy.Symbol] = set()
         for g in gram:
             free |= g.free_symbols
@@ -376,6 +400,45 @@ class _GramBounder:
         mv = np.nextafter(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300, np.inf)
         ub = np.minimum(fb_hi, mv)
         return ub, fc_lo.max(axis=1), c, score
+
+
+class _NumericGramBounder(_GramBounder):
+    """As :class:`_GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+        super().__init__(prep, rho, pvals)
+        self.m = len(prep.cols)
+        self.I = np.array([i for i, _ in prep.pairs])
+        self.J = np.array([j for _, j in prep.pairs])
+        self.diag = self.I == self.J
+
+    def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        size = 3 * self.m
+        blocks = []
+        for b in range(len(out) // size):
+            lo = np.empty((n, size))
+            hi = np.empty((n, size))
+            for j, c in enumerate(out[b * size : (b + 1) * size]):
+                lo[:, j] = c.lo
+                hi[:, j] = c.hi
+            # entries were listed column by column: (n, m, 3) -> (n, 3, m)
+            blocks.append(Interval(lo.reshape(n, self.m, 3).transpose(0, 2, 1), hi.reshape(n, self.m, 3).transpose(0, 2, 1)))
+        col = blocks[0]
+        A, B = col[:, :, self.I], col[:, :, self.J]
+        sq = A**2
+        prod = A * B
+        prod = Interval(np.where(self.diag, sq.lo, prod.lo), np.where(self.diag, sq.hi, prod.hi))
+        res = [self._sum3(prod)]
+        for d in blocks[1:]:
+            dA, dB = d[:, :, self.I], d[:, :, self.J]
+            res.append(self._sum3(dA * B + A * dB))
+        return res
+
+    @staticmethod
+    def _sum3(x: Interval) -> tuple[np.ndarray, np.ndarray]:
+        s = x[:, 0] + x[:, 1] + x[:, 2]
+        return s.lo, s.hi
 
 
 class _FirstOrderBounder:
@@ -674,10 +737,14 @@ def maximize_index(
         sq = False
     else:
         bounder: Any = (
-            _GramBounder(prep, rho, pvals) if prep.method in ("gram", "constant") else _FirstOrderBounder(prep, rho, pvals)
+            _GramBounder(prep, rho, pvals)
+            if prep.method in ("gram", "constant")
+            else _NumericGramBounder(prep, rho, pvals)
+            if prep.method == "gram-numeric"
+            else _FirstOrderBounder(prep, rho, pvals)
         )
         sq = prep.method != "first-order"
-        if prep.method == "constant":
+        if prep.method == "constant" or not prep.searched:
             lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
             lower, bound, finished, boxes = float(lo_[0]), float(hi_[0]), True, 1
         else:
