@@ -10,12 +10,15 @@ Method
 ------
 For one index write ``G(q) = J_x(q)[:, A] diag(rho_A)`` (3 x m, the active
 non-zero columns) and ``M(q) = J_x^T J_x`` restricted to ``A`` (the Gram
-matrix of the columns, simplified symbolically).  For a sign vector ``s``,
+matrix of the columns).  For a sign vector ``s``,
 ``F_s(q) = ||G(q) s||^2 = sum_ij s_i s_j rho_i rho_j M_ij(q)`` and
 ``sigma(q)^2 = max_s F_s(q)`` (the maximum of the convex norm over the box
-``|rho_i| <= rho_i`` is at a vertex).  The indices depend only on the joint
-variables in ``M`` (a subset of those of the active columns), so only these
-are searched; the others are set at the middle of their travel.
+``|rho_i| <= rho_i`` is at a vertex).  ``M`` is formed symbolically from the
+unsimplified derivation and brought to a canonical form (polynomial in sines
+and cosines reduced modulo ``sin^2 + cos^2 = 1``, :func:`trig_canonical`), so
+identities cancel; the indices depend only on the joint variables left in
+``M`` (a subset of those of the active columns), so only these are searched;
+the others are set at the middle of their travel.
 
 Branch and bound over the box of searched variables, with, per sub-box ``B``
 (centre ``c``, half-widths ``h``) and sign vector ``s``, the upper bound
@@ -25,24 +28,31 @@ Branch and bound over the box of searched variables, with, per sub-box ``B``
 (interval enclosure and centred mean-value form; ``dM/dq`` is derived
 symbolically, everything is evaluated in outward-rounded interval arithmetic,
 :mod:`kinsens.interval`, so the bound is rigorous including rounding).  The
-mean-value form's gap shrinks quadratically near an interior maximum, so the
-relative gap reaches 1e-6 after a few dozen bisections.  Sign vectors whose
-bound falls below the incumbent are dropped for the box and all its children;
-boxes with no sign vector left are discarded.  Lower bounds: the rigorous lower
-end of ``F(c)`` at every box centre, a seed grid, and a bounded local search
-(L-BFGS-B) from the best point.  The reported value is always ``sigma``
-computed at the returned configuration (:func:`kinsens.sensitivity.sigma`).
+mean-value form's gap shrinks quadratically with the box size, so the
+relative gap reaches 1e-6 after about ten levels of subdivision.  Each round
+splits the best boxes in four along the variable contributing most to the
+mean-value term.  Sign vectors whose bound falls within the tolerance of the
+incumbent are dropped for the box and all its children (their largest bound
+is kept for the final bound); boxes with no sign vector left are discarded.
+Lower bounds: the rigorous lower end of ``F(c)`` at every box centre, a seed
+grid, and a bounded multi-scale compass search from the best point.  The
+reported value is always ``sigma`` computed at the returned configuration
+(:func:`kinsens.sensitivity.sigma`).
 
+Large column expressions (general revolute chains) are not expanded: ``M``
+and ``dM/dq`` are then formed in interval arithmetic from the columns and
+their derivatives (``"gram-numeric"``; the first revolute stage's variable is
+dropped when no active column lies below it, by rotational invariance).
 With more than :data:`MAX_ENUMERATED` active columns the sign vectors are not
 enumerated; the bound is then first order, ``sigma(B) <= sigma(c) +
 sum_i rho_i ||J_i[B] - J_i(c)||`` with ``sigma(c)`` exact (zonotope method),
-which converges more slowly: within the time budget a valid bound and the gap
-are returned, ``certified`` only if the gap closed.
+which converges more slowly.  In every case the search stops at the time
+budget with a valid bound and the gap; ``certified`` is true only if the gap
+closed to :data:`RTOL`.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from collections.abc import Iterable, Mapping
