@@ -1,0 +1,162 @@
+"""The D-H expression parser: a whitelist of arithmetic straight into sympy."""
+
+from __future__ import annotations
+
+import pytest
+import sympy
+
+from kinsens.errors import ChainError
+from kinsens.expr import MAX_DEPTH, MAX_LENGTH, is_identifier, parse_expression, symbol
+
+ALLOWED = {"l1", "l2", "theta_t"}
+
+
+def parse(text, allowed=ALLOWED):
+    return parse_expression(text, allowed, file="f.toml", where="stages[2].theta")
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("pi/2 + theta_t", sympy.pi / 2 + symbol("theta_t")),
+        ("-(l1 + theta_t)", -symbol("l1") - symbol("theta_t")),
+        ("3*pi/2", 3 * sympy.pi / 2),
+        ("0.1", sympy.Rational(1, 10)),
+        ("1e-3", sympy.Rational(1, 1000)),
+        ("+2**3", sympy.Integer(8)),
+        ("l1**2/l2", symbol("l1") ** 2 / symbol("l2")),
+        ("l2**(1/2)", sympy.sqrt(symbol("l2"))),
+        ("1_000", sympy.Integer(1000)),
+        (" ( l1 ) ", symbol("l1")),
+        (0, sympy.Integer(0)),
+        (0.25, sympy.Rational(1, 4)),
+        (7, sympy.Integer(7)),
+    ],
+)
+def test_accepted(text, expected):
+    result = parse(text)
+    assert sympy.simplify(result - expected) == 0
+    assert all(s.is_real for s in result.free_symbols)
+
+
+def test_decimals_are_exact():
+    assert parse("0.3") == sympy.Rational(3, 10)
+    assert parse("0.1 + 0.2") == sympy.Rational(3, 10)
+
+
+@pytest.mark.parametrize(
+    "text, what",
+    [
+        ("__import__('os').system('echo hi')", "call"),
+        ("print(1)", "call"),
+        ("sin(theta_t)", "call"),
+        ("l1.real", "attribute"),
+        ("().__class__.__bases__[0]", "subscripting"),
+        ("().__class__", "attribute"),
+        ("theta_t[0]", "subscripting"),
+        ("lambda: 1", "lambda"),
+        ("(lambda x: x)(1)", "call"),
+        ("'abc'", "literal str"),
+        ("b'abc'", "literal bytes"),
+        ("f'{l1}'", "string"),
+        ("l1 < l2", "comparison"),
+        ("l1 and l2", "boolean"),
+        ("l1 if l2 else 1", "conditional"),
+        ("[l1]", "a list"),
+        ("(l1, l2)", "a tuple"),
+        ("{1: 2}", "a dict"),
+        ("{l1}", "a set"),
+        ("(x := 1)", "assignment"),
+        ("l1 // 2", "FloorDiv"),
+        ("l1 % 2", "Mod"),
+        ("l1 @ l2", "MatMult"),
+        ("l1 ^ l2", "BitXor"),
+        ("~l1", "Invert"),
+        ("not l1", "Not"),
+        ("1j", "literal complex"),
+        ("...", "literal ellipsis"),
+        ("True", "literal bool"),
+        ("None", "literal NoneType"),
+        ("import os", "not a valid expression"),
+        ("os", "unknown name 'os'"),
+        ("d_x1", "unknown name 'd_x1'"),
+        ("e", "unknown name 'e'"),
+        ("E", "unknown name 'E'"),
+        ("I", "unknown name 'I'"),
+        ("oo", "unknown name 'oo'"),
+        ("__builtins__", "unknown name"),
+        ("1 +", "not a valid expression"),
+        ("", "empty"),
+        ("   ", "empty"),
+        ("1\x00", "NUL"),
+        ("1/0", "division by zero"),
+        ("1/(l1 - l1)", "division by zero"),
+        ("0**-1", "zero to a non-positive power"),
+        ("l1**l2", "exponent"),
+        ("2**17", "exponent"),
+        ("9**9**9**9", "exponent"),
+        ("((2**16)**16)**16", "too large"),
+        ("(l1**16)**16", "exponent"),
+        ("l1**16*l1**16", "exponent"),
+        ("1e13", "larger than"),
+        ("1e999", "not finite"),
+        ("1e-400", "too large"),
+        ("1/1e-400", "too large"),
+        ("*".join(["999999999999"] * 15), "too large"),
+        ("(-1)**(1/2)", "not real"),
+        ("(-8)**(1/3)", "not real"),
+        ("-" * 100 + "1", "nested deeper"),
+        ("(" * 100 + "1" + ")" * 100, "longer than"),
+        ("l1" + "+l1" * 60, "nested deeper"),
+        ("1" * (MAX_LENGTH + 1), "longer than"),
+        (True, "boolean"),
+        (None, "expected an expression string"),
+        ([1], "expected an expression string"),
+        (float("nan"), "not finite"),
+        (float("inf"), "not finite"),
+    ],
+)
+def test_rejected(text, what):
+    with pytest.raises(ChainError) as info:
+        parse(text)
+    message = str(info.value)
+    assert message.startswith("f.toml: stages[2].theta: ")
+    assert what in message, message
+    assert "\n" not in message
+
+
+def test_depth_limit_is_the_documented_one():
+    ok = "-" * MAX_DEPTH + "1"
+    assert parse(ok) == 1
+    with pytest.raises(ChainError, match="nested deeper"):
+        parse("-" * (MAX_DEPTH + 1) + "1")
+
+
+def test_parentheses_alone_do_not_nest():
+    assert parse("(" * 99 + "l1" + ")" * 99) == symbol("l1")
+
+
+def test_unknown_name_lists_allowed():
+    with pytest.raises(ChainError, match=r"allowed here: l1, l2, pi, theta_t"):
+        parse("l3")
+
+
+def test_rejection_does_not_run_code(tmp_path):
+    marker = tmp_path / "ran"
+    with pytest.raises(ChainError):
+        parse(f"__import__('pathlib').Path({str(marker)!r}).touch()")
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("name", ["x", "d_x1", "theta_t", "A9", "a" * 64])
+def test_identifiers(name):
+    assert is_identifier(name)
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["", "1x", "x-y", "x y", "x\n", "x'", 'x"', "pi", "e", "E", "I", "oo", "nan", "inf", "zoo", "_x", "__class__",
+     "lambda", "import", "None", "True", "a" * 65, "é", "x;import os", None, 3, "x\ny"],
+)
+def test_not_identifiers(name):
+    assert not is_identifier(name)

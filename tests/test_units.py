@@ -1,0 +1,81 @@
+"""Quantities: "value unit" strings read with pint, stored in SI, dimension checked."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from kinsens.errors import ChainError
+from kinsens.units import format_quantity, parse_quantity
+
+
+@pytest.mark.parametrize(
+    "text, dimension, si",
+    [
+        ("3 um", "length", 3e-6),
+        ("3 µm", "length", 3e-6),
+        ("0.15 um", "length", 0.15e-6),
+        ("45 cm", "length", 0.45),
+        ("-45 deg", "angle", -math.pi / 4),
+        ("113 urad", "angle", 113e-6),
+        ("180 degree", "angle", math.pi),
+        ("1 turn", "angle", 2 * math.pi),
+        ("2 inch", "length", 0.0508),
+        ("1 mm/m*m", "length", 1e-3),
+        ("1e-3 m", "length", 1e-3),
+        (".5 rad", "angle", 0.5),
+        ("0", "length", 0.0),
+        ("0", "angle", 0.0),
+        (0, "angle", 0.0),
+        ("  300 mm  ", "length", 0.3),
+    ],
+)
+def test_si_values(text, dimension, si):
+    assert parse_quantity(text, dimension) == pytest.approx(si, rel=1e-15, abs=0)
+
+
+@pytest.mark.parametrize(
+    "text, dimension, what",
+    [
+        ("3 um", "angle", "not an angle"),
+        ("3 deg", "length", "not a length"),
+        ("3 m*rad", "length", "not a length"),
+        ("3 m/rad", "length", "not a length"),
+        ("3 rad*m", "angle", "not an angle"),
+        ("3 sr", "angle", "not an angle"),
+        ("3 percent", "angle", "not an angle"),
+        ("3 m/m", "angle", "not an angle"),
+        ("3 s", "length", "not a length"),
+        ("3 kg", "length", "not a length"),
+        ("3 degC", "angle", "not an angle"),
+        ("3 foo", "length", "unknown unit 'foo'"),
+        ("3 furlongz", "length", "unknown unit"),
+        ("3", "length", "has no unit"),
+        ("1e999 m", "length", "not finite"),
+        ("inf m", "length", "not a quantity"),
+        ("nan m", "length", "not a quantity"),
+        ("3 m**2", "length", "not a quantity"),
+        ("2**2**2**99 m", "length", "not a quantity"),
+        ("3 __import__('os')", "length", "not a quantity"),
+        ("3 m.__class__", "length", "not a quantity"),
+        ("m 3", "length", "not a quantity"),
+        ("", "length", "not a quantity"),
+        ("3 m" + " " * 80, "length", "longer than"),
+        (3, "length", "got int"),
+        (3.5, "length", "got float"),
+        (True, "length", "got bool"),
+        (["3 m"], "length", "got list"),
+        (None, "angle", "got NoneType"),
+    ],
+)
+def test_rejected(text, dimension, what):
+    with pytest.raises(ChainError) as info:
+        parse_quantity(text, dimension, file="c.toml", where="stages[0].repeatability")
+    assert str(info.value).startswith("c.toml: stages[0].repeatability: ")
+    assert what in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize("value, dimension", [(3e-6, "length"), (-0.7853981633974483, "angle"), (0.0, "angle")])
+def test_format_round_trip(value, dimension):
+    assert parse_quantity(format_quantity(value, dimension), dimension) == value
