@@ -136,6 +136,16 @@ def main() -> None:
     t_kin = best_time(lambda: kernel.jacobian(Q, out=out)) / N
     t_kin_alloc = best_time(lambda: kinsens.jacobian(chain, Q)) / N
     J = kinsens.jacobian(chain, Q)
+    # the floor: writing the (N, 6, n) output once, no arithmetic (memory bandwidth)
+    t_floor = best_time(lambda: out.fill(0.0)) / N
+    # compute rate with the output in cache: blocks of 2048 configurations into one reused buffer
+    buf = np.empty((2048, 6, chain.n))
+
+    def in_cache():
+        for start in range(0, N, 2048):
+            kernel.jacobian(Q[start : start + 2048], out=buf[: min(2048, N - start)])
+
+    t_cache = best_time(in_cache) / N
 
     # --- Jacobian: pinocchio loop ------------------------------------------
     import pinocchio as pin
@@ -172,9 +182,12 @@ def main() -> None:
     print("\nJacobian (N, 6, 6), seconds per configuration")
     print(f"  kinsens kernel (out given)   {t_kin:.3e}")
     print(f"  kinsens.jacobian (allocates) {t_kin_alloc:.3e}")
+    print(f"  output written once (fill)   {t_floor:.3e}   (memory-bandwidth floor of any (N, 6, n) result)")
+    print(f"  kinsens, output in cache     {t_cache:.3e}   (blocks of 2048 into one reused buffer)")
     print(f"  pinocchio loop ({len(sub):,})    {t_pin:.3e}   max |J_pin - J| = {err_pin:.1e}")
     print(f"  sympy lambdify(cse=True)     {t_lamb:.3e}   max |J_lambdify - J| = {err_lamb:.1e}")
     print(f"  ratio pinocchio / kinsens.jacobian = {t_pin / t_kin_alloc:.1f}x (target >= 40x)")
+    print(f"  ratio pinocchio / kinsens, output in cache = {t_pin / t_cache:.1f}x")
     print(f"  ratio lambdify / kinsens.jacobian  = {t_lamb / t_kin_alloc:.2f}x")
 
     # --- sigma, all-coarse ----------------------------------------------------

@@ -5,11 +5,9 @@ numpy-only import, and the drift check of ``kinsens generate``."""
 from __future__ import annotations
 
 import itertools
-import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import jinja2
 import numpy as np

@@ -41,7 +41,7 @@ from .resources import generated_dir
 __all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "evaluate_chunked"]
 
 _MODULES: dict[str, ModuleType] = {}
-_KERNELS: dict[tuple[str, tuple[tuple[str, float], ...]], Kernel] = {}
+_KERNELS: dict[Chain, Kernel] = {}  # per chain (frozen, hashable): no hashing of templates per call
 _LOCK = threading.RLock()
 
 
@@ -189,12 +189,11 @@ def load(chain: Chain) -> Kernel:
         the chain's parameter values as defaults.  Chains differing only in
         parameter values, travels or repeatabilities share one module.
     """
-    key = (codegen.kernel_hash(chain), tuple(sorted(chain.parameters.items())))
     with _LOCK:
-        kernel = _KERNELS.get(key)
-        if kernel is None or kernel.module is not _MODULES.get(key[0]):
+        kernel = _KERNELS.get(chain)
+        if kernel is None:
             kernel = Kernel(chain, load_module(chain))
-            _KERNELS[key] = kernel
+            _KERNELS[chain] = kernel
         return kernel
 
 
