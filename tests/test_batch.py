@@ -381,3 +381,24 @@ def test_resume_from_progress_file_in_any_order(tmp_path, monkeypatch, reference
             assert a["certified"] == b["certified"]
         else:
             assert a == b
+
+
+def test_a_case_the_search_rejects_stops_the_batch_and_keeps_the_rest(tmp_path, monkeypatch, capsys):
+    import kinsens.workspace as ws
+    from kinsens.errors import KinsensError
+
+    real = ws.worst_case
+
+    def picky(chain, active=None, **kw):
+        if chain.parameters["l2"] == parse_quantity("6 cm", "length") and active == "tilt":
+            raise KinsensError("no good")
+        return real(chain, active=active, **kw)
+
+    monkeypatch.setattr(ws, "worst_case", picky)
+    path = _write(tmp_path, RESUME)
+    assert cli.main(["batch", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"error: {path}: case 2 (PPPP-Rt-Rz, tilt, parameters.l2=6 cm, repeatability.tilt=50 urad): ")
+    assert err.endswith("no good")
+    assert not (tmp_path / "batch.csv").exists()
+    assert len(partial_path(tmp_path / "batch.csv").read_text(encoding="utf-8").splitlines()) == 2

@@ -652,6 +652,7 @@ class _Recorder:
 
     def __init__(self, batch: Batch, partial: Path, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
         self.batch = batch
+        self.by_index = {case.index: case for case in batch.cases}
         self.bar = bar
         self.results: dict[int, Mapping[str, Any]] = {}
         for case in batch.cases:
@@ -665,7 +666,7 @@ class _Recorder:
 
     def add(self, items: Iterable[tuple[int, str, Any]]) -> None:
         for index, status, payload in items:
-            case = self.batch.cases[index]
+            case = self.by_index[index]
             if status != "ok":
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
