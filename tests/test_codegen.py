@@ -386,3 +386,17 @@ def test_blocks_cover_the_batch(name, monkeypatch):
     for i in (0, 6, 7, len(Q) - 1):
         np.testing.assert_array_equal(m.jacobian(Q[i]), whole[2][i])
         np.testing.assert_array_equal(m.sigma(Q[i], rho), whole[3][i])
+
+
+def test_one_stage_chain_without_parameters():
+    rows = [dict(name="spin", joint="revolute", variable="t", a="0.1", alpha="0", d="0", theta="t",
+                 range=["-1 rad", "1 rad"], repeatability="10 urad")]
+    chain = chain_from_rows("one-stage", rows)
+    m = kernels.load_module(chain)
+    assert m.PARAMETERS == {} and m.VARIABLES == ("t",)
+    Q = np.array([[0.3], [-0.7]])
+    _, _, jac = sympy_eval(chain, False, Q)
+    assert_rel(m.jacobian(Q), jac)
+    rho = np.array([1e-5])
+    assert_rel(m.sigma(Q, rho), brute_sigma(jac, rho))
+    np.testing.assert_allclose(m.sigma(Q[0], rho), [1e-5, 0.1 * 1e-5], rtol=1e-15)

@@ -38,7 +38,7 @@ from . import codegen
 from .chain import Chain
 from .resources import generated_dir
 
-__all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "evaluate_chunked"]
+__all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "candidates", "evaluate_chunked"]
 
 _MODULES: dict[str, ModuleType] = {}
 _KERNELS: dict[Chain, Kernel] = {}  # per chain (frozen, hashable): no hashing of templates per call
