@@ -392,13 +392,13 @@ class _GramBounder:
         c = 0.5 * (lo + hi)
         c = np.minimum(np.maximum(c, lo), hi)
         h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
-        Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
-        blocks = self._gram(self.prep.box_program, Xb, n)
+        # one program call for the boxes and their centres (stacked; the derivatives at the centres are unused)
+        X = [Interval(np.concatenate([lo[:, j], c[:, j]]), np.concatenate([hi[:, j], c[:, j]])) for j in range(self.k)]
+        both = self._gram(self.prep.box_program, X, 2 * n)
+        blocks = [(blo[:n], bhi[:n]) for blo, bhi in both]
         (glo, ghi) = blocks[0]
         _, fb_hi = self._combine(glo, ghi)
-        Xc = [Interval.point(c[:, j]) for j in range(self.k)]
-        ((clo, chi),) = self._gram(self.prep.point_program, Xc, n)
-        fc_lo, fc_hi = self._combine(clo, chi)
+        fc_lo, fc_hi = self._combine(both[0][0][n:], both[0][1][n:])
         score = np.empty((n, self.ns, self.k))
         for j in range(self.k):
             dlo, dhi = blocks[1 + j]
@@ -523,7 +523,7 @@ def _exact_sigma(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
 # branch and bound
 
 
-def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 2048) -> np.ndarray:
+def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 512) -> np.ndarray:
     """Seed points for the incumbent: a grid (few variables) or reproducible pseudo-random points."""
     k = lo.size
     if 3**k > total:
@@ -536,7 +536,7 @@ def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 2048) -> np.ndarray:
 
 
 def _local_search(
-    bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 40, deadline: float = math.inf
+    bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 15, deadline: float = math.inf
 ) -> np.ndarray:
     """Bounded multi-scale compass search for a local maximum from *x0*.
 
