@@ -144,3 +144,168 @@ def run_cli(capsys):
         return status, out, err
 
     return run
+
+
+# ---------------------------------------------------------------------------
+# chain files as data, and a minimal TOML writer for them
+
+
+def valid_chain_data() -> dict:
+    """A small valid chain (2 stages, one parameter, one scenario) as parsed TOML."""
+    return {
+        "name": "two-stage",
+        "convention": "standard",
+        "parameters": {"l1": "10 cm"},
+        "stages": [
+            {"name": "x", "joint": "prismatic", "variable": "d_x", "a": "0", "alpha": "pi/2", "d": "d_x",
+             "theta": "0", "range": ["0 mm", "100 mm"], "repeatability": "1 um"},
+            {"name": "tilt", "joint": "revolute", "variable": "theta_t", "a": "l1", "alpha": "0", "d": "0",
+             "theta": "pi/2 + theta_t", "range": ["-45 deg", "45 deg"], "repeatability": "100 urad"},
+        ],
+        "scenarios": {"tilt-only": ["tilt"]},
+    }
+
+
+def _value(v) -> str:
+    import json
+    import math
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if v != v else ("inf" if v > 0 else "-inf")
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def dumps(data: dict) -> str:
+    """TOML text of *data*: scalars and arrays inline, tables and arrays of tables as sections."""
+    import json
+
+    lines, sections = [], []
+    for k, v in data.items():
+        key = json.dumps(k)
+        if isinstance(v, dict):
+            sections.append(f"[{key}]")
+            sections += [f"{json.dumps(a)} = {_value(b)}" for a, b in v.items()]
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            for table in v:
+                sections.append(f"[[{key}]]")
+                sections += [f"{json.dumps(a)} = {_value(b)}" for a, b in table.items()]
+        else:
+            lines.append(f"{key} = {_value(v)}")
+    return "\n".join(lines + sections) + "\n"
+
+
+def _set(path, value):
+    """Mutator setting data[path...] = value (``...`` deletes the key)."""
+
+    def mutate(data):
+        target = data
+        for key in path[:-1]:
+            target = target[key]
+        if value is ...:
+            del target[path[-1]]
+        else:
+            target[path[-1]] = value
+
+    return mutate
+
+
+def _rename_var(data):
+    data["stages"][1]["variable"] = "l1"
+
+
+def _dup_var(data):
+    data["stages"][1]["variable"] = "d_x"
+    data["stages"][1]["theta"] = "d_x"
+
+
+S0, S1 = ("stages", 0), ("stages", 1)
+
+#: (id, mutator of valid_chain_data(), where the error is reported, words of the message)
+BAD_CHAIN_CASES = [
+    ("unknown-top-key", _set(("colour",), "red"), "colour", "unknown key"),
+    ("missing-name", _set(("name",), ...), "name", "missing required key"),
+    ("missing-stages", _set(("stages",), ...), "stages", "missing required key"),
+    ("no-stages", _set(("stages",), []), "stages", "at least one stage"),
+    ("stages-not-array", _set(("stages",), "x"), "stages", "expected an array of tables"),
+    ("stage-not-table", _set(("stages",), [1, 2]), "stages[0]", "expected a table"),
+    ("name-not-string", _set(("name",), 3), "name", "expected a string, got an integer"),
+    ("name-with-quote", _set(("name",), 'a"; import os; "'), "name", "must be 1-64 characters"),
+    ("name-with-newline", _set(("name",), "a\nimport os"), "name", "must be 1-64 characters"),
+    ("convention", _set(("convention",), "craig"), "convention", 'must be "standard" or "modified"'),
+    ("description-type", _set(("description",), ["x"]), "description", "expected a string"),
+    ("parameters-type", _set(("parameters",), ["l1"]), "parameters", "expected a table"),
+    ("parameter-name", _set(("parameters",), {"l 1": "1 m"}), "parameters.l 1", "must be an identifier"),
+    ("parameter-pi", _set(("parameters",), {"pi": "1 m"}), "parameters.pi", "must be an identifier"),
+    ("parameter-unit", _set(("parameters", "l1"), "10 deg"), "parameters.l1", "not a length"),
+    ("parameter-unknown-unit", _set(("parameters", "l1"), "10 parsec2"), "parameters.l1", "unknown unit"),
+    ("unknown-stage-key", _set((*S0, "colour"), "red"), "stages[0].colour", "unknown key"),
+    ("missing-stage-key", _set((*S1, "repeatability"), ...), "stages[1].repeatability", "missing required key"),
+    ("missing-range", _set((*S0, "range"), ...), "stages[0].range", "missing required key"),
+    ("joint-kind", _set((*S0, "joint"), "spherical"), "stages[0].joint", 'must be "prismatic" or "revolute"'),
+    ("joint-type", _set((*S0, "joint"), 1), "stages[0].joint", "expected a string"),
+    ("stage-name-quote", _set((*S0, "name"), "x'"), "stages[0].name", "is not an identifier"),
+    ("stage-name-newline", _set((*S0, "name"), "x\nimport os"), "stages[0].name", "is not an identifier"),
+    ("stage-name-code", _set((*S0, "name"), "__import__('os')"), "stages[0].name", "is not an identifier"),
+    ("stage-name-keyword", _set((*S0, "name"), "lambda"), "stages[0].name", "is not an identifier"),
+    ("variable-not-identifier", _set((*S0, "variable"), "d-x"), "stages[0].variable", "is not an identifier"),
+    ("variable-pi", _set((*S1, "variable"), "pi"), "stages[1].variable", "is not an identifier"),
+    ("variable-is-parameter", _rename_var, "stages[1].variable", "has the name of a parameter"),
+    ("variable-absent", _set((*S0, "d"), "1/10"), "stages[0].d", "must appear in d"),
+    ("variable-absent-revolute", _set((*S1, "theta"), "pi/2"), "stages[1].theta", "must appear in theta"),
+    ("variable-misplaced-prismatic", _set((*S0, "theta"), "d_x"), "stages[0].theta", "may appear only in d"),
+    ("variable-misplaced-revolute", _set((*S1, "a"), "theta_t"), "stages[1].a", "may appear only in theta"),
+    ("variable-cancels", _set((*S0, "d"), "d_x - d_x + 1"), "stages[0].d", "must appear in d"),
+    ("other-stage-variable", _set((*S1, "d"), "d_x"), "stages[1].d", "unknown name 'd_x'"),
+    ("unknown-symbol", _set((*S1, "a"), "l7"), "stages[1].a", "unknown name 'l7'"),
+    ("expr-call", _set((*S1, "a"), "__import__('os').system('true')"), "stages[1].a", "a function call"),
+    ("expr-attribute", _set((*S1, "a"), "l1.real"), "stages[1].a", "attribute access"),
+    ("expr-subscript", _set((*S1, "a"), "l1[0]"), "stages[1].a", "subscripting"),
+    ("expr-lambda", _set((*S1, "a"), "lambda: 0"), "stages[1].a", "a lambda"),
+    ("expr-bool", _set((*S1, "a"), True), "stages[1].a", "boolean"),
+    ("expr-list", _set((*S1, "a"), ["l1"]), "stages[1].a", "expected an expression string"),
+    ("expr-huge-power", _set((*S1, "a"), "9**9**9**9"), "stages[1].a", "exponent"),
+    ("expr-tower", _set((*S1, "a"), "((2**16)**16)**16"), "stages[1].a", "too large"),
+    ("expr-nested", _set((*S1, "a"), "(" * 10000 + "1" + ")" * 10000), "stages[1].a", "longer than"),
+    ("expr-long", _set((*S1, "a"), "1+" * 500_000 + "1"), "stages[1].a", "longer than"),
+    ("expr-complex", _set((*S1, "a"), "(-1)**(1/2)"), "stages[1].a", "not real"),
+    ("duplicate-stage", _set((*S1, "name"), "x"), "stages[1].name", "duplicate stage name"),
+    ("duplicate-variable", _dup_var, "stages[1].variable", "duplicate variable name"),
+    ("range-type", _set((*S0, "range"), "0 mm"), "stages[0].range", "expected an array"),
+    ("range-length", _set((*S0, "range"), ["0 mm"]), "stages[0].range", "must be [low, high]"),
+    ("range-reversed", _set((*S0, "range"), ["100 mm", "0 mm"]), "stages[0].range", "low must be less than high"),
+    ("range-empty", _set((*S0, "range"), ["1 mm", "1 mm"]), "stages[0].range", "low must be less than high"),
+    ("range-infinite", _set((*S0, "range"), ["0 mm", "1e999 mm"]), "stages[0].range[1]", "not finite"),
+    ("range-float-inf", _set((*S0, "range"), ["0 mm", float("inf")]), "stages[0].range[1]", "got float"),
+    ("range-unit", _set((*S1, "range"), ["-1 mm", "1 mm"]), "stages[1].range[0]", "not an angle"),
+    ("range-unknown-unit", _set((*S1, "range"), ["-1 blorp", "1 deg"]), "stages[1].range[0]", "unknown unit"),
+    ("repeatability-negative", _set((*S0, "repeatability"), "-1 um"), "stages[0].repeatability", "must be positive"),
+    ("repeatability-zero", _set((*S0, "repeatability"), "0 um"), "stages[0].repeatability", "must be positive"),
+    ("repeatability-bare-zero", _set((*S0, "repeatability"), 0), "stages[0].repeatability", "must be positive"),
+    ("repeatability-nan", _set((*S0, "repeatability"), float("nan")), "stages[0].repeatability", "quantity string"),
+    ("repeatability-nan-text", _set((*S0, "repeatability"), "nan um"), "stages[0].repeatability", "not a quantity"),
+    ("repeatability-inf", _set((*S0, "repeatability"), "1e400 um"), "stages[0].repeatability", "not finite"),
+    ("repeatability-unit", _set((*S1, "repeatability"), "1 um"), "stages[1].repeatability", "not an angle"),
+    ("repeatability-dimension", _set((*S0, "repeatability"), "1 urad"), "stages[0].repeatability", "not a length"),
+    ("scenario-unknown-stage", _set(("scenarios",), {"s": ["x", "zz"]}), "scenarios.s[1]", "unknown stage 'zz'"),
+    ("scenario-empty", _set(("scenarios",), {"s": []}), "scenarios.s", "at least one stage"),
+    ("scenario-twice", _set(("scenarios",), {"s": ["x", "x"]}), "scenarios.s[1]", "listed twice"),
+    ("scenario-type", _set(("scenarios",), {"s": "x"}), "scenarios.s", "expected an array"),
+    ("scenario-name", _set(("scenarios",), {"a b": ["x"]}), "scenarios.a b", "scenario name"),
+    ("base-rotation-shape", _set(("base_rotation",), [[1, 0], [0, 1]]), "base_rotation", "3x3"),
+    ("base-rotation-row", _set(("base_rotation",), [[1, 0, 0], [0, 1], [0, 0, 1]]), "base_rotation[1]", "3 numbers"),
+    ("base-rotation-type", _set(("base_rotation",), [[1, 0, 0], [0, "1", 0], [0, 0, 1]]), "base_rotation[1][1]", "a number"),
+    ("base-rotation-nan", _set(("base_rotation",), [[1, 0, 0], [0, float("nan"), 0], [0, 0, 1]]), "base_rotation[1][1]", "finite"),
+    ("base-rotation-scaled", _set(("base_rotation",), [[2, 0, 0], [0, 1, 0], [0, 0, 1]]), "base_rotation", "not a rotation"),
+    ("base-rotation-skewed", _set(("base_rotation",), [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]), "base_rotation", "not a rotation"),
+    ("base-rotation-reflection", _set(("base_rotation",), [[1, 0, 0], [0, 1, 0], [0, 0, -1]]), "base_rotation", "reflection"),
+]

@@ -1,0 +1,175 @@
+"""Chain files: loading the built-ins, and a failing example for each validation rule."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+
+from kinsens import ChainError, load_chain
+from kinsens.chain import (
+    BUILTIN_FILES,
+    MAX_FILE_BYTES,
+    MAX_STAGES,
+    builtin_chains,
+    chain_from_rows,
+    module_name,
+    parse_chain,
+)
+from kinsens.errors import UsageError
+
+from conftest import BAD_CHAIN_CASES, BUILTINS, dumps, valid_chain_data
+
+NOTES_REPEATABILITY = {
+    "x_coarse": 3e-6, "y": 0.15e-6, "x_fine": 0.15e-6, "z": 0.1e-6, "tilt": 113e-6, "rot": 35e-6,
+}
+NOTES_SCENARIOS = {
+    "all-coarse": {"x_coarse", "y", "z", "tilt", "rot"},
+    "all-fine": {"y", "x_fine", "z", "tilt", "rot"},
+    "linear-coarse": {"x_coarse", "y", "z"},
+    "linear-fine": {"y", "x_fine", "z"},
+    "rotary": {"tilt", "rot"},
+    "tilt": {"tilt"},
+}
+VARIABLES = {"x_coarse": "d_x1", "y": "d_y", "x_fine": "d_x2", "z": "d_z", "tilt": "theta_t", "rot": "theta_z"}
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtins(name):
+    chain = load_chain(name)
+    assert chain.name == name and chain.n == 6
+    assert set(chain.stage_names) == set(NOTES_REPEATABILITY)
+    assert dict(chain.parameters) == pytest.approx({"l1": 0.45, "l2": 0.06}, rel=1e-15)
+    for stage in chain.stages:
+        assert stage.variable == VARIABLES[stage.name]
+        assert stage.repeatability == pytest.approx(NOTES_REPEATABILITY[stage.name], rel=1e-12)
+        assert stage.joint == ("revolute" if stage.name in ("tilt", "rot") else "prismatic")
+        lo, hi = stage.range
+        assert lo < hi and math.isfinite(lo) and math.isfinite(hi)
+    assert {k: set(v) for k, v in chain.scenarios.items()} == NOTES_SCENARIOS
+    assert chain.source and chain.source.endswith(BUILTIN_FILES[name])
+    assert chain.description  # travels are assumptions, said so in the description
+    assert load_chain(chain.source) == chain
+
+
+def test_builtin_names_and_modules():
+    assert builtin_chains() == BUILTINS
+    assert module_name("PPPP-Rt-Rz") == "pppp_rt_rz"
+    assert module_name("PPP-Rz-P-Rt") == "ppp_rz_p_rt"
+    assert module_name("3-axis") == "chain_3_axis"
+
+
+def test_resolve_active_and_rho():
+    chain = load_chain("PPPP-Rt-Rz")
+    assert chain.resolve_active(None) == chain.stage_names
+    assert chain.resolve_active("rotary") == ("tilt", "rot")
+    assert chain.resolve_active(["rot", "y"]) == ("y", "rot")  # stage order
+    rho = chain.rho("tilt")
+    assert rho == tuple(113e-6 if n == "tilt" else 0.0 for n in chain.stage_names)
+    with pytest.raises(UsageError, match="unknown scenario 'nope'.*known: all-coarse"):
+        chain.resolve_active("nope")
+    with pytest.raises(UsageError, match="unknown stage 'q'.*known: x_coarse"):
+        chain.resolve_active(["q"])
+
+
+def test_with_parameters_and_repeatabilities():
+    chain = load_chain("PPPP-Rt-Rz")
+    other = chain.with_parameters({"l2": 0.1})
+    assert other.parameters["l2"] == 0.1 and chain.parameters["l2"] == 0.06
+    assert other.structure_hash() == chain.structure_hash()
+    assert other.content_hash() != chain.content_hash()
+    rep = chain.with_repeatabilities({"tilt": 1e-6})
+    assert rep.stages[chain.stage_index("tilt")].repeatability == 1e-6
+    for bad in (0.0, -1e-6, math.nan, math.inf):
+        with pytest.raises(UsageError):
+            chain.with_repeatabilities({"tilt": bad})
+    with pytest.raises(UsageError):
+        chain.with_parameters({"l3": 1.0})
+    with pytest.raises(UsageError):
+        chain.with_parameters({"l1": math.nan})
+
+
+def test_structure_hash_sees_the_form_only():
+    a, b, c = (load_chain(n) for n in BUILTINS)
+    assert len({a.structure_hash(), b.structure_hash(), c.structure_hash()}) == 3
+
+
+def test_valid_example_loads(tmp_path):
+    path = tmp_path / "ok.toml"
+    path.write_text(dumps(valid_chain_data()))
+    chain = load_chain(path)
+    assert chain.stage_names == ("x", "tilt") and chain.scenarios == {"tilt-only": ("tilt",)}
+    assert chain.stages[0].range == (0.0, pytest.approx(0.1, rel=1e-15))
+
+
+@pytest.mark.parametrize("case", BAD_CHAIN_CASES, ids=[c[0] for c in BAD_CHAIN_CASES])
+def test_each_rule_has_a_failing_example(case, tmp_path):
+    _, mutate, where, what = case
+    data = copy.deepcopy(valid_chain_data())
+    mutate(data)
+    path = tmp_path / "bad.toml"
+    path.write_text(dumps(data), encoding="utf-8")
+    with pytest.raises(ChainError) as info:
+        load_chain(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: {where}: "), message
+    assert what in message, message
+    assert "\n" not in message and "\r" not in message
+    assert info.value.file == str(path) and info.value.where == where
+    assert isinstance(info.value, ValueError)
+
+
+@pytest.mark.parametrize(
+    "text, what",
+    [
+        ("", "empty chain file"),
+        ("# only a comment\n", "empty chain file"),
+        ("name = ", "invalid TOML"),
+        ("name = 'a'\nname = 'b'\n", "invalid TOML"),
+        ("[[stages]\n", "invalid TOML"),
+        ("x = " + "[" * 100_000, "invalid TOML"),
+        ("x = " + "{a = " * 50_000, "invalid TOML"),
+        ("x = " + "1" * 5000, "invalid TOML"),
+        ("\x00", "invalid TOML"),
+    ],
+)
+def test_not_toml(text, what):
+    with pytest.raises(ChainError, match=what) as info:
+        parse_chain(text, "t.toml")
+    assert str(info.value).startswith("t.toml: ")
+
+
+def test_file_problems(tmp_path):
+    with pytest.raises(ChainError, match="no such chain file.*PPPP-Rt-Rz"):
+        load_chain(tmp_path / "missing.toml")
+    with pytest.raises(ChainError, match="is a directory"):
+        load_chain(tmp_path)
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"#" * (MAX_FILE_BYTES + 1))
+    with pytest.raises(ChainError, match="larger than"):
+        load_chain(big)
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b"name = '\xe9'\n")
+    with pytest.raises(ChainError, match="not UTF-8"):
+        load_chain(latin)
+    with pytest.raises(ChainError, match="not a valid file path"):
+        load_chain("a\x00b.toml")
+
+
+def test_too_many_stages():
+    row = valid_chain_data()["stages"][0]
+    rows = [dict(row, name=f"s{i}", variable=f"q{i}", d=f"q{i}") for i in range(MAX_STAGES + 1)]
+    with pytest.raises(ChainError, match=f"more than {MAX_STAGES} stages"):
+        chain_from_rows("long", rows)
+    assert chain_from_rows("ok", rows[:MAX_STAGES]).n == MAX_STAGES
+
+
+def test_chain_from_rows_validates_like_a_file():
+    data = valid_chain_data()
+    chain = chain_from_rows("t", data["stages"], parameters=data["parameters"], scenarios=data["scenarios"])
+    assert chain.stage_names == ("x", "tilt")
+    with pytest.raises(ChainError, match=r"<t>: stages\[0\].joint"):
+        chain_from_rows("t", [dict(data["stages"][0], joint="ball")])
+    with pytest.raises(ChainError, match="reflection"):
+        chain_from_rows("t", data["stages"][:1], base_rotation=[[1, 0, 0], [0, -1, 0], [0, 0, 1]])
