@@ -57,7 +57,6 @@ import math
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -244,9 +243,10 @@ def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
 _PREP_CACHE: dict[Any, _Prep] = {}
 
 
-@lru_cache(maxsize=256)
-def _structure_hash(chain: Chain) -> str:
-    return chain.structure_hash()
+def _structure_hash(chain: Chain) -> Any:
+    """Key of the kinematic form (what :meth:`Chain.structure` holds), without printing expressions."""
+    stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
+    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages)
 
 
 def _prepare_cached(key: Any, chain: Chain) -> _Prep:
