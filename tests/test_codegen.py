@@ -245,7 +245,7 @@ def chains(draw):
     return chain_from_rows(f"rand-{n}-{tag}", rows, parameters={"a1": "4 cm"}, convention=convention)
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(chain=chains(), seed=st.integers(0, 2**32 - 1))
 def test_random_chains_match_sympy_and_brute_force(chain, seed):
     assert not codegen.default_simplify(chain)
