@@ -77,9 +77,9 @@ def main() -> None:
     t_cold_notes = cold(True)
 
     reproduce_rows(notes=False)  # warm the caches
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rows = reproduce_rows(notes=False)
-    t_warm = time.perf_counter() - t0
+    t_warm, c_warm = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     reproduce_rows(notes=True)
     t_warm_notes = time.perf_counter() - t0
@@ -113,7 +113,7 @@ def main() -> None:
     print(f"16 rows, certified, cold (fresh interpreter, incl. import + derivation): {t_cold_bare:.2f} s"
           f" (goal < {GOAL_S:.0f} s: {'met' if t_cold_bare < GOAL_S else 'NOT met'})")
     print(f"16 rows with notes (travel bisections), cold: {t_cold_notes:.2f} s")
-    print(f"16 rows, warm (symbolic work cached): {t_warm:.2f} s; with notes: {t_warm_notes:.2f} s")
+    print(f"16 rows, warm (symbolic work cached): {t_warm:.2f} s wall, {c_warm:.2f} s CPU; with notes: {t_warm_notes:.2f} s")
     print(f"all certified: {all(r['certified'] for r in rows)}")
     print(f"peer, dense grid (no bound): {t_grid_total:.2f} s for the 16 rows vs certified search {t_cert_total:.2f} s "
           f"(ratio grid/certified {t_grid_total / t_cert_total:.2f}); largest shortfall of the grid maximum "

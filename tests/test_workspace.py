@@ -330,3 +330,22 @@ def test_numeric_gram_drops_the_first_rotation(numeric_gram):
     G = grid(chain, w.column_dependencies, 41)
     _, sp = brute_sigma(chain, G, chain.stage_names)
     assert w.bound >= sp.max() and w.value >= sp.max() * (1 - 1e-9)
+
+
+def test_all_fine_against_closed_form():
+    # PPPP-Rt-Rz, all-fine: J_v columns y = e_y, x_fine = e_z, z = e_x, tilt = -l2 (sin t, 0, cos t), so
+    # sigma_p^2 = max_t (r_z + b|sin t|)^2 + r_y^2 + (r_xf + b|cos t|)^2 = r_z^2 + r_y^2 + r_xf^2 + b^2 + 2 b sqrt(r_z^2 + r_xf^2)
+    # with b = l2 r_tilt, attained at tan t = r_z / r_xf (inside the +-45 deg travel)
+    chain = load_chain("PPPP-Rt-Rz")
+    r = {s.name: mpmath.mpf(s.repeatability) for s in chain.stages}
+    with mpmath.workdps(40):
+        b = mpmath.mpf(chain.parameters["l2"]) * r["tilt"]
+        exact = mpmath.sqrt(r["z"] ** 2 + r["y"] ** 2 + r["x_fine"] ** 2 + b**2 + 2 * b * mpmath.sqrt(r["z"] ** 2 + r["x_fine"] ** 2))
+        w = worst_case(chain, "all-fine")
+        assert mpmath.mpf(w.bound_p) >= exact
+        assert (mpmath.mpf(w.bound_p) - exact) / exact <= RTOL
+        assert mpmath.mpf(w.sigma_p) <= exact * (1 + mpmath.mpf(10) ** -14)
+        assert abs(w.q_p["theta_t"]) == pytest.approx(float(mpmath.atan(r["z"] / r["x_fine"])), abs=1e-3)
+        # sigma_r: tilt (e_y) and rot (-cos t, 0, sin t) columns are orthogonal unit vectors
+        exact_r = mpmath.sqrt(r["tilt"] ** 2 + r["rot"] ** 2)
+        assert mpmath.mpf(w.bound_r) >= exact_r and (mpmath.mpf(w.bound_r) - exact_r) / exact_r <= 1e-14
