@@ -1,0 +1,229 @@
+"""Hostile and malformed input on the command line (issue 7).
+
+Every command that reads a chain file, given a malformed or hostile one,
+prints exactly one line ``error: <file>: <where>: <what>`` on stderr, exits
+with status 2, shows no traceback and writes nothing: no generated module in
+``--out``, no kernel in the cache, no PNG, nothing in the working folder.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import BAD_CHAIN_CASES, build, complex_step_jacobian, dumps, valid_chain_data
+
+#: command -> argv after the chain file (paths relative to the working folder)
+COMMANDS = {
+    "derive": ["derive", "{file}"],
+    "generate": ["generate", "{file}", "--out", "out"],
+    "sigma": ["sigma", "{file}"],
+    "mc": ["mc", "{file}", "--samples", "100"],
+    "plot": ["plot", "{file}", "--out", "out/plot.png"],
+}
+
+
+@pytest.fixture
+def sandbox(tmp_path, monkeypatch):
+    """A working folder and an empty kernel cache; returns a function listing what was written."""
+    work = tmp_path / "work"
+    cache = tmp_path / "cache"
+    work.mkdir()
+    cache.mkdir()
+    (work / "out").mkdir()
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+
+    def written(*inputs: str) -> list[str]:
+        found = [str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file()]
+        return sorted(f for f in found if Path(f).name not in inputs)
+
+    return written
+
+
+def expect_one_error_line(status, out, err, file: str, where: str | None, what: str | None):
+    assert status == 2, (status, out, err)
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    line = lines[0]
+    prefix = f"error: {file}: " + (f"{where}: " if where else "")
+    assert line.startswith(prefix), line
+    if what:
+        assert what in line, line
+    assert "Traceback" not in err and "Traceback" not in out
+
+
+def _bad_file(case) -> str:
+    name, mutate, _, _ = case
+    data = copy.deepcopy(valid_chain_data())
+    mutate(data)
+    return dumps(data)
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+@pytest.mark.parametrize("case", BAD_CHAIN_CASES, ids=[c[0] for c in BAD_CHAIN_CASES])
+def test_bad_chain_file(case, command, run_cli, sandbox):
+    name, _, where, what = case
+    Path("bad.toml").write_text(_bad_file(case), encoding="utf-8")
+    argv = [a.format(file="bad.toml") for a in COMMANDS[command]]
+    status, out, err = run_cli(*argv)
+    expect_one_error_line(status, out, err, "bad.toml", where, what)
+    assert sandbox("bad.toml") == []
+
+
+RAW_FILES = {
+    "empty": ("", None, "empty chain file"),
+    "blank": ("\n\n  \n", None, "empty chain file"),
+    "invalid-toml": ("name = \n[[stages]\n", None, "invalid TOML"),
+    "binary": ("\x00\x01\x02", None, "invalid TOML"),
+    "deep-arrays": ("name = " + "[" * 200_000, None, "invalid TOML"),
+    "deep-tables": ("name = " + "{a = " * 100_000, None, "invalid TOML"),
+    "huge-integer": ("name = " + "9" * 100_000, None, "invalid TOML"),
+    "wrong-type-stages": ('name = "x"\nstages = "all of them"\n', "stages", "expected an array of tables"),
+    "array-of-arrays": ('name = "x"\nstages = [[1, 2], [3]]\n', "stages[0]", "expected a table"),
+    "stages-table": ('name = "x"\n[stages]\nname = "s"\n', "stages", "got a table"),
+    "date-name": ("name = 1979-05-27\n", "name", "expected a string"),
+}
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+@pytest.mark.parametrize("key", list(RAW_FILES))
+def test_raw_malformed_files(key, command, run_cli, sandbox):
+    text, where, what = RAW_FILES[key]
+    Path("bad.toml").write_text(text, encoding="utf-8")
+    argv = [a.format(file="bad.toml") for a in COMMANDS[command]]
+    status, out, err = run_cli(*argv)
+    expect_one_error_line(status, out, err, "bad.toml", where, what)
+    assert sandbox("bad.toml") == []
+
+
+@pytest.mark.parametrize("command", ["derive", "generate", "sigma", "mc", "plot"])
+def test_missing_file_and_directory(command, run_cli, sandbox):
+    for target, what in (("nope.toml", "no such chain file"), ("out", "is a directory")):
+        argv = [a.format(file=target) for a in COMMANDS[command]]
+        status, out, err = run_cli(*argv)
+        expect_one_error_line(status, out, err, target, None, what)
+    assert sandbox() == []
+
+
+def test_not_utf8_and_too_big(run_cli, sandbox):
+    Path("latin.toml").write_bytes(b"name = '\xe9'\n")
+    expect_one_error_line(*run_cli("derive", "latin.toml"), "latin.toml", None, "not UTF-8")
+    Path("big.toml").write_bytes(b"# " + b"x" * (1 << 21))
+    expect_one_error_line(*run_cli("generate", "big.toml", "--out", "out"), "big.toml", None, "larger than")
+    assert sandbox("latin.toml", "big.toml") == []
+
+
+def test_the_sandbox_sees_writes(run_cli, sandbox):
+    """Positive control: a good file does produce a module, so the emptiness checks can fail."""
+    Path("good.toml").write_text(dumps(valid_chain_data()))
+    status, out, err = run_cli("generate", "good.toml", "--out", "out")
+    assert status == 0, err
+    assert sandbox("good.toml") == ["work/out/two_stage.py"]
+
+
+def test_generate_writes_nothing_when_one_of_several_files_is_bad(run_cli, sandbox):
+    Path("good.toml").write_text(dumps(valid_chain_data()))
+    data = valid_chain_data()
+    data["stages"][1]["repeatability"] = "-3 urad"
+    Path("bad.toml").write_text(dumps(data))
+    status, out, err = run_cli("generate", "good.toml", "bad.toml", "--out", "out")
+    expect_one_error_line(status, out, err, "bad.toml", "stages[1].repeatability", "must be positive")
+    assert sandbox("good.toml", "bad.toml") == []
+
+
+def test_unknown_scenario_and_stage_on_the_command_line(run_cli, sandbox):
+    Path("good.toml").write_text(dumps(valid_chain_data()))
+    for argv in (
+        ["sigma", "good.toml", "--scenario", "nope"],
+        ["sigma", "good.toml", "--active", "x,zz"],
+        ["mc", "good.toml", "--scenario", "nope", "--samples", "10"],
+        ["plot", "good.toml", "--scenario", "nope", "--out", "out/p.png"],
+    ):
+        status, out, err = run_cli(*argv)
+        assert status == 2, (argv, err)
+        assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+        assert "nope" in err or "zz" in err
+    assert not Path("out/p.png").exists()
+
+
+# ---------------------------------------------------------------------------
+# in a real process: no traceback, bounded time
+
+
+def _run(*argv: str, cwd: Path, env_cache: Path, timeout: float = 120):
+    env = dict(os.environ, KINSENS_CACHE=str(env_cache), MPLBACKEND="Agg")
+    return subprocess.run(
+        [sys.executable, "-m", "kinsens.cli", *argv], cwd=cwd, env=env, capture_output=True, text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("name = " + "[" * 500_000, None),
+        ("x = 1\n" * 10 + "name = " + "{a=" * 200_000, None),
+        (None, "stages[1].a"),  # a 10^6-character expression
+        ('name = "a\\nimport os"\n', "name"),
+    ],
+    ids=["deep-arrays", "deep-tables", "million-char-expression", "newline-name"],
+)
+def test_subprocess_no_traceback(text, where, tmp_path):
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    if text is None:
+        data = valid_chain_data()
+        data["stages"][1]["a"] = "(" * 500_000 + "1" + ")" * 499_000
+        text = dumps(data)
+    (tmp_path / "bad.toml").write_text(text)
+    for argv in (["derive", "bad.toml"], ["generate", "bad.toml", "--out", "out"]):
+        proc = _run(*argv, cwd=tmp_path, env_cache=cache)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr
+        lines = proc.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: bad.toml: " + (f"{where}: " if where else "")), lines
+    assert not (tmp_path / "out").exists() and list(cache.iterdir()) == []
+
+
+def test_console_script_usage_errors(tmp_path):
+    proc = _run("sigma", cwd=tmp_path, env_cache=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.splitlines()) == 1 and proc.stderr.startswith("error: ")
+
+
+# ---------------------------------------------------------------------------
+# valid but awkward names never break generated code
+
+
+def test_names_that_shadow_kernel_locals(tmp_path, monkeypatch):
+    """Variables and parameters named like the kernel's own locals still give correct kernels."""
+    monkeypatch.setenv("KINSENS_CACHE", str(tmp_path / "cache"))
+    from kinsens import kernels
+
+    names = ["Q", "params", "out", "np", "rho", "N"]
+    rows = []
+    for i, v in enumerate(names):
+        revolute = i % 2 == 1
+        rows.append(dict(
+            name=["position", "jacobian", "sigma", "self", "float", "print"][i],
+            joint="revolute" if revolute else "prismatic", variable=v,
+            a="math", alpha="pi/3" if i % 3 else "pi/2",
+            d="0" if revolute else f"{v} + len", theta=f"{v} - 1/5" if revolute else "pi/4",
+            range=["-1 rad", "1 rad"] if revolute else ["-1 mm", "1 mm"],
+            repeatability="10 urad" if revolute else "1 um",
+        ))
+    chain = build(rows, parameters={"math": "5 cm", "len": "2 cm"})
+    kernel = kernels.load(chain)
+    rng = np.random.default_rng(3)
+    Q = rng.uniform(-0.5, 0.5, size=(3, chain.n)) * 1e-3
+    J = kernel.jacobian(Q)
+    for q, j in zip(Q, J):
+        np.testing.assert_allclose(j, complex_step_jacobian(chain, q), rtol=1e-10, atol=1e-13)
