@@ -227,3 +227,39 @@ def test_names_that_shadow_kernel_locals(tmp_path, monkeypatch):
     J = kernel.jacobian(Q)
     for q, j in zip(Q, J):
         np.testing.assert_allclose(j, complex_step_jacobian(chain, q), rtol=1e-10, atol=1e-13)
+
+
+# ---------------------------------------------------------------------------
+# batch files (a few hostile cases; helper "batch" owns the full coverage)
+
+BAD_BATCH = {
+    "unknown-chain": ('[[runs]]\nchain = "NOPE-1"\nscenarios = ["tilt"]\n', "runs[0].chain", "no such chain file"),
+    "unknown-scenario": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["nope"]\n', "runs[0].scenarios", "nope"),
+    "bad-sweep-unit": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl2 = ["4 deg"]\n',
+                       "runs[0].parameters.l2", "not a length"),
+    "bad-sweep-nan": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.repeatability]\ntilt = ["nan urad"]\n',
+                      "runs[0].repeatability.tilt", None),
+    "bad-sweep-negative": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.repeatability]\n'
+                           'tilt = ["-5 urad"]\n', "runs[0].repeatability.tilt", None),
+    "unknown-stage": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.repeatability]\nwobble = ["5 urad"]\n',
+                      "runs[0].repeatability.wobble", None),
+    "unknown-parameter": ('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl9 = ["5 cm"]\n',
+                          "runs[0].parameters.l9", None),
+    "invalid-toml": ("[[runs]\n", None, "invalid TOML"),
+    "empty": ("", None, None),
+    "deep-arrays": ("runs = " + "[" * 200_000, None, None),
+    "bad-chain-file": ('[[runs]]\nchain = "bad.toml"\nscenarios = ["tilt-only"]\n', "runs[0].chain",
+                       "bad.toml: stages[0].repeatability: must be positive"),
+}
+
+
+@pytest.mark.parametrize("key", list(BAD_BATCH))
+def test_bad_batch_file(key, run_cli, sandbox):
+    text, where, what = BAD_BATCH[key]
+    data = valid_chain_data()
+    data["stages"][0]["repeatability"] = "0 um"
+    Path("bad.toml").write_text(dumps(data))
+    Path("batch.toml").write_text(text)
+    status, out, err = run_cli("batch", "batch.toml", "--out", "out/results.csv")
+    expect_one_error_line(status, out, err, "batch.toml", where, what)
+    assert sandbox("bad.toml", "batch.toml") == []
