@@ -6,7 +6,10 @@ search on its own); the goal is at least 50 cases per second per worker.
 
 Reported per worker count: wall time of ``run_batch`` (worker start-up
 included), cases/s and cases/s per worker, and the 2-worker speed-up (the
-peer measured in the same run is the 1-worker run).  The two outputs must be
+peer measured in the same run is the 1-worker run).  On a shared 2-core
+machine the wall-clock rate of 2 workers depends on what else runs, so the
+CPU time of this process and its workers (getrusage) is reported too: cases
+per CPU second is the per-worker rate with a core to itself.  The two outputs must be
 identical byte for byte; the benchmark says so.
 
 Run: python benchmarks/bench_batch.py [--cases N] [--workers 1,2]
@@ -16,6 +19,7 @@ Run: python benchmarks/bench_batch.py [--cases N] [--workers 1,2]
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -35,6 +39,15 @@ def batch_text() -> str:
         "[runs.repeatability]\n"
         f"tilt = [{', '.join(tilt)}]\n"
     )
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children."""
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        r = resource.getrusage(who)
+        total += r.ru_utime + r.ru_stime
+    return total
 
 
 def main() -> None:
@@ -57,16 +70,19 @@ def main() -> None:
         rates = {}
         for w in counts:
             out = Path(tmp) / f"out{w}.csv"
+            c0 = cpu_seconds()
             t0 = time.perf_counter()
             summary = run_batch(batch, out, workers=w, progress=False)
             wall = time.perf_counter() - t0
+            cpu = cpu_seconds() - c0
             outputs[w] = out.read_text(encoding="utf-8")
             rates[w] = n / wall
             per = rates[w] / w
             verdict = "met" if per >= GOAL else "NOT met"
             print(
                 f"{w} worker(s): {n} cases in {wall:.2f} s: {rates[w]:.1f} cases/s, "
-                f"{per:.1f} cases/s per worker (goal >= {GOAL:.0f}: {verdict}); {summary.where}"
+                f"{per:.1f} cases/s per worker (goal >= {GOAL:.0f}: {verdict}); "
+                f"CPU {cpu:.2f} s: {n / cpu:.1f} cases per CPU second; {summary.where}"
             )
         if len(counts) > 1:
             base = counts[0]
