@@ -718,8 +718,11 @@ def plot_sweep(
     fig = ax.figure if ax is not None else _new_figure((8.0, 5.0))
     if ax is None:
         ax = fig.add_subplot()
-    for label, y in series.items():
-        ax.plot(x, y, marker="o" if markers else None, markersize=4, linewidth=1.8, label=label)
+    # marker and dash differ per series too, so coinciding curves stay visible
+    styles = [("o", "-"), ("s", "--"), ("^", ":"), ("D", "-."), ("v", (0, (6, 2))), ("P", (0, (1, 2)))]
+    for k, (label, y) in enumerate(series.items()):
+        marker, dash = styles[k % len(styles)]
+        ax.plot(x, y, marker=marker if markers else None, markersize=4.5, linestyle=dash, linewidth=1.8, label=label, fillstyle="none" if k % 2 else "full")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=11)
