@@ -220,6 +220,37 @@ def test_more_than_two_variables_gives_slices(tmp_path):
     assert width >= 600 and height >= 400
 
 
+def test_many_variables_give_line_slices_through_the_point(tmp_path):
+    """Five variables: one line per variable, each through the marked point (drawing only:
+    the point is given, a certified search over five angles is the workspace tests' business)."""
+    from types import SimpleNamespace
+
+    from kinsens.sensitivity import sigma
+
+    def rev(i, alpha):
+        return dict(name=f"r{i}", joint="revolute", variable=f"q{i}", a="0.1", alpha=alpha, d="0.02", theta=f"q{i}", range=["-90 deg", "90 deg"], repeatability="50 urad")
+
+    chain = chain_from_rows("R5", [rev(i, a) for i, a in enumerate(("pi/3", "pi/4", "pi/2", "pi/5", "pi/7"), 1)])
+    q = np.linspace(-0.4, 0.4, chain.n)
+    sr, sp = sigma(chain, q)
+    point = dict(zip(chain.variables, q))
+    part = SimpleNamespace(certified=False, column_dependencies=chain.variables)
+    given = SimpleNamespace(sigma_r=float(sr), sigma_p=float(sp), q_r=point, q_p=point, bound_r=2 * float(sr), bound_p=2 * float(sp), certified=False, p=part, r=part)
+    fig = plots.plot_index(chain, None, index="sigma_p", worst=given, resolution=401)
+    panels = [a for a in fig.axes if a.lines]
+    assert len(panels) == chain.n
+    for ax, v in zip(panels, chain.variables):
+        curve, star = ax.lines[0], [ln for ln in ax.lines if ln.get_marker() == "*"][0]
+        x, y = np.asarray(curve.get_xdata()), np.asarray(curve.get_ydata())
+        sx, sy = star.get_xdata()[0], star.get_ydata()[0]
+        assert sx == pytest.approx(math.degrees(point[v]))
+        assert sy == pytest.approx(sp * 1e6)
+        assert np.interp(sx, x, y) == pytest.approx(sy, rel=1e-3)  # the slice passes through the point
+    assert "not certified" in fig.get_suptitle()
+    width, height = png_size(plots.save_png(fig, tmp_path / "lines.png"))
+    assert width >= 600 and height >= 400
+
+
 # ---------------------------------------------------------------------------
 # the reproduce chart
 

@@ -620,10 +620,9 @@ def plot_index(
             others = [v for v in deps if v not in pair]
             sub = "slice at " + ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in others if v in w.q)
             plot_map(chain, pair, active, index=index, worst=worst, resolution=res, ax=ax, norm=norm, colorbar=False, title=sub)
-            # one label for the whole figure is enough; keep the star on every panel
+            # one label for the whole figure is enough (the suptitle); the star stays on every panel
             for t in ax.texts[:]:
                 t.remove()
-            ax.plot([w.q.get(pair[0], 0.0) * _var_scale(_stage_of(chain, pair[0]))], [w.q.get(pair[1], 0.0) * _var_scale(_stage_of(chain, pair[1]))], marker="*", markersize=15, color="red", markeredgecolor="white", linestyle="none", clip_on=False, zorder=6)
         for ax in axes[len(pairs):]:
             ax.set_axis_off()
         cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes[: len(pairs)]), shrink=0.9)
