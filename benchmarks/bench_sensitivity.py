@@ -8,8 +8,9 @@ Jacobian, independent of kinsens' kernels: symbolic derivation of a random
 20-stage chain is not what is measured here).  Printed:
 
 * the time of ``sigma_from_jacobian`` (zonotope method) on all configurations;
-* the time of ``brute_force_sigma`` (2^19 sign vectors per index) on a few of
-  them, scaled to all, and the ratio;
+* the time of ``brute_force_sigma`` (the plain reference, 2^19 sign vectors)
+  and of ``sigma_from_jacobian(method="brute")`` (the same enumeration as
+  blocked GEMMs) on a few of them, scaled to all, and the ratios;
 * the largest relative difference between the two on the configurations both saw;
 * the same comparison for shorter chains, where brute force is the method ``auto`` picks.
 """
@@ -88,12 +89,15 @@ def main() -> None:
     k = min(args.brute_configs, N)
     t_brute_k, s_brute = timed(brute_force_sigma, J[:k], chain["rho"], repeat=1)
     t_brute = t_brute_k * N / k
-    diff = np.max(np.abs(s_zono[:k] - s_brute) / s_brute)
+    t_fast_k, s_fast = timed(sigma_from_jacobian, J[:k], chain["rho"], method="brute", repeat=1)
+    t_fast = t_fast_k * N / k
+    diff = max(np.max(np.abs(s_zono[:k] - s_brute) / s_brute), np.max(np.abs(s_fast - s_brute) / s_brute))
     print(f"{n}-stage random chain ({int(chain['revolute'].sum())} revolute), {N} configurations")
     print(f"  numpy Jacobians (reference, not kinsens):   {t_jac:8.3f} s")
     print(f"  sigma_from_jacobian (zonotope):              {t_zono:8.3f} s   ({t_zono / N * 1e6:.0f} us per configuration)")
     print(f"  brute_force_sigma ({k} configs, scaled):      {t_brute:8.3f} s")
     print(f"  ratio brute force / zonotope:                {t_brute / t_zono:8.1f} x")
+    print(f"  method='brute' (GEMM blocks, {k} configs, scaled): {t_fast:8.3f} s   ratio {t_fast / t_zono:.1f} x")
     print(f"  largest relative difference on {k} configs:   {diff:.1e}")
     print(f"  target: {N} configurations of {n} stages in under 2 s -> {'met' if t_zono < 2 else 'NOT met'}")
 
