@@ -402,3 +402,75 @@ def test_a_case_the_search_rejects_stops_the_batch_and_keeps_the_rest(tmp_path, 
     assert err.endswith("no good")
     assert not (tmp_path / "batch.csv").exists()
     assert len(partial_path(tmp_path / "batch.csv").read_text(encoding="utf-8").splitlines()) == 2
+
+
+def _children(pid: int) -> set[int]:
+    """Pids of the live child processes of *pid* (Linux /proc)."""
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.add(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_killed_batch_with_workers_leaves_finished_cases_and_no_workers(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    l2 = ", ".join(f'"{30 + i} mm"' for i in range(10))
+    tilt = ", ".join(f'"{50 + 10 * i} urad"' for i in range(8))
+    text = f'[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["all-fine"]\n[runs.parameters]\nl2 = [{l2}]\n[runs.repeatability]\ntilt = [{tilt}]\n'
+    path = _write(tmp_path, text)
+    out = tmp_path / "batch.csv"
+    partial = partial_path(out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinsens.cli", "batch", str(path), "--workers", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    workers: set[int] = set()
+    try:
+        while proc.poll() is None and not (partial.exists() and partial.read_text(encoding="utf-8").count("\n") >= 1):
+            workers |= _children(proc.pid)
+            time.sleep(0.02)
+        workers |= _children(proc.pid)
+        assert proc.poll() is None, "the batch finished before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=60) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not out.exists()
+    # pool workers notice that the batch process is gone and exit (liveness, generous wait)
+    deadline = time.monotonic() + 60
+    while any(Path(f"/proc/{w}").exists() and "Z" not in Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[:1] for w in workers):
+        assert time.monotonic() < deadline, "pool workers outlived the killed batch"
+        time.sleep(0.1)
+    finished = [json.loads(line) for line in partial.read_text(encoding="utf-8").splitlines() if line.endswith("}")]
+    assert len(finished) >= 1
+    batch = load_batch(path)
+    summary = run_batch(batch, resume=True, progress=False)
+    assert summary.resumed == len(finished) and summary.computed == len(batch.cases) - len(finished)
+    assert not partial.exists()
+    # the rows the killed workers finished are those of single worst_case calls
+    by_key = {c.key: c for c in batch.cases}
+    rows = _read_csv(out)
+    assert len(rows) == len(batch.cases)
+    base = load_chain("PPPP-Rt-Rz")
+    for entry in finished:
+        case = by_key[entry["key"]]
+        w = _expected(base, case.scenario, dict(case.parameters), dict(case.repeatability))
+        assert entry["result"] == {
+            "sigma_r": w.sigma_r, "sigma_p": w.sigma_p, "bound_r": w.bound_r, "bound_p": w.bound_p,
+            "certified": w.certified,
+        }  # fmt: skip
+        assert float(rows[case.index]["sigma_p_um"]) == w.sigma_p * 1e6
