@@ -31,6 +31,17 @@ workers import it from the kernel cache.  Each case is computed independently fr
 its inputs alone, so the numbers do not depend on which process ran it or in
 what order.
 
+Output (default: the batch file's stem + ``.csv``, beside it; JSON when the
+path ends in ``.json``): one row per case, in the order of the file (runs in
+order; within a run the scenarios outermost, then the swept keys in the order
+written, the last varying fastest).  Columns: ``chain`` (as written),
+``scenario`` (empty / null when the run lists none: every stage moves), one
+column per override key of any run, ``parameters.<name>`` or
+``repeatability.<stage>``, holding the value as written (empty / null for a
+case without it), then ``sigma_r_mdeg``, ``sigma_p_um``, ``bound_r_mdeg``,
+``bound_p_um`` (floats printed to round-trip) and ``certified``
+(``true``/``false``).
+
 Finished cases are appended to a progress file ``OUT.partial.jsonl`` as they
 arrive; ``--resume`` skips the cases recorded there.  The output file appears
 only when every case is done (written to a temporary file, then renamed), and
