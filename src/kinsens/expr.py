@@ -17,6 +17,7 @@ import ast
 import keyword
 import math
 import re
+import warnings
 from collections.abc import Iterable
 from fractions import Fraction
 
@@ -125,7 +126,11 @@ def parse_expression(
         raise fail("expression contains a NUL character")
     allowed = set(allowed)
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        with warnings.catch_warnings():
+            # e.g. "1if x else y" warns "invalid decimal literal" on stderr: the
+            # command line must print one error line and nothing else
+            warnings.simplefilter("ignore")
+            tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         msg = exc.msg if isinstance(exc, SyntaxError) and exc.msg else type(exc).__name__
         raise fail(f"not a valid expression ({msg})") from None
