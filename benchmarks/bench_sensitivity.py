@@ -103,7 +103,7 @@ def main() -> None:
 
     print("\nshorter chains (200 configurations; auto = brute force up to "
           f"{BRUTE_FORCE_MAX} columns, zonotope above):")
-    print("  stages   auto [ms]   zonotope [ms]   brute force [ms]   zonotope/brute   max rel diff")
+    print("  stages   auto [ms]   zonotope [ms]   plain brute force [ms]   zonotope/plain   max rel diff")
     for m in (6, 8, 10, 12, 14, 16):
         ch = random_chain(rng, m)
         Jm = jacobians(ch, rng.uniform(-np.pi, np.pi, size=(200, m)))
@@ -111,7 +111,7 @@ def main() -> None:
         tz, sz = timed(sigma_from_jacobian, Jm, ch["rho"], method="zonotope")
         tb, sb = timed(brute_force_sigma, Jm, ch["rho"])
         d = max(np.max(np.abs(sa - sb) / sb), np.max(np.abs(sz - sb) / sb))
-        print(f"  {m:6d}   {ta * 1e3:9.1f}   {tz * 1e3:13.1f}   {tb * 1e3:16.1f}   {tz / tb:14.2f}   {d:.1e}")
+        print(f"  {m:6d}   {ta * 1e3:9.1f}   {tz * 1e3:13.1f}   {tb * 1e3:22.1f}   {tz / tb:14.2f}   {d:.1e}")
 
 
 if __name__ == "__main__":

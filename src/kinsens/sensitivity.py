@@ -69,7 +69,7 @@ __all__ = [
 
 #: Largest number of (reduced) columns for which :func:`sigma_from_jacobian`
 #: enumerates all sign vectors; above it the zonotope method is used.
-BRUTE_FORCE_MAX = 12
+BRUTE_FORCE_MAX = 10
 
 #: :func:`sigma` uses a generated kernel's fused ``sigma`` only when its
 #: ``SIGMA_ENUMERATED`` (the most columns it enumerates) is at most this.
