@@ -45,7 +45,7 @@ import numpy as np
 
 from .chain import Chain
 from .errors import UsageError
-from .sensitivity import configurations, max_norm_brute, sigma
+from .sensitivity import configurations, sigma
 
 __all__ = [
     "MonteCarlo",
