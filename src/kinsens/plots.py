@@ -464,11 +464,19 @@ def plot_line(
     if flat:
         ax.set_ylim(0.0, top * 1.3 if top > 0 else 1.0)
         ax.text(0.5, 0.04, f"constant along {_var_tex(stage)}: {float(y.mean()):.2f} {info.unit}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9)
+        label_at = (0.5, 0.45)
     else:
         span = top - bottom
-        ax.set_ylim(bottom - 0.55 * span, top + 0.12 * span)
+        # room below the curve for the label, but no negative axis for a non-negative index
+        y0 = max(bottom - 0.55 * span, 0.0) if bottom >= 0 else bottom - 0.55 * span
+        y1 = top + 0.12 * span
+        ax.set_ylim(y0, y1)
+        # label where the curve stays highest above the bottom band
+        fx = (g - g[0]) / (g[-1] - g[0])
+        fy = (y - y0) / (y1 - y0)
+        label_at = (max((0.5, 0.25, 0.75), key=lambda cx: float(fy[np.abs(fx - cx) <= 0.2].min())), 0.13)
     if w is not None:
-        _annotate_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale, _worst_text(info, chain, w, [variable]), at=(0.5, 0.45 if flat else 0.13))
+        _annotate_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale, _worst_text(info, chain, w, [variable]), at=label_at)
     return fig
 
 
@@ -538,12 +546,15 @@ def _constant_figure(chain: Chain, active: str | Iterable[str] | None, index: st
     ax = fig.add_subplot()
     ax.set_axis_off()
     half = "J_v" if info.half == "v" else r"J_\omega"
-    what = "no active stage moves it" if value == 0.0 else "it is constant over the workspace"
+    if value == 0.0:
+        why = f"The columns of ${half}$ of the active stages are zero:\nno active stage contributes to this index."
+    else:
+        why = f"This index is constant over the workspace: the columns\nof ${half}$ of the active stages depend on no joint variable."
     ax.text(0.5, 0.62, f"{info.tex} = {info.fmt(value)}", ha="center", va="center", fontsize=28, transform=ax.transAxes)
     ax.text(
         0.5,
         0.38,
-        f"{what}:\nthe columns of ${half}$ of the active stages depend on no joint variable.",
+        why,
         ha="center",
         va="center",
         fontsize=13,
