@@ -226,6 +226,18 @@ for c in (chain, swapped, rzrt):
 display(Markdown("\n".join(lines)))
 '''),
     ("md", r'''
+The naive swap also *raises* σ_r: the rotation row's twist α = 0 now comes
+before the tilt, so the two rotary axes coincide and their errors add,
+σ_r = ρ_tilt + ρ_rot, instead of √(ρ_tilt² + ρ_rot²) for orthogonal axes:
+'''),
+    ("code", r'''
+display(Math(r"J_\omega^{\mathrm{swapped}} = " + L(ms.jacobian_w)))
+rho = {s.name: s.repeatability for s in swapped.stages}
+w = worst_case(swapped, "all-coarse")
+print(f"sigma_r = {math.degrees(w.sigma_r)*1e3:.4f} mdeg;  rho_tilt + rho_rot = {math.degrees(rho['tilt'] + rho['rot'])*1e3:.4f} mdeg;"
+      f"  sqrt(rho_tilt^2 + rho_rot^2) = {math.degrees(math.hypot(rho['tilt'], rho['rot']))*1e3:.4f} mdeg")
+'''),
+    ("md", r'''
 ## Changing a parameter reuses the kernel
 
 Parameter values, travels and repeatabilities are inputs of a kernel, not part
