@@ -54,7 +54,7 @@ BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
     }
 )
 
-MAX_STAGES = 12  # derive() cost grows about 2x per general stage (sympy products)
+MAX_STAGES = 64  # long chains with general twists are refused by derive() by expression size
 MAX_FILE_BYTES = 1 << 20
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")

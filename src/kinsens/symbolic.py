@@ -21,6 +21,7 @@ from functools import lru_cache
 import sympy
 
 from .chain import Chain
+from .errors import ChainError
 
 __all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies"]
 
@@ -228,6 +229,7 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
         prefixes.append(frame_before)
         transforms.append(a_i)
         t = t * a_i
+        _check_size(chain, len(prefixes) - 1, t)
         if stage.joint == "revolute":
             rate = sympy.diff(stage.theta, stage.symbol)
             if chain.convention == "standard":
@@ -260,6 +262,29 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
         jacobian_v=sympy.ImmutableMatrix(jacobian_v),
         jacobian_w=sympy.ImmutableMatrix(jacobian_w),
     )
+
+
+#: Largest total operation count of the 12 entries of a frame transform that
+#: :func:`derive` accepts.  With general (non right-angle) twists the closed
+#: form grows about 2.4x per stage; 40,000 is reached after about 9 such
+#: stages, while chains whose twists are multiples of pi/2 stay small for any
+#: length allowed by the chain format.
+MAX_TRANSFORM_OPS = 40_000
+
+
+def _check_size(chain: Chain, index: int, transform: sympy.Matrix) -> None:
+    """Refuse a chain whose closed form would grow too large to derive and compile in bounded time."""
+    ops = 0
+    for entry in transform[:3, :]:
+        ops += sympy.count_ops(entry)
+        if ops > MAX_TRANSFORM_OPS:
+            raise ChainError(
+                f"the closed-form kinematics exceed {MAX_TRANSFORM_OPS} operations after this stage "
+                "(general twists multiply the expression size by about 2.4 per stage); "
+                "use twists that are multiples of pi/2 where the hardware allows, or fewer stages",
+                chain.source,
+                f"stages[{index}]",
+            )
 
 
 def jacobian_dependencies(model: Model) -> tuple[str, ...]:
