@@ -19,6 +19,7 @@ import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from types import MappingProxyType
@@ -268,21 +269,14 @@ class Chain:
         Parameter values, travels, repeatabilities, scenarios and the
         description are excluded: they are inputs of a generated kernel.
         """
-        return {
-            "name": self.name,
-            "convention": self.convention,
-            "base_rotation": [[repr(float(x)) for x in row] for row in self.base_rotation],
-            "parameters": list(self.parameters),
-            "stages": [
-                {
-                    "name": s.name,
-                    "joint": s.joint,
-                    "variable": s.variable,
-                    **{k: sympy.srepr(getattr(s, k)) for k in _DH_KEYS},
-                }
-                for s in self.stages
-            ],
-        }
+        key = (
+            self.name,
+            self.convention,
+            self.base_rotation,
+            tuple(self.parameters),
+            tuple((st.name, st.joint, st.variable, st.a, st.alpha, st.d, st.theta) for st in self.stages),
+        )
+        return json.loads(_structure_text(key))
 
     def canonical(self) -> dict[str, Any]:
         """Canonical content of the whole chain (structure plus values)."""
@@ -300,6 +294,28 @@ class Chain:
     def content_hash(self) -> str:
         """sha256 hex digest of :meth:`canonical`."""
         return _digest(self.canonical())
+
+
+@lru_cache(maxsize=512)
+def _structure_text(key: tuple[Any, ...]) -> str:
+    """JSON text of :meth:`Chain.structure` (cached: chains swept over values share it)."""
+    name, convention, base_rotation, parameters, stages = key
+    data = {
+        "name": name,
+        "convention": convention,
+        "base_rotation": [[repr(float(x)) for x in row] for row in base_rotation],
+        "parameters": list(parameters),
+        "stages": [
+            {
+                "name": sname,
+                "joint": joint,
+                "variable": variable,
+                **{k: sympy.srepr(e) for k, e in zip(_DH_KEYS, exprs)},
+            }
+            for sname, joint, variable, *exprs in stages
+        ],
+    }
+    return json.dumps(data, sort_keys=True)
 
 
 def _digest(data: Any) -> str:
