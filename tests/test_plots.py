@@ -195,6 +195,24 @@ def test_constant_statement_has_the_value():
     assert "0.00 mdeg" in " ".join(t.get_text() for a in fig.axes for t in a.texts)
 
 
+def test_length_axis_in_mm_and_closed_form_maximum():
+    """A rotary base carrying a radial slide: sigma_p = sqrt((rho_q (r0 + d2))^2 + rho_d^2), largest at full extension."""
+    rows = [
+        dict(name="base", joint="revolute", variable="q1", a="0", alpha="pi/2", d="0", theta="q1", range=["-90 deg", "90 deg"], repeatability="20 urad"),
+        dict(name="slide", joint="prismatic", variable="d2", a="0", alpha="0", d="r0 + d2", theta="0", range=["0 mm", "100 mm"], repeatability="1 um"),
+    ]
+    chain = chain_from_rows("RP", rows, parameters={"r0": "50 mm"})
+    fig = plots.plot_index(chain, None, index="sigma_p", resolution=41)
+    ax = fig.axes[0]
+    assert ax.get_xlabel().endswith("[deg]") and ax.get_ylabel().endswith("[mm]")
+    exact = math.hypot(20e-6 * 0.15, 1e-6) * 1e6
+    assert f"{exact:.2f} µm" in " ".join(t.get_text() for t in ax.texts)
+    assert "d_{2}$ = 100.0 mm" in " ".join(t.get_text() for t in ax.texts)
+    z = np.asarray(ax._kinsens_mesh.get_array()).reshape(41, 41)
+    d2 = np.linspace(0.0, 0.1, 41)
+    np.testing.assert_allclose(z[:, 0], np.hypot(20e-6 * (0.05 + d2), 1e-6) * 1e6, rtol=1e-12)  # every row of the map
+
+
 def _three_joint_chain():
     def rev(name, var, a, alpha, d):
         return dict(name=name, joint="revolute", variable=var, a=a, alpha=alpha, d=d, theta=var, range=["-60 deg", "60 deg"], repeatability="50 urad")

@@ -402,7 +402,7 @@ def plot_map(
     mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
     ax.set_xlabel(_var_label(stages[0]))
     ax.set_ylabel(_var_label(stages[1]))
-    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11)
+    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11, pad=12)  # room for a star on the top edge
     if colorbar:
         cb = fig.colorbar(mesh, ax=ax)
         cb.set_label(f"{info.tex} [{info.unit}]")
@@ -455,7 +455,7 @@ def plot_line(
     ax.plot(g * _var_scale(stage), y, color="tab:blue", linewidth=2)
     ax.set_xlabel(_var_label(stage))
     ax.set_ylabel(f"{info.tex} [{info.unit}]")
-    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11)
+    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11, pad=12)  # room for a star on the top edge
     ax.grid(True, alpha=0.3)
     ax.set_xlim(g[0] * _var_scale(stage), g[-1] * _var_scale(stage))
     lo, hi, flat = _color_limits(y)
