@@ -173,8 +173,9 @@ def _run(*argv: str, cwd: Path, env_cache: Path, timeout: float = 120):
         ("x = 1\n" * 10 + "name = " + "{a=" * 200_000, None),
         (None, "stages[1].a"),  # a 10^6-character expression
         ('name = "a\\nimport os"\n', "name"),
+        ("syntax-warning", "stages[1].a"),  # "1if 1 else 0": Python warns on stderr unless silenced
     ],
-    ids=["deep-arrays", "deep-tables", "million-char-expression", "newline-name"],
+    ids=["deep-arrays", "deep-tables", "million-char-expression", "newline-name", "syntax-warning"],
 )
 def test_subprocess_no_traceback(text, where, tmp_path):
     cache = tmp_path / "cache"
@@ -183,8 +184,14 @@ def test_subprocess_no_traceback(text, where, tmp_path):
         data = valid_chain_data()
         data["stages"][1]["a"] = "(" * 500_000 + "1" + ")" * 499_000
         text = dumps(data)
+    elif text == "syntax-warning":
+        data = valid_chain_data()
+        data["stages"][1]["a"] = "1if 1 else 0"
+        text = dumps(data)
     (tmp_path / "bad.toml").write_text(text)
-    for argv in (["derive", "bad.toml"], ["generate", "bad.toml", "--out", "out"]):
+    # one real process per case (each costs an interpreter start); the in-process tests cover every command
+    argv = ["generate", "bad.toml", "--out", "out"] if len(text) % 2 else ["derive", "bad.toml"]
+    for argv in (argv,):
         proc = _run(*argv, cwd=tmp_path, env_cache=cache)
         assert proc.returncode == 2, proc.stderr[-2000:]
         assert "Traceback" not in proc.stderr

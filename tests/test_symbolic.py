@@ -132,16 +132,16 @@ def test_dh_transform_conventions():
 # random D-H chains
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 8))
 def test_random_chain_jacobian_against_complex_step(spec):
     rows, convention = spec
     chain = build(rows, convention)
     model = derive(chain, simplify=False)
     args = [*chain.symbols, *chain.parameter_symbols]
-    f_j = sympy.lambdify(args, model.jacobian, "numpy")
-    f_r = sympy.lambdify(args, model.rotation, "numpy")
-    f_p = sympy.lambdify(args, model.position, "numpy")
+    f_j = sympy.lambdify(args, model.jacobian, "numpy", cse=True)
+    f_r = sympy.lambdify(args, model.rotation, "numpy", cse=True)
+    f_p = sympy.lambdify(args, model.position, "numpy", cse=True)
     params = list(chain.parameters.values())
     rng = np.random.default_rng(len(rows))
     funcs = row_functions(chain)
