@@ -349,3 +349,37 @@ def test_all_fine_against_closed_form():
         # sigma_r: tilt (e_y) and rot (-cos t, 0, sin t) columns are orthogonal unit vectors
         exact_r = mpmath.sqrt(r["tilt"] ** 2 + r["rot"] ** 2)
         assert mpmath.mpf(w.bound_r) >= exact_r and (mpmath.mpf(w.bound_r) - exact_r) / exact_r <= 1e-14
+
+
+def test_zero_maximum_is_certified():
+    # tilt alone with l2 = 0: the end-effector sits on the tilt axis, sigma_p is exactly zero
+    chain = kinsens.load_chain("PPPP-Rt-Rz").with_parameters({"l2": 0.0})
+    w = kinsens.worst_case(chain, "tilt")
+    assert w.sigma_p == 0.0
+    assert w.bound_p <= 1e-30
+    assert w.certified
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+def test_search_is_deterministic(monkeypatch, jitter):
+    # the same boxes in the same order whatever the load: identical maxima and argmax, also when
+    # the clock runs irregularly (a loaded machine)
+    from kinsens import workspace
+    from kinsens.workspace import maximize_index
+
+    chain = kinsens.load_chain("PPPP-Rz-Rt")
+    reference = maximize_index(chain, "p", "all-coarse", time_budget=1e6)
+    if jitter:
+        rng = np.random.default_rng(3)
+        clock = [0.0]
+
+        def fake_perf_counter() -> float:
+            clock[0] += float(rng.uniform(0.0, 2e4))
+            return clock[0]
+
+        monkeypatch.setattr(workspace.time, "perf_counter", fake_perf_counter)
+    again = maximize_index(chain, "p", "all-coarse", time_budget=1e6)
+    assert reference.certified and again.certified
+    assert again.value == reference.value
+    assert again.bound == reference.bound
+    assert again.q == reference.q

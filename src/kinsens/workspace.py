@@ -68,6 +68,9 @@ from .symbolic import derive
 
 __all__ = ["WorstCase", "IndexMax", "worst_case", "maximize_index", "trig_canonical", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
 
+#: A zero maximum counts as certified when its bound is at most this (SI: metres or radians),
+#: far below any physical error; outward rounding of F = sigma^2 leaves bounds of ~1e-150.
+ZERO_BOUND = 1e-30
 #: Relative gap ``(bound - value) / value`` at which a maximum counts as certified.
 RTOL = 1e-6
 #: Largest number of active non-zero columns whose sign vectors the bound enumerates.
@@ -78,6 +81,8 @@ _SIMPLIFY_MAX_OPS = 600
 #: Above this many operations in the active columns the Gram matrix is not formed symbolically.
 _SYMBOLIC_GRAM_MAX_OPS = 600
 _WAYS = 4
+#: Box-times-sign-vector evaluations per branch-and-bound round.
+_ROUND_WORK = 1 << 17
 _RAD_TO_MDEG = 180.0 / math.pi * 1e3
 
 
@@ -98,7 +103,7 @@ class IndexMax:
     q : Mapping[str, float]
         Full in-range configuration (variable -> SI value) attaining :attr:`value`.
     certified : bool
-        ``(bound - value) / value <= RTOL`` (0 with bound 0 counts as certified).
+        ``(bound - value) / value <= RTOL`` (0 with a bound <= ZERO_BOUND counts as certified).
     gap : float
         ``(bound - value) / value`` (0 when both are 0).
     searched : tuple of str
@@ -600,8 +605,10 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     Qub = np.full(1, np.inf)
     Qdim = np.zeros(1, dtype=int)
     boxes = 0
-    batch = 1024
     ways = _WAYS
+    # boxes split per round: a fixed amount of work (boxes x sign vectors), never a timing, so the
+    # search visits the same boxes in the same order on any machine and under any load
+    batch = int(min(1024, max(8, _ROUND_WORK // (ways * max(bounder.ns, 1)))))
     finished = True
     first = True
     while Qub.size:
@@ -635,15 +642,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
                 lo[ways * rows + j, pd] = cuts[j]
                 hi[ways * rows + j, pd] = cuts[j + 1]
             masks = np.repeat(pm, ways, axis=0)
-        t_round = time.perf_counter()
         ub, c_lo, cen, score = bounder.boxes(lo, hi)
         boxes += lo.shape[0]
-        # keep one round to a small part of the time left, so the deadline is kept
-        t_round = time.perf_counter() - t_round
-        if t_round > 0.05 * max(deadline - start, 1e-3) and batch > 8:
-            batch //= 2
-        elif t_round < 0.01 * max(deadline - start, 1e-3) and batch < 1024:
-            batch *= 2
         j = int(np.argmax(c_lo))
         if c_lo[j] > inc:
             inc, inc_q = float(c_lo[j]), cen[j].copy()
@@ -781,7 +781,8 @@ def maximize_index(
     if value > 0:
         gap = (bound_s - value) / value
     else:
-        gap = 0.0 if bound_s == 0 else math.inf
+        # a zero maximum: the bound is rounding dust (padding of ~1e-300 in F = sigma^2) or not
+        gap = 0.0 if bound_s <= ZERO_BOUND else math.inf
     certified = gap <= RTOL
     return IndexMax(
         value=value,
