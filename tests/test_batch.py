@@ -129,6 +129,7 @@ BAD = [
     ("zero repeatability", GOOD_RUN0 + '[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.repeatability]\ntilt = ["0 urad"]\n', r"^error: {f}: runs\[1\]\.repeatability\.tilt: item 0: .*positive"),
     ("negative repeatability", GOOD_RUN0 + '[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.repeatability]\nz = "-1 um"\n', r"^error: {f}: runs\[1\]\.repeatability\.z: .*positive"),
     ("duplicate value", GOOD_RUN0 + '[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.parameters]\nl2 = ["6 cm", "6 cm"]\n', r"^error: {f}: runs\[1\]\.parameters\.l2: item 1: value '6 cm' listed twice"),
+    ("huge integer", "x = " + "9" * 5000 + "\n" + GOOD_RUN0, r"^error: {f}: invalid TOML"),
     ("bad chain file", GOOD_RUN0 + '[[runs]]\nchain = "broken.toml"\n', r"^error: {f}: runs\[1\]\.chain: .*broken\.toml: .*invalid TOML"),
 ]
 

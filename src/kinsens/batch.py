@@ -61,14 +61,13 @@ import multiprocessing
 import os
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .chain import BUILTIN_FILES, Chain, load_chain, parse_chain
+from .chain import BUILTIN_FILES, Chain, load_chain, loads_toml, parse_chain, read_text_file, type_name
 from .errors import ChainError, KinsensError, UsageError
 from .units import parse_quantity
 
@@ -88,7 +87,6 @@ __all__ = [
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
 RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
 
-MAX_FILE_BYTES = 1 << 20
 #: Upper limit on the number of cases one batch file may expand to.
 MAX_CASES = 1_000_000
 _TOP_KEYS = ("runs",)
@@ -230,23 +228,7 @@ def load_batch(path: str | Path) -> Batch:
     """
     label = str(path)
     p = Path(path)
-    try:
-        if p.is_dir():
-            raise ChainError("is a directory, not a batch file", label)
-        with open(p, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except ChainError:
-        raise
-    except FileNotFoundError:
-        raise ChainError("no such batch file", label) from None
-    except OSError as exc:
-        raise ChainError(f"cannot read file ({exc.strerror or exc})", label) from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ChainError(f"file larger than {MAX_FILE_BYTES} bytes", label)
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ChainError("file is not UTF-8 text", label) from None
+    text = read_text_file(p, label, "batch file")
     return parse_batch(text, file=label, base_dir=p.parent)
 
 
@@ -262,24 +244,7 @@ def parse_batch(text: str, file: str = "<string>", base_dir: str | Path = ".") -
     base_dir : str or Path
         Folder that chain paths are relative to.
     """
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ChainError(f"invalid TOML ({exc})", file) from None
-    except RecursionError:
-        raise ChainError("invalid TOML (nested too deeply)", file) from None
-    return _BatchValidator(file, Path(base_dir)).batch(data)
-
-
-def _type_name(value: Any) -> str:
-    return {
-        str: "a string",
-        int: "an integer",
-        float: "a number",
-        bool: "a boolean",
-        list: "an array",
-        dict: "a table",
-    }.get(type(value), type(value).__name__)
+    return _BatchValidator(file, Path(base_dir)).batch(loads_toml(text, file))
 
 
 class _BatchValidator:
@@ -299,7 +264,7 @@ class _BatchValidator:
             raise self.fail("runs", "missing: a batch file lists its runs as [[runs]] tables")
         runs = data["runs"]
         if not isinstance(runs, list) or not all(isinstance(r, dict) for r in runs):
-            raise self.fail("runs", f"expected an array of tables ([[runs]]), got {_type_name(runs)}")
+            raise self.fail("runs", f"expected an array of tables ([[runs]]), got {type_name(runs)}")
         if not runs:
             raise self.fail("runs", "empty: at least one run is needed")
         expanded = []
@@ -332,7 +297,7 @@ class _BatchValidator:
 
     def chain(self, value: Any, where: str) -> tuple[str, Chain]:
         if not isinstance(value, str):
-            raise self.fail(where, f"expected a built-in chain name or a path, got {_type_name(value)}")
+            raise self.fail(where, f"expected a built-in chain name or a path, got {type_name(value)}")
         if not value.strip():
             raise self.fail(where, "empty chain name")
         if value not in self.chains:
@@ -368,13 +333,13 @@ class _BatchValidator:
             where = f"{at}.scenarios"
             raw = run["scenarios"]
             if not isinstance(raw, list):
-                raise self.fail(where, f"expected an array of scenario names, got {_type_name(raw)}")
+                raise self.fail(where, f"expected an array of scenario names, got {type_name(raw)}")
             if not raw:
                 raise self.fail(where, "empty list (leave the key out to move every stage)")
             scenarios = []
             for item in raw:
                 if not isinstance(item, str):
-                    raise self.fail(where, f"expected scenario names (strings), got {_type_name(item)}")
+                    raise self.fail(where, f"expected scenario names (strings), got {type_name(item)}")
                 if item not in chain.scenarios:
                     known = ", ".join(chain.scenarios) or "none"
                     raise self.fail(where, f"unknown scenario {item!r} for chain {chain.name} (known: {known})")
@@ -391,7 +356,7 @@ class _BatchValidator:
             table = run[section]
             where = f"{at}.{section}"
             if not isinstance(table, dict):
-                raise self.fail(where, f"expected a table, got {_type_name(table)}")
+                raise self.fail(where, f"expected a table, got {type_name(table)}")
             for name, raw in table.items():
                 w = f"{where}.{name}"
                 if section == "parameters":
@@ -428,7 +393,7 @@ class _BatchValidator:
         for k, item in enumerate(items):
             prefix = f"item {k}: " if many else ""
             if isinstance(item, (list, dict)):
-                raise self.fail(where, f'{prefix}expected a quantity like "6 cm", got {_type_name(item)}')
+                raise self.fail(where, f'{prefix}expected a quantity like "6 cm", got {type_name(item)}')
             try:
                 si = parse_quantity(item, dimension)
             except ChainError as exc:
