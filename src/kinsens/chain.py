@@ -1,0 +1,648 @@
+"""Chain specifications: a stack of stages declared as a D-H table in TOML.
+
+:func:`load_chain` reads and validates a whole chain file into a frozen
+:class:`Chain` of :class:`Stage` records.  Nothing downstream re-validates:
+every name that reaches generated source has been checked here to be a plain
+identifier, every expression parsed by :mod:`kinsens.expr`, every quantity
+converted to SI by :mod:`kinsens.units`.
+
+The file format is documented in the README ("Chain files").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Literal
+
+import sympy
+
+from .errors import ChainError, UsageError
+from .expr import is_identifier, parse_expression, symbol
+from .units import parse_quantity
+
+__all__ = [
+    "Stage",
+    "Chain",
+    "load_chain",
+    "parse_chain",
+    "builtin_chains",
+    "builtin_path",
+    "BUILTIN_FILES",
+    "module_name",
+    "chain_from_rows",
+    "read_text_file",
+    "loads_toml",
+    "type_name",
+]
+
+Joint = Literal["prismatic", "revolute"]
+Convention = Literal["standard", "modified"]
+
+#: Built-in chain name -> file name in ``kinsens/chains``.
+BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
+    {
+        "PPPP-Rt-Rz": "pppp_rt_rz.toml",
+        "PPPP-Rz-Rt": "pppp_rz_rt.toml",
+        "PPP-Rz-P-Rt": "ppp_rz_p_rt.toml",
+    }
+)
+
+MAX_STAGES = 64  # long chains with general twists are refused by derive() by expression size
+MAX_FILE_BYTES = 1 << 20
+_CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
+_SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
+_TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios"}
+_STAGE_KEYS = ("name", "joint", "variable", "a", "alpha", "d", "theta", "range", "repeatability")
+_DH_KEYS = ("a", "alpha", "d", "theta")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage (one D-H row), base to tool.
+
+    Attributes
+    ----------
+    name : str
+        Stage name (an identifier), e.g. ``"tilt"``.
+    joint : {"prismatic", "revolute"}
+        Joint kind.
+    variable : str
+        Joint variable name (an identifier), e.g. ``"theta_t"``.
+    a, alpha, d, theta : sympy.Expr
+        D-H entries in SI (metres, radians), in real symbols of the chain's
+        parameters and this stage's variable.
+    range : tuple of float
+        ``(low, high)`` travel of the variable, SI (metres or radians).
+    repeatability : float
+        Half-width of the stage's error box, SI (metres or radians).
+    """
+
+    name: str
+    joint: Joint
+    variable: str
+    a: sympy.Expr
+    alpha: sympy.Expr
+    d: sympy.Expr
+    theta: sympy.Expr
+    range: tuple[float, float]
+    repeatability: float
+
+    @property
+    def symbol(self) -> sympy.Symbol:
+        """The sympy symbol of the joint variable."""
+        return symbol(self.variable)
+
+    @property
+    def dimension(self) -> Literal["length", "angle"]:
+        """Dimension of the variable: ``"length"`` (prismatic) or ``"angle"``."""
+        return "length" if self.joint == "prismatic" else "angle"
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A validated serial chain of stages.
+
+    Attributes
+    ----------
+    name : str
+        Chain name, e.g. ``"PPPP-Rt-Rz"``.
+    stages : tuple of Stage
+        Base to tool.
+    parameters : Mapping[str, float]
+        Geometry parameters in metres.
+    scenarios : Mapping[str, tuple of str]
+        Scenario name -> names of the stages that move.
+    convention : {"standard", "modified"}
+        D-H convention of the rows.
+    base_rotation : tuple of tuple of float
+        3x3 rotation from D-H frame 0 to the user's base frame.
+    description : str
+        Free text.
+    source : str or None
+        The file the chain was read from (``None`` when built in memory).
+    """
+
+    name: str
+    stages: tuple[Stage, ...]
+    parameters: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    scenarios: Mapping[str, tuple[str, ...]] = field(default_factory=lambda: MappingProxyType({}))
+    convention: Convention = "standard"
+    base_rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    description: str = ""
+    source: str | None = None
+
+    def __hash__(self) -> int:
+        return hash(
+            (
+                self.name,
+                self.stages,
+                tuple(self.parameters.items()),
+                tuple(self.scenarios.items()),
+                self.convention,
+                self.base_rotation,
+                self.description,
+                self.source,
+            )
+        )
+
+    # ---- lookups -------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of stages."""
+        return len(self.stages)
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """Joint variable names, in stage order."""
+        return tuple(s.variable for s in self.stages)
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        """Stage names, in stage order."""
+        return tuple(s.name for s in self.stages)
+
+    @property
+    def symbols(self) -> tuple[sympy.Symbol, ...]:
+        """Joint variable symbols, in stage order."""
+        return tuple(s.symbol for s in self.stages)
+
+    @property
+    def parameter_symbols(self) -> tuple[sympy.Symbol, ...]:
+        """Parameter symbols, in the order of :attr:`parameters`."""
+        return tuple(symbol(p) for p in self.parameters)
+
+    @property
+    def repeatabilities(self) -> tuple[float, ...]:
+        """Repeatability of every stage, SI."""
+        return tuple(s.repeatability for s in self.stages)
+
+    @property
+    def ranges(self) -> tuple[tuple[float, float], ...]:
+        """Travel ``(low, high)`` of every stage, SI."""
+        return tuple(s.range for s in self.stages)
+
+    @property
+    def module_name(self) -> str:
+        """Python module name of this chain's generated kernel."""
+        return module_name(self.name)
+
+    def stage_index(self, name: str) -> int:
+        """Index of the stage called *name*; :class:`UsageError` if unknown."""
+        for i, s in enumerate(self.stages):
+            if s.name == name:
+                return i
+        raise UsageError(f"unknown stage {name!r} in chain {self.name} (known: {', '.join(self.stage_names)})")
+
+    def resolve_active(self, active: str | Iterable[str] | None = None) -> tuple[str, ...]:
+        """The names of the stages that move.
+
+        Parameters
+        ----------
+        active : None, str or iterable of str
+            None for every stage, a scenario name, or stage names.
+
+        Returns
+        -------
+        tuple of str
+            Active stage names in stage order.
+
+        Raises
+        ------
+        UsageError
+            For an unknown scenario or stage name (the message lists the known ones).
+        """
+        if active is None:
+            return self.stage_names
+        if isinstance(active, str):
+            if active not in self.scenarios:
+                known = ", ".join(self.scenarios) or "none"
+                raise UsageError(f"unknown scenario {active!r} for chain {self.name} (known: {known})")
+            names = set(self.scenarios[active])
+        else:
+            names = set()
+            for item in active:
+                if not isinstance(item, str):
+                    raise UsageError(f"stage names must be strings, got {item!r}")
+                self.stage_index(item)
+                names.add(item)
+        return tuple(s.name for s in self.stages if s.name in names)
+
+    def rho(self, active: str | Iterable[str] | None = None) -> tuple[float, ...]:
+        """Error half-widths per stage, SI, with 0 for locked stages."""
+        names = set(self.resolve_active(active))
+        return tuple(s.repeatability if s.name in names else 0.0 for s in self.stages)
+
+    # ---- derived chains -------------------------------------------------
+    def with_parameters(self, values: Mapping[str, float]) -> Chain:
+        """A copy with some parameter values (SI) replaced."""
+        params = dict(self.parameters)
+        for key, value in values.items():
+            if key not in params:
+                raise UsageError(f"unknown parameter {key!r} of chain {self.name} (known: {', '.join(params)})")
+            if not math.isfinite(value):
+                raise UsageError(f"parameter {key!r} must be finite")
+            params[key] = float(value)
+        return dataclasses.replace(self, parameters=MappingProxyType(params))
+
+    def with_repeatabilities(self, values: Mapping[str, float]) -> Chain:
+        """A copy with the repeatabilities (SI) of some stages replaced."""
+        stages = list(self.stages)
+        for key, value in values.items():
+            i = self.stage_index(key)
+            if not (math.isfinite(value) and value > 0):
+                raise UsageError(f"repeatability of stage {key!r} must be finite and positive")
+            stages[i] = dataclasses.replace(stages[i], repeatability=float(value))
+        return dataclasses.replace(self, stages=tuple(stages))
+
+    # ---- identity -----------------------------------------------------------
+    def structure(self) -> dict[str, Any]:
+        """Canonical content that determines the kinematics' form (no values).
+
+        Parameter values, travels, repeatabilities, scenarios and the
+        description are excluded: they are inputs of a generated kernel.
+        """
+        key = (
+            self.name,
+            self.convention,
+            self.base_rotation,
+            tuple(self.parameters),
+            tuple((st.name, st.joint, st.variable, st.a, st.alpha, st.d, st.theta) for st in self.stages),
+        )
+        return json.loads(_structure_text(key))
+
+    def canonical(self) -> dict[str, Any]:
+        """Canonical content of the whole chain (structure plus values)."""
+        data = self.structure()
+        data["parameter_values"] = {k: repr(float(v)) for k, v in self.parameters.items()}
+        data["ranges"] = [[repr(lo), repr(hi)] for lo, hi in self.ranges]
+        data["repeatabilities"] = [repr(r) for r in self.repeatabilities]
+        data["scenarios"] = {k: list(v) for k, v in self.scenarios.items()}
+        return data
+
+    def structure_hash(self) -> str:
+        """sha256 hex digest of :meth:`structure`."""
+        return _digest(self.structure())
+
+    def content_hash(self) -> str:
+        """sha256 hex digest of :meth:`canonical`."""
+        return _digest(self.canonical())
+
+
+@lru_cache(maxsize=512)
+def _structure_text(key: tuple[Any, ...]) -> str:
+    """JSON text of :meth:`Chain.structure` (cached: chains swept over values share it)."""
+    name, convention, base_rotation, parameters, stages = key
+    data = {
+        "name": name,
+        "convention": convention,
+        "base_rotation": [[repr(float(x)) for x in row] for row in base_rotation],
+        "parameters": list(parameters),
+        "stages": [
+            {
+                "name": sname,
+                "joint": joint,
+                "variable": variable,
+                **{k: sympy.srepr(e) for k, e in zip(_DH_KEYS, exprs)},
+            }
+            for sname, joint, variable, *exprs in stages
+        ],
+    }
+    return json.dumps(data, sort_keys=True)
+
+
+def _digest(data: Any) -> str:
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def module_name(chain_name: str) -> str:
+    """Python module name for a chain name: ``"PPPP-Rt-Rz"`` -> ``"pppp_rt_rz"``."""
+    base = re.sub(r"[^0-9a-z]+", "_", chain_name.lower()).strip("_") or "chain"
+    if base[0].isdigit():
+        base = "chain_" + base
+    return base
+
+
+# ---------------------------------------------------------------------------
+# loading
+
+
+def builtin_path(name: str) -> Path:
+    """Path of a built-in chain file, by chain name."""
+    ref = resources.files("kinsens") / "chains" / BUILTIN_FILES[name]
+    return Path(str(ref))
+
+
+def builtin_chains() -> tuple[str, ...]:
+    """Names of the built-in chains."""
+    return tuple(BUILTIN_FILES)
+
+
+def load_chain(name_or_path: str | Path) -> Chain:
+    """Load and validate a chain.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A built-in chain name (``"PPPP-Rt-Rz"``, ``"PPPP-Rz-Rt"``,
+        ``"PPP-Rz-P-Rt"``) or the path of a TOML chain file.
+
+    Returns
+    -------
+    Chain
+        The validated chain.
+
+    Raises
+    ------
+    ChainError
+        If the file cannot be read or anything in it is invalid; the message
+        names the file, the place (e.g. ``stages[3].repeatability``) and
+        what is wrong.
+    """
+    if isinstance(name_or_path, str) and name_or_path in BUILTIN_FILES:
+        path = builtin_path(name_or_path)
+    else:
+        path = Path(name_or_path)
+    label = str(name_or_path) if not isinstance(name_or_path, str) or name_or_path not in BUILTIN_FILES else str(path)
+    text = read_text_file(path, label, "chain file", f"built-in chains: {', '.join(BUILTIN_FILES)}")
+    return parse_chain(text, file=label)
+
+
+def read_text_file(path: Path, label: str, kind: str, hint: str = "") -> str:
+    """Read a small UTF-8 input file, every failure a one-line :class:`ChainError`.
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    label : str
+        How the file is named in messages.
+    kind : str
+        What the file is ("chain file", "batch file").
+    hint : str, optional
+        Added to the message of a missing file.
+    """
+    try:
+        if path.is_dir():
+            raise ChainError(f"is a directory, not a {kind}", label)
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except ChainError:
+        raise
+    except FileNotFoundError:
+        raise ChainError(f"no such {kind}" + (f" ({hint})" if hint else ""), label) from None
+    except OSError as exc:
+        raise ChainError(f"cannot read file ({exc.strerror or exc})", label) from None
+    except ValueError:  # e.g. a NUL character in the path
+        raise ChainError("not a valid file path", label) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ChainError(f"file larger than {MAX_FILE_BYTES} bytes", label)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ChainError("file is not UTF-8 text", label) from None
+
+
+def loads_toml(text: str, file: str) -> dict[str, Any]:
+    """Parse TOML text; every failure (syntax, nesting, huge integers) a one-line :class:`ChainError`."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ChainError(f"invalid TOML ({exc})", file) from None
+    except RecursionError:
+        raise ChainError("invalid TOML (nested too deeply)", file) from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise ChainError(f"invalid TOML ({' '.join(str(exc).split())[:120]})", file) from None
+
+
+def parse_chain(text: str, file: str = "<string>") -> Chain:
+    """Parse and validate chain TOML text (see :func:`load_chain`)."""
+    return _Validator(file).chain(loads_toml(text, file))
+
+
+class _Validator:
+    """Validates the parsed TOML of one chain file."""
+
+    def __init__(self, file: str):
+        self.file = file
+
+    def fail(self, where: str | None, msg: str) -> ChainError:
+        return ChainError(msg, self.file, where)
+
+    def expect(self, value: Any, kind: type | tuple[type, ...], where: str, what: str) -> Any:
+        if isinstance(value, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,)):
+            raise self.fail(where, f"expected {what}, got a boolean")
+        if not isinstance(value, kind):
+            raise self.fail(where, f"expected {what}, got {type_name(value)}")
+        return value
+
+    def chain(self, data: dict[str, Any]) -> Chain:
+        if not data:
+            raise self.fail(None, "empty chain file (expected name, parameters and stages)")
+        for key in data:
+            if key not in _TOP_KEYS:
+                raise self.fail(key, f"unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})")
+        if "name" not in data:
+            raise self.fail("name", "missing required key")
+        name = self.expect(data["name"], str, "name", "a string")
+        if not _CHAIN_NAME.match(name):
+            raise self.fail("name", "must be 1-64 characters of letters, digits and _ . + - starting with a letter or digit")
+        description = self.expect(data.get("description", ""), str, "description", "a string")
+        convention = self.expect(data.get("convention", "standard"), str, "convention", "a string")
+        if convention not in ("standard", "modified"):
+            raise self.fail("convention", f'must be "standard" or "modified", got {convention!r}')
+        base_rotation = self.rotation(data.get("base_rotation"))
+        parameters = self.parameters(data.get("parameters", {}))
+        if "stages" not in data:
+            raise self.fail("stages", "missing required key")
+        raw_stages = self.expect(data["stages"], list, "stages", "an array of tables ([[stages]])")
+        if not raw_stages:
+            raise self.fail("stages", "a chain needs at least one stage")
+        if len(raw_stages) > MAX_STAGES:
+            raise self.fail("stages", f"more than {MAX_STAGES} stages")
+        stages: list[Stage] = []
+        names: set[str] = set()
+        variables: set[str] = set()
+        for i, raw in enumerate(raw_stages):
+            stage = self.stage(raw, i, parameters)
+            if stage.name in names:
+                raise self.fail(f"stages[{i}].name", f"duplicate stage name {stage.name!r}")
+            if stage.variable in variables:
+                raise self.fail(f"stages[{i}].variable", f"duplicate variable name {stage.variable!r}")
+            names.add(stage.name)
+            variables.add(stage.variable)
+            stages.append(stage)
+        scenarios = self.scenarios(data.get("scenarios", {}), names)
+        return Chain(
+            name=name,
+            stages=tuple(stages),
+            parameters=MappingProxyType(parameters),
+            scenarios=MappingProxyType(scenarios),
+            convention=convention,  # type: ignore[arg-type]
+            base_rotation=base_rotation,
+            description=description,
+            source=self.file,
+        )
+
+    def rotation(self, value: Any) -> tuple[tuple[float, ...], ...]:
+        where = "base_rotation"
+        if value is None:
+            return ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+        rows = self.expect(value, list, where, "a 3x3 array of numbers")
+        if len(rows) != 3:
+            raise self.fail(where, "must be a 3x3 array of numbers")
+        matrix: list[tuple[float, ...]] = []
+        for r, row in enumerate(rows):
+            row = self.expect(row, list, f"{where}[{r}]", "an array of 3 numbers")
+            if len(row) != 3:
+                raise self.fail(f"{where}[{r}]", "must hold 3 numbers")
+            for c, x in enumerate(row):
+                self.expect(x, (int, float), f"{where}[{r}][{c}]", "a number")
+                if not math.isfinite(x):
+                    raise self.fail(f"{where}[{r}][{c}]", "must be finite")
+            matrix.append(tuple(float(x) for x in row))
+        # orthonormal with determinant +1
+        for i in range(3):
+            for j in range(3):
+                dot = sum(matrix[k][i] * matrix[k][j] for k in range(3))
+                if abs(dot - (1.0 if i == j else 0.0)) > 1e-9:
+                    raise self.fail(where, "is not a rotation matrix (columns not orthonormal)")
+        m = matrix
+        det = (
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        )
+        if det < 0:
+            raise self.fail(where, "is a reflection (determinant -1), not a rotation")
+        return tuple(matrix)
+
+    def parameters(self, value: Any) -> dict[str, float]:
+        table = self.expect(value, dict, "parameters", "a table of lengths")
+        params: dict[str, float] = {}
+        for key, text in table.items():
+            where = f"parameters.{key}"
+            if not is_identifier(key):
+                raise self.fail(where, "parameter name must be an identifier (letters, digits, _; not a keyword or pi)")
+            params[key] = parse_quantity(text, "length", file=self.file, where=where)
+        return params
+
+    def stage(self, raw: Any, i: int, parameters: Mapping[str, float]) -> Stage:
+        at = f"stages[{i}]"
+        raw = self.expect(raw, dict, at, "a table")
+        for key in raw:
+            if key not in _STAGE_KEYS:
+                raise self.fail(f"{at}.{key}", f"unknown key (allowed: {', '.join(_STAGE_KEYS)})")
+        for key in _STAGE_KEYS:
+            if key not in raw:
+                raise self.fail(f"{at}.{key}", "missing required key")
+        name = self.expect(raw["name"], str, f"{at}.name", "a string")
+        if not is_identifier(name):
+            raise self.fail(f"{at}.name", f"stage name {name!r} is not an identifier (letters, digits, _)")
+        joint = self.expect(raw["joint"], str, f"{at}.joint", "a string")
+        if joint not in ("prismatic", "revolute"):
+            raise self.fail(f"{at}.joint", f'must be "prismatic" or "revolute", got {joint!r}')
+        variable = self.expect(raw["variable"], str, f"{at}.variable", "a string")
+        if not is_identifier(variable):
+            raise self.fail(f"{at}.variable", f"variable name {variable!r} is not an identifier (letters, digits, _; not pi)")
+        if variable in parameters:
+            raise self.fail(f"{at}.variable", f"variable {variable!r} has the name of a parameter")
+        allowed = set(parameters) | {variable}
+        exprs = {
+            key: parse_expression(raw[key], allowed, file=self.file, where=f"{at}.{key}") for key in _DH_KEYS
+        }
+        own = "d" if joint == "prismatic" else "theta"
+        var = symbol(variable)
+        if var not in exprs[own].free_symbols:
+            raise self.fail(f"{at}.{own}", f"a {joint} stage's variable {variable!r} must appear in {own}")
+        for key in _DH_KEYS:
+            if key != own and var in exprs[key].free_symbols:
+                raise self.fail(f"{at}.{key}", f"variable {variable!r} may appear only in {own} (a {joint} joint)")
+        if sympy.diff(exprs[own], var) == 0:
+            raise self.fail(f"{at}.{own}", f"{own} does not depend on {variable!r}")
+        dimension: Literal["length", "angle"] = "length" if joint == "prismatic" else "angle"
+        rng = self.expect(raw["range"], list, f"{at}.range", "an array [low, high] of two quantities")
+        if len(rng) != 2:
+            raise self.fail(f"{at}.range", "must be [low, high]")
+        lo = parse_quantity(rng[0], dimension, file=self.file, where=f"{at}.range[0]")
+        hi = parse_quantity(rng[1], dimension, file=self.file, where=f"{at}.range[1]")
+        if not lo < hi:
+            raise self.fail(f"{at}.range", "low must be less than high")
+        rep = parse_quantity(raw["repeatability"], dimension, file=self.file, where=f"{at}.repeatability")
+        if not rep > 0:
+            raise self.fail(f"{at}.repeatability", "must be positive")
+        return Stage(
+            name=name,
+            joint=joint,  # type: ignore[arg-type]
+            variable=variable,
+            range=(lo, hi),
+            repeatability=rep,
+            **exprs,
+        )
+
+    def scenarios(self, value: Any, stage_names: set[str]) -> dict[str, tuple[str, ...]]:
+        table = self.expect(value, dict, "scenarios", "a table of stage-name arrays")
+        result: dict[str, tuple[str, ...]] = {}
+        for key, members in table.items():
+            where = f"scenarios.{key}"
+            if not _SCENARIO_NAME.match(key):
+                raise self.fail(where, "scenario name must be letters, digits and _ . - (at most 64)")
+            members = self.expect(members, list, where, "an array of stage names")
+            if not members:
+                raise self.fail(where, "a scenario needs at least one stage")
+            seen: list[str] = []
+            for j, member in enumerate(members):
+                self.expect(member, str, f"{where}[{j}]", "a stage name")
+                if member not in stage_names:
+                    raise self.fail(f"{where}[{j}]", f"unknown stage {member!r} (stages: {', '.join(sorted(stage_names))})")
+                if member in seen:
+                    raise self.fail(f"{where}[{j}]", f"stage {member!r} listed twice")
+                seen.append(member)
+            result[key] = tuple(seen)
+        return result
+
+
+def type_name(value: Any) -> str:
+    """How a TOML value's type is named in error messages (\"a string\", \"an array\", ...)."""
+    return {
+        str: "a string",
+        int: "an integer",
+        float: "a number",
+        bool: "a boolean",
+        list: "an array",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
+
+
+def chain_from_rows(
+    name: str,
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    parameters: Mapping[str, str] | None = None,
+    convention: Convention = "standard",
+    base_rotation: Sequence[Sequence[float]] | None = None,
+    scenarios: Mapping[str, Sequence[str]] | None = None,
+) -> Chain:
+    """Build a chain from Python data in the chain-file layout (validated the same way).
+
+    Useful in tests and notebooks: ``rows`` are the ``[[stages]]`` tables.
+    """
+    data: dict[str, Any] = {"name": name, "convention": convention, "stages": [dict(r) for r in rows]}
+    if parameters:
+        data["parameters"] = dict(parameters)
+    if base_rotation is not None:
+        data["base_rotation"] = [list(r) for r in base_rotation]
+    if scenarios:
+        data["scenarios"] = {k: list(v) for k, v in scenarios.items()}
+    return _Validator(f"<{name}>").chain(data)
