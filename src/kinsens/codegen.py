@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import re
 import os
 import sys
 import tempfile
@@ -129,16 +130,29 @@ def default_simplify(chain: Chain) -> bool:
 
 
 def _display_file(chain: Chain) -> str:
+    """The chain's file as written into a header comment: one line of printable ASCII.
+
+    A file path is user text that reaches generated source: a newline in it
+    would end the comment and start code.  Paths of anything but plain
+    characters are written as a JSON string (escapes for newlines, quotes and
+    every non-ASCII character).
+    """
     if chain.source is None:
         return "<memory>"
+    shown = chain.source
     try:
         path = Path(chain.source).resolve()
         base = chains_dir().resolve()
         if path.parent == base:
-            return f"kinsens/chains/{path.name}"
-    except OSError:  # pragma: no cover - unreadable path
+            shown = f"kinsens/chains/{path.name}"
+    except (OSError, ValueError):  # pragma: no cover - unreadable path
         pass
-    return chain.source
+    if _PLAIN_PATH.fullmatch(shown):
+        return shown
+    return json.dumps(shown, ensure_ascii=True)
+
+
+_PLAIN_PATH = re.compile(r"[A-Za-z0-9_./+~-]{0,1000}")
 
 
 def source_hash(chain: Chain, simplify: bool | None = None) -> str:
