@@ -60,6 +60,10 @@ BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
 
 MAX_STAGES = 64  # long chains with general twists are refused by derive() by expression size
 MAX_FILE_BYTES = 1 << 20
+#: Largest magnitude (SI: metres, radians) of a parameter, a travel end, a
+#: repeatability or a D-H entry evaluated over the travel: beyond it the
+#: numerics (squares of Jacobian entries) overflow.
+MAX_MAGNITUDE = 1e6
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
 _TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios"}
@@ -250,9 +254,12 @@ class Chain:
         for key, value in values.items():
             if key not in params:
                 raise UsageError(f"unknown parameter {key!r} of chain {self.name} (known: {', '.join(params)})")
-            if not math.isfinite(value):
-                raise UsageError(f"parameter {key!r} must be finite")
+            if not (math.isfinite(value) and abs(value) <= MAX_MAGNITUDE):
+                raise UsageError(f"parameter {key!r} must be finite and at most {MAX_MAGNITUDE:g} m in magnitude")
             params[key] = float(value)
+        problem = numeric_problem(self.stages, params)
+        if problem:
+            raise UsageError(f"chain {self.name} with {key_values(values)}: {problem[0]}: {problem[1]}")
         return dataclasses.replace(self, parameters=MappingProxyType(params))
 
     def with_repeatabilities(self, values: Mapping[str, float]) -> Chain:
@@ -260,8 +267,8 @@ class Chain:
         stages = list(self.stages)
         for key, value in values.items():
             i = self.stage_index(key)
-            if not (math.isfinite(value) and value > 0):
-                raise UsageError(f"repeatability of stage {key!r} must be finite and positive")
+            if not (math.isfinite(value) and 0 < value <= MAX_MAGNITUDE):
+                raise UsageError(f"repeatability of stage {key!r} must be finite, positive and at most {MAX_MAGNITUDE:g}")
             stages[i] = dataclasses.replace(stages[i], repeatability=float(value))
         return dataclasses.replace(self, stages=tuple(stages))
 
@@ -484,6 +491,9 @@ class _Validator:
             variables.add(stage.variable)
             stages.append(stage)
         scenarios = self.scenarios(data.get("scenarios", {}), names)
+        problem = numeric_problem(stages, parameters)
+        if problem:
+            raise self.fail(*problem)
         return Chain(
             name=name,
             stages=tuple(stages),
@@ -536,6 +546,8 @@ class _Validator:
             if not is_identifier(key):
                 raise self.fail(where, "parameter name must be an identifier (letters, digits, _; not a keyword or pi)")
             params[key] = parse_quantity(text, "length", file=self.file, where=where)
+            if abs(params[key]) > MAX_MAGNITUDE:
+                raise self.fail(where, f"magnitude larger than {MAX_MAGNITUDE:g} m")
         return params
 
     def stage(self, raw: Any, i: int, parameters: Mapping[str, float]) -> Stage:
@@ -579,9 +591,15 @@ class _Validator:
         hi = parse_quantity(rng[1], dimension, file=self.file, where=f"{at}.range[1]")
         if not lo < hi:
             raise self.fail(f"{at}.range", "low must be less than high")
+        unit = "m" if dimension == "length" else "rad"
+        for k, end in enumerate((lo, hi)):
+            if abs(end) > MAX_MAGNITUDE:
+                raise self.fail(f"{at}.range[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g} {unit}")
         rep = parse_quantity(raw["repeatability"], dimension, file=self.file, where=f"{at}.repeatability")
         if not rep > 0:
             raise self.fail(f"{at}.repeatability", "must be positive")
+        if rep > MAX_MAGNITUDE:
+            raise self.fail(f"{at}.repeatability", f"larger than {MAX_MAGNITUDE:g} {unit}")
         return Stage(
             name=name,
             joint=joint,  # type: ignore[arg-type]
@@ -611,6 +629,47 @@ class _Validator:
                 seen.append(member)
             result[key] = tuple(seen)
         return result
+
+
+def key_values(values: Mapping[str, float]) -> str:
+    """``"l1 = 0.45, l2 = 0.06"`` for messages."""
+    return ", ".join(f"{k} = {v!r}" for k, v in values.items())
+
+
+def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) -> tuple[str, str] | None:
+    """``(where, what)`` if a D-H entry is not a finite real number at the parameter values.
+
+    Each entry is evaluated with the parameter values, the joint's own entry
+    (``d`` or ``theta``) at the low end, the middle and the high end of the
+    travel.  Catches what the grammar cannot: ``1/l1`` with ``l1 = 0``,
+    ``l1**(1/2)`` with ``l1 < 0``, ``theta_t**16`` over a huge travel.
+    """
+    env = {symbol(k): sympy.Float(v) for k, v in parameters.items()}
+    for i, stage in enumerate(stages):
+        lo, hi = stage.range
+        points = (lo, 0.5 * (lo + hi), hi)
+        for key in _DH_KEYS:
+            expr = getattr(stage, key).xreplace(env)
+            depends = stage.symbol in expr.free_symbols
+            for q in points if depends else points[:1]:
+                value = expr.xreplace({stage.symbol: sympy.Float(q)}) if depends else expr
+                number = _finite_real(value)
+                at = f" at {stage.variable} = {q!r}" if depends else ""
+                if number is None:
+                    return f"stages[{i}].{key}", f"not a finite real number with the parameter values{at}"
+                if abs(number) > MAX_MAGNITUDE:
+                    return f"stages[{i}].{key}", f"magnitude larger than {MAX_MAGNITUDE:g}{at}"
+    return None
+
+
+def _finite_real(value: sympy.Expr) -> float | None:
+    try:
+        z = complex(value.evalf(20))
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError):
+        return None
+    if not (math.isfinite(z.real) and math.isfinite(z.imag)) or abs(z.imag) > 1e-12 * max(1.0, abs(z.real)):
+        return None
+    return z.real
 
 
 def type_name(value: Any) -> str:
