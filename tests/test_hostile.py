@@ -8,6 +8,7 @@ with status 2, shows no traceback and writes nothing: no generated module in
 
 from __future__ import annotations
 
+import ast
 import copy
 import os
 import subprocess
@@ -270,3 +271,49 @@ def test_bad_batch_file(key, run_cli, sandbox):
     status, out, err = run_cli("batch", "batch.toml", "--out", "out/results.csv")
     expect_one_error_line(status, out, err, "batch.toml", where, what)
     assert sandbox("bad.toml", "batch.toml") == []
+
+
+# ---------------------------------------------------------------------------
+# bad arguments and unwritable outputs: one line, exit 2, no traceback
+
+
+@pytest.mark.parametrize(
+    "argv, what",
+    [
+        (["mc", "PPPP-Rt-Rz", "--seed", "-1", "--samples", "10"], "--seed"),
+        (["mc", "PPPP-Rt-Rz", "--samples", "0"], "--samples"),
+        (["generate", "PPPP-Rt-Rz", "--out", "a-file"], "a-file"),
+        (["generate", "PPPP-Rt-Rz", "--out", "a-file/sub"], "a-file"),
+        (["plot", "PPPP-Rt-Rz", "--out", "a-file/p.png"], "a-file"),
+        (["plot", "PPPP-Rt-Rz", "--out", "p.txt"], ".png"),
+        (["sigma", "PPPP-Rt-Rz", "--active", ",,"], "--active"),
+        (["derive", "PPPP-Rt-Rz", "--latex", "--json"], "--json"),
+        (["sigma"], "CHAIN"),
+    ],
+)
+def test_bad_arguments(argv, what, run_cli, sandbox):
+    Path("a-file").write_text("not a folder\n")
+    status, out, err = run_cli(*argv)
+    assert status == 2, (status, err)
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and what in lines[0], err
+    assert "Traceback" not in err
+    assert sandbox("a-file") == []
+
+
+def test_chain_file_path_with_code_in_its_name(run_cli, sandbox):
+    """A path is data: a newline and code in a chain file's name never reach the generated source."""
+    name = 'x\nimport os; open("INJECTED", "w")\n.toml'
+    Path(name).write_text(dumps(valid_chain_data()))
+    status, out, err = run_cli("generate", name, "--out", "out")
+    assert status == 0, err
+    module = Path("out/two_stage.py")
+    tree = ast.parse(module.read_text())
+    assert not [n for n in ast.walk(tree) if type(n).__name__ in ("Import", "ImportFrom") and
+                any(a.name == "os" for a in n.names)]
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("two_stage_injection_check", module)
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))
+    assert not Path("INJECTED").exists()
+

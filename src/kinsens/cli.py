@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("chain", metavar="CHAIN")
     p.add_argument("--scenario", metavar="NAME")
     p.add_argument("--samples", metavar="N", type=int, default=100_000)
-    p.add_argument("--seed", metavar="K", type=int, default=0)
+    p.add_argument("--seed", metavar="K", type=_non_negative_int, default=0)
     p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace")
     p.add_argument("--vertex-fraction", metavar="F", type=float, default=0.0,
                    help="fraction of error samples put at random vertices of the box (default 0: uniform)")
@@ -117,6 +117,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # an output folder that is a file, a read-only or missing place, a full disk
+        where = exc.filename if exc.filename is not None else ""
+        what = exc.strerror or type(exc).__name__
+        sys.stderr.write(f"error: {_one_line(f'{where}: {what}' if where else what)}\n")
+        return 2
+
+
+def _non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (a seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
+    return value
 
 
 def _one_line(text: str) -> str:
