@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from fractions import Fraction
 
 import mpmath
@@ -383,3 +384,59 @@ def test_search_is_deterministic(monkeypatch, jitter):
     assert again.value == reference.value
     assert again.bound == reference.bound
     assert again.q == reference.q
+
+
+def test_gram_symmetries_found_and_proven():
+    from kinsens.workspace import _prepare
+
+    chain = kinsens.load_chain("PPPP-Rz-Rt")
+    moving = tuple(r > 0 for r in chain.rho("all-fine"))
+    prep = _prepare(chain, "p", moving)
+    assert prep.searched == ("theta_z", "theta_t")
+    # theta_z: pi-periodic and even (a sign flip of the y / x_fine columns); theta_t: both as well
+    assert prep.symmetries == ((True, True), (True, True))
+
+
+def test_gram_symmetry_rejects_what_does_not_hold():
+    from kinsens.workspace import _gram_symmetry
+
+    t = sympy.Symbol("t", real=True)
+    # columns (1, 0, 0) and (cos t + 1/2, sin t, 0): M01 = cos t + 1/2 changes under t -> t + pi
+    gram = [sympy.Integer(1), sympy.cos(t) + sympy.Rational(1, 2), (sympy.cos(t) + sympy.Rational(1, 2)) ** 2 + sympy.sin(t) ** 2]
+    pairs = ((0, 0), (0, 1), (1, 1))
+    assert not _gram_symmetry(gram, pairs, 2, t, t + sympy.pi)
+    assert _gram_symmetry(gram, pairs, 2, t, -t)  # even in t
+    # signs that no diagonal D can produce: three columns with M01, M02, M12 all odd
+    gram3 = [sympy.Integer(1), sympy.sin(t), sympy.sin(t), sympy.Integer(1), sympy.sin(t), sympy.Integer(1)]
+    pairs3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    assert not _gram_symmetry(gram3, pairs3, 3, t, -t)
+
+
+@pytest.mark.parametrize(
+    "lo,hi,shift,even,expected",
+    [
+        (-math.pi, math.pi, True, True, (0.0, math.pi / 2)),
+        (-math.pi, math.pi, True, False, (-math.pi, 0.0)),
+        (-0.5, 0.3, False, True, (-0.5, 0.0)),
+        (-0.3, 0.5, False, True, (0.0, 0.5)),
+        (0.1, 0.9, True, True, (0.1, 0.9)),  # nothing fits inside the travel: unchanged
+        (-1.0, 1.0, True, False, (-1.0, 1.0)),  # shorter than a period: unchanged
+    ],
+)
+def test_reduce_range(lo, hi, shift, even, expected):
+    from kinsens.workspace import _reduce_range
+
+    assert _reduce_range(lo, hi, shift, even) == pytest.approx(expected)
+
+
+def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
+    from kinsens import workspace
+
+    chain = kinsens.load_chain("PPPP-Rz-Rt")
+    reduced = workspace.maximize_index(chain, "p", "all-fine")
+    monkeypatch.setattr(workspace, "_reduce_range", lambda lo, hi, shift, even: (lo, hi))
+    full = workspace.maximize_index(chain, "p", "all-fine")
+    assert reduced.certified and full.certified
+    assert reduced.value == pytest.approx(full.value, rel=2e-6)
+    assert reduced.bound >= full.value and full.bound >= reduced.value
+    assert reduced.boxes < full.boxes

@@ -212,6 +212,8 @@ class _Prep:
     box_program: IntervalProgram | None = None
     point_program: IntervalProgram | None = None
     parameters: tuple[str, ...] = ()
+    #: per searched variable: (sigma(v + pi) == sigma(v), sigma(-v) == sigma(v)), proven symbolically
+    symmetries: tuple[tuple[bool, bool], ...] = ()
 
 
 def trig_canonical(e: sympy.Expr) -> sympy.Expr:
@@ -315,9 +317,79 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
         derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
         point = compile_intervals(gram, searched + pnames)
         box = compile_intervals(gram + derivs, searched + pnames) if searched else None
-        prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, pnames)
+        symmetries = tuple(
+            (_gram_symmetry(gram, pairs, m, syms[v], syms[v] + sympy.pi), _gram_symmetry(gram, pairs, m, syms[v], -syms[v]))
+            if chain.stages[chain.variables.index(v)].joint == "revolute"
+            else (False, False)
+            for v in searched
+        )
+        prep = _Prep(
+            which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, pnames, symmetries
+        )
     _PREP_CACHE[key] = prep
     return prep
+
+
+def _gram_symmetry(
+    gram: list[sympy.Expr], pairs: tuple[tuple[int, int], ...], m: int, v: sympy.Symbol, image: sympy.Expr
+) -> bool:
+    """Whether ``M(v -> image) = D M D`` for a diagonal sign matrix D, proven symbolically.
+
+    Then ``sigma`` takes the same value at ``v`` and at ``image``: flipping the sign of
+    a column does not change the maximum over the sign vectors.  The signs of the
+    non-zero off-diagonal entries must be consistent with some D (a two-colouring
+    of the columns); the diagonal must be unchanged.
+    """
+    parity: dict[tuple[int, int], int] = {}
+    for (i, j), g in zip(pairs, gram):
+        if g == 0:
+            continue
+        moved = g.xreplace({v: image})
+        if trig_canonical(moved - g) == 0:
+            parity[(i, j)] = 1
+        elif i != j and trig_canonical(moved + g) == 0:
+            parity[(i, j)] = -1
+        else:
+            return False
+    signs: dict[int, int] = {}
+    neighbours: dict[int, list[tuple[int, int]]] = {i: [] for i in range(m)}
+    for (i, j), p in parity.items():
+        if i != j:
+            neighbours[i].append((j, p))
+            neighbours[j].append((i, p))
+    for start in range(m):
+        if start in signs:
+            continue
+        signs[start] = 1
+        stack = [start]
+        while stack:
+            i = stack.pop()
+            for j, p in neighbours[i]:
+                want = signs[i] * p
+                if j not in signs:
+                    signs[j] = want
+                    stack.append(j)
+                elif signs[j] != want:
+                    return False
+    return True
+
+
+def _reduce_range(lo: float, hi: float, shift_pi: bool, even: bool) -> tuple[float, float]:
+    """A sub-range of ``[lo, hi]`` over which sigma takes every value it takes on ``[lo, hi]``.
+
+    With ``sigma(v + pi) = sigma(v)`` every real v has an equivalent in any range
+    of length pi; with ``sigma(-v) = sigma(v)`` too, in ``[0, pi/2]``; with
+    evenness alone, ``v`` and ``-v`` are equivalent.  A reduced range is used
+    only when it lies inside the travel, so the returned maximizer is in range.
+    """
+    half = 0.5 * math.pi
+    if shift_pi and even and lo <= 0.0 and hi >= half:
+        return 0.0, half
+    if shift_pi and hi - lo >= math.pi:
+        return lo, lo + math.pi
+    if even and lo <= 0.0 <= hi:
+        return (0.0, hi) if hi >= -lo else (lo, 0.0)
+    return lo, hi
 
 
 # ---------------------------------------------------------------------------
@@ -760,6 +832,9 @@ def maximize_index(
         else:
             idx = list(prep.searched_idx)
             lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
+            # symmetries of the Gram matrix shrink the box without changing the maximum
+            for k, (shift_pi, even) in enumerate(prep.symmetries):
+                lo0[k], hi0[k] = _reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even)
             # stop tolerance on the objective: F = sigma^2 (gram) or sigma (first order)
             tol = 1.6 * rtol if sq else 0.8 * rtol
             # the symbolic preparation cannot be interrupted: leave the search at least a fifth of the budget
