@@ -114,5 +114,43 @@ def main() -> None:
         print(f"  {m:6d}   {ta * 1e3:9.1f}   {tz * 1e3:13.1f}   {tb * 1e3:22.1f}   {tz / tb:14.2f}   {d:.1e}")
 
 
+def real_chain(n: int = 20):
+    """A kinsens chain of n stages (alternating slides and turns, right-angle twists)."""
+    from kinsens.chain import chain_from_rows
+
+    rng = np.random.default_rng(7)
+    rows = []
+    for i in range(n):
+        rev = i % 2 == 1
+        rows.append(
+            {
+                "name": f"s{i}",
+                "joint": "revolute" if rev else "prismatic",
+                "variable": f"q{i}",
+                "a": f"{int(rng.integers(0, 9))}/100",
+                "alpha": ["0", "pi/2", "-pi/2", "pi"][int(rng.integers(0, 4))],
+                "d": "1/10" if rev else f"q{i}",
+                "theta": f"q{i}" if rev else "0",
+                "range": ["-1 rad", "1 rad"] if rev else ["0 m", "0.1 m"],
+                "repeatability": "5 urad" if rev else "2 um",
+            }
+        )
+    return chain_from_rows(f"bench{n}", rows)
+
+
+def main_real_chain() -> None:
+    import kinsens
+
+    t0 = time.perf_counter()
+    chain = real_chain(20)
+    Q = np.random.default_rng(0).uniform(0.0, 0.1, (1000, chain.n))
+    kinsens.sigma(chain, Q[:1])  # derive, generate and load the kernel once
+    t_setup = time.perf_counter() - t0
+    t_sigma, _ = timed(kinsens.sigma, chain, Q)
+    print(f"\nkinsens.sigma on a real 20-stage chain: 1000 configurations in {t_sigma:.3f} s "
+          f"(derive + generate + load once: {t_setup:.1f} s) -> {'met' if t_sigma < 2 else 'NOT met'}")
+
+
 if __name__ == "__main__":
     main()
+    main_real_chain()
