@@ -121,6 +121,13 @@ def chain_rows(draw, min_stages: int = 1, max_stages: int = 8):
     return rows, convention
 
 
+def too_large(exc: Exception) -> bool:
+    """Whether *exc* is derive()'s documented refusal of a closed form beyond MAX_TRANSFORM_OPS."""
+    from kinsens.errors import ChainError
+
+    return isinstance(exc, ChainError) and "closed-form kinematics exceed" in str(exc)
+
+
 def build(rows, convention="standard", name="random", **kw) -> Chain:
     kw.setdefault("parameters", {"l1": "12 cm"})
     return chain_from_rows(name, rows, convention=convention, **kw)

@@ -317,3 +317,14 @@ def test_chain_file_path_with_code_in_its_name(run_cli, sandbox):
     spec.loader.exec_module(importlib.util.module_from_spec(spec))
     assert not Path("INJECTED").exists()
 
+
+
+def test_long_general_chain_is_refused_in_bounded_time(run_cli, sandbox):
+    """64 stages with general twists: the closed form would explode; refused with one line."""
+    rows = [dict(name=f"s{i}", joint="revolute", variable=f"q{i}", a="1/10", alpha="pi/3", d="1/10",
+                 theta=f"q{i} + 1", range=["0 rad", "1 rad"], repeatability="1 urad") for i in range(64)]
+    Path("long.toml").write_text(dumps({"name": "long", "stages": rows}))
+    for argv in (["derive", "long.toml"], ["generate", "long.toml", "--out", "out"]):
+        status, out, err = run_cli(*argv)
+        expect_one_error_line(status, out, err, "long.toml", None, "closed-form kinematics exceed")
+    assert sandbox("long.toml") == []

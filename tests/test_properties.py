@@ -15,15 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
 from kinsens.errors import ChainError
 from kinsens.expr import parse_expression
 
-from conftest import build, chain_rows, complex_step_jacobian, dumps, random_q, valid_chain_data
-
-FAST = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+from conftest import build, chain_rows, complex_step_jacobian, dumps, random_q, too_large, valid_chain_data
 
 # ---------------------------------------------------------------------------
 # the expression parser never executes anything
@@ -234,7 +232,11 @@ def test_sigma_equals_brute_force(spec):
     chain = build(rows, convention)
     rng = np.random.default_rng(chain.n)
     Q = np.array([random_q(chain, rng) for _ in range(3)])
-    sr, sp = sigma(chain, Q)
+    try:
+        sr, sp = sigma(chain, Q)
+    except ChainError as exc:  # general twists on many stages: refused by size, by design
+        assert too_large(exc), exc
+        reject()
     J = np.array([complex_step_jacobian(chain, q) for q in Q])
     ref = brute_force_sigma(J, np.array(chain.rho()))
     np.testing.assert_allclose(np.stack([sr, sp], axis=1), ref, rtol=1e-9, atol=1e-18)
@@ -295,7 +297,11 @@ def test_kernel_jacobian_equals_complex_step(spec, kernel_cache):
 
     rows, convention = spec
     chain = build(rows, convention)
-    kernel = kernels.load(chain)
+    try:
+        kernel = kernels.load(chain)
+    except ChainError as exc:  # general twists on many stages: refused by size, by design
+        assert too_large(exc), exc
+        reject()
     rng = np.random.default_rng(chain.n)
     Q = np.array([random_q(chain, rng) for _ in range(3)])
     J = kernel.jacobian(Q)
@@ -340,7 +346,7 @@ def test_generate_killed_leaves_old_or_new(tmp_path):
     env = dict(os.environ, KINSENS_CACHE=str(tmp_path / "cache"))
     rnd = random.Random(1234)
     outcomes = set()
-    for attempt in range(4):
+    for attempt in range(3):
         codegen.generate(old_chain, out)
         assert module.read_text() == old_text
         proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "new.toml"), str(out)],

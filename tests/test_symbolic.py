@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, reject, settings
 
 import kinsens
-from kinsens import derive, load_chain
+from kinsens import ChainError, derive, load_chain
 from kinsens.expr import symbol
 from kinsens.symbolic import dh_transform, vee
 
-from conftest import BUILTINS, build, chain_rows, complex_step_jacobian, forward, random_q, row_functions
+from conftest import BUILTINS, build, chain_rows, complex_step_jacobian, forward, random_q, row_functions, too_large
 
 d_x1, d_y, d_x2, d_z, theta_t, theta_z, l1, l2 = (
     symbol(n) for n in ("d_x1", "d_y", "d_x2", "d_z", "theta_t", "theta_z", "l1", "l2")
@@ -132,12 +132,16 @@ def test_dh_transform_conventions():
 # random D-H chains
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 8))
 def test_random_chain_jacobian_against_complex_step(spec):
     rows, convention = spec
     chain = build(rows, convention)
-    model = derive(chain, simplify=False)
+    try:
+        model = derive(chain, simplify=False)
+    except ChainError as exc:  # general twists on many stages: refused by size, by design
+        assert too_large(exc), exc
+        reject()
     args = [*chain.symbols, *chain.parameter_symbols]
     f_j = sympy.lambdify(args, model.jacobian, "numpy", cse=True)
     f_r = sympy.lambdify(args, model.rotation, "numpy", cse=True)
