@@ -317,7 +317,8 @@ _SLOW_GENERATE = r"""
 import os, sys, time
 real_fsync = os.fsync
 def slow_fsync(fd):
-    time.sleep(0.4)
+    print("fsync", flush=True)  # the new text is written to the temporary file, not yet renamed
+    time.sleep(float(os.environ["SLOW_FSYNC"]))
     real_fsync(fd)
 os.fsync = slow_fsync
 import kinsens.codegen, kinsens.symbolic  # imports done before we say ready
@@ -345,25 +346,36 @@ def test_generate_killed_leaves_old_or_new(tmp_path):
     script.write_text(_SLOW_GENERATE)
     env = dict(os.environ, KINSENS_CACHE=str(tmp_path / "cache"))
     rnd = random.Random(1234)
-    outcomes = set()
-    for attempt in range(3):
+    # how each attempt ends: run to completion; SIGKILL between the write and the
+    # rename (signalled by the patched fsync); SIGKILL at random moments
+    plans = ["finish", "at-fsync", "random", "random"]
+    outcomes = []
+    for plan in plans:
         codegen.generate(old_chain, out)
         assert module.read_text() == old_text
+        env["SLOW_FSYNC"] = "0.2" if plan == "finish" else "3"
         proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "new.toml"), str(out)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         assert proc.stdout.readline().strip() == "ready"
-        time.sleep(rnd.uniform(0.0, 1.5) if attempt else 5.0)  # the first run is left to finish
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
+        if plan == "finish":
+            assert proc.wait(timeout=120) == 0, proc.stderr.read()
+        else:
+            if plan == "at-fsync":
+                assert proc.stdout.readline().strip() == "fsync"
+            else:
+                time.sleep(rnd.uniform(0.0, 1.0))
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=30)
         proc.stdout.close()
         proc.stderr.close()
         text = module.read_text()
-        assert text in (old_text, new_text), "torn module"
-        outcomes.add("new" if text == new_text else "old")
+        assert text in (old_text, new_text), f"torn module ({plan})"
+        outcomes.append("new" if text == new_text else "old")
         for path in out.glob("*.py"):
             ast.parse(path.read_text())
             header = codegen.read_header(path)
             assert header is not None and header["body-ok"] == "yes", path
         for stray in out.glob(".*.tmp"):  # a temporary file killed before its rename is not a module
             stray.unlink()
-    assert "new" in outcomes  # the first, unkilled run did replace the module
+    assert outcomes[0] == "new"  # the unkilled run did replace the module
+    assert outcomes[1] == "old"  # killed after writing the temporary file, before the rename
