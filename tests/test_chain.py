@@ -173,3 +173,13 @@ def test_chain_from_rows_validates_like_a_file():
         chain_from_rows("t", [dict(data["stages"][0], joint="ball")])
     with pytest.raises(ChainError, match="reflection"):
         chain_from_rows("t", data["stages"][:1], base_rotation=[[1, 0, 0], [0, -1, 0], [0, 0, 1]])
+
+
+def test_messages_escape_control_characters():
+    """A key holding a terminal escape or a tab is shown escaped, on one line."""
+    with pytest.raises(ChainError) as info:
+        parse_chain('"\\u001b[2Jx\\ty\\nz" = 1\nname = "a"\n', "f.toml")
+    message = str(info.value)
+    assert message == "f.toml: \\x1b[2Jx\\ty z: unknown key (allowed: base_rotation, convention, description, " \
+                      "name, parameters, scenarios, stages)"
+    assert message.isprintable()

@@ -35,8 +35,10 @@ class ChainError(KinsensError):
         self.reason = message
         parts = [p for p in (file, where) if p]
         text = ": ".join([*parts, message])
-        # one line, always: a newline in a hostile name must not split the report
-        super().__init__(" ".join(text.split("\n")).replace("\r", " "))
+        # one line, always: a newline in a hostile name must not split the report,
+        # and other control characters (terminal escapes) are shown escaped
+        text = " ".join(text.split("\n")).replace("\r", " ")
+        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in text))
 
 
 class UsageError(KinsensError):
