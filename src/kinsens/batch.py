@@ -683,25 +683,33 @@ def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker pro
     threading.Thread(target=watch, name="kinsens-batch-watch-parent", daemon=True).start()
 
 
-def _prepare_kernels(chunks: list[list[_TASK]]) -> None:
-    """Generate each chain's kernel once, here, before the workers start.
+def _prepare(chunks: list[list[_TASK]]) -> None:
+    """Generate each chain's kernel and its symbolic search data once, here, before the workers start.
 
-    The workers then import it from the kernel cache instead of each
-    rendering the same module (and racing to write it).
+    Forked workers inherit both; spawned workers import the kernel from the
+    kernel cache instead of each rendering the same module (and racing to
+    write it).
     """
     from . import kernels
+    from .workspace import prepare
 
-    seen: set[str] = set()
+    seen: set[tuple[str, str | None]] = set()
     for chunk in chunks:
-        ref, source = chunk[0][1], chunk[0][2]
-        if ref not in seen:
-            seen.add(ref)
-            kernels.load(_worker_chain(ref, source))
+        for _, ref, source, scenario, _, _ in chunk:
+            if (ref, scenario) in seen:
+                continue
+            seen.add((ref, scenario))
+            chain = _worker_chain(ref, source)
+            kernels.load(chain)
+            prepare(chain, scenario)
 
 
 def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator: str) -> None:
-    _prepare_kernels(chunks)
-    ctx = multiprocessing.get_context("spawn")
+    _prepare(chunks)
+    # fork where the platform has it: the workers start with the kernels and the symbolic
+    # preparation in memory (no imports, no derivation); spawn elsewhere
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    ctx = multiprocessing.get_context(method)
     pool = ProcessPoolExecutor(
         max_workers=min(workers, len(chunks)),
         mp_context=ctx,

@@ -66,7 +66,7 @@ from .chain import Chain
 from .interval import Interval, IntervalProgram, compile_intervals
 from .symbolic import derive
 
-__all__ = ["WorstCase", "IndexMax", "worst_case", "maximize_index", "trig_canonical", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
+__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "trig_canonical", "cli_sigma", "MAX_ENUMERATED", "RTOL"]
 
 #: A zero maximum counts as certified when its bound is at most this (SI: metres or radians),
 #: far below any physical error; outward rounding of F = sigma^2 leaves bounds of ~1e-150.
@@ -871,6 +871,18 @@ def maximize_index(
         method=prep.method,
         seconds=time.perf_counter() - t0,
     )
+
+
+def prepare(chain: Chain, active: str | Iterable[str] | None = None) -> None:
+    """Do (and cache) the symbolic preparation of both indices of *chain* for *active*.
+
+    :func:`worst_case` does it on first use; calling it ahead (for example
+    before forking workers) moves the cost out of the timed or parallel part.
+    """
+    names = chain.resolve_active(active)
+    moving = tuple(r > 0 for r in chain.rho(names))
+    for which in ("r", "p"):
+        _prepare(chain, which, moving)
 
 
 def worst_case(chain: Chain, active: str | Iterable[str] | None = None, *, time_budget: float = 10.0) -> WorstCase:
