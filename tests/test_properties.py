@@ -128,15 +128,16 @@ def test_parser_random_arithmetic(text):
     result, _ = watched_parse(text)
     if not isinstance(result, Exception) and len(text) <= 200:
         # an accepted expression means what Python arithmetic means (checked at a sample point)
-        value = complex(result.subs({sympy.Symbol("q", real=True): 0.3, sympy.Symbol("l1", real=True): 0.7}).evalf())
-        assert value.imag == 0 or abs(value.imag) < 1e-9 * max(1.0, abs(value))
+        # (values may be complex at this point, e.g. (q - l1)**(3/2): the chain
+        # validation evaluates entries at the parameter values and travel ends)
         try:
             expected = _python_value(text)
         except (ZeroDivisionError, OverflowError, ValueError, TypeError):
             return
         if isinstance(expected, complex) or not math.isfinite(expected):
             return
-        assert value.real == pytest.approx(expected, rel=1e-9, abs=1e-9)
+        value = complex(result.subs({sympy.Symbol("q", real=True): 0.3, sympy.Symbol("l1", real=True): 0.7}).evalf())
+        assert abs(value - expected) <= 1e-9 * max(1.0, abs(expected))
 
 
 def _python_value(text: str) -> float:
