@@ -338,3 +338,11 @@ def test_plots_leave_pyplot_and_backend_alone(tmp_path):
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "ok"
     png_size(tmp_path / "p.png")
+
+
+def test_unwritable_place_names_the_png_not_a_temporary_file(capsys):
+    # /proc accepts no new files, even for root: the error must name the requested PNG
+    assert main(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", "/proc/kinsens-plot.png"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert "/proc/kinsens-plot.png" in err and ".tmp" not in err
