@@ -183,3 +183,24 @@ def test_messages_escape_control_characters():
     assert message == "f.toml: \\x1b[2Jx\\ty z: unknown key (allowed: base_rotation, convention, description, " \
                       "name, parameters, scenarios, stages)"
     assert message.isprintable()
+
+
+def test_pole_between_the_sampled_points_is_refused():
+    # 1/(q - 0.03) is finite at 0, 0.05 and 0.1 m but has a pole at 0.03 m inside the travel
+    rows = [
+        {
+            "name": "s",
+            "joint": "prismatic",
+            "variable": "q",
+            "a": "0",
+            "alpha": "0",
+            "d": "1/(q - 3/100)",
+            "theta": "0",
+            "range": ["0 m", "0.1 m"],
+            "repeatability": "1 um",
+        }
+    ]
+    with pytest.raises(ChainError, match=r"stages\[0\]\.d: not provably finite over the travel"):
+        chain_from_rows("pole", rows)
+    rows[0]["range"] = ["0.04 m", "0.1 m"]  # the same entry away from the pole is fine
+    assert chain_from_rows("pole", rows).n == 1

@@ -659,7 +659,32 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
                     return f"stages[{i}].{key}", f"not a finite real number with the parameter values{at}"
                 if abs(number) > MAX_MAGNITUDE:
                     return f"stages[{i}].{key}", f"magnitude larger than {MAX_MAGNITUDE:g}{at}"
+            if depends and not _finite_over(expr, stage.variable, lo, hi):
+                return (
+                    f"stages[{i}].{key}",
+                    f"not provably finite over the travel {stage.variable} in [{lo!r}, {hi!r}] (a pole inside it?)",
+                )
     return None
+
+
+def _finite_over(expr: sympy.Expr, variable: str, lo: float, hi: float) -> bool:
+    """Whether an interval enclosure of *expr* over ``variable in [lo, hi]`` is finite.
+
+    Sampling three points misses a pole between them (``1/(d - 0.03)`` over
+    0-0.1 m); the outward-rounded enclosure of :mod:`kinsens.interval` does not.
+    An enclosure can only be wider than the true range, so a finite one proves
+    the entry finite over the whole travel.
+    """
+    import numpy as np
+
+    from .interval import Interval, compile_intervals
+
+    try:
+        program = compile_intervals([expr], [variable])
+    except ValueError:  # a construct the interval compiler does not know: keep the point checks
+        return True
+    (enclosure,) = program(Interval(np.float64(lo), np.float64(hi)))
+    return bool(np.all(np.isfinite(enclosure.lo)) and np.all(np.isfinite(enclosure.hi)))
 
 
 def _finite_real(value: sympy.Expr) -> float | None:
