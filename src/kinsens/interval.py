@@ -78,17 +78,7 @@ class Interval:
         x = np.asarray(x, dtype=float)
         return Interval(x, x)
 
-    @staticmethod
-    def around(x: float) -> Interval:
-        """Scalar enclosure of a real known only to the nearest double *x* (one ulp each way)."""
-        return Interval(_down(np.float64(x)), _up(np.float64(x)))
-
     # ---- helpers -----------------------------------------------------------
-    @property
-    def mid(self) -> np.ndarray:
-        """Midpoints (rounded)."""
-        return 0.5 * (self.lo + self.hi)
-
     @property
     def mag(self) -> np.ndarray:
         """Magnitude ``max |x|`` over each interval."""
@@ -97,11 +87,6 @@ class Interval:
     @property
     def shape(self) -> tuple[int, ...]:
         return self.lo.shape
-
-    def contains(self, x: Any) -> np.ndarray:
-        """Elementwise ``lo <= x <= hi``."""
-        x = np.asarray(x, dtype=float)
-        return (self.lo <= x) & (x <= self.hi)
 
     def __repr__(self) -> str:
         return f"Interval(lo={self.lo!r}, hi={self.hi!r})"

@@ -450,11 +450,6 @@ class _GramBounder:
         flo, fhi = self._combine(lo, hi)
         return flo.max(axis=1), fhi.max(axis=1)
 
-    def point_value(self, c: np.ndarray) -> float:
-        """Float value of ``max_s F_s`` at one point (for the local search)."""
-        lo, hi = self.point_lower(c[None, :])
-        return float(0.5 * (lo[0] + hi[0]))
-
     def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds over boxes ``[lo, hi]`` (N, k).
 
@@ -562,10 +557,6 @@ class _FirstOrderBounder:
 
     def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self._sigma_centre(C)
-
-    def point_value(self, c: np.ndarray) -> float:
-        lo, hi = self._sigma_centre(c[None, :])
-        return float(0.5 * (lo[0] + hi[0]))
 
     def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = lo.shape[0]
