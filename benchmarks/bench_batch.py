@@ -56,7 +56,7 @@ def main() -> None:
     parser.add_argument("--workers", default="1,2")
     args = parser.parse_args()
 
-    from kinsens.batch import Batch, load_batch, run_batch
+    from kinsens.studies.batch import Batch, load_batch, run_batch
 
     counts = [int(w) for w in args.workers.split(",")]
     with tempfile.TemporaryDirectory() as tmp:

@@ -18,7 +18,7 @@ import time
 t0 = time.perf_counter()
 import sympy
 import kinsens
-from kinsens.symbolic import derive
+from kinsens.model.symbolic import derive
 for name in ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt"):
     model = derive(kinsens.load_chain(name), simplify={simplify})
     {peer}

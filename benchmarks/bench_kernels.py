@@ -32,8 +32,8 @@ import numpy as np
 import sympy
 
 import kinsens
-from kinsens import kernels
-from kinsens.symbolic import derive
+from kinsens.codegen import kernels
+from kinsens.model.symbolic import derive
 
 CHAIN = "PPPP-Rt-Rz"
 
@@ -202,7 +202,7 @@ def main() -> None:
 
     sp_closed = closed_form()
     t_closed = best_time(closed_form) / N
-    from kinsens.sensitivity import sigma as ks_sigma
+    from kinsens.analysis.sensitivity import sigma as ks_sigma
 
     sr, sp = ks_sigma(chain, Q, "all-coarse")
     t_ks = best_time(lambda: ks_sigma(chain, Q, "all-coarse")) / N

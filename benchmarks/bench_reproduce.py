@@ -30,7 +30,7 @@ GOAL_S = 3.0
 _COLD = """
 import time
 t = time.perf_counter()
-from kinsens.reproduce import reproduce_rows
+from kinsens.studies.reproduce import reproduce_rows
 rows = reproduce_rows(notes={notes})
 assert all(r["certified"] for r in rows)
 print(time.perf_counter() - t)
@@ -44,7 +44,7 @@ def cold(notes: bool) -> float:
 
 def grid_max(chain, active, variables, per_axis):
     """Dense-grid maximum of (sr, sp) over *variables* (others at mid-travel), brute-force vertices."""
-    from kinsens.kernels import load
+    from kinsens.codegen.kernels import load
 
     kern = load(chain)
     mid = np.array([0.5 * (lo + hi) for lo, hi in chain.ranges])
@@ -68,10 +68,10 @@ def grid_max(chain, active, variables, per_axis):
 
 
 def main() -> None:
-    from kinsens.chain import load_chain
-    from kinsens.reproduce import PAPER, reproduce_rows
-    from kinsens.symbolic import derive
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
+    from kinsens.model.chain import load_chain
+    from kinsens.model.symbolic import derive
+    from kinsens.studies.reproduce import PAPER, reproduce_rows
 
     t_cold_bare = cold(False)
     t_cold_notes = cold(True)

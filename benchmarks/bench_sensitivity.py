@@ -22,7 +22,11 @@ import time
 
 import numpy as np
 
-from kinsens.sensitivity import BRUTE_FORCE_MAX, brute_force_sigma, sigma_from_jacobian
+from kinsens.analysis.sensitivity import (
+    BRUTE_FORCE_MAX,
+    brute_force_sigma,
+    sigma_from_jacobian,
+)
 
 
 def random_chain(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
@@ -116,7 +120,7 @@ def main() -> None:
 
 def real_chain(n: int = 20):
     """A kinsens chain of n stages (alternating slides and turns, right-angle twists)."""
-    from kinsens.chain import chain_from_rows
+    from kinsens.model.chain import chain_from_rows
 
     rng = np.random.default_rng(7)
     rows = []

@@ -117,11 +117,11 @@ display(Markdown("\n".join(lines)))
     ("md", r'''
 ## Comparison with the paper's Eqs. 1-4
 
-`kinsens.paper.check_paper()` compares the derivation with the equations as
+`kinsens.studies.paper.check_paper()` compares the derivation with the equations as
 printed, symbolically (the difference is simplified, nothing is sampled).
 '''),
     ("code", r'''
-from kinsens.paper import check_paper, paper_equations
+from kinsens.studies.paper import check_paper, paper_equations
 report = check_paper()
 lines = ["| check | status | detail |", "|---|---|---|"]
 for key, c in report["checks"].items():
@@ -153,7 +153,7 @@ on the tilt axis.
 '''),
     ("code", r'''
 import tomllib
-from kinsens.chain import builtin_path, chain_from_rows
+from kinsens.model.chain import builtin_path, chain_from_rows
 
 data = tomllib.loads(builtin_path("PPPP-Rt-Rz").read_text())
 rows = data["stages"]
@@ -180,14 +180,15 @@ print("J depends on:", mr.dependencies())
     ("md", r'''
 ## Regenerating the kernel
 
-`kinsens.kernels.load(chain)` finds the generated numpy module of a chain's
+`kinsens.codegen.kernels.load(chain)` finds the generated numpy module of a chain's
 kinematic form (committed in `generated/` for the built-in chains) or generates
 it into the cache (`$KINSENS_CACHE`, a temporary folder here).
-`kinsens.codegen.generate` writes one into any folder. The new chain gets a new
+`kinsens.codegen.render.generate` writes one into any folder. The new chain gets a new
 module; its Jacobian is checked against sympy at random configurations.
 '''),
     ("code", r'''
-from kinsens import codegen, kernels
+from kinsens.codegen import render as codegen
+from kinsens.codegen import kernels
 
 from pathlib import Path
 k0, k1 = kernels.load(chain), kernels.load(swapped)
@@ -265,7 +266,7 @@ NB2 = [
 # 2. The paper reproduced
 
 The paper's Eqs. 11-16 and Table 3 give σ_r and σ_p for three arrangements and
-several scenarios (which stages move). `kinsens.reproduce.reproduce_rows()`
+several scenarios (which stages move). `kinsens.studies.reproduce.reproduce_rows()`
 computes each with the certified worst case (`kinsens.worst_case`: a maximum
 over the workspace with a proven upper bound) and says, for every row that
 differs, why.
@@ -273,7 +274,7 @@ differs, why.
     ("code", SETUP),
     ("code", r'''
 import time
-from kinsens.reproduce import reproduce_rows
+from kinsens.studies.reproduce import reproduce_rows
 t0 = time.perf_counter()
 rows = reproduce_rows()
 print(f"{len(rows)} rows in {time.perf_counter() - t0:.2f} s; all certified: {all(r['certified'] for r in rows)}")
@@ -328,7 +329,7 @@ index. Table 3 prints different values for them, so at least one printed entry
 cannot be reproduced by any consistent model.
 '''),
     ("code", r'''
-from kinsens.reproduce import kinematically_identical
+from kinsens.studies.reproduce import kinematically_identical
 a, b = load_chain("PPPP-Rz-Rt"), load_chain("PPP-Rz-P-Rt")
 print("kinematically identical (symbolic):", kinematically_identical(a, b))
 lines = ["| scenario | PPPP-Rz-Rt paper | PPP-Rz-P-Rt paper | both computed |", "|---|---:|---:|---:|"]

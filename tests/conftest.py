@@ -6,12 +6,12 @@ Kept small on purpose; test modules import the plain functions with
 
 from __future__ import annotations
 
-import sympy
 import numpy as np
 import pytest
+import sympy
 from hypothesis import strategies as st
 
-from kinsens.chain import Chain, chain_from_rows
+from kinsens.model.chain import Chain, chain_from_rows
 
 BUILTINS = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
 
@@ -123,7 +123,7 @@ def chain_rows(draw, min_stages: int = 1, max_stages: int = 8):
 
 def too_large(exc: Exception) -> bool:
     """Whether *exc* is derive()'s documented refusal of a closed form beyond MAX_TRANSFORM_OPS."""
-    from kinsens.errors import ChainError
+    from kinsens.core.errors import ChainError
 
     return isinstance(exc, ChainError) and "closed-form kinematics exceed" in str(exc)
 

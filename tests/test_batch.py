@@ -11,15 +11,15 @@ from pathlib import Path
 import pytest
 
 from kinsens import cli, load_chain
-from kinsens.batch import (
+from kinsens.model.chain import builtin_path
+from kinsens.model.units import parse_quantity
+from kinsens.studies.batch import (
     RESULT_COLUMNS,
     default_output,
     load_batch,
     partial_path,
     run_batch,
 )
-from kinsens.chain import builtin_path
-from kinsens.units import parse_quantity
 
 SMALL = """
 [[runs]]
@@ -59,7 +59,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
 
 def _expected(chain, scenario, params=None, reps=None):
     """The single worst_case call a case stands for."""
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
 
     if params:
         chain = chain.with_parameters(params)
@@ -138,7 +138,7 @@ BAD = [
 def test_bad_batch_file_exit_2_nothing_written(tmp_path, capsys, text, pattern, monkeypatch):
     import re
 
-    import kinsens.batch as kb
+    import kinsens.studies.batch as kb
 
     (tmp_path / "broken.toml").write_text("name = [", encoding="utf-8")
     path = _write(tmp_path, text)
@@ -268,8 +268,8 @@ def test_identical_results_one_two_workers_and_dask(tmp_path):
 
 
 def _counting(monkeypatch, stop_after: int | None = None):
-    """Wrap kinsens.workspace.worst_case: record each call, interrupt after *stop_after*."""
-    import kinsens.workspace as ws
+    """Wrap kinsens.analysis.worstcase.worst_case: record each call, interrupt after *stop_after*."""
+    import kinsens.analysis.worstcase.search as ws
 
     real = ws.worst_case
     calls: list[tuple[float, float, str]] = []
@@ -353,7 +353,7 @@ def test_resume_from_progress_file_in_any_order(tmp_path, monkeypatch, reference
     batch = load_batch(path)
     rows = list(csv.DictReader(reference.splitlines()))
     out = tmp_path / "batch.csv"
-    from kinsens.batch import _partial_line
+    from kinsens.studies.batch import _partial_line
 
     keep = [batch.cases[i] for i in (5, 2)]
     with open(partial_path(out), "w", encoding="utf-8") as fh:
@@ -385,8 +385,8 @@ def test_resume_from_progress_file_in_any_order(tmp_path, monkeypatch, reference
 
 
 def test_a_case_the_search_rejects_stops_the_batch_and_keeps_the_rest(tmp_path, monkeypatch, capsys):
-    import kinsens.workspace as ws
-    from kinsens.errors import KinsensError
+    import kinsens.analysis.worstcase.search as ws
+    from kinsens.core.errors import KinsensError
 
     real = ws.worst_case
 

@@ -6,9 +6,11 @@ import copy
 import math
 
 import pytest
+from conftest import BAD_CHAIN_CASES, BUILTINS, dumps, valid_chain_data
 
 from kinsens import ChainError, load_chain
-from kinsens.chain import (
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import (
     BUILTIN_FILES,
     MAX_FILE_BYTES,
     MAX_STAGES,
@@ -17,9 +19,6 @@ from kinsens.chain import (
     module_name,
     parse_chain,
 )
-from kinsens.errors import UsageError
-
-from conftest import BAD_CHAIN_CASES, BUILTINS, dumps, valid_chain_data
 
 NOTES_REPEATABILITY = {
     "x_coarse": 3e-6, "y": 0.15e-6, "x_fine": 0.15e-6, "z": 0.1e-6, "tilt": 113e-6, "rot": 35e-6,

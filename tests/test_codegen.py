@@ -16,12 +16,18 @@ import sympy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from kinsens import codegen, kernels
-from kinsens.chain import builtin_chains, builtin_path, chain_from_rows, load_chain
 from kinsens.cli import main
-from kinsens.errors import UsageError
-from kinsens.resources import generated_dir
-from kinsens.symbolic import derive
+from kinsens.codegen import kernels
+from kinsens.codegen import render as codegen
+from kinsens.core.errors import UsageError
+from kinsens.core.resources import generated_dir
+from kinsens.model.chain import (
+    builtin_chains,
+    builtin_path,
+    chain_from_rows,
+    load_chain,
+)
+from kinsens.model.symbolic import derive
 
 BUILTINS = builtin_chains()
 RTOL = 1e-12

@@ -5,8 +5,14 @@ from __future__ import annotations
 import pytest
 import sympy
 
-from kinsens.errors import ChainError
-from kinsens.expr import MAX_DEPTH, MAX_LENGTH, is_identifier, parse_expression, symbol
+from kinsens.core.errors import ChainError
+from kinsens.model.expr import (
+    MAX_DEPTH,
+    MAX_LENGTH,
+    is_identifier,
+    parse_expression,
+    symbol,
+)
 
 ALLOWED = {"l1", "l2", "theta_t"}
 

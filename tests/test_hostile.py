@@ -17,8 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from conftest import BAD_CHAIN_CASES, build, complex_step_jacobian, dumps, valid_chain_data
+from conftest import (
+    BAD_CHAIN_CASES,
+    build,
+    complex_step_jacobian,
+    dumps,
+    valid_chain_data,
+)
 
 #: command -> argv after the chain file (paths relative to the working folder)
 COMMANDS = {
@@ -214,7 +219,7 @@ def test_console_script_usage_errors(tmp_path):
 def test_names_that_shadow_kernel_locals(tmp_path, monkeypatch):
     """Variables and parameters named like the kernel's own locals still give correct kernels."""
     monkeypatch.setenv("KINSENS_CACHE", str(tmp_path / "cache"))
-    from kinsens import kernels
+    from kinsens.codegen import kernels
 
     names = ["Q", "params", "out", "np", "rho", "N"]
     rows = []

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-from kinsens.chain import builtin_path
 from kinsens.cli import main
+from kinsens.model.chain import builtin_path
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="newlines in file names")

@@ -10,9 +10,10 @@ import platformdirs
 import pytest
 
 import kinsens
-from kinsens import codegen, kernels
-from kinsens.chain import chain_from_rows, load_chain
-from kinsens.resources import generated_dir
+from kinsens.codegen import kernels
+from kinsens.codegen import render as codegen
+from kinsens.core.resources import generated_dir
+from kinsens.model.chain import chain_from_rows, load_chain
 
 ROWS = [
     dict(name="lift", joint="prismatic", variable="h", a="0", alpha="pi/2", d="h", theta="0",

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import kinsens
-from kinsens.chain import chain_from_rows
-from kinsens.errors import ChainError
-from kinsens.sensitivity import brute_force_sigma, sigma_from_jacobian
-from kinsens.symbolic import MAX_TRANSFORM_OPS, derive
+from kinsens.analysis.sensitivity import brute_force_sigma, sigma_from_jacobian
+from kinsens.core.errors import ChainError
+from kinsens.model.chain import chain_from_rows
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, derive
 
 
 def _rows(n: int, twist) -> list[dict]:
@@ -56,8 +56,7 @@ def test_sixteen_stage_chain_sigma_is_exact(long_chain):
 
 def test_sixteen_stage_jacobian_against_central_differences(long_chain):
     q = np.random.default_rng(1).uniform(0.0, 0.1, long_chain.n)
-    kernel = kinsens.kernels.load(long_chain) if hasattr(kinsens, "kernels") else None
-    from kinsens.kernels import load
+    from kinsens.codegen.kernels import load
 
     kernel = load(long_chain)
     J = kernel.jacobian(q)

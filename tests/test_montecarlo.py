@@ -10,12 +10,17 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import kinsens
-from kinsens import kernels, montecarlo
-from kinsens.chain import chain_from_rows
+from kinsens.analysis import montecarlo
+from kinsens.analysis.montecarlo import (
+    monte_carlo,
+    rotation_angle,
+    second_order_allowance,
+)
+from kinsens.analysis.sensitivity import brute_force_sigma
 from kinsens.cli import main
-from kinsens.errors import UsageError
-from kinsens.montecarlo import monte_carlo, rotation_angle, second_order_allowance
-from kinsens.sensitivity import brute_force_sigma
+from kinsens.codegen import kernels
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import chain_from_rows
 
 KEYS = {"samples", "max_p_um", "max_r_mdeg", "sigma_p_um", "sigma_r_mdeg"}
 

@@ -8,9 +8,9 @@ import pytest
 import sympy
 
 import kinsens
-from kinsens import paper
 from kinsens.cli import main
-from kinsens.expr import symbol
+from kinsens.model.expr import symbol
+from kinsens.studies import paper
 
 PINNED_CHECKS = {"eq1", "eq2", "eq3", "eq4_v", "eq4_w", "table2_printed"}
 

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from kinsens import load_chain
-from kinsens.chain import chain_from_rows
 from kinsens.cli import main
-from kinsens.errors import UsageError
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import chain_from_rows
 
 plots = pytest.importorskip("kinsens.plots")
 
@@ -135,7 +135,7 @@ def test_check_png_path_rejects_unwritable_folder(tmp_path, monkeypatch):
 
 
 def test_dependencies_read_off_the_jacobian():
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
 
     a, b = load_chain("PPPP-Rt-Rz"), load_chain("PPPP-Rz-Rt")
     assert plots.index_dependencies(a, "all-coarse", "sigma_p") == ("theta_t",)
@@ -164,7 +164,7 @@ def test_tilt_line_is_l2_times_tilt_repeatability():
 
 
 def test_heat_map_within_bound_and_star_at_worst_case():
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
 
     chain = load_chain("PPPP-Rz-Rt")
     w = worst_case(chain, "all-coarse")
@@ -221,7 +221,7 @@ def _three_joint_chain():
 
 
 def test_more_than_two_variables_gives_slices(tmp_path):
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
 
     chain = _three_joint_chain()
     deps = plots.index_dependencies(chain, None, "sigma_p")
@@ -243,7 +243,7 @@ def test_many_variables_give_line_slices_through_the_point(tmp_path):
     the point is given, a certified search over five angles is the workspace tests' business)."""
     from types import SimpleNamespace
 
-    from kinsens.sensitivity import sigma
+    from kinsens.analysis.sensitivity import sigma
 
     def rev(i, alpha):
         return dict(name=f"r{i}", joint="revolute", variable=f"q{i}", a="0.1", alpha=alpha, d="0.02", theta=f"q{i}", range=["-90 deg", "90 deg"], repeatability="50 urad")

@@ -10,18 +10,24 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy
+from conftest import (
+    build,
+    chain_rows,
+    complex_step_jacobian,
+    dumps,
+    random_q,
+    too_large,
+    valid_chain_data,
+)
 from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
-from kinsens.errors import ChainError
-from kinsens.expr import parse_expression
-
-from conftest import build, chain_rows, complex_step_jacobian, dumps, random_q, too_large, valid_chain_data
+from kinsens.core.errors import ChainError
+from kinsens.model.expr import parse_expression
 
 # ---------------------------------------------------------------------------
 # the expression parser never executes anything
@@ -178,7 +184,7 @@ def _flip(row: dict) -> dict:
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 5), which=st.integers(0, 4), k=st.sampled_from([0.5, 3.0, 1e-3, 17.0]))
 def test_sigma_invariances(spec, which, k):
-    from kinsens.sensitivity import sigma, sigma_from_jacobian
+    from kinsens.analysis.sensitivity import sigma, sigma_from_jacobian
 
     rows, convention = spec
     chain = build(rows, convention)
@@ -227,7 +233,7 @@ def _rotation(axis, angle) -> np.ndarray:
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 8))
 def test_sigma_equals_brute_force(spec):
-    from kinsens.sensitivity import brute_force_sigma, sigma
+    from kinsens.analysis.sensitivity import brute_force_sigma, sigma
 
     rows, convention = spec
     chain = build(rows, convention)
@@ -250,8 +256,8 @@ def test_sigma_equals_brute_force(spec):
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 3))
 def test_worst_case_dominates_samples(spec):
-    from kinsens.sensitivity import sigma
-    from kinsens.workspace import worst_case
+    from kinsens.analysis.sensitivity import sigma
+    from kinsens.analysis.worstcase.search import worst_case
 
     rows, convention = spec
     chain = build(rows, convention)
@@ -294,7 +300,7 @@ def kernel_cache(tmp_path_factory):
                                                                  HealthCheck.function_scoped_fixture])
 @given(spec=chain_rows(1, 10))
 def test_kernel_jacobian_equals_complex_step(spec, kernel_cache):
-    from kinsens import kernels
+    from kinsens.codegen import kernels
 
     rows, convention = spec
     chain = build(rows, convention)
@@ -322,7 +328,7 @@ def slow_fsync(fd):
     time.sleep(float(os.environ["SLOW_FSYNC"]))
     real_fsync(fd)
 os.fsync = slow_fsync
-import kinsens.codegen, kinsens.symbolic  # imports done before we say ready
+import kinsens.codegen.render, kinsens.model.symbolic  # imports done before we say ready
 from kinsens.cli import main
 print("ready", flush=True)
 sys.exit(main(["generate", sys.argv[1], "--out", sys.argv[2]]))
@@ -330,8 +336,8 @@ sys.exit(main(["generate", sys.argv[1], "--out", sys.argv[2]]))
 
 
 def test_generate_killed_leaves_old_or_new(tmp_path):
-    from kinsens import codegen
-    from kinsens.chain import load_chain
+    from kinsens.codegen import render as codegen
+    from kinsens.model.chain import load_chain
 
     old_data = valid_chain_data()
     new_data = valid_chain_data()

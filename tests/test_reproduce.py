@@ -8,10 +8,10 @@ import math
 import pytest
 import sympy
 
-from kinsens.chain import load_chain
 from kinsens.cli import main
-from kinsens.reproduce import PAPER, kinematically_identical, reproduce_rows
-from kinsens.symbolic import derive
+from kinsens.model.chain import load_chain
+from kinsens.model.symbolic import derive
+from kinsens.studies.reproduce import PAPER, kinematically_identical, reproduce_rows
 
 ROW_KEYS = {"arrangement", "scenario", "paper", "computed", "status", "note"}
 VALUE_KEYS = {"sigma_r_mdeg", "sigma_p_um"}
@@ -110,10 +110,10 @@ def test_cli_reproduce_plot_needs_png(capsys, tmp_path):
 
 def test_cli_reproduce_plot_calls_reproduce_chart(monkeypatch, capsys, tmp_path, rows):
     import kinsens.plots
-    import kinsens.reproduce
+    import kinsens.studies.reproduce
 
     calls = []
-    monkeypatch.setattr(kinsens.reproduce, "reproduce_rows", lambda: rows)
+    monkeypatch.setattr(kinsens.studies.reproduce, "reproduce_rows", lambda: rows)
     monkeypatch.setattr(kinsens.plots, "reproduce_chart", lambda r, path: calls.append((r, path)))
     out = tmp_path / "chart.png"
     assert main(["reproduce", "--plot", str(out)]) == 0
@@ -123,9 +123,9 @@ def test_cli_reproduce_plot_calls_reproduce_chart(monkeypatch, capsys, tmp_path,
 
 def test_cli_reproduce_plot_without_chart_function_exits_2(monkeypatch, capsys, tmp_path, rows):
     import kinsens.plots
-    import kinsens.reproduce
+    import kinsens.studies.reproduce
 
-    monkeypatch.setattr(kinsens.reproduce, "reproduce_rows", lambda: rows)
+    monkeypatch.setattr(kinsens.studies.reproduce, "reproduce_rows", lambda: rows)
     monkeypatch.delattr(kinsens.plots, "reproduce_chart")
     assert main(["reproduce", "--plot", str(tmp_path / "chart.png")]) == 2
     err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""Tests of kinsens.sensitivity: sigma_r, sigma_p exact for any chain length.
+"""Tests of kinsens.analysis.sensitivity: sigma_r, sigma_p exact for any chain length.
 
 References are independent of the code under test: a plain numpy D-H
 forward-kinematics / geometric Jacobian written here (no sympy), and
@@ -16,9 +16,7 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
 import kinsens
-from kinsens.chain import chain_from_rows
-from kinsens.errors import UsageError
-from kinsens.sensitivity import (
+from kinsens.analysis.sensitivity import (
     brute_force_sigma,
     max_norm_brute,
     max_norm_vertex,
@@ -26,6 +24,8 @@ from kinsens.sensitivity import (
     sigma,
     sigma_from_jacobian,
 )
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import chain_from_rows
 
 REL = 1e-12
 
@@ -374,7 +374,7 @@ def test_usage_errors():
 def test_fused_kernel_is_used_when_it_enumerates_few_columns(monkeypatch):
     """sigma() calls a generated kernel's fused sigma (with the parameters passed explicitly)
     when its SIGMA_ENUMERATED is small, and the Jacobian path otherwise."""
-    from kinsens import kernels
+    from kinsens.codegen import kernels
 
     chain = kinsens.load_chain("PPPP-Rt-Rz")
     real = kernels.load(chain)
@@ -404,7 +404,7 @@ def test_fused_kernel_is_used_when_it_enumerates_few_columns(monkeypatch):
 
 def test_chain_sigma_through_the_zonotope_path(monkeypatch):
     """The paper chains with the zonotope method forced (instead of brute force)."""
-    import kinsens.sensitivity as sens
+    import kinsens.analysis.sensitivity as sens
 
     chain = kinsens.load_chain("PPPP-Rt-Rz")
     rng = np.random.default_rng(0)

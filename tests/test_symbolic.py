@@ -5,14 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy
+from conftest import (
+    BUILTINS,
+    build,
+    chain_rows,
+    complex_step_jacobian,
+    forward,
+    random_q,
+    row_functions,
+    too_large,
+)
 from hypothesis import HealthCheck, given, reject, settings
 
 import kinsens
 from kinsens import ChainError, derive, load_chain
-from kinsens.expr import symbol
-from kinsens.symbolic import dh_transform, vee
-
-from conftest import BUILTINS, build, chain_rows, complex_step_jacobian, forward, random_q, row_functions, too_large
+from kinsens.model.expr import symbol
+from kinsens.model.symbolic import dh_transform, vee
 
 d_x1, d_y, d_x2, d_z, theta_t, theta_z, l1, l2 = (
     symbol(n) for n in ("d_x1", "d_y", "d_x2", "d_z", "theta_t", "theta_z", "l1", "l2")

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from kinsens.errors import ChainError
-from kinsens.units import format_quantity, parse_quantity
+from kinsens.core.errors import ChainError
+from kinsens.model.units import format_quantity, parse_quantity
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Tests of the certified worst case (kinsens.workspace) and its interval arithmetic."""
+"""Tests of the certified worst case (kinsens.analysis.worstcase) and its interval arithmetic."""
 
 from __future__ import annotations
 
@@ -14,12 +14,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import kinsens
-from kinsens.chain import chain_from_rows, load_chain
+from kinsens.analysis.worstcase import search
+from kinsens.analysis.worstcase.search import (
+    RTOL,
+    WorstCase,
+    maximize_index,
+    worst_case,
+)
 from kinsens.cli import main
-from kinsens.interval import Interval, compile_intervals, icos, isin
-from kinsens.kernels import load
-from kinsens.workspace import RTOL, WorstCase, maximize_index, worst_case
-
+from kinsens.codegen.kernels import load
+from kinsens.core.interval import Interval, compile_intervals, icos, isin
+from kinsens.model.chain import chain_from_rows, load_chain
 
 # ---------------------------------------------------------------------------
 # independent reference: brute-force vertex enumeration on the kernels' Jacobian
@@ -297,7 +302,7 @@ def test_cli_sigma_unknown_names_exit_2(capsys, args, word):
 @pytest.fixture
 def numeric_gram(monkeypatch):
     """Force the interval-formed Gram matrix (the path for large column expressions)."""
-    import kinsens.workspace as ws
+    import kinsens.analysis.worstcase.gram as ws
 
     monkeypatch.setattr(ws, "_SYMBOLIC_GRAM_MAX_OPS", -1)
     monkeypatch.setattr(ws, "_PREP_CACHE", {})
@@ -306,12 +311,12 @@ def numeric_gram(monkeypatch):
 
 def test_numeric_gram_agrees_with_symbolic_gram(numeric_gram):
     chain = load_chain("PPPP-Rz-Rt")
-    w = numeric_gram.maximize_index(chain, "p", "all-fine")
+    w = search.maximize_index(chain, "p", "all-fine")
     assert w.method == "gram-numeric"
     assert w.certified
     numeric_gram._PREP_CACHE.clear()
     numeric_gram._SYMBOLIC_GRAM_MAX_OPS = 10**9
-    s = numeric_gram.maximize_index(chain, "p", "all-fine")
+    s = search.maximize_index(chain, "p", "all-fine")
     assert s.method == "gram"
     assert w.value == pytest.approx(s.value, rel=2e-6)
     G = grid(chain, w.searched, 181)
@@ -323,7 +328,7 @@ def test_numeric_gram_drops_the_first_rotation(numeric_gram):
     # all stages revolute: the first one turns the whole chain rigidly, sigma does not depend on it
     rng = np.random.default_rng(4)
     chain = _random_chain(rng, 3, 0, "rrr")
-    w = numeric_gram.maximize_index(chain, "p", None)
+    w = search.maximize_index(chain, "p", None)
     assert w.method == "gram-numeric"
     assert chain.variables[0] in w.column_dependencies and chain.variables[0] not in w.searched
     assert w.certified
@@ -365,8 +370,8 @@ def test_zero_maximum_is_certified():
 def test_search_is_deterministic(monkeypatch, jitter):
     # the same boxes in the same order whatever the load: identical maxima and argmax, also when
     # the clock runs irregularly (a loaded machine)
-    from kinsens import workspace
-    from kinsens.workspace import maximize_index
+    from kinsens.analysis.worstcase import search as workspace
+    from kinsens.analysis.worstcase.search import maximize_index
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     reference = maximize_index(chain, "p", "all-coarse", time_budget=1e6)
@@ -387,7 +392,7 @@ def test_search_is_deterministic(monkeypatch, jitter):
 
 
 def test_gram_symmetries_found_and_proven():
-    from kinsens.workspace import _prepare
+    from kinsens.analysis.worstcase.gram import _prepare
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     moving = tuple(r > 0 for r in chain.rho("all-fine"))
@@ -398,7 +403,7 @@ def test_gram_symmetries_found_and_proven():
 
 
 def test_gram_symmetry_rejects_what_does_not_hold():
-    from kinsens.workspace import _gram_symmetry
+    from kinsens.analysis.worstcase.gram import _gram_symmetry
 
     t = sympy.Symbol("t", real=True)
     # columns (1, 0, 0) and (cos t + 1/2, sin t, 0): M01 = cos t + 1/2 changes under t -> t + pi
@@ -424,13 +429,13 @@ def test_gram_symmetry_rejects_what_does_not_hold():
     ],
 )
 def test_reduce_range(lo, hi, shift, even, expected):
-    from kinsens.workspace import _reduce_range
+    from kinsens.analysis.worstcase.gram import _reduce_range
 
     assert _reduce_range(lo, hi, shift, even) == pytest.approx(expected)
 
 
 def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
-    from kinsens import workspace
+    from kinsens.analysis.worstcase import search as workspace
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     reduced = workspace.maximize_index(chain, "p", "all-fine")

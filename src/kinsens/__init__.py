@@ -1,33 +1,37 @@
 """kinsens: how the small errors of each stage in a stack of stages add up at the tool.
 
-Pipeline (one module per concept):
+The package is layered; each folder is a layer and imports go only downward::
 
-* :mod:`kinsens.chain`     chain files (TOML D-H tables) -> validated :class:`Chain`
-* :mod:`kinsens.expr`      safe expression parsing (ast whitelist -> sympy)
-* :mod:`kinsens.units`     quantities with units (pint) -> SI
-* :mod:`kinsens.symbolic`  closed-form d, R, J_v, J_w (sympy) -> :class:`Model`
-* :mod:`kinsens.paper`     the source paper's equations and the comparison with them
-* :mod:`kinsens.printer`, :mod:`kinsens.codegen`  numpy kernels in ``generated/``
-* :mod:`kinsens.kernels`   loading kernels (built-in, or generated into a user cache)
-* :mod:`kinsens.sensitivity`  sigma_r, sigma_p for batches of configurations
-* :mod:`kinsens.workspace` certified worst case over the workspace
-* :mod:`kinsens.reproduce`, :mod:`kinsens.montecarlo`, :mod:`kinsens.reports`, :mod:`kinsens.cli`
+    cli/        the ``kinsens`` command: argument parsing, one module per command
+                (text tables, JSON, exit codes); the only layer that prints or exits
+    plots.py    figures (``kinsens.plots``), returned as matplotlib Figures
+    studies/    end-to-end jobs: the paper's equations and their reproduction, batch runs
+    analysis/   numbers about a chain: sigma (zonotope), worstcase/ (Gram preparation,
+                interval bounders, branch and bound), Monte Carlo
+    codegen/    symbolic -> numpy source: printer, rendering, kernel loading and cache
+    model/      what a chain is: expressions, units, chain files, symbolic derivation
+    core/       errors, package data, atomic writes, display units, interval arithmetic
+
+Computing code returns frozen dataclasses; ``cli/`` renders them.
+``tests/test_layers.py`` enforces the rule.  This module is the public API:
+:func:`load_chain`, :func:`derive`, :func:`jacobian`, :func:`sigma`,
+:func:`worst_case`, :mod:`kinsens.plots`, :class:`ChainError`, ...
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from kinsens.core.version import __version__
 
-from .chain import Chain, Stage, load_chain
-from .errors import ChainError, KinsensError, UsageError
-from .symbolic import Model, derive
+from kinsens.core.errors import ChainError, KinsensError, UsageError
+from kinsens.model.chain import Chain, Stage, load_chain
+from kinsens.model.symbolic import Model, derive
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .kernels import jacobian
-    from .sensitivity import sigma
-    from .workspace import WorstCase, worst_case
+    from kinsens.analysis.sensitivity import sigma
+    from kinsens.analysis.worstcase.search import WorstCase, worst_case
+    from kinsens.codegen.kernels import jacobian
 
 __all__ = [
     "__version__",
@@ -43,14 +47,15 @@ __all__ = [
     "sigma",
     "worst_case",
     "WorstCase",
+    "plots",
 ]
 
 # numeric entry points are imported on first use, so `import kinsens` stays light
 _LAZY = {
-    "jacobian": ("kinsens.kernels", "jacobian"),
-    "sigma": ("kinsens.sensitivity", "sigma"),
-    "worst_case": ("kinsens.workspace", "worst_case"),
-    "WorstCase": ("kinsens.workspace", "WorstCase"),
+    "jacobian": ("kinsens.codegen.kernels", "jacobian"),
+    "sigma": ("kinsens.analysis.sensitivity", "sigma"),
+    "worst_case": ("kinsens.analysis.worstcase.search", "worst_case"),
+    "WorstCase": ("kinsens.analysis.worstcase.search", "WorstCase"),
 }
 
 
@@ -62,4 +67,8 @@ def __getattr__(name: str) -> Any:
         value = getattr(importlib.import_module(module), attr)
         globals()[name] = value
         return value
+    if name == "plots":  # figures: matplotlib is imported only when they are asked for
+        import importlib
+
+        return importlib.import_module("kinsens.plots")
     raise AttributeError(f"module 'kinsens' has no attribute {name!r}")

@@ -24,11 +24,9 @@ Main entry points
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,12 +39,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from .chain import Chain, Stage, load_chain
-from .errors import UsageError
-from .symbolic import derive
+from kinsens.core.errors import UsageError
+from kinsens.core.fileio import write_atomic
+from kinsens.model.chain import Chain, Stage
+from kinsens.model.symbolic import derive
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .workspace import WorstCase
+    from kinsens.analysis.worstcase.search import WorstCase
 
 __all__ = [
     "INDICES",
@@ -62,7 +61,6 @@ __all__ = [
     "reproduce_chart",
     "save_png",
     "check_png_path",
-    "cli_plot",
 ]
 
 #: Size of the figures of :func:`plot_index` (inches) and their resolution (dots per inch).
@@ -174,7 +172,7 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     """
     info = _info(index)
     names = set(chain.resolve_active(active))
-    # unsimplified, as kinsens.workspace reads them (trigsimp of general chains is slow)
+    # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
     model = derive(chain, simplify=False)
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
     free: set[sympy.Symbol] = set()
@@ -191,7 +189,7 @@ def index_values(
     index: str = "sigma_p",
     params: Mapping[str, float] | None = None,
 ) -> np.ndarray:
-    """The index at configurations *Q* (through :func:`kinsens.sensitivity.sigma`).
+    """The index at configurations *Q* (through :func:`kinsens.analysis.sensitivity.sigma`).
 
     Parameters
     ----------
@@ -199,14 +197,14 @@ def index_values(
     Q : array_like, shape (N, n)
         Joint values, SI, stage order.
     active, index, params
-        As in :func:`kinsens.sensitivity.sigma`; *index* picks the output.
+        As in :func:`kinsens.analysis.sensitivity.sigma`; *index* picks the output.
 
     Returns
     -------
     ndarray, shape (N,)
         sigma_p [m] or sigma_r [rad].
     """
-    from .sensitivity import sigma
+    from kinsens.analysis.sensitivity import sigma
 
     info = _info(index)
     sr, sp = sigma(chain, np.asarray(Q, dtype=float), active, params)
@@ -225,7 +223,7 @@ class _Worst:
 
 def _worst(chain: Chain, active: str | Iterable[str] | None, index: str, worst: WorstCase | None = None) -> _Worst:
     if worst is None:
-        from .workspace import worst_case
+        from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
     # per-index certification when the result carries it (WorstCase.p / .r), else the joint flag
@@ -359,14 +357,14 @@ def plot_map(
         Every stage, a scenario name or stage names.
     index : {"sigma_p", "sigma_r"}
     worst : WorstCase, None or bool
-        The worst case to mark: a :class:`~kinsens.workspace.WorstCase`, or
-        None/True to compute it with :func:`kinsens.workspace.worst_case`,
+        The worst case to mark: a :class:`~kinsens.analysis.worstcase.WorstCase`, or
+        None/True to compute it with :func:`kinsens.analysis.worstcase.worst_case`,
         or False for no mark.  The variables not plotted are held at the
         worst-case configuration (so the map is a slice through it).
     fixed : mapping, optional
         Values (SI) of variables not plotted, overriding the worst case's.
     params : mapping, optional
-        Parameter values (SI) passed to :func:`kinsens.sensitivity.sigma`.
+        Parameter values (SI) passed to :func:`kinsens.analysis.sensitivity.sigma`.
     resolution : int
         Grid points per axis.
     ax : Axes, optional
@@ -511,7 +509,7 @@ def plot_maps(
     """
     info = _info(index)
     if worst is True:
-        from .workspace import worst_case
+        from kinsens.analysis.worstcase.search import worst_case
 
         worsts: list[Any] = [worst_case(c, active) for c in chains]
     elif worst is False:
@@ -580,7 +578,7 @@ def plot_index(
     * more: heat-map slices through the worst-case point for each pair of
       variables (up to four variables), or line slices (more than four).
 
-    The worst case (from :func:`kinsens.workspace.worst_case`) is marked and
+    The worst case (from :func:`kinsens.analysis.worstcase.worst_case`) is marked and
     labelled; figures are 900 x 600 pixels or larger.
 
     Parameters
@@ -601,7 +599,7 @@ def plot_index(
     info = _info(index)
     chain.resolve_active(active)
     if worst is None:
-        from .workspace import worst_case
+        from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
     # the worst case has read the dependencies off the symbolic Jacobian already
@@ -686,7 +684,7 @@ def design_sweep(
         ``values`` (SI), ``sigma_p`` [m], ``sigma_r`` [rad], ``bound_p``,
         ``bound_r`` and ``certified`` (bool).
     """
-    from .workspace import worst_case
+    from kinsens.analysis.worstcase.search import worst_case
 
     if (parameter is None) == (stage is None):
         raise UsageError("give exactly one of parameter= and stage=")
@@ -867,28 +865,7 @@ def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
     if not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
+        write_atomic(p, lambda fh: fig.savefig(fh, format="png", dpi=fig.dpi))
     except OSError as exc:
         raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=fig.dpi)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    except OSError as exc:
-        raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return p
-
-
-def cli_plot(args: argparse.Namespace) -> int:
-    """``kinsens plot CHAIN [--scenario NAME] [--index sigma_p|sigma_r] --out FILE.png``."""
-    out = check_png_path(args.out)
-    chain = load_chain(args.chain)
-    chain.resolve_active(args.scenario)
-    fig = plot_index(chain, args.scenario, index=args.index)
-    save_png(fig, out)
-    print(f"wrote {out}")
-    return 0

@@ -1,9 +1,11 @@
 """The ``kinsens`` command line.
 
-Every sub-command's arguments are declared here; its work is done by a
-``cli_<command>(args) -> int`` function in the module that owns the concept
-(the table ``_HANDLERS``), imported only when the command runs so start-up
-stays fast.  Input errors (:class:`~kinsens.errors.KinsensError`) become one
+Every sub-command's arguments are declared here; each command has its own
+module in this package (``kinsens.cli.<command>``) whose ``run(args) -> int``
+calls the computing layers, renders their frozen results as text or JSON and
+picks the exit status (the table ``_HANDLERS``).  The modules are imported
+only when their command runs, so start-up stays fast.  Only this package
+prints or exits.  Input errors (:class:`~kinsens.core.errors.KinsensError`) become one
 line ``error: ...`` on stderr and exit status 2, without a traceback.
 """
 
@@ -14,21 +16,21 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from . import __version__
-from .errors import KinsensError
+from kinsens.core.version import __version__
+from kinsens.core.errors import KinsensError
 
 __all__ = ["main", "build_parser"]
 
 #: command -> (module, function)
 _HANDLERS: dict[str, tuple[str, str]] = {
-    "derive": ("kinsens.reports", "cli_derive"),
-    "check-paper": ("kinsens.paper", "cli_check_paper"),
-    "generate": ("kinsens.codegen", "cli_generate"),
-    "sigma": ("kinsens.workspace", "cli_sigma"),
-    "reproduce": ("kinsens.reproduce", "cli_reproduce"),
-    "mc": ("kinsens.montecarlo", "cli_mc"),
-    "plot": ("kinsens.plots", "cli_plot"),
-    "batch": ("kinsens.batch", "cli_batch"),
+    "derive": ("kinsens.cli.derive", "run"),
+    "check-paper": ("kinsens.cli.check_paper", "run"),
+    "generate": ("kinsens.cli.generate", "run"),
+    "sigma": ("kinsens.cli.sigma", "run"),
+    "reproduce": ("kinsens.cli.reproduce", "run"),
+    "mc": ("kinsens.cli.mc", "run"),
+    "plot": ("kinsens.cli.plot", "run"),
+    "batch": ("kinsens.cli.batch", "run"),
 }
 
 

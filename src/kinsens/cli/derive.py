@@ -1,4 +1,4 @@
-"""Human- and machine-readable reports of a derived model (``kinsens derive``)."""
+"""``kinsens derive``: human- and machine-readable reports of a derived model."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from typing import Any
 
 import sympy
 
-from .chain import load_chain
-from .symbolic import Model, derive
+from kinsens.model.chain import load_chain
+from kinsens.model.symbolic import Model, derive
 
-__all__ = ["model_dict", "model_text", "model_latex", "cli_derive"]
+__all__ = ["model_dict", "model_text", "model_latex", "run"]
 
 _PARTS = (
     ("position", "d", "position d (m)"),
@@ -68,7 +68,7 @@ def model_latex(model: Model) -> str:
     return "\n".join(out) + "\n"
 
 
-def cli_derive(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """``kinsens derive CHAIN [--latex | --json] [--base]``."""
     model = derive(load_chain(args.chain))
     if args.base:

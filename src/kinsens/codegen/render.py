@@ -3,12 +3,12 @@
 One module per chain, ``<module_name>.py`` (``PPPP-Rt-Rz`` -> ``pppp_rt_rz.py``).
 The pipeline:
 
-1. :func:`kinsens.symbolic.derive` gives the closed-form ``d(q)``, ``R(q)``,
+1. :func:`kinsens.model.symbolic.derive` gives the closed-form ``d(q)``, ``R(q)``,
    ``J = [J_v; J_w]`` in D-H frame 0, in the chain's variable and parameter
    symbols (parameters stay symbolic: they are call-time inputs).
 2. For each generated function, one :func:`sympy.cse` pass over all of its
    outputs; the temporaries and outputs are printed by
-   :class:`kinsens.printer.KernelPrinter` (never edited afterwards).
+   :class:`kinsens.codegen.printer.KernelPrinter` (never edited afterwards).
 3. The fused ``sigma`` reads the structure of the symbolic ``J_w`` and ``J_v``
    (see :func:`sigma_structure`): zero columns are dropped, axis-aligned
    columns form a box (closed-form farthest point), parallel constant columns
@@ -28,7 +28,7 @@ digests:
     the same with the chain's *structure* (:meth:`Chain.structure`) instead of
     its whole content: it determines the code of the functions, which does not
     depend on parameter values, travels or repeatabilities.
-    :mod:`kinsens.kernels` keys its cache on it.
+    :mod:`kinsens.codegen.kernels` keys its cache on it.
 ``body-hash``
     over the text below the header, so hand edits are detected without
     regenerating.
@@ -36,14 +36,10 @@ digests:
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import re
-import os
-import sys
-import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -52,13 +48,19 @@ from typing import Any
 import jinja2
 import sympy
 
-from . import __version__
-from .chain import BUILTIN_FILES, Chain, builtin_chains, load_chain
-from .errors import UsageError
-from .expr import is_identifier
-from .printer import PRINTER_SETTINGS, PRINTER_VERSION, CopySign1, KernelPrinter
-from .resources import chains_dir, generated_dir, templates_dir
-from .symbolic import derive
+from kinsens.core.version import __version__
+from kinsens.codegen.printer import (
+    PRINTER_SETTINGS,
+    PRINTER_VERSION,
+    CopySign1,
+    KernelPrinter,
+)
+from kinsens.core.errors import UsageError
+from kinsens.core.fileio import write_atomic
+from kinsens.core.resources import chains_dir, generated_dir, templates_dir
+from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
+from kinsens.model.expr import is_identifier
+from kinsens.model.symbolic import derive
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -74,12 +76,11 @@ __all__ = [
     "read_header",
     "check_module",
     "write_atomic",
-    "cli_generate",
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
 CODEGEN_VERSION = 1
-#: Template files (in :func:`kinsens.resources.templates_dir`), all part of every hash.
+#: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
 TEMPLATES = ("header.py.j2", "kernel.py.j2")
 #: Names a chain may not use because the generated code needs them.
 RESERVED_NAMES = frozenset({"numpy"})
@@ -444,24 +445,6 @@ def module_path(chain: Chain, out_dir: str | Path) -> Path:
     return Path(out_dir) / f"{chain.module_name}.py"
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write *text* to *path* atomically (temporary file in the same folder, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def generate(chain: Chain, out_dir: str | Path | None = None, simplify: bool | None = None) -> Path:
     """Generate *chain*'s kernel module into *out_dir* (atomically).
 
@@ -470,7 +453,7 @@ def generate(chain: Chain, out_dir: str | Path | None = None, simplify: bool | N
     chain : Chain
         A validated chain.
     out_dir : str or Path, optional
-        Output folder (default: :func:`kinsens.resources.generated_dir`).
+        Output folder (default: :func:`kinsens.core.resources.generated_dir`).
     simplify : bool, optional
         See :func:`render`.
 
@@ -486,7 +469,7 @@ def generate(chain: Chain, out_dir: str | Path | None = None, simplify: bool | N
             return path
     except OSError:
         pass
-    write_atomic(path, text)
+    write_atomic(path, text, mkdir=True)
     return path
 
 
@@ -530,52 +513,3 @@ def check_module(chain: Chain, path: str | Path, simplify: bool | None = None) -
     if header["body-ok"] != "yes":
         return "edited by hand (body-hash differs)"
     return None
-
-
-# ---------------------------------------------------------------------------
-# command line
-
-
-def _chains(names: Iterable[str]) -> list[Chain]:
-    chains = [load_chain(n) for n in names]
-    seen: dict[str, str] = {}
-    for c in chains:
-        if c.module_name in seen:
-            raise UsageError(f"chains {seen[c.module_name]} and {c.name} would both write {c.module_name}.py")
-        seen[c.module_name] = c.name
-    return chains
-
-
-def cli_generate(args: argparse.Namespace) -> int:
-    """``kinsens generate [CHAIN ...] [--out DIR] [--check]``.
-
-    No CHAIN: every built-in chain into :func:`~kinsens.resources.generated_dir`
-    (the top-level ``generated/`` of a source checkout) or ``--out``.  With
-    CHAIN paths (or built-in names): into ``--out`` (default ``./generated``).
-    ``--check`` writes nothing; it exits 1 naming each missing or stale
-    module, 0 when everything is current.
-    """
-    if args.chains:
-        chains = _chains(args.chains)
-        out_dir = Path(args.out) if args.out else Path("generated")
-    else:
-        chains = _chains(builtin_chains())
-        out_dir = Path(args.out) if args.out else generated_dir()
-    if args.check:
-        problems = []
-        for chain in chains:
-            path = module_path(chain, out_dir)
-            reason = check_module(chain, path)
-            if reason:
-                problems.append(f"{path}: {reason}")
-        for line in problems:
-            sys.stderr.write(f"stale: {line}\n")
-        if problems:
-            sys.stderr.write("run `kinsens generate` to regenerate\n")
-            return 1
-        print(f"{len(chains)} kernel module(s) current in {out_dir}")
-        return 0
-    for chain in chains:
-        path = generate(chain, out_dir)
-        print(f"{chain.name}: {path}")
-    return 0

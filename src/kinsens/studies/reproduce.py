@@ -1,6 +1,6 @@
 """The paper's results (Eqs. 11-16, Table 3) recomputed and compared.
 
-Every computed figure comes from :func:`kinsens.workspace.worst_case` on the
+Every computed figure comes from :func:`kinsens.analysis.worstcase.worst_case` on the
 built-in chains (a maximum certified over the workspace); the only literal
 numbers here are the printed values of the paper, transcribed in
 :data:`PAPER`.  A row's status is ``"match"`` exactly when the computed values,
@@ -22,9 +22,7 @@ equal the printed ones.  The note of each row is built from computed facts:
 
 from __future__ import annotations
 
-import json
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -32,15 +30,18 @@ from typing import Any
 
 import sympy
 
-from .chain import Chain, load_chain
-from .errors import UsageError
-from .symbolic import derive
-from .workspace import RTOL, WorstCase, maximize_index, trig_canonical, worst_case
+from kinsens.analysis.worstcase.gram import trig_canonical
+from kinsens.analysis.worstcase.search import (
+    WorstCase,
+    maximize_index,
+    worst_case,
+)
+from kinsens.core.convert import M_TO_UM, RAD_TO_MDEG
+from kinsens.model.chain import Chain, load_chain
+from kinsens.model.symbolic import derive
 
-__all__ = ["PAPER", "PaperRow", "reproduce_rows", "kinematically_identical", "cli_reproduce"]
+__all__ = ["PAPER", "PaperRow", "reproduce_rows", "kinematically_identical"]
 
-RAD_TO_MDEG = 180.0 / math.pi * 1e3
-M_TO_UM = 1e6
 #: Printed precision: sigma_r to 0.1 mdeg, sigma_p to 0.01 um.
 DIGITS_R, DIGITS_P = 1, 2
 
@@ -119,7 +120,7 @@ def _numerically_identical(a: Chain, b: Chain, points: int = 3) -> bool:
     """Quick rejection: d and J (columns by stage name) at a few pseudo-random in-range points."""
     import numpy as np
 
-    from .kernels import load
+    from kinsens.codegen.kernels import load
 
     rng = np.random.default_rng(12345)
     Qa = np.array([[rng.uniform(*s.range) for s in a.stages] for _ in range(points)])
@@ -336,7 +337,7 @@ def _home_value(chain: Chain, name: str, active: tuple[str, ...]) -> float:
     """sigma (mdeg or um) at the middle of every travel."""
     import numpy as np
 
-    from .workspace import _sigma_values
+    from kinsens.analysis.worstcase.search import _sigma_values
 
     q = np.array([0.5 * (s.range[0] + s.range[1]) for s in chain.stages])
     sr, sp = _sigma_values(chain, q, active)
@@ -352,7 +353,7 @@ def reproduce_rows(*, notes: bool = True, time_budget: float = 10.0) -> list[dic
         Work out the explanatory facts of the notes (travel what-ifs, values
         at the middle of the travels); False gives bare notes, faster.
     time_budget : float
-        Seconds per :func:`~kinsens.workspace.worst_case` call.
+        Seconds per :func:`~kinsens.analysis.worstcase.worst_case` call.
 
     Returns
     -------
@@ -374,69 +375,3 @@ def reproduce_rows(*, notes: bool = True, time_budget: float = 10.0) -> list[dic
                 break
         rows.append(_row(chain, p, w, peer, notes))
     return rows
-
-
-# ---------------------------------------------------------------------------
-# output
-
-
-def _text_table(rows: list[dict[str, Any]]) -> str:
-    head = f"{'arrangement':<12} {'scenario':<14} {'sigma_r [mdeg]':>17} {'sigma_p [um]':>19}  {'status':<8} certified"
-    sub = f"{'':<12} {'':<14} {'paper':>7} {'computed':>9} {'paper':>7} {'computed':>11}"
-    lines = [head, sub, "-" * len(head)]
-    notes = []
-    for i, r in enumerate(rows, 1):
-        pa, co = r["paper"], r["computed"]
-        lines.append(
-            f"{r['arrangement']:<12} {r['scenario']:<14} {pa['sigma_r_mdeg']:>7.1f} {co['sigma_r_mdeg']:>9.3f} "
-            f"{pa['sigma_p_um']:>7.2f} {co['sigma_p_um']:>11.4f}  {r['status']:<8} {'yes' if r['certified'] else 'NO'}  [{i}]"
-        )
-        notes.append(f"[{i}] {r['arrangement']} {r['scenario']} ({r['reference']}): {r['note']}")
-    n_match = sum(r["status"] == "match" for r in rows)
-    lines.append("")
-    lines.append(f"{n_match} of {len(rows)} rows match the printed values (computed values rounded to 0.1 mdeg, 0.01 um).")
-    lines.append(f"All maxima certified (relative gap <= {RTOL:g}): {'yes' if all(r['certified'] for r in rows) else 'NO'}.")
-    lines.append("")
-    return "\n".join(lines + notes)
-
-
-def _markdown(rows: list[dict[str, Any]]) -> str:
-    lines = [
-        "| arrangement | scenario | sigma_r paper [mdeg] | sigma_r computed [mdeg] | sigma_p paper [um] | sigma_p computed [um] | status | certified | note |",
-        "|---|---|---:|---:|---:|---:|---|---|---|",
-    ]
-    for r in rows:
-        pa, co = r["paper"], r["computed"]
-        note = r["note"].replace("|", "\\|")
-        lines.append(
-            f"| {r['arrangement']} | {r['scenario']} | {pa['sigma_r_mdeg']:.1f} | {co['sigma_r_mdeg']:.3f} | "
-            f"{pa['sigma_p_um']:.2f} | {co['sigma_p_um']:.4f} | {r['status']} | {'yes' if r['certified'] else 'no'} | {note} |"
-        )
-    return "\n".join(lines)
-
-
-def cli_reproduce(args: Any) -> int:
-    """``kinsens reproduce [--json] [--markdown] [--plot FILE.png]``."""
-    if getattr(args, "json", False) and getattr(args, "markdown", False):
-        raise UsageError("choose one of --json and --markdown")
-    plot = getattr(args, "plot", None)
-    chart = None
-    if plot is not None:
-        if not str(plot).lower().endswith(".png"):
-            raise UsageError(f"--plot needs a .png file name, got {plot!r}")
-        try:
-            from .plots import reproduce_chart as chart
-        except ImportError:
-            raise UsageError("--plot needs kinsens.plots.reproduce_chart, which is not available") from None
-    t0 = time.perf_counter()
-    rows = reproduce_rows()
-    if getattr(args, "json", False):
-        print(json.dumps({"rows": rows}, indent=2))
-    elif getattr(args, "markdown", False):
-        print(_markdown(rows))
-    else:
-        print(_text_table(rows))
-        print(f"\n({time.perf_counter() - t0:.2f} s)")
-    if chart is not None:
-        chart(rows, plot)
-    return 0

@@ -12,19 +12,16 @@ sampled).  Every status is the outcome of a comparison.
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import sympy
 
-from .chain import Chain, chain_from_rows, load_chain
-from .expr import symbol
-from .symbolic import derive, vee
+from kinsens.model.chain import Chain, chain_from_rows, load_chain
+from kinsens.model.expr import symbol
+from kinsens.model.symbolic import derive, vee
 
-__all__ = ["paper_equations", "table2_printed_chain", "check_paper", "Check", "cli_check_paper"]
+__all__ = ["paper_equations", "table2_printed_chain", "check_paper", "Check"]
 
 Status = Literal["match", "match-up-to-signs", "differs"]
 
@@ -316,26 +313,3 @@ def check_paper(chain: Chain | None = None) -> dict[str, Any]:
         )
 
     return {"chain": chain.name, "checks": {k: v.as_dict() for k, v in checks.items()}}
-
-
-def cli_check_paper(args: argparse.Namespace) -> int:
-    """``kinsens check-paper [--json]``."""
-    result = check_paper()
-    if args.json:
-        json.dump(result, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-        return 0
-    out = [f"Paper check for {result['chain']} (symbolic, differences simplified):", ""]
-    labels = {
-        "eq1": "Eq. 1 (position)",
-        "eq2": "Eq. 2 (orientation)",
-        "eq3": "Eq. 3 (base rotation)",
-        "eq4_v": "Eq. 4, J_v",
-        "eq4_w": "Eq. 4, J_w",
-        "table2_printed": "Table 2 as printed",
-    }
-    for key, check in result["checks"].items():
-        out.append(f"{labels[key]:<24} {check['status']}")
-        out.append(f"    {check['detail']}")
-    sys.stdout.write("\n".join(out) + "\n")
-    return 0

@@ -10,7 +10,7 @@ kernel (``position``, ``rotation``; not the Jacobian):
   accurate for tiny angles.
 
 They are drawn at the certified worst-case configurations ``q_p`` and ``q_r``
-of :func:`kinsens.workspace.worst_case` and, with ``workspace=True``, at
+of :func:`kinsens.analysis.worstcase.worst_case` and, with ``workspace=True``, at
 configurations drawn uniformly over the stages' travels too.
 
 Second-order allowance.  Taylor's theorem gives
@@ -35,17 +35,16 @@ maximum approaches sigma from below.
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .chain import Chain
-from .errors import UsageError
-from .sensitivity import configurations, sigma
+from kinsens.analysis.sensitivity import configurations, sigma
+from kinsens.core.convert import RAD_TO_MDEG
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import Chain
 
 __all__ = [
     "MonteCarlo",
@@ -53,10 +52,8 @@ __all__ = [
     "second_order_allowance",
     "rotation_angle",
     "worst_signs",
-    "cli_mc",
 ]
 
-RAD_TO_MDEG = 180.0 / math.pi * 1e3
 #: samples per chunk: bounds memory (a chunk holds a few (chunk, 3, 3) arrays)
 CHUNK = 50_000
 #: relative margin on the second-order term (see the module docstring)
@@ -196,7 +193,7 @@ def second_order_allowance(kernel: Any, Q: np.ndarray, rho: np.ndarray, params: 
 
     Parameters
     ----------
-    kernel : kernel module (see :mod:`kinsens.kernels`)
+    kernel : kernel module (see :mod:`kinsens.codegen.kernels`)
     Q : ndarray, shape (N, n)
         Configurations, SI.
     rho : ndarray, shape (n,)
@@ -316,7 +313,7 @@ def monte_carlo(
         Fraction of the error samples put at random vertices of the box
         (0: plain uniform sampling).
     worst : WorstCase, optional
-        A precomputed :func:`kinsens.workspace.worst_case` result for *chain*
+        A precomputed :func:`kinsens.analysis.worstcase.worst_case` result for *chain*
         and *active* (computed when omitted).
 
     Returns
@@ -329,7 +326,7 @@ def monte_carlo(
         For unknown stage or scenario names, ``samples < 1`` or a vertex
         fraction outside [0, 1].
     """
-    from . import kernels
+    from kinsens.codegen import kernels
 
     names = chain.resolve_active(active)
     if samples < 1:
@@ -337,7 +334,7 @@ def monte_carlo(
     if not 0.0 <= vertex_fraction <= 1.0:
         raise UsageError(f"the vertex fraction must be in [0, 1], got {vertex_fraction}")
     if worst is None:
-        from .workspace import worst_case
+        from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, names)
     rho = np.asarray(chain.rho(names), dtype=float)
@@ -434,55 +431,3 @@ def monte_carlo(
         q_r=dict(worst.q_r),
         workspace=ws,
     )
-
-
-def cli_mc(args: Any) -> int:
-    """``kinsens mc CHAIN [--scenario NAME] [--samples N] [--seed K] [--workspace] [--json]``.
-
-    Exit status 0 when every sample stays within the linear worst case plus the
-    second-order allowance (and the argmax vertex reproduces sigma within it), 1 otherwise.
-    """
-    from .chain import load_chain
-
-    chain = load_chain(args.chain)
-    scenario = getattr(args, "scenario", None)
-    result = monte_carlo(
-        chain,
-        scenario,
-        samples=int(args.samples),
-        seed=int(args.seed),
-        workspace=bool(getattr(args, "workspace", False)),
-        vertex_fraction=float(getattr(args, "vertex_fraction", 0.0) or 0.0),
-    )
-    ok = result.within_bound and result.vertex_within_allowance is not False
-    if getattr(args, "json", False):
-        print(json.dumps(result.to_json(scenario), indent=2))
-        return 0 if ok else 1
-    d = result.to_json(scenario)
-    label = f"scenario {scenario}" if scenario else "all stages"
-    lines = [
-        f"{chain.name}, {label}: {result.samples} error samples per worst-case configuration (seed {result.seed})",
-        f"  displacement: max {d['max_p_um']:.6g} um   linear worst case {d['sigma_p_um']:.6g} um"
-        f"   (+ second-order allowance {d['allowance_p_um']:.3g} um; ratio {_fmt(d['ratio_p'])})",
-        f"  rotation:     max {d['max_r_mdeg']:.6g} mdeg linear worst case {d['sigma_r_mdeg']:.6g} mdeg"
-        f" (+ second-order allowance {d['allowance_r_mdeg']:.3g} mdeg; ratio {_fmt(d['ratio_r'])})",
-    ]
-    if d["vertex_p_um"] is not None:
-        lines.append(
-            f"  at the worst vertex of the box: {d['vertex_p_um']:.6g} um, {d['vertex_r_mdeg']:.6g} mdeg"
-            f" ({'equal to sigma within the allowance' if result.vertex_within_allowance else 'NOT equal to sigma within the allowance'})"
-        )
-    if result.workspace is not None:
-        w = d["workspace"]
-        lines.append(
-            f"  over the workspace ({w['samples']} configurations): max {w['max_p_um']:.6g} um, {w['max_r_mdeg']:.6g} mdeg;"
-            f" largest sample / (sigma(q) + allowance): {w['max_ratio_p']:.4f} (p), {w['max_ratio_r']:.4f} (r)"
-        )
-    lines.append("  within the linear worst case up to second order" if ok else "  OUTSIDE the linear worst case plus the second-order allowance")
-    print("\n".join(lines))
-    return 0 if ok else 1
-
-
-def _fmt(x: float | None) -> str:
-    return "n/a" if x is None else f"{x:.4f}"
-

@@ -40,8 +40,8 @@ configuration of the batch are dropped, and columns parallel at every
 configuration are merged (``[-a, a] + [-c a, c a] = [-(1+|c|) a, (1+|c|) a]``,
 exact): for the paper's chains this leaves only a few columns.
 
-:func:`sigma` evaluates the indices of a :class:`~kinsens.chain.Chain` on a
-batch of configurations through its numeric kernel (:mod:`kinsens.kernels`).
+:func:`sigma` evaluates the indices of a :class:`~kinsens.model.chain.Chain` on a
+batch of configurations through its numeric kernel (:mod:`kinsens.codegen.kernels`).
 """
 
 from __future__ import annotations
@@ -52,8 +52,8 @@ from typing import Any
 
 import numpy as np
 
-from .chain import Chain
-from .errors import UsageError
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import Chain
 
 __all__ = [
     "sigma",
@@ -167,7 +167,7 @@ def sigma(
     UsageError
         For an unknown scenario, stage or parameter name, or a bad shape.
     """
-    from . import kernels  # numeric kernels are loaded on first use
+    from kinsens.codegen import kernels  # numeric kernels are loaded on first use
 
     rho = np.asarray(chain.rho(active), dtype=float)
     values = _parameters(chain, params)

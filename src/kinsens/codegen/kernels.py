@@ -6,7 +6,7 @@
 Where the module comes from:
 
 1. the committed kernels of the built-in chains in
-   :func:`kinsens.resources.generated_dir` (``generated/`` in a checkout);
+   :func:`kinsens.core.resources.generated_dir` (``generated/`` in a checkout);
 2. else the user cache: ``$KINSENS_CACHE`` if set, else the platform cache
    folder (``platformdirs.user_cache_dir("kinsens")``), file
    ``<module>_<kernel-hash[:16]>.py``;
@@ -14,7 +14,7 @@ Where the module comes from:
    rename) and imported from there.
 
 A module is used only when its header's ``kernel-hash`` equals
-:func:`kinsens.codegen.kernel_hash` of the chain (the chain's structure, the
+:func:`kinsens.codegen.render.kernel_hash` of the chain (the chain's structure, the
 templates, the printer settings and the versions: everything that determines
 the code) and its body matches its ``body-hash``: a stale or edited kernel is
 never used.  Parameter values, travels and repeatabilities are not part of the
@@ -34,9 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from . import codegen
-from .chain import Chain
-from .resources import generated_dir
+from kinsens.codegen import render as codegen
+from kinsens.core.fileio import write_atomic
+from kinsens.core.resources import generated_dir
+from kinsens.model.chain import Chain
 
 __all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "candidates", "evaluate_chunked"]
 
@@ -108,7 +109,7 @@ def load_module(chain: Chain) -> ModuleType:
                 module = _import(path, kh)
                 break
         else:
-            codegen.write_atomic(cached, codegen.render(chain))
+            write_atomic(cached, codegen.render(chain), mkdir=True)
             module = _import(cached, kh)
         _MODULES[kh] = module
         return module

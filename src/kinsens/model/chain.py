@@ -3,8 +3,8 @@
 :func:`load_chain` reads and validates a whole chain file into a frozen
 :class:`Chain` of :class:`Stage` records.  Nothing downstream re-validates:
 every name that reaches generated source has been checked here to be a plain
-identifier, every expression parsed by :mod:`kinsens.expr`, every quantity
-converted to SI by :mod:`kinsens.units`.
+identifier, every expression parsed by :mod:`kinsens.model.expr`, every quantity
+converted to SI by :mod:`kinsens.model.units`.
 
 The file format is documented in the README ("Chain files").
 """
@@ -27,9 +27,9 @@ from typing import Any, Literal
 
 import sympy
 
-from .errors import ChainError, UsageError
-from .expr import is_identifier, parse_expression, symbol
-from .units import parse_quantity
+from kinsens.core.errors import ChainError, UsageError
+from kinsens.model.expr import is_identifier, parse_expression, symbol
+from kinsens.model.units import parse_quantity
 
 __all__ = [
     "Stage",
@@ -671,13 +671,13 @@ def _finite_over(expr: sympy.Expr, variable: str, lo: float, hi: float) -> bool:
     """Whether an interval enclosure of *expr* over ``variable in [lo, hi]`` is finite.
 
     Sampling three points misses a pole between them (``1/(d - 0.03)`` over
-    0-0.1 m); the outward-rounded enclosure of :mod:`kinsens.interval` does not.
+    0-0.1 m); the outward-rounded enclosure of :mod:`kinsens.core.interval` does not.
     An enclosure can only be wider than the true range, so a finite one proves
     the entry finite over the whole travel.
     """
     import numpy as np
 
-    from .interval import Interval, compile_intervals
+    from kinsens.core.interval import Interval, compile_intervals
 
     try:
         program = compile_intervals([expr], [variable])

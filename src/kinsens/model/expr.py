@@ -8,7 +8,7 @@ whitelist straight into sympy objects.  Text from a file never reaches
 Grammar accepted: numbers (int or decimal literals, kept exact as rationals),
 ``pi``, the names the caller allows, ``+ - * / **``, parentheses and unary
 signs.  Everything else (calls, attributes, subscripts, strings, lambdas,
-comparisons, ...) is rejected with a :class:`~kinsens.errors.ChainError`.
+comparisons, ...) is rejected with a :class:`~kinsens.core.errors.ChainError`.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from fractions import Fraction
 
 import sympy
 
-from .errors import ChainError
+from kinsens.core.errors import ChainError
 
 __all__ = ["parse_expression", "symbol", "is_identifier", "MAX_LENGTH", "MAX_DEPTH"]
 

@@ -15,7 +15,7 @@ __all__ = ["package_dir", "templates_dir", "generated_dir", "chains_dir", "sourc
 
 def package_dir() -> Path:
     """The installed ``kinsens`` package folder."""
-    return Path(__file__).resolve().parent
+    return Path(__file__).resolve().parents[1]
 
 
 def source_root() -> Path | None:

@@ -4,7 +4,7 @@ A batch file (TOML) lists *runs*; each run names a chain, the scenarios to
 evaluate and optional overrides of parameter values and stage
 repeatabilities.  A list of values sweeps; a run expands to the cartesian
 product of its scenarios and swept values, and every resulting *case* is one
-certified worst-case search (:func:`kinsens.workspace.worst_case`)::
+certified worst-case search (:func:`kinsens.analysis.worstcase.worst_case`)::
 
     [[runs]]
     chain = "PPPP-Rt-Rz"                 # built-in name, or a path relative to this file
@@ -23,7 +23,7 @@ Cases are evaluated in this process, in ``N`` local worker processes
 (:func:`run_batch`).  Workers receive a chain by built-in name or by the text
 of its file (no sympy objects are pickled), plus the overrides as SI floats,
 and keep the loaded chain (and so the kinematic kernel, which
-:func:`kinsens.kernels.load` shares between chains that differ only in
+:func:`kinsens.codegen.kernels.load` shares between chains that differ only in
 values) for every later case of that chain; cases are sent in chunks of one
 chain, the scenarios of one set of overrides together.  For local workers
 each chain's kernel is generated once in the parent process first, and the
@@ -59,7 +59,6 @@ import json
 import math
 import multiprocessing
 import os
-import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -67,9 +66,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .chain import BUILTIN_FILES, Chain, load_chain, loads_toml, parse_chain, read_text_file, type_name
-from .errors import ChainError, KinsensError, UsageError
-from .units import parse_quantity
+from kinsens.core.convert import to_mdeg, to_um
+from kinsens.core.errors import ChainError, KinsensError, UsageError
+from kinsens.core.fileio import write_atomic
+from kinsens.model.chain import (
+    BUILTIN_FILES,
+    Chain,
+    load_chain,
+    loads_toml,
+    parse_chain,
+    read_text_file,
+    type_name,
+)
+from kinsens.model.units import parse_quantity
 
 __all__ = [
     "Case",
@@ -81,7 +90,6 @@ __all__ = [
     "default_output",
     "partial_path",
     "run_batch",
-    "cli_batch",
 ]
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
@@ -91,7 +99,7 @@ RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg",
 MAX_CASES = 1_000_000
 _TOP_KEYS = ("runs",)
 _RUN_KEYS = ("chain", "scenarios", "parameters", "repeatability")
-_DEFAULT_EVALUATOR = "kinsens.workspace:worst_case"
+_DEFAULT_EVALUATOR = "kinsens.analysis.worstcase.search:worst_case"
 _PARTIAL_SUFFIX = ".partial.jsonl"
 
 
@@ -196,11 +204,6 @@ class BatchSummary:
     resumed: int
     seconds: float
     where: str
-
-    def line(self) -> str:
-        """The one-line summary the command prints."""
-        extra = f" ({self.computed} computed, {self.resumed} resumed)" if self.resumed else ""
-        return f"{self.cases} cases{extra} in {self.seconds:.1f} s on {self.where}; wrote {self.out}"
 
 
 # ---------------------------------------------------------------------------
@@ -531,20 +534,12 @@ def _partial_line(key: str, result: Mapping[str, Any]) -> str:
     return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":")) + "\n"
 
 
-def _mdeg(rad: float) -> float:
-    return math.degrees(rad) * 1000.0
-
-
-def _um(m: float) -> float:
-    return m * 1e6
-
-
 def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
     return {
-        "sigma_r_mdeg": _mdeg(res["sigma_r"]),
-        "sigma_p_um": _um(res["sigma_p"]),
-        "bound_r_mdeg": _mdeg(res["bound_r"]),
-        "bound_p_um": _um(res["bound_p"]),
+        "sigma_r_mdeg": to_mdeg(res["sigma_r"]),
+        "sigma_p_um": to_um(res["sigma_p"]),
+        "bound_r_mdeg": to_mdeg(res["bound_r"]),
+        "bound_p_um": to_um(res["bound_p"]),
         "certified": bool(res["certified"]),
     }
 
@@ -587,19 +582,6 @@ def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bo
     return buf.getvalue()
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 # ---------------------------------------------------------------------------
 # execution
 
@@ -623,6 +605,24 @@ def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TAS
     return chunks
 
 
+class _Progress:
+    """Counts finished cases and reports them to the caller's callback."""
+
+    def __init__(self, callback: Callable[[int, int], None] | bool | None, total: int, done: int):
+        self.callback = callback if callable(callback) else None
+        self.total = total
+        self.done = done
+        self.update(0)
+
+    def update(self, n: int) -> None:
+        self.done += n
+        if self.callback is not None:
+            self.callback(self.done, self.total)
+
+    def close(self) -> None:
+        pass
+
+
 class _Recorder:
     """Collects results, appending each to the progress file as it arrives."""
 
@@ -637,7 +637,7 @@ class _Recorder:
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
         text = "".join(_partial_line(k, v) for k, v in resumed.items())
-        _write_atomic(partial, text)
+        write_atomic(partial, text)
         self.fh = open(partial, "a", encoding="utf-8")
 
     def add(self, items: Iterable[tuple[int, str, Any]]) -> None:
@@ -690,8 +690,8 @@ def _prepare(chunks: list[list[_TASK]]) -> None:
     kernel cache instead of each rendering the same module (and racing to
     write it).
     """
-    from . import kernels
-    from .workspace import prepare
+    from kinsens.analysis.worstcase.search import prepare
+    from kinsens.codegen import kernels
 
     seen: set[tuple[str, str | None]] = set()
     for chunk in chunks:
@@ -771,7 +771,7 @@ def run_batch(
     workers: int = 1,
     scheduler: str | None = None,
     resume: bool = False,
-    progress: bool = True,
+    progress: Callable[[int, int], None] | bool | None = None,
     _evaluator: str = _DEFAULT_EVALUATOR,
 ) -> BatchSummary:
     """Run every case of a batch and write the output.
@@ -792,8 +792,9 @@ def run_batch(
         Skip the cases recorded in the progress file ``OUT.partial.jsonl`` of
         an interrupted run.  Without it, a progress file holding finished
         cases of this batch is an error (so that no work is discarded silently).
-    progress : bool, default True
-        Show a tqdm progress bar on stderr.
+    progress : callable, optional
+        Called as ``progress(done, total)`` once before the first case and after
+        each finished case (the command line draws its progress bar with it).
 
     Returns
     -------
@@ -829,18 +830,8 @@ def run_batch(
     resumed = finished if resume else {}
     client = _connect(scheduler) if scheduler is not None else None
 
-    from tqdm import tqdm
-
     todo_count = sum(1 for c in batch.cases if c.key not in resumed)
-    bar = tqdm(
-        total=len(batch.cases),
-        initial=len(batch.cases) - todo_count,
-        unit="case",
-        desc="kinsens batch",
-        file=sys.stderr,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
+    bar = _Progress(progress, len(batch.cases), len(batch.cases) - todo_count)
     if scheduler is not None:
         where = f"dask scheduler {scheduler}"
     elif workers == 1:
@@ -868,7 +859,7 @@ def run_batch(
     missing = [c.index for c in batch.cases if c.index not in rec.results]
     if missing:  # pragma: no cover - every path above either fills all or raises
         raise KinsensError(f"{len(missing)} cases did not finish")
-    _write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json"))
+    write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json"))
     partial.unlink(missing_ok=True)
     return BatchSummary(
         out=out_path,
@@ -878,17 +869,3 @@ def run_batch(
         seconds=time.perf_counter() - start,
         where=where,
     )
-
-
-def cli_batch(args: Any) -> int:
-    """``kinsens batch FILE [--out PATH] [--workers N] [--scheduler ADDRESS] [--resume]``."""
-    batch = load_batch(args.file)
-    summary = run_batch(
-        batch,
-        args.out,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        resume=args.resume,
-    )
-    print(summary.line())
-    return 0

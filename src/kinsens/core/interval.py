@@ -1,6 +1,6 @@
 """Vectorized, outward-rounded interval arithmetic over sympy expressions.
 
-Used by :mod:`kinsens.workspace` to bound the sensitivity indices over boxes
+Used by :mod:`kinsens.analysis.worstcase` to bound the sensitivity indices over boxes
 of joint values.  An :class:`Interval` holds two float64 arrays ``lo`` and
 ``hi`` (any broadcastable shape, one interval per element); every operation
 returns an enclosure of the exact real result for all real numbers in the

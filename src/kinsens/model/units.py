@@ -14,7 +14,7 @@ from typing import Literal
 
 import pint
 
-from .errors import ChainError
+from kinsens.core.errors import ChainError
 
 __all__ = ["registry", "parse_quantity", "Dimension", "format_quantity"]
 
@@ -88,7 +88,7 @@ def parse_quantity(
     ureg = registry()
     try:
         unit = ureg.parse_units(unit_text)
-    except (pint.errors.PintError, AttributeError, ValueError, TypeError, KeyError) as exc:
+    except (pint.errors.PintError, AttributeError, ValueError, TypeError, KeyError):
         raise fail(f"unknown unit {unit_text!r}") from None
     except Exception:  # pint raises assorted errors on odd unit text
         raise fail(f"unknown unit {unit_text!r}") from None

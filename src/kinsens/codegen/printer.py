@@ -13,7 +13,7 @@ never edited afterwards (no string replacement, no regular expressions):
 * :class:`CopySign1` (``+1`` or ``-1`` by the sign bit of its argument) prints
   as ``numpy.copysign(1.0, x)``;
 * symbols must be plain identifiers: chain names are validated by
-  :mod:`kinsens.chain`, and the generator's own names start with ``_``; any
+  :mod:`kinsens.model.chain`, and the generator's own names start with ``_``; any
   other name is refused.
 
 :data:`PRINTER_SETTINGS` is part of every kernel's source hash.

@@ -1,6 +1,6 @@
 """Symbolic forward kinematics and Jacobian of a chain (sympy).
 
-:func:`derive` multiplies the D-H transforms of a :class:`~kinsens.chain.Chain`
+:func:`derive` multiplies the D-H transforms of a :class:`~kinsens.model.chain.Chain`
 into the closed-form end-effector position ``d(q)`` and orientation ``R(q)``
 in D-H frame 0 and forms the Jacobian ``J = [J_v; J_w]``:
 
@@ -20,8 +20,8 @@ from functools import lru_cache
 
 import sympy
 
-from .chain import Chain
-from .errors import ChainError
+from kinsens.core.errors import ChainError
+from kinsens.model.chain import Chain
 
 __all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies"]
 

@@ -1,0 +1,5 @@
+"""``python -m kinsens``: the ``kinsens`` command."""
+
+from kinsens.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""Interval bounders of the worst-case search: bounds of an index over batches of boxes.
+
+Each bounder takes a :class:`~kinsens.analysis.worstcase.gram._Prep` and the
+half-widths of the active columns and offers ``point_lower(C)`` (rigorous
+enclosures of the objective at points) and ``boxes(lo, hi)`` (upper bounds
+over boxes, lower bounds at their centres, and per-variable scores for
+branching).  Everything is evaluated in outward-rounded interval arithmetic
+(:mod:`kinsens.core.interval`), so the bounds hold including rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinsens.analysis.worstcase.gram import _Prep
+from kinsens.core.interval import Interval, IntervalProgram
+
+_U = 2.0**-53
+
+
+class _GramBounder:
+    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated)."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+        m = len(prep.cols)
+        self.pvals = pvals
+        self.prep = prep
+        self.k = len(prep.searched)
+        self.P = len(prep.pairs)
+        # sign vectors with s_0 = +1 (F_s = F_{-s})
+        ns = 1 << (m - 1)
+        bits = (np.arange(ns)[:, None] >> np.arange(m - 1)[None, :]) & 1
+        signs = np.hstack([np.ones((ns, 1)), 1.0 - 2.0 * bits])
+        self.signs = signs
+        coef = np.empty((ns, self.P))
+        for p, (i, j) in enumerate(prep.pairs):
+            coef[:, p] = rho[i] * rho[j] * (1.0 if i == j else 2.0 * signs[:, i] * signs[:, j])
+        self.cp = np.maximum(coef, 0.0).T
+        self.cn = np.minimum(coef, 0.0).T
+        self.ca = np.abs(coef).T
+        self.ns = ns
+        self.pad = (2 * self.P + 8) * 2.0 * _U
+
+    def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
+        mag = np.maximum(np.abs(lo), np.abs(hi))
+        err = self.pad * (mag @ self.ca) + 1e-300
+        up = hi @ self.cp + lo @ self.cn
+        dn = lo @ self.cp + hi @ self.cn
+        return np.nextafter(dn - err, -np.inf), np.nextafter(up + err, np.inf)
+
+    def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        # stack by blocks of P (assignment broadcasts constant entries)
+        res = []
+        for b in range(len(out) // self.P):
+            lo = np.empty((n, self.P))
+            hi = np.empty((n, self.P))
+            for j, c in enumerate(out[b * self.P : (b + 1) * self.P]):
+                lo[:, j] = c.lo
+                hi[:, j] = c.hi
+            res.append((lo, hi))
+        return res
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rigorous lower ends and upper ends of ``max_s F_s`` at points C (N, k) -> (N,), (N,)."""
+        n = C.shape[0]
+        X = [Interval.point(C[:, j]) for j in range(self.k)]
+        if self.k == 0:
+            X = []
+        ((lo, hi),) = self._gram(self.prep.point_program, X, n)
+        flo, fhi = self._combine(lo, hi)
+        return flo.max(axis=1), fhi.max(axis=1)
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds over boxes ``[lo, hi]`` (N, k).
+
+        Returns
+        -------
+        ub : (N, nS) upper bounds of F_s over each box
+        lower : (N,) rigorous lower bounds of max_s F_s at the centres
+        centres : (N, k)
+        score : (N, nS, k) contribution of each variable to the mean-value term
+        """
+        n = lo.shape[0]
+        c = 0.5 * (lo + hi)
+        c = np.minimum(np.maximum(c, lo), hi)
+        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        # one program call for the boxes and their centres (stacked; the derivatives at the centres are unused)
+        X = [Interval(np.concatenate([lo[:, j], c[:, j]]), np.concatenate([hi[:, j], c[:, j]])) for j in range(self.k)]
+        both = self._gram(self.prep.box_program, X, 2 * n)
+        blocks = [(blo[:n], bhi[:n]) for blo, bhi in both]
+        (glo, ghi) = blocks[0]
+        _, fb_hi = self._combine(glo, ghi)
+        fc_lo, fc_hi = self._combine(both[0][0][n:], both[0][1][n:])
+        score = np.empty((n, self.ns, self.k))
+        for j in range(self.k):
+            dlo, dhi = blocks[1 + j]
+            d_lo, d_hi = self._combine(dlo, dhi)
+            score[:, :, j] = np.maximum(np.abs(d_lo), np.abs(d_hi)) * h[:, j : j + 1]
+        terms = score.sum(axis=2)
+        mv = fc_hi + terms
+        # rounding of the k products, the sums and the addition: relative to the magnitudes summed
+        mv = np.nextafter(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300, np.inf)
+        ub = np.minimum(fb_hi, mv)
+        return ub, fc_lo.max(axis=1), c, score
+
+
+class _NumericGramBounder(_GramBounder):
+    """As :class:`_GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+        super().__init__(prep, rho, pvals)
+        self.m = len(prep.cols)
+        self.I = np.array([i for i, _ in prep.pairs])
+        self.J = np.array([j for _, j in prep.pairs])
+        self.diag = self.I == self.J
+
+    def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        size = 3 * self.m
+        blocks = []
+        for b in range(len(out) // size):
+            lo = np.empty((n, size))
+            hi = np.empty((n, size))
+            for j, c in enumerate(out[b * size : (b + 1) * size]):
+                lo[:, j] = c.lo
+                hi[:, j] = c.hi
+            # entries were listed column by column: (n, m, 3) -> (n, 3, m)
+            blocks.append(Interval(lo.reshape(n, self.m, 3).transpose(0, 2, 1), hi.reshape(n, self.m, 3).transpose(0, 2, 1)))
+        col = blocks[0]
+        A, B = col[:, :, self.I], col[:, :, self.J]
+        sq = A**2
+        prod = A * B
+        prod = Interval(np.where(self.diag, sq.lo, prod.lo), np.where(self.diag, sq.hi, prod.hi))
+        res = [self._sum3(prod)]
+        for d in blocks[1:]:
+            dA, dB = d[:, :, self.I], d[:, :, self.J]
+            res.append(self._sum3(dA * B + A * dB))
+        return res
+
+    @staticmethod
+    def _sum3(x: Interval) -> tuple[np.ndarray, np.ndarray]:
+        s = x[:, 0] + x[:, 1] + x[:, 2]
+        return s.lo, s.hi
+
+
+class _FirstOrderBounder:
+    """First-order bounds of sigma (not squared) for many active columns."""
+
+    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+        self.pvals = pvals
+        self.prep = prep
+        self.k = len(prep.searched)
+        self.m = len(prep.cols)
+        self.rho = rho
+        self.ns = 1
+
+    def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        out = program(*X, *self.pvals, shape=(n,))
+        size = 3 * self.m
+        res = []
+        for b in range(blocks):
+            chunk = out[b * size : (b + 1) * size]
+            lo = np.stack([c.lo for c in chunk], axis=-1).reshape(n, self.m, 3)
+            hi = np.stack([c.hi for c in chunk], axis=-1).reshape(n, self.m, 3)
+            res.append((lo.transpose(0, 2, 1), hi.transpose(0, 2, 1)))
+        return res
+
+    def _sigma_centre(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = C.shape[0]
+        X = [Interval.point(C[:, j]) for j in range(self.k)]
+        ((lo, hi),) = self._J(self.prep.point_program, X, n, 1)
+        mid = 0.5 * (lo + hi)
+        rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
+        val = _exact_sigma(mid, self.rho)
+        slack = (np.sqrt((rad**2).sum(axis=1)) * self.rho[None, :]).sum(axis=1)
+        return val * (1 - 1e-12) - slack, val * (1 + 1e-12) + slack
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._sigma_centre(C)
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        n = lo.shape[0]
+        c = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
+        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
+        blocks = self._J(self.prep.box_program, Xb, n, 1 + self.k)
+        per = np.zeros((n, self.k, 3, self.m))
+        for j in range(self.k):
+            dlo, dhi = blocks[1 + j]
+            per[:, j] = np.maximum(np.abs(dlo), np.abs(dhi)) * h[:, j, None, None]
+        dev = per.sum(axis=1)  # (n, 3, m) bound of |J(q) - J(c)| entrywise
+        e = np.sqrt((dev**2).sum(axis=1)) * (1 + 1e-14)  # (n, m)
+        s_lo, s_hi = self._sigma_centre(c)
+        ub = s_hi + (e * self.rho[None, :]).sum(axis=1) * (1 + 1e-14)
+        # score: contribution of each variable
+        score = (np.sqrt((per**2).sum(axis=2)) * self.rho[None, None, :]).sum(axis=2)
+        return ub[:, None], s_lo, c, score[:, None, :]
+
+
+def _exact_sigma(J: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """``max ||J rho||`` over the box, J (N, 3, m) -> (N,), by :func:`kinsens.analysis.sensitivity.sigma_from_jacobian`."""
+    from kinsens.analysis.sensitivity import sigma_from_jacobian
+
+    n, _, m = J.shape
+    J6 = np.zeros((n, 6, m))
+    J6[:, 3:, :] = J
+    return np.asarray(sigma_from_jacobian(J6, rho))[:, 0]
+
+

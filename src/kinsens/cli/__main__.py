@@ -1,0 +1,5 @@
+"""``python -m kinsens.cli``: the ``kinsens`` command."""
+
+from kinsens.cli import main
+
+raise SystemExit(main())
