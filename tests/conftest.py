@@ -6,6 +6,10 @@ Kept small on purpose; test modules import the plain functions with
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 import sympy
@@ -14,6 +18,43 @@ from hypothesis import strategies as st
 from kinsens.model.chain import Chain, chain_from_rows
 
 BUILTINS = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
+
+
+# ---------------------------------------------------------------------------
+# nothing outside temporary folders: the kernel cache and matplotlib's folder
+
+_SESSION_TMP: str | None = None
+
+
+def pytest_configure(config):
+    """Point ``KINSENS_CACHE`` and ``MPLCONFIGDIR`` at a temporary folder before collection.
+
+    Test modules import matplotlib at collection time (it writes its font cache
+    under ``MPLCONFIGDIR``), so this happens before any fixture; the session
+    fixture below then moves both into pytest's own temporary folder.
+    """
+    global _SESSION_TMP
+    _SESSION_TMP = tempfile.mkdtemp(prefix="kinsens-tests-")
+    os.environ["KINSENS_CACHE"] = os.path.join(_SESSION_TMP, "kinsens-cache")
+    os.environ["MPLCONFIGDIR"] = os.path.join(_SESSION_TMP, "matplotlib")
+
+
+def pytest_unconfigure(config):
+    if _SESSION_TMP is not None:
+        shutil.rmtree(_SESSION_TMP, ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_folders(tmp_path_factory):
+    """Session-wide: the kernel cache and matplotlib's config folder are temporary folders.
+
+    Tests never write into the user's ``~/.cache/kinsens`` (see
+    ``test_layers.py::test_suite_leaves_the_home_cache_alone``).
+    """
+    base = tmp_path_factory.getbasetemp()
+    os.environ["KINSENS_CACHE"] = str(base / "kinsens-cache")
+    os.environ["MPLCONFIGDIR"] = str(base / "matplotlib")
+    yield base
 
 
 # ---------------------------------------------------------------------------

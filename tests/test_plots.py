@@ -300,7 +300,7 @@ def test_reproduce_chart_writes_png(tmp_path):
 
 def test_reproduce_chart_bad_path(tmp_path):
     with pytest.raises(UsageError):
-        plots.reproduce_chart(_rows(), tmp_path / "chart.svg")
+        plots.reproduce_chart(_rows(), tmp_path / "chart.jpg")
     with pytest.raises(UsageError):
         plots.reproduce_chart(_rows(), tmp_path / "no" / "chart.png")
     with pytest.raises(UsageError):

@@ -60,8 +60,16 @@ __all__ = [
     "plot_sweep",
     "reproduce_chart",
     "save_png",
+    "save_figure",
     "check_png_path",
+    "check_figure_path",
+    "FIGURE_SUFFIXES",
+    "index_info",
+    "compare_chart",
 ]
+
+#: File name endings of the figures kinsens writes (the format follows the name).
+FIGURE_SUFFIXES: tuple[str, ...] = (".png", ".svg", ".pdf")
 
 #: Size of the figures of :func:`plot_index` (inches) and their resolution (dots per inch).
 FIGSIZE = (9.0, 6.0)
@@ -95,8 +103,16 @@ class IndexInfo:
     json_key: str
 
     def fmt(self, si_value: float) -> str:
-        """Display text of an SI value, e.g. ``"6.78 µm"``."""
-        return f"{si_value * self.scale:.2f} {self.unit}"
+        """Display text of an SI value, e.g. ``"6.78 µm"`` (three significant digits, no exponent)."""
+        return f"{_num(si_value * self.scale)} {self.unit}"
+
+
+def _num(x: float, digits: int = 3) -> str:
+    """*x* with *digits* significant digits (at least), in plain notation: 9.93, 6780, 0.0123."""
+    if x == 0 or not math.isfinite(x):
+        return f"{x:.{digits - 1}f}" if x == 0 else f"{x}"
+    decimals = max(0, digits - 1 - math.floor(math.log10(abs(x))))
+    return f"{x:.{decimals}f}"
 
 
 #: The two indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg.
@@ -106,7 +122,34 @@ INDICES: Mapping[str, IndexInfo] = {
 }
 
 
-def _info(index: str) -> IndexInfo:
+#: How display units are written on figures.
+_UNIT_TEXT = {"um": "µm", "nm": "nm", "mm": "mm", "mdeg": "mdeg", "urad": "µrad", "arcsec": "arcsec"}
+
+
+def index_info(index: str, length_unit: str = "um", angle_unit: str = "mdeg") -> IndexInfo:
+    """The :class:`IndexInfo` of *index* in the chosen display units.
+
+    Parameters
+    ----------
+    index : {"sigma_p", "sigma_r"}
+    length_unit : {"um", "nm", "mm"}
+        Unit of sigma_p (:data:`kinsens.core.convert.LENGTH_UNITS`).
+    angle_unit : {"mdeg", "urad", "arcsec"}
+        Unit of sigma_r (:data:`kinsens.core.convert.ANGLE_UNITS`).
+    """
+    from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS
+
+    base = _info(index)
+    unit = length_unit if base.name == "sigma_p" else angle_unit
+    table = LENGTH_UNITS if base.name == "sigma_p" else ANGLE_UNITS
+    if unit not in table:
+        raise UsageError(f"unknown unit {unit!r} for {index} (known: {', '.join(table)})")
+    return IndexInfo(base.name, base.half, _UNIT_TEXT[unit], table[unit], base.tex, f"{base.name}_{unit}")
+
+
+def _info(index: str | IndexInfo) -> IndexInfo:
+    if isinstance(index, IndexInfo):
+        return index
     try:
         return INDICES[index]
     except KeyError:
@@ -219,21 +262,25 @@ class _Worst:
     bound: float
     certified: bool
     q: Mapping[str, float]
+    depends: tuple[str, ...]
 
 
-def _worst(chain: Chain, active: str | Iterable[str] | None, index: str, worst: WorstCase | None = None) -> _Worst:
+def _worst(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo, worst: WorstCase | None = None) -> _Worst:
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
-    # per-index certification when the result carries it (WorstCase.p / .r), else the joint flag
-    if _info(index).name == "sigma_p":
-        part = getattr(worst, "p", None)
+    # per-index certification and searched variables when the result carries them
+    # (WorstCase.p / .r), else the joint flag and the symbolic dependencies
+    name = _info(index).name
+    part = getattr(worst, "p" if name == "sigma_p" else "r", None)
+    searched = getattr(part, "searched", None)
+    depends = tuple(searched) if searched is not None else index_dependencies(chain, active, name)
+    if name == "sigma_p":
         cert = bool(getattr(part, "certified", worst.certified))
-        return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p))
-    part = getattr(worst, "r", None)
+        return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p), depends)
     cert = bool(getattr(part, "certified", worst.certified))
-    return _Worst(float(worst.sigma_r), float(worst.bound_r), cert, dict(worst.q_r))
+    return _Worst(float(worst.sigma_r), float(worst.bound_r), cert, dict(worst.q_r), depends)
 
 
 def _base_configuration(chain: Chain, q: Mapping[str, float] | None) -> np.ndarray:
@@ -261,13 +308,42 @@ def _scenario_text(chain: Chain, active: str | Iterable[str] | None) -> str:
 
 
 def _worst_text(info: IndexInfo, chain: Chain, w: _Worst, variables: Sequence[str]) -> str:
-    where = ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in variables if v in w.q)
-    head = f"worst case {info.fmt(w.value)}"
+    """``★ worst case 9.93 µm (certified) at θt = 1.8°; any θz``.
+
+    Only the variables the index depends on get a value; those of
+    *variables* (the plotted ones) it does not depend on are "any".
+    """
+    dep = [v for v in chain.variables if v in w.depends and v in w.q]
+    where = ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in dep)
+    free = [v for v in variables if v not in w.depends]
+    if free:
+        anys = "any " + ", ".join(_var_tex(_stage_of(chain, v)) for v in free)
+        where = f"{where}; {anys}" if where else anys
+    head = f"★ worst case {info.fmt(w.value)}"
     if w.certified:
         head += " (certified)"
     else:
         head += f", bound {info.fmt(w.bound)} (not certified)"
-    return head + (f"\nat {where}" if where else "")
+    return head + (f" at {where}" if where else "")
+
+
+def _variation_text(values: np.ndarray, info: IndexInfo, over: str) -> str:
+    """``varies by 1.6 % over the travel (9.33 to 9.93 µm)``: the relative spread of a picture."""
+    lo, hi = float(np.nanmin(values)), float(np.nanmax(values))
+    if hi <= 0:
+        return f"zero {over}"
+    pct = 100.0 * (hi - lo) / hi
+    if pct < 0.05:
+        return f"constant {over} ({_num(hi)} {info.unit})"
+    return f"varies by {pct:.1f} % {over} ({_num(lo)} to {_num(hi)} {info.unit})"
+
+
+def _set_titles(ax: Axes, title: str, notes: Sequence[str]) -> None:
+    """The title, and below it the notes (worst case, variation) in smaller type: above the data."""
+    ax.set_title(title, fontsize=11, pad=(9 + 14 * len(notes)) if notes else 12)  # room for a star on the top edge
+    for k, note in enumerate(notes):
+        ax.annotate(note, xy=(0.5, 1.0), xycoords="axes fraction", xytext=(0, 7 + 14 * (len(notes) - 1 - k)),
+                    textcoords="offset points", ha="center", va="bottom", fontsize=9, color="0.15", annotation_clip=False)
 
 
 # ---------------------------------------------------------------------------
@@ -280,22 +356,14 @@ def _new_figure(figsize: tuple[float, float] = FIGSIZE) -> Figure:
     return fig
 
 
-def _annotate_worst(ax: Axes, x: float, y: float, text: str, at: tuple[float, float] | None = None) -> None:
-    """Star at (x, y) and a boxed label pointing at it.
+def _mark_worst(ax: Axes, x: float, y: float) -> None:
+    """The worst-case star at (x, y), drawn whole even on the edge of the axes (not clipped).
 
-    The label goes at axes fraction *at* (centred) when given, else offset
-    from the star towards the middle of the axes.
+    Its label is not drawn here: it goes above the axes (:func:`_set_titles`),
+    where it covers no data and needs no arrow.
     """
-    ax.plot([x], [y], marker="*", markersize=17, color="red", markeredgecolor="white", markeredgewidth=1.2, clip_on=False, zorder=6, linestyle="none")
-    box = {"boxstyle": "round,pad=0.3", "facecolor": "white", "edgecolor": "0.4", "alpha": 0.92}
-    arrow = {"arrowstyle": "->", "color": "0.15", "linewidth": 1.0}
-    if at is None:
-        # inside the axes, at the top or bottom edge away from the star
-        y0, y1 = ax.get_ylim()
-        fy = (y - y0) / (y1 - y0) if y1 != y0 else 0.5
-        at = (0.5, 0.1 if fy > 0.5 else 0.9)
-    ann = ax.annotate(text, xy=(x, y), xytext=at, textcoords="axes fraction", ha="center", va="center", fontsize=9, bbox=box, arrowprops=arrow, zorder=7)
-    ann.set_in_layout(False)
+    ax.plot([x], [y], marker="*", markersize=17, color="red", markeredgecolor="white", markeredgewidth=1.2,
+            clip_on=False, zorder=6, linestyle="none")
 
 
 def _color_limits(values: np.ndarray) -> tuple[float, float, bool]:
@@ -336,7 +404,7 @@ def plot_map(
     variables: Sequence[str],
     active: str | Iterable[str] | None = None,
     *,
-    index: str = "sigma_p",
+    index: str | IndexInfo = "sigma_p",
     worst: WorstCase | None | bool = None,
     fixed: Mapping[str, float] | None = None,
     params: Mapping[str, float] | None = None,
@@ -345,6 +413,8 @@ def plot_map(
     norm: Normalize | None = None,
     colorbar: bool = True,
     title: str | None = None,
+    zero_based: bool = False,
+    notes: bool = True,
 ) -> Figure:
     """Heat map of an index over two joint variables.
 
@@ -355,7 +425,8 @@ def plot_map(
         The variables on the x and y axes (over their full travel).
     active : None, str or iterable of str
         Every stage, a scenario name or stage names.
-    index : {"sigma_p", "sigma_r"}
+    index : {"sigma_p", "sigma_r"} or IndexInfo
+        The index; an :func:`index_info` picks its display unit.
     worst : WorstCase, None or bool
         The worst case to mark: a :class:`~kinsens.analysis.worstcase.WorstCase`, or
         None/True to compute it with :func:`kinsens.analysis.worstcase.worst_case`,
@@ -375,6 +446,10 @@ def plot_map(
         Add a colour bar to the axes.
     title : str, optional
         Axes title; default ``"<chain>, <scenario>"``.
+    zero_based : bool
+        Start the colour scale at 0 (default: the map's range).
+    notes : bool
+        Write the worst case and the variation over the map above the axes.
 
     Returns
     -------
@@ -394,23 +469,26 @@ def plot_map(
     gx, gy, Z = _map_values(chain, (variables[0], variables[1]), active, index, base, resolution, params)
     if norm is None:
         lo, hi, flat = _color_limits(Z)
-        norm = Normalize(lo, hi)
+        norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
     else:
         flat = _color_limits(Z)[2]
     mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
     ax.set_xlabel(_var_label(stages[0]))
     ax.set_ylabel(_var_label(stages[1]))
-    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11, pad=12)  # room for a star on the top edge
+    lines = []
+    if notes:
+        if w is not None:
+            lines.append(_worst_text(info, chain, w, variables))
+        lines.append(_variation_text(Z, info, "over this map"))
+    _set_titles(ax, title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", lines)
     if colorbar:
         cb = fig.colorbar(mesh, ax=ax)
         cb.set_label(f"{info.tex} [{info.unit}]")
-    if flat:
-        ax.text(0.5, 0.04, f"constant over this map: {float(Z.mean()):.2f} {info.unit}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9, bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none"})
+    ax.set_xlim(gx[0] * _var_scale(stages[0]), gx[-1] * _var_scale(stages[0]))
+    ax.set_ylim(gy[0] * _var_scale(stages[1]), gy[-1] * _var_scale(stages[1]))
     if w is not None:
-        ax.set_xlim(gx[0] * _var_scale(stages[0]), gx[-1] * _var_scale(stages[0]))
-        ax.set_ylim(gy[0] * _var_scale(stages[1]), gy[-1] * _var_scale(stages[1]))
         wx, wy = w.q.get(variables[0], base[chain.variables.index(variables[0])]), w.q.get(variables[1], base[chain.variables.index(variables[1])])
-        _annotate_worst(ax, wx * _var_scale(stages[0]), wy * _var_scale(stages[1]), _worst_text(info, chain, w, variables))
+        _mark_worst(ax, wx * _var_scale(stages[0]), wy * _var_scale(stages[1]))
     ax._kinsens_mesh = mesh  # type: ignore[attr-defined]  # for callers sharing a colour bar
     return fig
 
@@ -420,17 +498,21 @@ def plot_line(
     variable: str,
     active: str | Iterable[str] | None = None,
     *,
-    index: str = "sigma_p",
+    index: str | IndexInfo = "sigma_p",
     worst: WorstCase | None | bool = None,
     fixed: Mapping[str, float] | None = None,
     params: Mapping[str, float] | None = None,
     resolution: int = 401,
     ax: Axes | None = None,
     title: str | None = None,
+    zero_based: bool = False,
+    notes: bool = True,
 ) -> Figure:
     """An index along one joint variable (the others held at the worst case).
 
-    Parameters are as in :func:`plot_map`, with one *variable*.
+    Parameters are as in :func:`plot_map`, with one *variable*; *zero_based*
+    starts the value axis at 0 (default: zoomed to the curve, with its
+    relative variation stated above the axes).
 
     Returns
     -------
@@ -450,31 +532,30 @@ def plot_line(
     Q = np.tile(base, (g.size, 1))
     Q[:, i] = g
     y = index_values(chain, Q, active, index, params) * info.scale
-    ax.plot(g * _var_scale(stage), y, color="tab:blue", linewidth=2)
+    x = g * _var_scale(stage)
+    ax.plot(x, y, color="tab:blue", linewidth=2)
     ax.set_xlabel(_var_label(stage))
     ax.set_ylabel(f"{info.tex} [{info.unit}]")
-    ax.set_title(title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", fontsize=11, pad=12)  # room for a star on the top edge
     ax.grid(True, alpha=0.3)
-    ax.set_xlim(g[0] * _var_scale(stage), g[-1] * _var_scale(stage))
+    # a small margin at both ends of the travel, so a star on an end is drawn whole
+    pad_x = 0.02 * (x[-1] - x[0])
+    ax.set_xlim(x[0] - pad_x, x[-1] + pad_x)
     lo, hi, flat = _color_limits(y)
     top = max(float(y.max()), w.value * info.scale if w else float(y.max()))
     bottom = float(y.min())
-    if flat:
-        ax.set_ylim(0.0, top * 1.3 if top > 0 else 1.0)
-        ax.text(0.5, 0.04, f"constant along {_var_tex(stage)}: {float(y.mean()):.2f} {info.unit}", transform=ax.transAxes, ha="center", va="bottom", fontsize=9)
-        label_at = (0.5, 0.45)
+    if flat or zero_based:
+        ax.set_ylim(min(0.0, bottom), top * 1.15 if top > 0 else 1.0)
     else:
         span = top - bottom
-        # room below the curve for the label, but no negative axis for a non-negative index
-        y0 = max(bottom - 0.55 * span, 0.0) if bottom >= 0 else bottom - 0.55 * span
-        y1 = top + 0.12 * span
-        ax.set_ylim(y0, y1)
-        # label where the curve stays highest above the bottom band
-        fx = (g - g[0]) / (g[-1] - g[0])
-        fy = (y - y0) / (y1 - y0)
-        label_at = (max((0.5, 0.25, 0.75), key=lambda cx: float(fy[np.abs(fx - cx) <= 0.2].min())), 0.13)
+        ax.set_ylim(bottom - 0.08 * span, top + 0.12 * span)
+    lines = []
+    if notes:
+        if w is not None:
+            lines.append(_worst_text(info, chain, w, [variable]))
+        lines.append(_variation_text(y, info, f"over the travel of {_var_tex(stage)}"))
+    _set_titles(ax, title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", lines)
     if w is not None:
-        _annotate_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale, _worst_text(info, chain, w, [variable]), at=label_at)
+        _mark_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale)
     return fig
 
 
@@ -536,7 +617,7 @@ def plot_maps(
     return fig
 
 
-def _constant_figure(chain: Chain, active: str | Iterable[str] | None, index: str) -> Figure:
+def _constant_figure(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo) -> Figure:
     info = _info(index)
     base = _base_configuration(chain, None)
     value = float(index_values(chain, base[None, :], active, index)[0])
@@ -569,6 +650,9 @@ def plot_index(
     index: str = "sigma_p",
     worst: WorstCase | None = None,
     resolution: int | None = None,
+    zero_based: bool = False,
+    length_unit: str = "um",
+    angle_unit: str = "mdeg",
 ) -> Figure:
     """The picture of ``kinsens plot``: an index over the variables it depends on.
 
@@ -591,12 +675,16 @@ def plot_index(
         Precomputed worst case of (chain, active).
     resolution : int, optional
         Grid points per axis (default 161 for maps, 401 for lines).
+    zero_based : bool
+        Start the value axis (lines) or the colour scale (maps) at 0.
+    length_unit, angle_unit : str
+        Display units of sigma_p and sigma_r (see :func:`index_info`).
 
     Returns
     -------
     Figure
     """
-    info = _info(index)
+    info = index_info(index, length_unit, angle_unit)
     chain.resolve_active(active)
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
@@ -606,14 +694,14 @@ def plot_index(
     part = getattr(worst, "p" if info.name == "sigma_p" else "r", None)
     deps = tuple(getattr(part, "column_dependencies", None) or ()) if part is not None else index_dependencies(chain, active, index)
     if not deps:
-        return _constant_figure(chain, active, index)
+        return _constant_figure(chain, active, info)
     title = f"{info.tex} of {chain.name}, {_scenario_text(chain, active)}"
     if len(deps) == 1:
-        fig = plot_line(chain, deps[0], active, index=index, worst=worst, resolution=resolution or 401, title=title)
+        fig = plot_line(chain, deps[0], active, index=info, worst=worst, resolution=resolution or 401, title=title, zero_based=zero_based)
         return fig
     if len(deps) == 2:
-        return plot_map(chain, deps, active, index=index, worst=worst, resolution=resolution or 161, title=title)
-    w = _worst(chain, active, index, worst)
+        return plot_map(chain, deps, active, index=info, worst=worst, resolution=resolution or 161, title=title, zero_based=zero_based)
+    w = _worst(chain, active, info, worst)
     if len(deps) <= 4:
         pairs = list(itertools.combinations(deps, 2))
         ncols = min(3, len(pairs))
@@ -622,33 +710,31 @@ def plot_index(
         axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
         res = resolution or 81
         base = _base_configuration(chain, w.q)
-        zs = [_map_values(chain, p, active, index, base, res, None)[2] for p in pairs]
+        zs = [_map_values(chain, p, active, info, base, res, None)[2] for p in pairs]
         lo, hi, _ = _color_limits(np.array([min(z.min() for z in zs), max(z.max() for z in zs)]))
-        norm = Normalize(lo, hi)
+        norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
         for ax, pair in zip(axes, pairs):
             others = [v for v in deps if v not in pair]
             sub = "slice at " + ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in others if v in w.q)
-            plot_map(chain, pair, active, index=index, worst=worst, resolution=res, ax=ax, norm=norm, colorbar=False, title=sub)
             # one label for the whole figure is enough (the suptitle); the star stays on every panel
-            for t in ax.texts[:]:
-                t.remove()
+            plot_map(chain, pair, active, index=info, worst=worst, resolution=res, ax=ax, norm=norm, colorbar=False, title=sub, notes=False)
         for ax in axes[len(pairs):]:
             ax.set_axis_off()
         cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes[: len(pairs)]), shrink=0.9)
         cb.set_label(f"{info.tex} [{info.unit}]")
-        fig.suptitle(f"{title}\n★ {_worst_text(info, chain, w, deps)}", fontsize=11)
+        spread = _variation_text(np.concatenate([z.ravel() for z in zs]), info, "over these slices")
+        fig.suptitle(f"{title}\n{_worst_text(info, chain, w, deps)}\n{spread}", fontsize=11)
         return fig
     ncols = 3
     nrows = math.ceil(len(deps) / ncols)
     fig = _new_figure((4.4 * ncols, 3.3 * nrows + 0.9))
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, v in zip(axes, deps):
-        plot_line(chain, v, active, index=index, worst=worst, resolution=resolution or 201, ax=ax, title=f"slice along {_var_tex(_stage_of(chain, v))}")
-        for t in ax.texts[:]:
-            t.remove()
+        plot_line(chain, v, active, index=info, worst=worst, resolution=resolution or 201, ax=ax,
+                  title=f"slice along {_var_tex(_stage_of(chain, v))}", zero_based=zero_based, notes=False)
     for ax in axes[len(deps):]:
         ax.set_axis_off()
-    fig.suptitle(f"{title}: slices through the worst case\n★ {_worst_text(info, chain, w, []).splitlines()[0]}", fontsize=11)
+    fig.suptitle(f"{title}: slices through the worst case\n{_worst_text(info, chain, w, [])}", fontsize=11)
     return fig
 
 
@@ -761,7 +847,7 @@ def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path:
         ``scenario``, ``paper`` and ``computed`` (each with ``sigma_r_mdeg``
         and ``sigma_p_um``) and ``status`` (``"match"`` or ``"differs"``).
     path : str or PathLike, optional
-        Also write the chart there as PNG (atomically); must end in ``.png``.
+        Also write the chart there (atomically): ``.png``, ``.svg`` or ``.pdf``.
 
     Returns
     -------
@@ -826,20 +912,20 @@ def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path:
 # files and the command
 
 
-def check_png_path(path: str | os.PathLike[str]) -> Path:
-    """Validate an output path for a PNG: ``.png`` suffix, existing writable folder.
+def check_figure_path(path: str | os.PathLike[str]) -> Path:
+    """Validate an output path for a figure: a suffix of :data:`FIGURE_SUFFIXES`, an existing writable folder.
 
     Raises
     ------
     UsageError
-        When the name does not end in ``.png``, names a folder, or its folder
-        does not exist or is not writable.
+        When the name does not end in ``.png``, ``.svg`` or ``.pdf``, names a
+        folder, or its folder does not exist or is not writable.
     """
     p = Path(os.fspath(path))
-    if p.suffix.lower() != ".png":
-        raise UsageError(f"output {str(p)!r} must be a .png file")
+    if p.suffix.lower() not in FIGURE_SUFFIXES:
+        raise UsageError(f"output {str(p)!r} must be a {', '.join(FIGURE_SUFFIXES[:-1])} or {FIGURE_SUFFIXES[-1]} file")
     if p.is_dir():
-        raise UsageError(f"output {str(p)!r} is a folder, not a .png file")
+        raise UsageError(f"output {str(p)!r} is a folder, not a {p.suffix.lower()} file")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise UsageError(f"output folder {str(parent)!r} does not exist")
@@ -848,8 +934,15 @@ def check_png_path(path: str | os.PathLike[str]) -> Path:
     return p
 
 
-def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Write *fig* as PNG atomically (temporary file in the same folder, then ``os.replace``).
+#: Kept for callers of earlier versions: the same check, for every figure format.
+check_png_path = check_figure_path
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    """Write *fig* atomically in the format its name says (``.png``, ``.svg`` or ``.pdf``).
+
+    Written through :func:`kinsens.core.fileio.write_atomic` (temporary file
+    in the same folder, then ``os.replace``; normal permissions for the umask).
 
     Returns
     -------
@@ -859,13 +952,20 @@ def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
     Raises
     ------
     UsageError
-        For a bad path (see :func:`check_png_path`) or when writing fails.
+        For a bad path (see :func:`check_figure_path`) or when writing fails.
     """
-    p = check_png_path(path)
+    p = check_figure_path(path)
+    fmt = p.suffix.lower().lstrip(".")
     if not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
+    # fixed metadata: the same figure gives the same bytes (no creation date in SVG/PDF)
+    meta: dict[str, Any] = {"png": {}, "svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}[fmt]
     try:
-        write_atomic(p, lambda fh: fig.savefig(fh, format="png", dpi=fig.dpi))
+        write_atomic(p, lambda fh: fig.savefig(fh, format=fmt, dpi=fig.dpi, metadata=meta))
     except OSError as exc:
         raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
     return p
+
+
+#: Kept for callers of earlier versions: writes any of the :data:`FIGURE_SUFFIXES`.
+save_png = save_figure

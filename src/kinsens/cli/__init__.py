@@ -31,6 +31,7 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "mc": ("kinsens.cli.mc", "run"),
     "plot": ("kinsens.cli.plot", "run"),
     "batch": ("kinsens.cli.batch", "run"),
+    "compare": ("kinsens.cli.compare", "run"),
 }
 
 
@@ -48,55 +49,76 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"kinsens {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
+    from kinsens.cli import _options as opt
+
+    chain_help = "built-in chain name (PPPP-Rt-Rz, PPPP-Rz-Rt, PPP-Rz-P-Rt; any letter case) or path to a .toml chain file"
+    json_help = "print one JSON document instead of text (units: README, 'JSON output')"
+
     p = sub.add_parser("derive", help="closed-form d, R, J_v, J_w of a chain")
-    p.add_argument("chain", metavar="CHAIN", help="built-in chain name or path to a .toml")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
     fmt = p.add_mutually_exclusive_group()
-    fmt.add_argument("--latex", action="store_true", help="LaTeX output")
-    fmt.add_argument("--json", action="store_true", help="JSON output")
-    p.add_argument("--base", action="store_true", help="express in the base frame (base_rotation)")
+    fmt.add_argument("--latex", action="store_true", help="LaTeX output: one align* environment, trigonometric terms collected (default: text)")
+    fmt.add_argument("--json", action="store_true", help="JSON output, expressions as sympy strings (default: text)")
+    p.add_argument("--base", action="store_true", help="express in the base frame (base_rotation applied; default: D-H frame 0)")
 
     p = sub.add_parser("check-paper", help="compare the PPPP-Rt-Rz derivation with the paper's Eqs. 1-4")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=json_help)
 
     p = sub.add_parser("generate", help="generate numpy kernels")
-    p.add_argument("chains", metavar="CHAIN", nargs="*", help="chain files (none: every built-in)")
-    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./generated)")
-    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if anything is missing or stale")
+    p.add_argument("chains", metavar="CHAIN", nargs="*", help="chain files or built-in names (default: every built-in chain)")
+    p.add_argument("--out", metavar="DIR", default=None, help="output folder (default ./generated of the current folder)")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 if a module in the folder is missing or stale (default: write)")
 
     p = sub.add_parser("sigma", help="certified worst-case sigma_r, sigma_p of a chain")
-    p.add_argument("chain", metavar="CHAIN")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
     act = p.add_mutually_exclusive_group()
-    act.add_argument("--scenario", metavar="NAME")
-    act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names")
-    p.add_argument("--json", action="store_true")
+    act.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario of the chain file (default: every stage moves)")
+    act.add_argument("--active", metavar="a,b,...", help="comma-separated names of the stages that move (default: every stage)")
+    opt.add_overrides(p)
+    opt.add_units(p)
+    p.add_argument("--json", action="store_true", help=json_help)
+
+    p = sub.add_parser("compare", help="certified sigma_r, sigma_p of several chains side by side (the paper's Table 3)")
+    p.add_argument("chains", metavar="CHAIN", nargs="+", help=chain_help + "; two or more")
+    p.add_argument("--scenario", metavar="NAME", action="append", default=[],
+                   help="a scenario, matched by name in every chain; repeatable (default: every stage, then every scenario name any chain has)")
+    opt.add_units(p, "text output, JSON keys and the chart")
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument("--plot", metavar="FILE", default=None, help="also write a grouped bar chart (.png, .svg or .pdf; default: none)")
 
     p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--markdown", action="store_true")
-    p.add_argument("--plot", metavar="FILE.png", default=None, help="also write a chart of paper vs computed")
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument("--markdown", action="store_true", help="print a Markdown table (default: text)")
+    p.add_argument("--plot", metavar="FILE", default=None, help="also write a chart of paper vs computed (.png, .svg or .pdf; default: none)")
 
     p = sub.add_parser("mc", help="Monte Carlo check through the nonlinear forward kinematics")
-    p.add_argument("chain", metavar="CHAIN")
-    p.add_argument("--scenario", metavar="NAME")
-    p.add_argument("--samples", metavar="N", type=int, default=100_000)
-    p.add_argument("--seed", metavar="K", type=_non_negative_int, default=0)
-    p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
+    p.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario (default: every stage moves)")
+    p.add_argument("--samples", metavar="N", type=int, default=100_000, help="error samples per worst-case configuration (default 100000)")
+    p.add_argument("--seed", metavar="K", type=_non_negative_int, default=0, help="seed of the random generator (default 0)")
+    p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace (default: only the worst cases)")
     p.add_argument("--vertex-fraction", metavar="F", type=float, default=0.0,
                    help="fraction of error samples put at random vertices of the box (default 0: uniform)")
-    p.add_argument("--json", action="store_true")
+    opt.add_overrides(p)
+    opt.add_units(p)
+    p.add_argument("--json", action="store_true", help=json_help)
 
     p = sub.add_parser("plot", help="heat map of sigma_p or sigma_r over the workspace")
-    p.add_argument("chain", metavar="CHAIN")
-    p.add_argument("--scenario", metavar="NAME")
-    p.add_argument("--index", choices=("sigma_p", "sigma_r"), default="sigma_p")
-    p.add_argument("--out", metavar="FILE.png", required=True)
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
+    p.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario (default: every stage moves)")
+    p.add_argument("--index", choices=("sigma_p", "sigma_r"), default="sigma_p", help="the index drawn (default sigma_p)")
+    p.add_argument("--out", metavar="FILE", required=True, help="the figure to write: .png, .svg or .pdf (required)")
+    p.add_argument("--zero-based", action="store_true", help="start the value axis (line) or colour scale (map) at 0 (default: zoom to the data)")
+    opt.add_overrides(p)
+    opt.add_units(p, "the figure")
 
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
-    p.add_argument("file", metavar="FILE")
-    p.add_argument("--out", metavar="PATH", default=None, help="CSV, or JSON if PATH ends in .json (default: FILE's stem + .csv beside FILE)")
+    p.add_argument("file", metavar="FILE", help="the batch file (TOML; README, 'Batch files')")
+    p.add_argument("--out", metavar="PATH", default=None, help="output: .csv or .json (default: FILE's stem + .csv beside FILE)")
     p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask')")
-    p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
+    p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
+    opt.add_units(p, "the result columns")
     return parser
 
 

@@ -9,7 +9,6 @@ from pathlib import Path
 
 from kinsens.codegen.render import check_module, generate, module_path
 from kinsens.core.errors import UsageError
-from kinsens.core.resources import generated_dir
 from kinsens.model.chain import Chain, builtin_chains, load_chain
 
 
@@ -26,18 +25,15 @@ def _chains(names: Iterable[str]) -> list[Chain]:
 def run(args: argparse.Namespace) -> int:
     """``kinsens generate [CHAIN ...] [--out DIR] [--check]``.
 
-    No CHAIN: every built-in chain into :func:`~kinsens.core.resources.generated_dir`
-    (the top-level ``generated/`` of a source checkout) or ``--out``.  With
-    CHAIN paths (or built-in names): into ``--out`` (default ``./generated``).
+    The chains given (paths or built-in names), or every built-in chain when
+    none is given, are written into ``--out`` (default ``./generated`` of the
+    current folder, as ``--help`` says; never into the installed package).
     ``--check`` writes nothing; it exits 1 naming each missing or stale
-    module, 0 when everything is current.
+    module of that folder, 0 when everything is current.  (The kernels the
+    package itself loads are found by :func:`kinsens.codegen.kernels.candidates`.)
     """
-    if args.chains:
-        chains = _chains(args.chains)
-        out_dir = Path(args.out) if args.out else Path("generated")
-    else:
-        chains = _chains(builtin_chains())
-        out_dir = Path(args.out) if args.out else generated_dir()
+    chains = _chains(args.chains) if args.chains else _chains(builtin_chains())
+    out_dir = Path(args.out) if args.out else Path("generated")
     if args.check:
         problems = []
         for chain in chains:

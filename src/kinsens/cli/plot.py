@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import argparse
 
+from kinsens.cli._options import apply_overrides, chosen_units
 from kinsens.model.chain import load_chain
-from kinsens.plots import check_png_path, plot_index, save_png
+from kinsens.plots import check_figure_path, plot_index, save_figure
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens plot CHAIN [--scenario NAME] [--index sigma_p|sigma_r] --out FILE.png``."""
-    out = check_png_path(args.out)
-    chain = load_chain(args.chain)
+    """``kinsens plot CHAIN [--scenario NAME] [--index sigma_p|sigma_r] [--zero-based] [--set ...] [--repeatability ...] [--units ...] --out FILE``."""
+    out = check_figure_path(args.out)
+    chain = apply_overrides(load_chain(args.chain), args)
+    units = chosen_units(args)
     chain.resolve_active(args.scenario)
-    fig = plot_index(chain, args.scenario, index=args.index)
-    save_png(fig, out)
+    fig = plot_index(chain, args.scenario, index=args.index, zero_based=bool(getattr(args, "zero_based", False)),
+                     length_unit=units.length, angle_unit=units.angle)
+    save_figure(fig, out)
     print(f"wrote {out}")
     return 0

@@ -48,14 +48,16 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens reproduce [--json] [--markdown] [--plot FILE.png]``."""
+    """``kinsens reproduce [--json] [--markdown] [--plot FILE.png|.svg|.pdf]``."""
     if getattr(args, "json", False) and getattr(args, "markdown", False):
         raise UsageError("choose one of --json and --markdown")
     plot = getattr(args, "plot", None)
     chart = None
     if plot is not None:
-        if not str(plot).lower().endswith(".png"):
-            raise UsageError(f"--plot needs a .png file name, got {plot!r}")
+        from kinsens.plots import FIGURE_SUFFIXES
+
+        if not str(plot).lower().endswith(FIGURE_SUFFIXES):
+            raise UsageError(f"--plot needs a file name ending in {', '.join(FIGURE_SUFFIXES)}, got {plot!r}")
         try:
             from kinsens.plots import reproduce_chart as chart
         except ImportError:

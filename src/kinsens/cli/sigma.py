@@ -4,27 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-from collections.abc import Mapping
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
-from kinsens.core.convert import RAD_TO_MDEG
+from kinsens.cli._options import apply_overrides, chosen_units, fmt_where, q_units
 from kinsens.core.errors import UsageError
-from kinsens.model.chain import Chain, load_chain
-
-
-def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
-    parts = []
-    for s in chain.stages:
-        v = q[s.variable]
-        parts.append(f"{s.variable}={math.degrees(v):.4f} deg" if s.joint == "revolute" else f"{s.variable}={v * 1e3:.4f} mm")
-    return ", ".join(parts)
+from kinsens.model.chain import load_chain
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens sigma CHAIN [--scenario NAME | --active a,b,...] [--json]``."""
-    chain = load_chain(args.chain)
+    """``kinsens sigma CHAIN [--scenario NAME | --active a,b,...] [--set ...] [--repeatability ...] [--units ...] [--json]``."""
+    chain = apply_overrides(load_chain(args.chain), args)
+    units = chosen_units(args)
+    L, A = units.length, units.angle
     scenario = getattr(args, "scenario", None)
     active_arg = getattr(args, "active", None)
     if active_arg is not None:
@@ -39,23 +31,25 @@ def run(args: argparse.Namespace) -> int:
             "chain": chain.name,
             "scenario": scenario,
             "active": list(w.active),
-            "sigma_r_mdeg": w.sigma_r * RAD_TO_MDEG,
-            "sigma_p_um": w.sigma_p * 1e6,
-            "bound_r_mdeg": w.bound_r * RAD_TO_MDEG,
-            "bound_p_um": w.bound_p * 1e6,
+            f"sigma_r_{A}": units.r(w.sigma_r),
+            f"sigma_p_{L}": units.p(w.sigma_p),
+            f"bound_r_{A}": units.r(w.bound_r),
+            f"bound_p_{L}": units.p(w.bound_p),
             "certified": w.certified,
             "q_r": dict(w.q_r),
             "q_p": dict(w.q_p),
+            "searched": {"sigma_r": list(w.r.searched), "sigma_p": list(w.p.searched)},
+            "units": {"q_r": q_units(chain), "q_p": q_units(chain)},
         }
         print(json.dumps(data, indent=2))
         return 0
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [
         f"{chain.name}, {label}",
-        f"  sigma_r = {w.sigma_r * RAD_TO_MDEG:.6g} mdeg  (bound {w.bound_r * RAD_TO_MDEG:.6g}, gap {w.r.gap:.1e}, searched: {', '.join(w.r.searched) or 'none'})",
-        f"    at {_fmt_q(chain, w.q_r)}",
-        f"  sigma_p = {w.sigma_p * 1e6:.6g} um    (bound {w.bound_p * 1e6:.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
-        f"    at {_fmt_q(chain, w.q_p)}",
+        f"  sigma_r = {units.r(w.sigma_r):.6g} {A}  (bound {units.r(w.bound_r):.6g}, gap {w.r.gap:.1e}, searched: {', '.join(w.r.searched) or 'none'})",
+        f"    at {fmt_where(chain, w.q_r, w.r.searched)}",
+        f"  sigma_p = {units.p(w.sigma_p):.6g} {L}    (bound {units.p(w.bound_p):.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
+        f"    at {fmt_where(chain, w.q_p, w.p.searched)}",
         f"  {'certified' if w.certified else 'NOT certified'} (relative gap <= {RTOL:g}) in {w.seconds:.2f} s",
     ]
     print("\n".join(lines))

@@ -1,0 +1,226 @@
+"""Options shared by several commands: overrides (``--set``, ``--repeatability``) and ``--units``.
+
+Each ``add_*`` function declares its options on a sub-command's parser; the
+matching ``apply_*`` / ``chosen_units`` turn the parsed values into what the
+computing layers take.  A future command gets the same options (and the same
+help texts and error messages) by calling the same two functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS
+from kinsens.core.errors import ChainError, UsageError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from kinsens.model.chain import Chain
+
+__all__ = [
+    "add_overrides",
+    "apply_overrides",
+    "add_units",
+    "chosen_units",
+    "Units",
+    "fmt_where",
+    "q_units",
+]
+
+#: Default display units (the paper's).
+DEFAULT_LENGTH = "um"
+DEFAULT_ANGLE = "mdeg"
+
+
+# ---------------------------------------------------------------------------
+# --set NAME=VALUE, --repeatability STAGE=VALUE
+
+
+def add_overrides(parser: argparse.ArgumentParser) -> None:
+    """Declare ``--set NAME=VALUE`` and ``--repeatability STAGE=VALUE`` (both repeatable)."""
+    parser.add_argument(
+        "--set",
+        dest="set_values",
+        metavar="NAME=VALUE",
+        action="append",
+        default=[],
+        help="replace a geometry parameter of the chain, with its unit (e.g. l2=8cm or 'l2=8 cm'); "
+        "repeatable (default: the chain file's values)",
+    )
+    parser.add_argument(
+        "--repeatability",
+        dest="repeatability_values",
+        metavar="STAGE=VALUE",
+        action="append",
+        default=[],
+        help="replace a stage's repeatability, with its unit (e.g. tilt=50urad, z=2um); "
+        "repeatable (default: the chain file's values)",
+    )
+
+
+def _split(option: str, text: str) -> tuple[str, str]:
+    name, sep, value = text.partition("=")
+    name, value = name.strip(), value.strip()
+    if not sep or not name or not value:
+        raise UsageError(f"{option} {text!r}: expected NAME=VALUE with a unit, e.g. {option} l2=8cm")
+    return name, value
+
+
+def _quantity(option: str, text: str, value: str, dimension: str) -> float:
+    from kinsens.model.units import parse_quantity  # pint: imported only when an override is given
+
+    try:
+        return parse_quantity(value, dimension)  # type: ignore[arg-type]
+    except ChainError as exc:
+        raise UsageError(f"{option} {text!r}: {exc.reason}") from None
+
+
+def apply_overrides(chain: Chain, args: argparse.Namespace) -> Chain:
+    """*chain* with the ``--set`` and ``--repeatability`` values of *args* applied.
+
+    Parameters are lengths; a stage's repeatability has its joint's dimension
+    (length for a prismatic stage, angle for a revolute one).  A later value
+    of the same name replaces an earlier one.
+
+    Raises
+    ------
+    UsageError
+        For text that is not ``NAME=VALUE``, an unknown parameter or stage
+        (the message lists the known ones, stages in chain order), a value of
+        the wrong dimension or out of range.
+    """
+    params: dict[str, float] = {}
+    for text in getattr(args, "set_values", None) or []:
+        name, value = _split("--set", text)
+        if name not in chain.parameters:
+            known = ", ".join(chain.parameters) or "none"
+            raise UsageError(f"--set {text!r}: unknown parameter {name!r} of chain {chain.name} (known: {known})")
+        params[name] = _quantity("--set", text, value, "length")
+    reps: dict[str, float] = {}
+    for text in getattr(args, "repeatability_values", None) or []:
+        name, value = _split("--repeatability", text)
+        if name not in chain.stage_names:
+            raise UsageError(
+                f"--repeatability {text!r}: unknown stage {name!r} of chain {chain.name} (known: {', '.join(chain.stage_names)})"
+            )
+        stage = chain.stages[chain.stage_index(name)]
+        reps[name] = _quantity("--repeatability", text, value, stage.dimension)
+    if params:
+        chain = chain.with_parameters(params)
+    if reps:
+        chain = chain.with_repeatabilities(reps)
+    return chain
+
+
+# ---------------------------------------------------------------------------
+# --units
+
+
+@dataclass(frozen=True)
+class Units:
+    """Display units chosen with ``--units``.
+
+    Attributes
+    ----------
+    length : str
+        One of :data:`kinsens.core.convert.LENGTH_UNITS` (sigma_p, bounds of it).
+    angle : str
+        One of :data:`kinsens.core.convert.ANGLE_UNITS` (sigma_r, bounds of it).
+    """
+
+    length: str = DEFAULT_LENGTH
+    angle: str = DEFAULT_ANGLE
+
+    @property
+    def length_factor(self) -> float:
+        """Display value per metre."""
+        return LENGTH_UNITS[self.length]
+
+    @property
+    def angle_factor(self) -> float:
+        """Display value per radian."""
+        return ANGLE_UNITS[self.angle]
+
+    def p(self, metres: float) -> float:
+        """A length (m) in the display unit."""
+        return metres * self.length_factor
+
+    def r(self, radians: float) -> float:
+        """An angle (rad) in the display unit."""
+        return radians * self.angle_factor
+
+
+def _units_type(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected unit names, e.g. nm or nm,arcsec")
+    for name in names:
+        if name not in LENGTH_UNITS and name not in ANGLE_UNITS:
+            raise argparse.ArgumentTypeError(
+                f"unknown unit {name!r} (lengths: {', '.join(LENGTH_UNITS)}; angles: {', '.join(ANGLE_UNITS)})"
+            )
+    return names
+
+
+def add_units(parser: argparse.ArgumentParser, where: str = "text output") -> None:
+    """Declare ``--units U[,U]`` (repeatable)."""
+    parser.add_argument(
+        "--units",
+        metavar="U[,U]",
+        type=_units_type,
+        action="append",
+        default=[],
+        help=f"units of {where}: a length unit ({', '.join(LENGTH_UNITS)}) and/or an angle unit "
+        f"({', '.join(ANGLE_UNITS)}), e.g. --units nm,arcsec; JSON keys carry the unit "
+        f"(default: {DEFAULT_LENGTH} and {DEFAULT_ANGLE}, the paper's)",
+    )
+
+
+def chosen_units(args: argparse.Namespace) -> Units:
+    """The :class:`Units` of ``--units`` (defaults for what is not given)."""
+    length, angle = DEFAULT_LENGTH, DEFAULT_ANGLE
+    seen: dict[str, str] = {}
+    for group in getattr(args, "units", None) or []:
+        for name in group:
+            kind = "length" if name in LENGTH_UNITS else "angle"
+            if kind in seen and seen[kind] != name:
+                raise UsageError(f"--units: two {kind} units given ({seen[kind]} and {name})")
+            seen[kind] = name
+            if kind == "length":
+                length = name
+            else:
+                angle = name
+    return Units(length, angle)
+
+
+# ---------------------------------------------------------------------------
+# configurations in messages and JSON
+
+
+def q_units(chain: Chain) -> dict[str, str]:
+    """SI unit of every joint variable (``m`` or ``rad``), in chain order."""
+    return {s.variable: ("m" if s.dimension == "length" else "rad") for s in chain.stages}
+
+
+def fmt_where(chain: Chain, q: Mapping[str, float], depends: Sequence[str]) -> str:
+    """``theta_t = 33.6901 deg (any theta_z, d_x1, ...)``: the variables the index depends on.
+
+    The variables of *depends* are given with their values (degrees, mm);
+    every other variable is "any": the index does not depend on it.
+    """
+    dep = set(depends)
+    parts = []
+    for s in chain.stages:
+        if s.variable not in dep:
+            continue
+        v = q[s.variable]
+        parts.append(f"{s.variable} = {math.degrees(v):.4f} deg" if s.joint == "revolute" else f"{s.variable} = {v * 1e3:.4f} mm")
+    others = [s.variable for s in chain.stages if s.variable not in dep]
+    if not parts:
+        return "any configuration (the index does not depend on the joint variables)"
+    if others:
+        return ", ".join(parts) + f"; any {', '.join(others)}"
+    return ", ".join(parts)
