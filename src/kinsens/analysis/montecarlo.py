@@ -141,8 +141,9 @@ class MonteCarlo:
             "certified": self.certified,
             "allowance_p_um": um(self.allowance_p),
             "allowance_r_mdeg": md(self.allowance_r),
-            "bound_p_um": um(self.sigma_p + self.allowance_p),
-            "bound_r_mdeg": md(self.sigma_r + self.allowance_r),
+            # sigma plus the allowance: not the certified bound of `kinsens sigma --json`
+            "limit_p_um": um(self.sigma_p + self.allowance_p),
+            "limit_r_mdeg": md(self.sigma_r + self.allowance_r),
             "ratio_p": self.max_p / self.sigma_p if self.sigma_p > 0 else None,
             "ratio_r": self.max_r / self.sigma_r if self.sigma_r > 0 else None,
             "vertex_p_um": um(self.vertex_p),

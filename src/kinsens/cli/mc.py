@@ -4,18 +4,80 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
-from kinsens.analysis.montecarlo import monte_carlo
-from kinsens.model.chain import load_chain
+from kinsens.analysis.montecarlo import MonteCarlo, monte_carlo
+from kinsens.cli._options import Units, apply_overrides, chosen_units, q_units
+from kinsens.model.chain import Chain, load_chain
+
+
+def document(result: MonteCarlo, chain: Chain, scenario: str | None, units: Units) -> dict[str, Any]:
+    """The ``kinsens mc --json`` document; every number's unit is in its key or in ``units``.
+
+    ``limit_p_<unit>`` / ``limit_r_<unit>`` are sigma plus the second-order
+    allowance (what each sample is checked against), deliberately not named
+    like the certified ``bound_*`` of ``kinsens sigma --json``.
+    """
+    L, A = units.length, units.angle
+
+    def p(x: float | None) -> float | None:
+        return None if x is None else units.p(x)
+
+    def r(x: float | None) -> float | None:
+        return None if x is None else units.r(x)
+
+    data: dict[str, Any] = {
+        "chain": result.chain,
+        "scenario": scenario,
+        "active": list(result.active),
+        "samples": result.samples,
+        "seed": result.seed,
+        "vertex_fraction": result.vertex_fraction,
+        f"max_p_{L}": p(result.max_p),
+        f"max_r_{A}": r(result.max_r),
+        f"sigma_p_{L}": p(result.sigma_p),
+        f"sigma_r_{A}": r(result.sigma_r),
+        "certified": result.certified,
+        f"allowance_p_{L}": p(result.allowance_p),
+        f"allowance_r_{A}": r(result.allowance_r),
+        f"limit_p_{L}": p(result.sigma_p + result.allowance_p),
+        f"limit_r_{A}": r(result.sigma_r + result.allowance_r),
+        "ratio_p": result.max_p / result.sigma_p if result.sigma_p > 0 else None,
+        "ratio_r": result.max_r / result.sigma_r if result.sigma_r > 0 else None,
+        f"vertex_p_{L}": p(result.vertex_p),
+        f"vertex_r_{A}": r(result.vertex_r),
+        "within_bound": result.within_bound,
+        "vertex_within_allowance": result.vertex_within_allowance,
+        "q_p": dict(result.q_p),
+        "q_r": dict(result.q_r),
+    }
+    units_table: dict[str, Any] = {"samples": "count", "seed": "1", "vertex_fraction": "1", "ratio_p": "1", "ratio_r": "1",
+                                   "q_p": q_units(chain), "q_r": q_units(chain)}
+    if result.workspace is not None:
+        w = result.workspace
+        data["workspace"] = {
+            "samples": w["samples"],
+            f"max_p_{L}": p(w["max_p"]),
+            f"max_r_{A}": r(w["max_r"]),
+            "max_ratio_p": w["max_ratio_p"],
+            "max_ratio_r": w["max_ratio_r"],
+            f"allowance_p_{L}": p(w["allowance_p"]),
+            f"allowance_r_{A}": r(w["allowance_r"]),
+        }
+        units_table["workspace"] = {"samples": "count", "max_ratio_p": "1", "max_ratio_r": "1"}
+    data["units"] = units_table
+    return data
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens mc CHAIN [--scenario NAME] [--samples N] [--seed K] [--workspace] [--json]``.
+    """``kinsens mc CHAIN [--scenario NAME] [--samples N] [--seed K] [--workspace] [--set ...] [--repeatability ...] [--units ...] [--json]``.
 
     Exit status 0 when every sample stays within the linear worst case plus the
     second-order allowance (and the argmax vertex reproduces sigma within it), 1 otherwise.
     """
-    chain = load_chain(args.chain)
+    chain = apply_overrides(load_chain(args.chain), args)
+    units = chosen_units(args)
+    L, A = units.length, units.angle
     scenario = getattr(args, "scenario", None)
     result = monte_carlo(
         chain,
@@ -26,27 +88,27 @@ def run(args: argparse.Namespace) -> int:
         vertex_fraction=float(getattr(args, "vertex_fraction", 0.0) or 0.0),
     )
     ok = result.within_bound and result.vertex_within_allowance is not False
+    d = document(result, chain, scenario, units)
     if getattr(args, "json", False):
-        print(json.dumps(result.to_json(scenario), indent=2))
+        print(json.dumps(d, indent=2))
         return 0 if ok else 1
-    d = result.to_json(scenario)
     label = f"scenario {scenario}" if scenario else "all stages"
     lines = [
         f"{chain.name}, {label}: {result.samples} error samples per worst-case configuration (seed {result.seed})",
-        f"  displacement: max {d['max_p_um']:.6g} um   linear worst case {d['sigma_p_um']:.6g} um"
-        f"   (+ second-order allowance {d['allowance_p_um']:.3g} um; ratio {_fmt(d['ratio_p'])})",
-        f"  rotation:     max {d['max_r_mdeg']:.6g} mdeg linear worst case {d['sigma_r_mdeg']:.6g} mdeg"
-        f" (+ second-order allowance {d['allowance_r_mdeg']:.3g} mdeg; ratio {_fmt(d['ratio_r'])})",
+        f"  displacement: max {d[f'max_p_{L}']:.6g} {L}   linear worst case {d[f'sigma_p_{L}']:.6g} {L}"
+        f"   (+ second-order allowance {d[f'allowance_p_{L}']:.3g} {L}; ratio {_fmt(d['ratio_p'])})",
+        f"  rotation:     max {d[f'max_r_{A}']:.6g} {A} linear worst case {d[f'sigma_r_{A}']:.6g} {A}"
+        f" (+ second-order allowance {d[f'allowance_r_{A}']:.3g} {A}; ratio {_fmt(d['ratio_r'])})",
     ]
-    if d["vertex_p_um"] is not None:
+    if d[f"vertex_p_{L}"] is not None:
         lines.append(
-            f"  at the worst vertex of the box: {d['vertex_p_um']:.6g} um, {d['vertex_r_mdeg']:.6g} mdeg"
+            f"  at the worst vertex of the box: {d[f'vertex_p_{L}']:.6g} {L}, {d[f'vertex_r_{A}']:.6g} {A}"
             f" ({'equal to sigma within the allowance' if result.vertex_within_allowance else 'NOT equal to sigma within the allowance'})"
         )
     if result.workspace is not None:
         w = d["workspace"]
         lines.append(
-            f"  over the workspace ({w['samples']} configurations): max {w['max_p_um']:.6g} um, {w['max_r_mdeg']:.6g} mdeg;"
+            f"  over the workspace ({w['samples']} configurations): max {w[f'max_p_{L}']:.6g} {L}, {w[f'max_r_{A}']:.6g} {A};"
             f" largest sample / (sigma(q) + allowance): {w['max_ratio_p']:.4f} (p), {w['max_ratio_r']:.4f} (r)"
         )
     lines.append("  within the linear worst case up to second order" if ok else "  OUTSIDE the linear worst case plus the second-order allowance")
