@@ -168,7 +168,7 @@ def test_chain_from_rows_validates_like_a_file():
     data = valid_chain_data()
     chain = chain_from_rows("t", data["stages"], parameters=data["parameters"], scenarios=data["scenarios"])
     assert chain.stage_names == ("x", "tilt")
-    with pytest.raises(ChainError, match=r"<t>: stages\[0\].joint"):
+    with pytest.raises(ChainError, match=r"<t>: stages\[0\] \(x\).joint"):
         chain_from_rows("t", [dict(data["stages"][0], joint="ball")])
     with pytest.raises(ChainError, match="reflection"):
         chain_from_rows("t", data["stages"][:1], base_rotation=[[1, 0, 0], [0, -1, 0], [0, 0, 1]])
@@ -199,7 +199,7 @@ def test_pole_between_the_sampled_points_is_refused():
             "repeatability": "1 um",
         }
     ]
-    with pytest.raises(ChainError, match=r"stages\[0\]\.d: not provably finite over the travel"):
+    with pytest.raises(ChainError, match=r"stages\[0\] \(s\)\.d: not provably finite over the travel"):
         chain_from_rows("pole", rows)
     rows[0]["range"] = ["0.04 m", "0.1 m"]  # the same entry away from the pole is fine
     assert chain_from_rows("pole", rows).n == 1

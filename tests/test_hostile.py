@@ -141,7 +141,7 @@ def test_generate_writes_nothing_when_one_of_several_files_is_bad(run_cli, sandb
     data["stages"][1]["repeatability"] = "-3 urad"
     Path("bad.toml").write_text(dumps(data))
     status, out, err = run_cli("generate", "good.toml", "bad.toml", "--out", "out")
-    expect_one_error_line(status, out, err, "bad.toml", "stages[1].repeatability", "must be positive")
+    expect_one_error_line(status, out, err, "bad.toml", "stages[1] (tilt).repeatability", "must be positive")
     assert sandbox("good.toml", "bad.toml") == []
 
 
@@ -177,9 +177,9 @@ def _run(*argv: str, cwd: Path, env_cache: Path, timeout: float = 120):
     [
         ("name = " + "[" * 500_000, None),
         ("x = 1\n" * 10 + "name = " + "{a=" * 200_000, None),
-        (None, "stages[1].a"),  # a 10^6-character expression
+        (None, "stages[1] (tilt).a"),  # a 10^6-character expression
         ('name = "a\\nimport os"\n', "name"),
-        ("syntax-warning", "stages[1].a"),  # "1if 1 else 0": Python warns on stderr unless silenced
+        ("syntax-warning", "stages[1] (tilt).a"),  # "1if 1 else 0": Python warns on stderr unless silenced
     ],
     ids=["deep-arrays", "deep-tables", "million-char-expression", "newline-name", "syntax-warning"],
 )
@@ -262,7 +262,7 @@ BAD_BATCH = {
     "empty": ("", None, None),
     "deep-arrays": ("runs = " + "[" * 200_000, None, None),
     "bad-chain-file": ('[[runs]]\nchain = "bad.toml"\nscenarios = ["tilt-only"]\n', "runs[0].chain",
-                       "bad.toml: stages[0].repeatability: must be positive"),
+                       "bad.toml: stages[0] (x).repeatability: must be positive"),
 }
 
 

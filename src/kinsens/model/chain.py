@@ -38,6 +38,8 @@ __all__ = [
     "parse_chain",
     "builtin_chains",
     "builtin_path",
+    "builtin_name",
+    "stage_path",
     "BUILTIN_FILES",
     "module_name",
     "chain_from_rows",
@@ -351,6 +353,14 @@ def builtin_path(name: str) -> Path:
     return Path(str(ref))
 
 
+def builtin_name(name: str) -> str | None:
+    """The built-in chain called *name* in any letter case (``"pppp-rt-rz"`` -> ``"PPPP-Rt-Rz"``), else None."""
+    for known in BUILTIN_FILES:
+        if known.lower() == name.lower():
+            return known
+    return None
+
+
 def builtin_chains() -> tuple[str, ...]:
     """Names of the built-in chains."""
     return tuple(BUILTIN_FILES)
@@ -363,7 +373,9 @@ def load_chain(name_or_path: str | Path) -> Chain:
     ----------
     name_or_path : str or Path
         A built-in chain name (``"PPPP-Rt-Rz"``, ``"PPPP-Rz-Rt"``,
-        ``"PPP-Rz-P-Rt"``) or the path of a TOML chain file.
+        ``"PPP-Rz-P-Rt"``, in any letter case) or the path of a TOML chain
+        file (a file of that name in the current folder wins over a built-in
+        spelled differently).
 
     Returns
     -------
@@ -374,14 +386,16 @@ def load_chain(name_or_path: str | Path) -> Chain:
     ------
     ChainError
         If the file cannot be read or anything in it is invalid; the message
-        names the file, the place (e.g. ``stages[3].repeatability``) and
-        what is wrong.
+        names the file, the place (e.g. ``stages[3] (tilt).repeatability``,
+        indices counted from 0) and what is wrong.
     """
-    if isinstance(name_or_path, str) and name_or_path in BUILTIN_FILES:
-        path = builtin_path(name_or_path)
+    builtin = builtin_name(name_or_path) if isinstance(name_or_path, str) else None
+    if builtin is not None and not Path(name_or_path).is_file():
+        path = builtin_path(builtin)
+        label = str(path)
     else:
         path = Path(name_or_path)
-    label = str(name_or_path) if not isinstance(name_or_path, str) or name_or_path not in BUILTIN_FILES else str(path)
+        label = str(name_or_path)
     text = read_text_file(path, label, "chain file", f"built-in chains: {', '.join(BUILTIN_FILES)}")
     return parse_chain(text, file=label)
 
@@ -484,13 +498,13 @@ class _Validator:
         for i, raw in enumerate(raw_stages):
             stage = self.stage(raw, i, parameters)
             if stage.name in names:
-                raise self.fail(f"stages[{i}].name", f"duplicate stage name {stage.name!r}")
+                raise self.fail(f"{stage_path(i, stage.name)}.name", f"duplicate stage name {stage.name!r}")
             if stage.variable in variables:
-                raise self.fail(f"stages[{i}].variable", f"duplicate variable name {stage.variable!r}")
+                raise self.fail(f"{stage_path(i, stage.name)}.variable", f"duplicate variable name {stage.variable!r}")
             names.add(stage.name)
             variables.add(stage.variable)
             stages.append(stage)
-        scenarios = self.scenarios(data.get("scenarios", {}), names)
+        scenarios = self.scenarios(data.get("scenarios", {}), [s.name for s in stages])
         problem = numeric_problem(stages, parameters)
         if problem:
             raise self.fail(*problem)
@@ -553,6 +567,8 @@ class _Validator:
     def stage(self, raw: Any, i: int, parameters: Mapping[str, float]) -> Stage:
         at = f"stages[{i}]"
         raw = self.expect(raw, dict, at, "a table")
+        if isinstance(raw.get("name"), str) and is_identifier(raw["name"]):
+            at = stage_path(i, raw["name"])  # "stages[3] (tilt)": counted from 0, and named
         for key in raw:
             if key not in _STAGE_KEYS:
                 raise self.fail(f"{at}.{key}", f"unknown key (allowed: {', '.join(_STAGE_KEYS)})")
@@ -609,7 +625,7 @@ class _Validator:
             **exprs,
         )
 
-    def scenarios(self, value: Any, stage_names: set[str]) -> dict[str, tuple[str, ...]]:
+    def scenarios(self, value: Any, stage_names: Sequence[str]) -> dict[str, tuple[str, ...]]:
         table = self.expect(value, dict, "scenarios", "a table of stage-name arrays")
         result: dict[str, tuple[str, ...]] = {}
         for key, members in table.items():
@@ -623,12 +639,17 @@ class _Validator:
             for j, member in enumerate(members):
                 self.expect(member, str, f"{where}[{j}]", "a stage name")
                 if member not in stage_names:
-                    raise self.fail(f"{where}[{j}]", f"unknown stage {member!r} (stages: {', '.join(sorted(stage_names))})")
+                    raise self.fail(f"{where}[{j}]", f"unknown stage {member!r} (stages: {', '.join(stage_names)})")
                 if member in seen:
                     raise self.fail(f"{where}[{j}]", f"stage {member!r} listed twice")
                 seen.append(member)
             result[key] = tuple(seen)
         return result
+
+
+def stage_path(index: int, name: str) -> str:
+    """Where a stage is in a chain file, for messages: ``"stages[3] (tilt)"`` (indices count from 0)."""
+    return f"stages[{index}] ({name})"
 
 
 def key_values(values: Mapping[str, float]) -> str:
@@ -656,12 +677,12 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
                 number = _finite_real(value)
                 at = f" at {stage.variable} = {q!r}" if depends else ""
                 if number is None:
-                    return f"stages[{i}].{key}", f"not a finite real number with the parameter values{at}"
+                    return f"{stage_path(i, stage.name)}.{key}", f"not a finite real number with the parameter values{at}"
                 if abs(number) > MAX_MAGNITUDE:
-                    return f"stages[{i}].{key}", f"magnitude larger than {MAX_MAGNITUDE:g}{at}"
+                    return f"{stage_path(i, stage.name)}.{key}", f"magnitude larger than {MAX_MAGNITUDE:g}{at}"
             if depends and not _finite_over(expr, stage.variable, lo, hi):
                 return (
-                    f"stages[{i}].{key}",
+                    f"{stage_path(i, stage.name)}.{key}",
                     f"not provably finite over the travel {stage.variable} in [{lo!r}, {hi!r}] (a pole inside it?)",
                 )
     return None

@@ -84,7 +84,7 @@ def parse_quantity(
     if unit_text is None:
         if value == 0.0:
             return 0.0
-        raise fail(f"quantity {text!r} has no unit (expected a {dimension})")
+        raise fail(f"quantity {text!r} has no unit (expected {'an angle' if dimension == 'angle' else 'a length'})")
     ureg = registry()
     try:
         unit = ureg.parse_units(unit_text)
