@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from kinsens.cli._options import chosen_units
 from kinsens.studies.batch import BatchSummary, load_batch, run_batch
 
 
@@ -16,9 +17,10 @@ def summary_line(summary: BatchSummary) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens batch FILE [--out PATH] [--workers N] [--scheduler ADDRESS] [--resume]``."""
+    """``kinsens batch FILE [--out PATH] [--workers N] [--scheduler ADDRESS] [--resume] [--units U[,U]]``."""
     from tqdm import tqdm
 
+    units = chosen_units(args)
     batch = load_batch(args.file)
     bar: Any = None
 
@@ -37,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             resume=args.resume,
             progress=progress,
+            units=(units.length, units.angle),
         )
     finally:
         if bar is not None:

@@ -32,15 +32,15 @@ its inputs alone, so the numbers do not depend on which process ran it or in
 what order.
 
 Output (default: the batch file's stem + ``.csv``, beside it; JSON when the
-path ends in ``.json``): one row per case, in the order of the file (runs in
+path ends in ``.json``; any other ending is refused): one row per case, in the order of the file (runs in
 order; within a run the scenarios outermost, then the swept keys in the order
 written, the last varying fastest).  Columns: ``chain`` (as written),
-``scenario`` (empty / null when the run lists none: every stage moves), one
+``scenario`` (``all`` when the run lists none: every stage moves), one
 column per override key of any run, ``parameters.<name>`` or
 ``repeatability.<stage>``, holding the value as written (empty / null for a
 case without it), then ``sigma_r_mdeg``, ``sigma_p_um``, ``bound_r_mdeg``,
-``bound_p_um`` (floats printed to round-trip) and ``certified``
-(``true``/``false``).
+``bound_p_um`` (floats printed to round-trip; other display units change the
+names, e.g. ``sigma_p_nm``) and ``certified`` (``true``/``false``).
 
 Finished cases are appended to a progress file ``OUT.partial.jsonl`` as they
 arrive; ``--resume`` skips the cases recorded there.  The output file appears
@@ -66,11 +66,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from kinsens.core.convert import to_mdeg, to_um
+from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS, to_mdeg, to_um
 from kinsens.core.errors import ChainError, KinsensError, UsageError
 from kinsens.core.fileio import write_atomic
 from kinsens.model.chain import (
     BUILTIN_FILES,
+    builtin_name,
     Chain,
     load_chain,
     loads_toml,
@@ -92,8 +93,20 @@ __all__ = [
     "run_batch",
 ]
 
-#: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
+#: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns
+#: (in the default units; see :func:`result_columns`).
 RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
+
+#: Output formats by file name ending.
+OUTPUT_SUFFIXES: tuple[str, ...] = (".csv", ".json")
+
+#: The scenario column of a run that lists no scenarios (every stage moves).
+ALL_STAGES = "all"
+
+
+def result_columns(length_unit: str = "um", angle_unit: str = "mdeg") -> tuple[str, ...]:
+    """The result columns with the display units in their names (``sigma_p_nm``, ...)."""
+    return (f"sigma_r_{angle_unit}", f"sigma_p_{length_unit}", f"bound_r_{angle_unit}", f"bound_p_{length_unit}", "certified")
 
 #: Upper limit on the number of cases one batch file may expand to.
 MAX_CASES = 1_000_000
@@ -304,9 +317,11 @@ class _BatchValidator:
         if not value.strip():
             raise self.fail(where, "empty chain name")
         if value not in self.chains:
-            if value in BUILTIN_FILES:
-                target: str | Path = value
-                label = value
+            # a built-in name in any letter case, unless a file of that name is there
+            builtin = builtin_name(value) if not (self.base_dir / value).is_file() else None
+            if builtin is not None:
+                target: str | Path = builtin
+                label = builtin
             else:
                 target = self.base_dir / value
                 label = str(target)
@@ -314,8 +329,8 @@ class _BatchValidator:
                 chain = load_chain(target)
             except ChainError as exc:
                 raise self.fail(where, str(exc)) from None
-            if value in BUILTIN_FILES:
-                source = _ChainSource(value, None, label, chain.content_hash())
+            if builtin is not None:
+                source = _ChainSource(builtin, None, label, chain.content_hash())
             else:
                 text = Path(target).read_text(encoding="utf-8")
                 source = _ChainSource(None, text, label, chain.content_hash())
@@ -534,21 +549,29 @@ def _partial_line(key: str, result: Mapping[str, Any]) -> str:
     return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":")) + "\n"
 
 
-def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
+def _row_values(case: Case, res: Mapping[str, Any], units: tuple[str, str] = ("um", "mdeg")) -> dict[str, Any]:
+    length, angle = units
+    if units == ("um", "mdeg"):  # the paper's units, through the package's own conversions
+        p, r = to_um, to_mdeg
+    else:
+        lf, af = LENGTH_UNITS[length], ANGLE_UNITS[angle]
+        p, r = (lambda x: x * lf), (lambda x: x * af)
+    cols = result_columns(length, angle)
     return {
-        "sigma_r_mdeg": to_mdeg(res["sigma_r"]),
-        "sigma_p_um": to_um(res["sigma_p"]),
-        "bound_r_mdeg": to_mdeg(res["bound_r"]),
-        "bound_p_um": to_um(res["bound_p"]),
+        cols[0]: r(res["sigma_r"]),
+        cols[1]: p(res["sigma_p"]),
+        cols[2]: r(res["bound_r"]),
+        cols[3]: p(res["bound_p"]),
         "certified": bool(res["certified"]),
     }
 
 
-def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bool) -> str:
+def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bool, units: tuple[str, str] = ("um", "mdeg")) -> str:
     rows = []
+    header = ("chain", "scenario", *batch.columns, *result_columns(*units))
     for case in batch.cases:
-        values = _row_values(case, results[case.index])
-        row: dict[str, Any] = {"chain": case.chain, "scenario": case.scenario}
+        values = _row_values(case, results[case.index], units)
+        row: dict[str, Any] = {"chain": case.chain, "scenario": case.scenario if case.scenario is not None else ALL_STAGES}
         for col in batch.columns:
             row[col] = case.written.get(col)
         row.update(values)
@@ -559,16 +582,19 @@ def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bo
 
         doc = {
             "file": batch.file,
-            "columns": list(batch.header),
+            "columns": list(header),
+            # the result columns carry their unit in their names; the sweep columns hold
+            # the values as written in the batch file, each with its own unit
+            "units": {col: "as written" for col in batch.columns},
             "rows": [{k: clean(v) for k, v in r.items()} for r in rows],
         }
         return json.dumps(doc, indent=2, allow_nan=False) + "\n"
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(batch.header)
+    writer.writerow(header)
     for r in rows:
         out = []
-        for k in batch.header:
+        for k in header:
             v = r[k]
             if v is None:
                 out.append("")
@@ -772,6 +798,7 @@ def run_batch(
     scheduler: str | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | bool | None = None,
+    units: tuple[str, str] = ("um", "mdeg"),
     _evaluator: str = _DEFAULT_EVALUATOR,
 ) -> BatchSummary:
     """Run every case of a batch and write the output.
@@ -795,6 +822,9 @@ def run_batch(
     progress : callable, optional
         Called as ``progress(done, total)`` once before the first case and after
         each finished case (the command line draws its progress bar with it).
+    units : (str, str), default ("um", "mdeg")
+        Display units (length, angle) of the result columns, which carry
+        them in their names (:func:`result_columns`).
 
     Returns
     -------
@@ -813,6 +843,8 @@ def run_batch(
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise UsageError(f"--workers must be a positive integer, got {workers!r}")
     out_path = Path(out) if out is not None else default_output(batch.file)
+    if units[0] not in LENGTH_UNITS or units[1] not in ANGLE_UNITS:
+        raise UsageError(f"units {units!r}: lengths {', '.join(LENGTH_UNITS)}; angles {', '.join(ANGLE_UNITS)}")
     if out_path.is_dir():
         raise UsageError(f"--out {out_path} is a directory")
     if not out_path.parent.is_dir():
@@ -820,6 +852,9 @@ def run_batch(
     inputs = [Path(batch.file), *(Path(s.label) for s in batch.sources.values() if s.builtin is None)]
     if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
         raise UsageError(f"--out {out_path} is an input of the batch")
+    if out_path.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise UsageError(f"--out {out_path}: unknown output format {out_path.suffix or '(no extension)'!r} "
+                         f"(supported: {', '.join(OUTPUT_SUFFIXES)})")
     partial = partial_path(out_path)
     finished = _read_partial(partial, {c.key for c in batch.cases}) if partial.exists() else {}
     if finished and not resume:
@@ -859,7 +894,7 @@ def run_batch(
     missing = [c.index for c in batch.cases if c.index not in rec.results]
     if missing:  # pragma: no cover - every path above either fills all or raises
         raise KinsensError(f"{len(missing)} cases did not finish")
-    write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json"))
+    write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json", units))
     partial.unlink(missing_ok=True)
     return BatchSummary(
         out=out_path,
