@@ -165,10 +165,16 @@ def sigma(
     Raises
     ------
     UsageError
-        For an unknown scenario, stage or parameter name, or a bad shape.
+        For an unknown scenario, stage or parameter name, an empty *active*
+        (no stage named: use None for every stage), or a bad shape.
     """
     from kinsens.codegen import kernels  # numeric kernels are loaded on first use
 
+    if active is not None and not isinstance(active, str):
+        active = tuple(active)
+        if not active:  # as the command line refuses an empty --active
+            raise UsageError(f"active=[] names no stage of chain {chain.name}: give stage names "
+                             f"({', '.join(chain.stage_names)}), a scenario, or None for every stage")
     rho = np.asarray(chain.rho(active), dtype=float)
     values = _parameters(chain, params)
     arr = configurations(chain, Q)
