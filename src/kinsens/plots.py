@@ -909,6 +909,81 @@ def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path:
 
 
 # ---------------------------------------------------------------------------
+# several arrangements compared
+
+
+def compare_chart(result: Any, *, length_unit: str = "um", angle_unit: str = "mdeg") -> Figure:
+    """Grouped bar chart of a :class:`kinsens.studies.compare.Comparison`.
+
+    One panel per compared figure (sigma_r, sigma_p, ...), one group of bars
+    per scenario, one bar per chain (the same colour in every group).  The
+    best chain of a scenario has its value in bold with a ``★``; a bar not
+    certified is hatched; a chain without the scenario gets "n/a" instead of a bar.
+
+    Parameters
+    ----------
+    result : Comparison
+        From :func:`kinsens.studies.compare.compare`.
+    length_unit, angle_unit : str
+        Display units (see :func:`index_info`).
+
+    Returns
+    -------
+    Figure
+    """
+    from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS
+    from kinsens.studies.compare import scenario_label
+
+    chains, scenarios, figures = list(result.chains), list(result.scenarios), list(result.figures)
+    n_s, n_c = len(scenarios), len(chains)
+    fig = _new_figure((max(8.0, 1.2 + n_s * (0.5 + 0.55 * n_c)) , 3.4 * len(figures) + 1.2))
+    axes = fig.subplots(len(figures), 1, squeeze=False)[:, 0]
+    colours = [f"C{k % 10}" for k in range(n_c)]
+    width = 0.8 / n_c
+    x0 = np.arange(n_s, dtype=float)
+    for ax, f in zip(axes, figures):
+        if f.dimension == "length":
+            scale, unit = LENGTH_UNITS[length_unit], _UNIT_TEXT[length_unit]
+        else:
+            scale, unit = ANGLE_UNITS[angle_unit], _UNIT_TEXT[angle_unit]
+        values = [c.values[f.key] * scale for c in result.cells if c.present]
+        top = max(values) if values else 1.0
+        top = top if top > 0 else 1.0
+        for k, chain in enumerate(chains):
+            for j, scen in enumerate(scenarios):
+                cell = result.cell(chain, scen)
+                x = x0[j] - 0.4 + width * (k + 0.5)
+                if not cell.present:
+                    ax.text(x, 0.02 * top, "n/a", ha="center", va="bottom", fontsize=8, color="0.35", rotation=90)
+                    continue
+                v = cell.values[f.key] * scale
+                certified = cell.certified[f.key]
+                ax.bar(x, v, width=width * 0.92, color=colours[k], hatch=None if certified else "//",
+                       edgecolor="white" if certified else "black", label=chain if j == 0 or not any(
+                           result.cell(chain, s).present for s in scenarios[:j]) else None)
+                best = f.key in cell.best
+                ax.text(x, v + 0.015 * top, (f"★{_num(v)}" if best else _num(v)), ha="center", va="bottom",
+                        fontsize=7.5, rotation=90 if n_c > 2 else 0, fontweight="bold" if best else "normal")
+        ax.set_xticks(x0)
+        ax.set_xticklabels([scenario_label(s) for s in scenarios], fontsize=9)
+        ax.set_xlim(-0.6, n_s - 0.4)
+        ax.set_ylim(0, top * (1.32 if n_c > 2 else 1.18))
+        ax.set_ylabel(f"{_info(f.key).tex if f.key in INDICES else f.label} [{unit}]")
+        ax.grid(True, axis="y", alpha=0.3)
+    handles, names = [], []
+    for ax in axes:
+        for h, n in zip(*ax.get_legend_handles_labels()):
+            if n not in names:
+                handles.append(h)
+                names.append(n)
+    fig.legend(handles, names, loc="outside lower center", ncols=min(n_c, 4), fontsize=9, frameon=False)
+    state = "every value certified" if result.certified else "hatched: not certified"
+    missing = f"; n/a: {len(result.missing)} chain(s) lack a scenario" if result.missing else ""
+    fig.suptitle(f"Certified worst cases compared (★ lowest of its scenario; {state}{missing})", fontsize=11)
+    return fig
+
+
+# ---------------------------------------------------------------------------
 # files and the command
 
 

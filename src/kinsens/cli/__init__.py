@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="certified sigma_r, sigma_p of several chains side by side (the paper's Table 3)")
     p.add_argument("chains", metavar="CHAIN", nargs="+", help=chain_help + "; two or more")
     p.add_argument("--scenario", metavar="NAME", action="append", default=[],
-                   help="a scenario, matched by name in every chain; repeatable (default: every stage, then every scenario name any chain has)")
+                   help="a scenario, matched by name in every chain ('all': every stage); repeatable (default: all, then every scenario name any chain has)")
     opt.add_units(p, "text output, JSON keys and the chart")
     p.add_argument("--json", action="store_true", help=json_help)
     p.add_argument("--plot", metavar="FILE", default=None, help="also write a grouped bar chart (.png, .svg or .pdf; default: none)")
