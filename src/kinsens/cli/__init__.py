@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     from kinsens.cli import _options as opt
 
     chain_help = "built-in chain name (PPPP-Rt-Rz, PPPP-Rz-Rt, PPP-Rz-P-Rt; any letter case) or path to a .toml chain file"
-    json_help = "print one JSON document instead of text (units: README, 'JSON output')"
+    json_help = "print one JSON document instead of text (default: text; units: README, 'JSON output')"
 
     p = sub.add_parser("derive", help="closed-form d, R, J_v, J_w of a chain")
     p.add_argument("chain", metavar="CHAIN", help=chain_help)

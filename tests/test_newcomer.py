@@ -1,0 +1,586 @@
+"""What a new user tripped over (issue 15): files, messages, options, ``kinsens compare``, plots.
+
+Numbers are checked against closed forms written here (sigma_p of the tilt stage alone is
+``l2 * rho_tilt``; unit factors from their definitions), or against sigma evaluated at
+configurations the output claims do not matter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy
+
+import kinsens
+from conftest import build, dumps, valid_chain_data
+from kinsens.cli import build_parser, main
+from kinsens.core.errors import ChainError, UsageError
+from kinsens.model.chain import load_chain
+
+
+def run(capsys, *argv):
+    try:
+        status = main(list(argv))
+    except SystemExit as exc:
+        status = exc.code
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def _tilt_sigma_p(l2: float, rho: float) -> float:
+    """sigma_p of PPPP-Rt-Rz with only the tilt stage moving: the tool point sits l2 from the tilt axis."""
+    return l2 * rho
+
+
+# ---------------------------------------------------------------------------
+# 1. permissions of every file written
+
+
+@pytest.fixture(params=[0o022, 0o077], ids=["umask022", "umask077"])
+def umask(request):
+    old = os.umask(request.param)
+    yield request.param
+    os.umask(old)
+
+
+def _mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+def test_written_files_get_the_umask_permissions(umask, tmp_path, capsys, monkeypatch):
+    expected = 0o666 & ~umask
+    monkeypatch.setenv("KINSENS_CACHE", str(tmp_path / "cache"))
+    # a kernel in --out
+    spec = tmp_path / "two.toml"
+    spec.write_text(dumps(valid_chain_data()))
+    assert main(["generate", str(spec), "--out", str(tmp_path / "gen")]) == 0
+    written = [*(tmp_path / "gen").glob("*.py")]
+    # a kernel in the cache: a chain of its own, generated on first use
+    from kinsens.codegen import kernels
+
+    chain = build([dict(name="s", joint="revolute", variable="q", a="l1", alpha="0", d="0", theta="q",
+                        range=["-1 rad", "1 rad"], repeatability="1 urad")], name=f"perm-{umask:o}")
+    kernels.load(chain)
+    written += [*(tmp_path / "cache").glob("*.py")]
+    # a figure in each format, and batch CSV and JSON
+    for suffix in (".png", ".svg", ".pdf"):
+        assert main(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(tmp_path / f"p{suffix}")]) == 0
+        written.append(tmp_path / f"p{suffix}")
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    for suffix in (".csv", ".json"):
+        assert main(["batch", str(batch), "--out", str(tmp_path / f"b{suffix}")]) == 0
+        written.append(tmp_path / f"b{suffix}")
+    capsys.readouterr()
+    assert len(written) == 7  # 2 kernels, 3 figures, 2 batch outputs
+    for path in written:
+        assert _mode(path) == expected, (path, oct(_mode(path)))
+
+
+# ---------------------------------------------------------------------------
+# 2. generate without chains: ./generated of the current folder
+
+
+def test_generate_without_chains_uses_the_current_folder(tmp_path, monkeypatch, capsys):
+    from kinsens.core.resources import generated_dir
+
+    package_kernels = {p: p.stat().st_mtime_ns for p in generated_dir().glob("*.py")}
+    monkeypatch.chdir(tmp_path)
+    assert main(["generate", "--check"]) == 1  # nothing there yet
+    assert "generated" in capsys.readouterr().err
+    assert main(["generate"]) == 0
+    names = sorted(p.name for p in (tmp_path / "generated").glob("*.py"))
+    assert names == sorted(f"{load_chain(n).module_name}.py" for n in kinsens.model.chain.builtin_chains())
+    assert main(["generate", "--check"]) == 0
+    assert "generated" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in generated_dir().glob("*.py")} == package_kernels
+
+
+# ---------------------------------------------------------------------------
+# 3. the suite stays in temporary folders
+
+
+def test_suite_leaves_the_home_cache_alone(tmp_path_factory):
+    import platformdirs
+
+    from kinsens.codegen import kernels
+
+    base = tmp_path_factory.getbasetemp()
+    for var in ("KINSENS_CACHE", "MPLCONFIGDIR"):
+        assert Path(os.environ[var]).resolve().is_relative_to(base.resolve()), var
+    home = Path(platformdirs.user_cache_dir("kinsens"))
+
+    def listing():
+        return sorted((p.name, p.stat().st_mtime_ns) for p in home.iterdir()) if home.is_dir() else None
+
+    before = listing()
+    chain = build([dict(name="s", joint="prismatic", variable="q", a="l1", alpha="pi/3", d="q", theta="0",
+                        range=["0 m", "1 m"], repeatability="1 um")], name="home-cache-probe")
+    kernels.load(chain)  # a kernel nobody committed: generated into the cache
+    assert any(kernels.cache_dir().glob(f"{chain.module_name}_*.py"))
+    assert kernels.cache_dir().resolve().is_relative_to(base.resolve())
+    assert listing() == before
+
+
+# ---------------------------------------------------------------------------
+# 4. output formats
+
+
+def test_batch_unknown_extension_lists_the_supported_ones(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    status, _, err = run(capsys, "batch", str(batch), "--out", str(tmp_path / "x.xlsx"))
+    assert status == 2 and ".xlsx" in err and ".csv" in err and ".json" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml"]
+
+
+@pytest.mark.parametrize("suffix, magic", [(".svg", b"<?xml"), (".pdf", b"%PDF"), (".png", b"\x89PNG")])
+def test_plot_writes_png_svg_pdf(tmp_path, capsys, suffix, magic):
+    out = tmp_path / f"tilt{suffix}"
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(out))
+    assert status == 0, err
+    assert out.read_bytes()[:8].startswith(magic)
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.gif"))
+    assert status == 2 and ".png" in err and ".svg" in err and ".pdf" in err
+
+
+def test_reproduce_chart_writes_svg(tmp_path):
+    from kinsens import plots
+
+    rows = [{"arrangement": "A", "scenario": "s", "status": "match", "paper": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0},
+             "computed": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0}}]
+    plots.reproduce_chart(rows, tmp_path / "r.svg")
+    assert (tmp_path / "r.svg").read_bytes().startswith(b"<?xml")
+
+
+# ---------------------------------------------------------------------------
+# 5. grammar
+
+
+@pytest.mark.parametrize("dimension, words", [("angle", "expected an angle"), ("length", "expected a length")])
+def test_no_unit_message_grammar(dimension, words):
+    from kinsens.model.units import parse_quantity
+
+    with pytest.raises(ChainError, match=words):
+        parse_quantity("3", dimension)
+
+
+# ---------------------------------------------------------------------------
+# 7. only the variables an index depends on are named
+
+
+def test_sigma_text_names_only_what_the_index_depends_on(capsys):
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine")
+    assert status == 0
+    at_r, at_p = [line.strip() for line in out.splitlines() if line.strip().startswith("at ")]
+    assert at_r == "at any configuration (the index does not depend on the joint variables)"
+    assert at_p.startswith("at theta_t = ") and at_p.endswith("; any d_x1, d_y, d_x2, d_z, theta_z")
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine", "--json")
+    data = json.loads(out)
+    assert data["searched"] == {"sigma_r": [], "sigma_p": ["theta_t"]}
+    chain = load_chain("PPPP-Rt-Rz")
+    assert list(data["q_p"]) == list(chain.variables)  # the full configuration is kept
+    # the claim checked: with theta_t at the reported value, every other variable is "any"
+    rng = np.random.default_rng(3)
+    Q = np.array([[rng.uniform(lo, hi) for lo, hi in chain.ranges] for _ in range(50)])
+    Q[:, chain.variables.index("theta_t")] = data["q_p"]["theta_t"]
+    _, sp = kinsens.sigma(chain, Q, "all-fine")
+    np.testing.assert_allclose(sp * 1e6, data["sigma_p_um"], rtol=1e-12)
+    sr, _ = kinsens.sigma(chain, Q, "all-fine")
+    np.testing.assert_allclose(np.degrees(sr) * 1e3, data["sigma_r_mdeg"], rtol=1e-12)
+
+
+def test_plot_label_says_any_for_a_constant_line():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), "tilt", index="sigma_p")
+    text = " ".join(t.get_text() for a in fig.axes for t in a.texts)
+    assert "any $\\theta_{t}$" in text and "=" not in text.split("worst case")[1].split("\n")[0]
+
+
+# ---------------------------------------------------------------------------
+# 8. units in every JSON document
+
+_SUFFIXES = ("_um", "_nm", "_mm", "_mdeg", "_urad", "_arcsec")
+
+
+def _unlabelled_numbers(doc, units=None, path=""):
+    """Paths of numbers whose key carries no unit and that the document's `units` table does not cover."""
+    units = doc.get("units", {}) if units is None and isinstance(doc, dict) else (units or {})
+    bad = []
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            if k == "units":
+                continue
+            sub = units.get(k) if isinstance(units, dict) else None
+            if isinstance(v, bool) or v is None or isinstance(v, str):
+                continue
+            if isinstance(v, (int, float)):
+                if not k.endswith(_SUFFIXES) and sub is None:
+                    bad.append(f"{path}.{k}")
+            elif isinstance(v, dict):
+                if isinstance(sub, str):
+                    continue  # one unit for the whole table
+                bad += _unlabelled_numbers(v, sub if isinstance(sub, dict) else {}, f"{path}.{k}")
+            elif isinstance(v, list) and any(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                if not k.endswith(_SUFFIXES) and sub is None:
+                    bad.append(f"{path}.{k}")
+    return bad
+
+
+@pytest.mark.parametrize("argv", [
+    ["sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--json"],
+    ["mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--workspace", "--json"],
+    ["derive", "PPPP-Rt-Rz", "--json"],
+    ["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt", "--json"],
+])
+def test_every_json_number_has_a_unit(capsys, argv):
+    status, out, err = run(capsys, *argv)
+    assert status == 0, err
+    assert _unlabelled_numbers(json.loads(out)) == []
+
+
+def test_mc_limit_is_not_named_like_the_certified_bound(capsys):
+    status, out, _ = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--json")
+    data = json.loads(out)
+    assert not any(k.startswith("bound_") for k in data)
+    assert data["limit_p_um"] == pytest.approx(data["sigma_p_um"] + data["allowance_p_um"], rel=1e-12)
+
+
+def test_batch_json_states_units(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl2 = ["5 cm"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.json")]) == 0
+    capsys.readouterr()
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert doc["units"] == {"parameters.l2": "as written"}
+    assert doc["rows"][0]["parameters.l2"] == "5 cm"
+    assert _unlabelled_numbers(doc["rows"][0], {}) == []
+
+
+# ---------------------------------------------------------------------------
+# 9. derive: terminal width, one entry per line, LaTeX
+
+
+def test_derive_text_fits_the_width(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "40")
+    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt")
+    assert status == 0
+    assert not any(line.rstrip().endswith(">") or line.startswith(">") for line in out.splitlines())
+    entries = [line for line in out.splitlines() if line.startswith("J_v[")]
+    assert "J_v[0,4] = 1" in entries and len(entries) == 18  # 3 x 6, indices from 0
+    # every entry reads back as the derived expression
+    model = kinsens.derive(load_chain("PPP-Rz-P-Rt"))
+    for line in entries:
+        name, text = line.split(" = ", 1)
+        i, j = (int(x) for x in name[4:-1].split(","))
+        if "\n" not in text:
+            assert sympy.simplify(sympy.sympify(text, locals={s.name: s for s in model.jacobian_v.free_symbols}) - model.jacobian_v[i, j]) == 0
+    monkeypatch.setenv("COLUMNS", "300")
+    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt")
+    assert not any(line.startswith("J_v[") for line in out.splitlines())
+
+
+def test_collect_trig_collects_the_sine_terms():
+    from kinsens.cli.derive import collect_trig
+
+    t, L, hc, hg = sympy.symbols("theta_t L h_c h_g", real=True)
+    expr = -L * sympy.sin(t) + hc * sympy.sin(t) - hg * sympy.sin(t) + L * sympy.cos(t)
+    out = collect_trig(expr)
+    assert sympy.expand(out - expr) == 0
+    assert sum(1 for term in sympy.Add.make_args(out) if term.has(sympy.sin(t))) == 1
+    assert sympy.Mul(hc - hg - L, sympy.sin(t)) in sympy.Add.make_args(out)
+
+
+def test_derive_latex_is_one_complete_environment(capsys):
+    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt", "--latex")
+    assert status == 0
+    body = [line for line in out.splitlines() if not line.startswith("%")]
+    assert body[0] == "\\begin{align*}" and body[-1] == "\\end{align*}"
+    assert out.count("\\begin{pmatrix}") == out.count("\\end{pmatrix}") == 4
+    assert all(line.rstrip().endswith("\\\\") for line in body[1:-2])
+
+
+# ---------------------------------------------------------------------------
+# 10. help, error paths, chain order, letter case
+
+
+def _subparsers():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_help_describes_every_option_and_its_default():
+    for name, p in _subparsers().items():
+        for action in p._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            assert action.help, (name, action.dest)
+            if action.option_strings and not action.required:
+                assert "default" in action.help, (name, action.option_strings)
+
+
+def test_unknown_scenario_stage_listed_in_chain_order(tmp_path):
+    data = valid_chain_data()
+    data["scenarios"] = {"s": ["zz"]}
+    path = tmp_path / "c.toml"
+    path.write_text(dumps(data))
+    with pytest.raises(ChainError, match=r"\(stages: x, tilt\)"):
+        load_chain(path)
+
+
+def test_builtin_names_in_any_letter_case(capsys):
+    assert load_chain("pppp-rt-rz") == load_chain("PPPP-Rt-Rz")
+    status, out, _ = run(capsys, "sigma", "ppp-rz-p-rt", "--scenario", "tilt")
+    assert status == 0 and out.startswith("PPP-Rz-P-Rt")
+
+
+# ---------------------------------------------------------------------------
+# 11. runs without scenarios, empty active
+
+
+def test_batch_run_without_scenarios_says_all(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.repeatability]\ntilt = ["1 urad"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv")]) == 0
+    capsys.readouterr()
+    header, row = (tmp_path / "b.csv").read_text().splitlines()
+    assert row.split(",")[1] == "all"
+
+
+def test_empty_active_refused_in_python_and_cli(capsys):
+    chain = load_chain("PPPP-Rt-Rz")
+    with pytest.raises(UsageError, match="names no stage"):
+        kinsens.sigma(chain, np.zeros(chain.n), active=[])
+    with pytest.raises(UsageError):
+        kinsens.sigma(chain, np.zeros(chain.n), active=iter(()))
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--active", ",")
+    assert status == 2 and "--active" in err
+
+
+# ---------------------------------------------------------------------------
+# 12. --set and --repeatability
+
+
+@pytest.mark.parametrize("value", ["8cm", "8 cm", "80 mm", "0.08m"])
+def test_set_and_repeatability_overrides(capsys, value):
+    status, out, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--set", f"l2={value}",
+                           "--repeatability", "tilt=50urad", "--json")
+    assert status == 0, err
+    assert json.loads(out)["sigma_p_um"] == pytest.approx(_tilt_sigma_p(0.08, 50e-6) * 1e6, rel=1e-12)
+
+
+def test_overrides_on_mc_and_plot(tmp_path, capsys):
+    status, out, err = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "500",
+                           "--set", "l2=8 cm", "--repeatability", "tilt=50 urad", "--json")
+    assert status == 0, err
+    assert json.loads(out)["sigma_p_um"] == pytest.approx(4.0, rel=1e-12)
+    from kinsens import plots
+
+    args = build_parser().parse_args(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", "x.png",
+                                      "--set", "l2=8cm", "--repeatability", "tilt=50urad"])
+    from kinsens.cli._options import apply_overrides
+
+    chain = apply_overrides(load_chain("PPPP-Rt-Rz"), args)
+    fig = plots.plot_index(chain, "tilt", index="sigma_p")
+    (ax,) = [a for a in fig.axes if a.lines]
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), 4.0, rtol=1e-12)
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--set", "l2=8cm", "--out", str(tmp_path / "p.png"))
+    assert status == 0, err
+
+
+@pytest.mark.parametrize("option, text, words", [
+    ("--set", "l9=1cm", "unknown parameter 'l9'"),
+    ("--set", "l2=8 deg", "not a length"),
+    ("--set", "l2", "expected NAME=VALUE"),
+    ("--set", "l2=8", "has no unit"),
+    ("--repeatability", "tilt=1um", "not an angle"),
+    ("--repeatability", "nope=1um", "unknown stage 'nope'"),
+    ("--repeatability", "z=-1um", "must be finite, positive"),
+])
+def test_bad_overrides_exit_2(capsys, option, text, words):
+    status, out, err = run(capsys, "sigma", "PPPP-Rt-Rz", option, text)
+    assert status == 2 and out == "" and words in err and len(err.splitlines()) == 1, err
+
+
+# ---------------------------------------------------------------------------
+# 13. --units
+
+
+def test_units_in_text_json_and_batch(tmp_path, capsys):
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--json")
+    ref = json.loads(out)
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--units", "nm,arcsec", "--json")
+    data = json.loads(out)
+    assert data["sigma_p_nm"] == pytest.approx(ref["sigma_p_um"] * 1000, rel=1e-12)
+    assert data["sigma_r_arcsec"] == pytest.approx(ref["sigma_r_mdeg"] / 1000 * 3600, rel=1e-12)
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--units", "mm", "--units", "urad")
+    assert " mm " in out and " urad " in out
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv"), "--units", "nm,urad"]) == 0
+    capsys.readouterr()
+    header, row = (tmp_path / "b.csv").read_text().splitlines()
+    cols = dict(zip(header.split(","), row.split(",")))
+    assert float(cols["sigma_p_nm"]) == pytest.approx(ref["sigma_p_um"] * 1000, rel=1e-12)
+    assert float(cols["sigma_r_urad"]) == pytest.approx(math.radians(ref["sigma_r_mdeg"] / 1000) * 1e6, rel=1e-12)
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--units", "furlong")
+    assert status == 2 and "furlong" in err
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--units", "nm,mm")
+    assert status == 2 and "two length units" in err
+
+
+def test_plot_units():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), "tilt", index="sigma_p", length_unit="nm")
+    (ax,) = [a for a in fig.axes if a.lines]
+    assert "[nm]" in ax.get_ylabel()
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), _tilt_sigma_p(0.06, 113e-6) * 1e9, rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# 15. kinsens compare
+
+
+def _other_chain(tmp_path) -> Path:
+    path = tmp_path / "two.toml"
+    path.write_text(dumps(valid_chain_data()))
+    return path
+
+
+def test_compare_table_json_and_missing_cells(tmp_path, capsys):
+    other = _other_chain(tmp_path)
+    status, out, err = run(capsys, "compare", "PPPP-Rt-Rz", str(other), "--scenario", "tilt", "--scenario", "tilt-only", "--json")
+    assert status == 0, err
+    doc = json.loads(out)
+    assert doc["scenarios"] == ["tilt", "tilt-only"] and doc["units"] == {"sigma_r": "mdeg", "sigma_p": "um"}
+    rows = {(r["chain"], r["scenario"]): r for r in doc["rows"]}
+    assert len(rows) == 4
+    tilt = rows[("PPPP-Rt-Rz", "tilt")]
+    assert tilt["sigma_p_um"] == pytest.approx(_tilt_sigma_p(0.06, 113e-6) * 1e6, rel=1e-9)
+    assert tilt["bound_p_um"] >= tilt["sigma_p_um"] and tilt["certified"] == {"sigma_r": True, "sigma_p": True}
+    missing = rows[("PPPP-Rt-Rz", "tilt-only")]
+    assert missing["present"] is False and missing["sigma_p_um"] is None and "no scenario 'tilt-only'" in missing["note"]
+    # the two-stage chain: sigma_p of the tilt alone is l1 * 100 urad (the arm is l1 = 10 cm)
+    assert rows[("two-stage", "tilt-only")]["sigma_p_um"] == pytest.approx(0.1 * 100e-6 * 1e6, rel=1e-9)
+    status, out, _ = run(capsys, "compare", "PPPP-Rt-Rz", str(other), "--scenario", "tilt", "--scenario", "tilt-only")
+    assert status == 0 and "[1] PPPP-Rt-Rz has no scenario 'tilt-only'" in out
+
+
+def test_compare_marks_the_best_of_each_scenario(capsys):
+    from kinsens.studies.compare import compare
+
+    chains = [load_chain(n) for n in ("PPPP-Rt-Rz", "PPPP-Rz-Rt")]
+    result = compare(chains, ["all-fine", "tilt"])
+    fine = {c.chain: c for c in result.cells if c.scenario == "all-fine"}
+    low = min(fine.values(), key=lambda c: c.values["sigma_p"])
+    assert "sigma_p" in low.best and all("sigma_p" not in c.best for c in fine.values() if c is not low)
+    # tilt alone: both are l2 * rho_tilt, a tie: nothing marked
+    assert all(not c.best for c in result.cells if c.scenario == "tilt")
+    assert all(c.values["sigma_p"] == pytest.approx(_tilt_sigma_p(0.06, 113e-6), rel=1e-9) for c in result.cells if c.scenario == "tilt")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.cells[0].chain = "x"  # type: ignore[misc]
+
+
+def test_compare_exit_statuses(tmp_path, capsys, monkeypatch):
+    assert run(capsys, "compare", "PPPP-Rt-Rz")[0] == 2
+    status, _, err = run(capsys, "compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "nope")
+    assert status == 2 and "in none of the chains" in err
+    assert run(capsys, "compare", "PPPP-Rt-Rz", "pppp-rt-rz")[0] == 2  # the same chain twice
+    assert run(capsys, "compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--plot", str(tmp_path / "c.jpg"))[0] == 2
+    import kinsens.analysis.worstcase as wc
+
+    real = wc.worst_case
+
+    def uncertified(chain, active):
+        w = real(chain, active)
+        return dataclasses.replace(w, certified=False, p=dataclasses.replace(w.p, certified=False))
+
+    monkeypatch.setattr(wc, "worst_case", uncertified)
+    status, out, _ = run(capsys, "compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt")
+    assert status == 1 and "NO (sigma_p)" in out
+
+
+def test_compare_chart(tmp_path, capsys):
+    other = _other_chain(tmp_path)
+    out = tmp_path / "c.png"
+    status, _, err = run(capsys, "compare", "PPPP-Rt-Rz", str(other), "--scenario", "tilt", "--scenario", "tilt-only", "--plot", str(out))
+    assert status == 0, err
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    from kinsens import plots
+    from kinsens.studies.compare import compare
+
+    result = compare([load_chain("PPPP-Rt-Rz"), load_chain(other)], ["tilt", "tilt-only"])
+    fig = plots.compare_chart(result)
+    for ax in fig.axes:
+        assert len(ax.patches) == 2  # one bar per present cell
+        assert sum(t.get_text() == "n/a" for t in ax.texts) == 2
+
+
+# ---------------------------------------------------------------------------
+# 16, 17. variation stated, zero-based axes, whole stars, labels off the data
+
+
+def _render(fig):
+    fig.canvas.draw()
+    return fig.canvas.get_renderer()
+
+
+def test_line_plot_states_the_variation_and_keeps_labels_off_the_data():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p")
+    (ax,) = [a for a in fig.axes if a.lines]
+    y = np.asarray(ax.lines[0].get_ydata())
+    pct = 100 * (y.max() - y.min()) / y.max()
+    texts = [t for t in ax.texts]
+    assert any(f"varies by {pct:.1f} %" in t.get_text() for t in texts)
+    renderer = _render(fig)
+    box = ax.get_window_extent(renderer)
+    for t in texts:
+        assert t.get_window_extent(renderer).y0 >= box.y1 - 0.5, t.get_text()  # above the axes: covers no data
+    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    assert star.get_clip_on() is False
+    x0, x1 = ax.get_xlim()
+    sx = star.get_xdata()[0]
+    assert x0 < sx < x1
+
+
+def test_star_on_the_end_of_the_travel_is_whole():
+    from kinsens import plots
+
+    rows = [dict(name="base", joint="revolute", variable="q1", a="0", alpha="pi/2", d="0", theta="q1", range=["-90 deg", "90 deg"], repeatability="20 urad"),
+            dict(name="slide", joint="prismatic", variable="d2", a="0", alpha="0", d="r0 + d2", theta="0", range=["0 mm", "100 mm"], repeatability="1 um")]
+    chain = build(rows, name="RP", parameters={"r0": "50 mm"})
+    fig = plots.plot_index(chain, ["slide", "base"], index="sigma_p", resolution=41)
+    ax = fig.axes[0]
+    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    renderer = _render(fig)
+    star_box = star.get_window_extent(renderer)
+    fig_box = fig.bbox
+    assert star.get_clip_on() is False
+    assert fig_box.x0 <= star_box.x0 and star_box.x1 <= fig_box.x1 and fig_box.y0 <= star_box.y0 and star_box.y1 <= fig_box.y1
+    for t in ax.texts:
+        assert t.get_window_extent(renderer).y0 >= ax.get_window_extent(renderer).y1 - 0.5
+
+
+def test_zero_based(capsys, tmp_path):
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p", zero_based=True)
+    (ax,) = [a for a in fig.axes if a.lines]
+    assert ax.get_ylim()[0] == 0.0
+    fig = plots.plot_index(load_chain("PPPP-Rz-Rt"), "all-coarse", index="sigma_p", zero_based=True, resolution=31)
+    assert fig.axes[0]._kinsens_mesh.norm.vmin == 0.0
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--zero-based", "--out", str(tmp_path / "z.png"))
+    assert status == 0, err
