@@ -225,7 +225,7 @@ def compare(
             raise UsageError("no scenario to compare")
         for s in order:
             if s is not None and not any(s in c.scenarios for c in chains):
-                known = sorted({k for c in chains for k in c.scenarios})
+                known = list(dict.fromkeys(k for c in chains for k in c.scenarios))
                 raise UsageError(f"scenario {s!r} is in none of the chains (known: {', '.join(known) or 'none'})")
     if worst_case is None:
         from kinsens.analysis.worstcase import worst_case as wc
