@@ -89,7 +89,7 @@ def test_derive_cli(capsys, flag):
         assert data["frame"] == ("base" if "--base" in flag else "dh0")
         assert len(data["jacobian_v"]) == 3 and len(data["jacobian_v"][0]) == 6
     elif "--latex" in flag:
-        assert "\\cos" in out and "J_v =" in out
+        assert "\\cos" in out and "J_{v} &=" in out and out.rstrip().endswith("\\end{align*}")
     else:
         assert "Jacobian depends on: theta_z, theta_t" in out
 
