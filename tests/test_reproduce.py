@@ -104,8 +104,9 @@ def test_cli_reproduce_json_and_markdown(capsys):
 
 
 def test_cli_reproduce_plot_needs_png(capsys, tmp_path):
-    assert main(["reproduce", "--plot", str(tmp_path / "x.pdf")]) == 2
-    assert capsys.readouterr().err.startswith("error:")
+    assert main(["reproduce", "--plot", str(tmp_path / "x.jpg")]) == 2  # .png, .svg and .pdf are the figure formats
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and ".png" in err and ".svg" in err and ".pdf" in err
 
 
 def test_cli_reproduce_plot_calls_reproduce_chart(monkeypatch, capsys, tmp_path, rows):
