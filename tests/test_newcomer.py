@@ -212,28 +212,39 @@ def test_plot_label_says_any_for_a_constant_line():
 _SUFFIXES = ("_um", "_nm", "_mm", "_mdeg", "_urad", "_arcsec")
 
 
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def _unlabelled_numbers(doc, units=None, path=""):
-    """Paths of numbers whose key carries no unit and that the document's `units` table does not cover."""
-    units = doc.get("units", {}) if units is None and isinstance(doc, dict) else (units or {})
+    """Paths of numbers whose key carries no unit suffix and that no ``units`` table covers.
+
+    A ``units`` table applies to its own dict and below; a string entry covers a whole subtree.
+    """
     bad = []
-    if isinstance(doc, dict):
-        for k, v in doc.items():
-            if k == "units":
-                continue
-            sub = units.get(k) if isinstance(units, dict) else None
-            if isinstance(v, bool) or v is None or isinstance(v, str):
-                continue
-            if isinstance(v, (int, float)):
-                if not k.endswith(_SUFFIXES) and sub is None:
-                    bad.append(f"{path}.{k}")
-            elif isinstance(v, dict):
-                if isinstance(sub, str):
-                    continue  # one unit for the whole table
-                bad += _unlabelled_numbers(v, sub if isinstance(sub, dict) else {}, f"{path}.{k}")
-            elif isinstance(v, list) and any(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-                if not k.endswith(_SUFFIXES) and sub is None:
-                    bad.append(f"{path}.{k}")
-    return bad
+    if not isinstance(doc, dict):
+        return bad
+    own = doc.get("units")
+    table = {**(units if isinstance(units, dict) else {}), **(own if isinstance(own, dict) else {})}
+    for k, v in doc.items():
+        if k == "units":
+            continue
+        sub = table.get(k)
+        if isinstance(sub, str):
+            continue  # one unit for the whole entry
+        items = v if isinstance(v, list) else [v]
+        for x in items:
+            if _is_number(x) and not k.endswith(_SUFFIXES) and sub is None:
+                bad.append(f"{path}.{k}")
+            elif isinstance(x, dict):
+                bad += _unlabelled_numbers(x, sub if isinstance(sub, dict) else {}, f"{path}.{k}")
+    return sorted(set(bad))
+
+
+def test_the_unit_checker_catches_a_bare_number():
+    assert _unlabelled_numbers({"rows": [{"gap": {"sigma_r": 1e-9}}]}) == [".rows.gap.sigma_r"]
+    assert _unlabelled_numbers({"q": {"x": 1.0}, "units": {"q": {"x": "m"}}}) == []
+    assert _unlabelled_numbers({"sigma_p_um": 1.0, "n": 3}) == [".n"]
 
 
 @pytest.mark.parametrize("argv", [
@@ -241,6 +252,8 @@ def _unlabelled_numbers(doc, units=None, path=""):
     ["mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--workspace", "--json"],
     ["derive", "PPPP-Rt-Rz", "--json"],
     ["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt", "--json"],
+    ["check-paper", "--json"],
+    ["reproduce", "--json"],
 ])
 def test_every_json_number_has_a_unit(capsys, argv):
     status, out, err = run(capsys, *argv)

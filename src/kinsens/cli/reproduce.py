@@ -47,6 +47,15 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _with_units(row: dict[str, Any]) -> dict[str, Any]:
+    """A ``--json`` row with a ``units`` table for its numbers that carry no unit suffix."""
+    from kinsens.cli._options import q_units
+    from kinsens.model.chain import load_chain
+
+    q = q_units(load_chain(row["arrangement"]))
+    return {**row, "units": {"gap": "1", "seconds": "s", "argmax": {"q_r": q, "q_p": q}}}
+
+
 def run(args: argparse.Namespace) -> int:
     """``kinsens reproduce [--json] [--markdown] [--plot FILE.png|.svg|.pdf]``."""
     if getattr(args, "json", False) and getattr(args, "markdown", False):
@@ -65,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = study.reproduce_rows()
     if getattr(args, "json", False):
-        print(json.dumps({"rows": rows}, indent=2))
+        print(json.dumps({"rows": [_with_units(r) for r in rows]}, indent=2))
     elif getattr(args, "markdown", False):
         print(_markdown(rows))
     else:
