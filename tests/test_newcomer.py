@@ -584,7 +584,9 @@ def test_star_on_the_end_of_the_travel_is_whole():
     assert star.get_clip_on() is False
     assert fig_box.x0 <= star_box.x0 and star_box.x1 <= fig_box.x1 and fig_box.y0 <= star_box.y0 and star_box.y1 <= fig_box.y1
     for t in ax.texts:
-        assert t.get_window_extent(renderer).y0 >= ax.get_window_extent(renderer).y1 - 0.5
+        box = t.get_window_extent(renderer)
+        assert box.y0 >= ax.get_window_extent(renderer).y1 - 0.5
+        assert not box.overlaps(star_box), t.get_text()  # the label does not cover the star
 
 
 def test_zero_based(capsys, tmp_path):

@@ -340,9 +340,10 @@ def _variation_text(values: np.ndarray, info: IndexInfo, over: str) -> str:
 
 def _set_titles(ax: Axes, title: str, notes: Sequence[str]) -> None:
     """The title, and below it the notes (worst case, variation) in smaller type: above the data."""
-    ax.set_title(title, fontsize=11, pad=(9 + 14 * len(notes)) if notes else 12)  # room for a star on the top edge
+    # the lowest note starts 11 points above the axes: clear of a star (17 points) on the top edge
+    ax.set_title(title, fontsize=11, pad=(13 + 14 * len(notes)) if notes else 12)
     for k, note in enumerate(notes):
-        ax.annotate(note, xy=(0.5, 1.0), xycoords="axes fraction", xytext=(0, 7 + 14 * (len(notes) - 1 - k)),
+        ax.annotate(note, xy=(0.5, 1.0), xycoords="axes fraction", xytext=(0, 11 + 14 * (len(notes) - 1 - k)),
                     textcoords="offset points", ha="center", va="bottom", fontsize=9, color="0.15", annotation_clip=False)
 
 
