@@ -110,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE", required=True, help="the figure to write: .png, .svg or .pdf (required)")
     p.add_argument("--zero-based", action="store_true", help="start the value axis (line) or colour scale (map) at 0 (default: zoom to the data)")
     opt.add_overrides(p)
-    opt.add_units(p, "the figure")
+    opt.add_units(p, "the figure", json_keys=False)
 
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
     p.add_argument("file", metavar="FILE", help="the batch file (TOML; README, 'Batch files')")
@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
-    opt.add_units(p, "the result columns")
+    opt.add_units(p, "the result columns (their names carry the unit)", json_keys=False)
     return parser
 
 

@@ -165,8 +165,8 @@ def _units_type(text: str) -> list[str]:
     return names
 
 
-def add_units(parser: argparse.ArgumentParser, where: str = "text output") -> None:
-    """Declare ``--units U[,U]`` (repeatable)."""
+def add_units(parser: argparse.ArgumentParser, where: str = "text output", json_keys: bool = True) -> None:
+    """Declare ``--units U[,U]`` (repeatable); *where* says what they apply to in the help."""
     parser.add_argument(
         "--units",
         metavar="U[,U]",
@@ -174,7 +174,7 @@ def add_units(parser: argparse.ArgumentParser, where: str = "text output") -> No
         action="append",
         default=[],
         help=f"units of {where}: a length unit ({', '.join(LENGTH_UNITS)}) and/or an angle unit "
-        f"({', '.join(ANGLE_UNITS)}), e.g. --units nm,arcsec; JSON keys carry the unit "
+        f"({', '.join(ANGLE_UNITS)}), e.g. --units nm,arcsec{'; JSON keys carry the unit' if json_keys else ''} "
         f"(default: {DEFAULT_LENGTH} and {DEFAULT_ANGLE}, the paper's)",
     )
 
