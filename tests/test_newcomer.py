@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
+from conftest import build, dumps, valid_chain_data
 
 import kinsens
-from conftest import build, dumps, valid_chain_data
 from kinsens.cli import build_parser, main
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import load_chain
@@ -263,6 +263,7 @@ def test_every_json_number_has_a_unit(capsys, argv):
 
 def test_mc_limit_is_not_named_like_the_certified_bound(capsys):
     status, out, _ = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--json")
+    assert status == 0
     data = json.loads(out)
     assert not any(k.startswith("bound_") for k in data)
     assert data["limit_p_um"] == pytest.approx(data["sigma_p_um"] + data["allowance_p_um"], rel=1e-12)
@@ -367,7 +368,7 @@ def test_batch_run_without_scenarios_says_all(tmp_path, capsys):
     assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv")]) == 0
     capsys.readouterr()
     header, row = (tmp_path / "b.csv").read_text().splitlines()
-    assert row.split(",")[1] == "all"
+    assert header.split(",")[1] == "scenario" and row.split(",")[1] == "all"
 
 
 def test_empty_active_refused_in_python_and_cli(capsys):

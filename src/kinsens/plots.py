@@ -469,10 +469,8 @@ def plot_map(
         ax = fig.add_subplot()
     gx, gy, Z = _map_values(chain, (variables[0], variables[1]), active, index, base, resolution, params)
     if norm is None:
-        lo, hi, flat = _color_limits(Z)
+        lo, hi, _ = _color_limits(Z)
         norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
-    else:
-        flat = _color_limits(Z)[2]
     mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
     ax.set_xlabel(_var_label(stages[0]))
     ax.set_ylabel(_var_label(stages[1]))
@@ -541,7 +539,7 @@ def plot_line(
     # a small margin at both ends of the travel, so a star on an end is drawn whole
     pad_x = 0.02 * (x[-1] - x[0])
     ax.set_xlim(x[0] - pad_x, x[-1] + pad_x)
-    lo, hi, flat = _color_limits(y)
+    flat = _color_limits(y)[2]
     top = max(float(y.max()), w.value * info.scale if w else float(y.max()))
     bottom = float(y.min())
     if flat or zero_based:

@@ -70,7 +70,9 @@ def _split(option: str, text: str) -> tuple[str, str]:
 
 
 def _quantity(option: str, text: str, value: str, dimension: str) -> float:
-    from kinsens.model.units import parse_quantity  # pint: imported only when an override is given
+    from kinsens.model.units import (
+        parse_quantity,  # pint: imported only when an override is given
+    )
 
     try:
         return parse_quantity(value, dimension)  # type: ignore[arg-type]
