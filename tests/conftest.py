@@ -33,10 +33,38 @@ def pytest_configure(config):
     under ``MPLCONFIGDIR``), so this happens before any fixture; the session
     fixture below then moves both into pytest's own temporary folder.
     """
-    global _SESSION_TMP
+    global _SESSION_TMP, _HOME_CACHE_BEFORE
+    _HOME_CACHE_BEFORE = _home_cache_listing()
     _SESSION_TMP = tempfile.mkdtemp(prefix="kinsens-tests-")
     os.environ["KINSENS_CACHE"] = os.path.join(_SESSION_TMP, "kinsens-cache")
     os.environ["MPLCONFIGDIR"] = os.path.join(_SESSION_TMP, "matplotlib")
+
+
+def _home_cache_listing():
+    """(name, size, mtime) of everything in the user's kinsens cache, None when it does not exist."""
+    import platformdirs
+
+    home = platformdirs.user_cache_dir("kinsens")
+    if not os.path.isdir(home):
+        return None
+    out = []
+    for root, _, files in os.walk(home):
+        for f in files:
+            st = os.stat(os.path.join(root, f))
+            out.append((os.path.relpath(os.path.join(root, f), home), st.st_size, st.st_mtime_ns))
+    return sorted(out)
+
+
+_HOME_CACHE_BEFORE = None
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The whole run must leave ``~/.cache/kinsens`` as it found it: otherwise the run fails."""
+    if _home_cache_listing() != _HOME_CACHE_BEFORE:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line("error: the test run changed the user's kinsens cache (~/.cache/kinsens)", red=True)
+        session.exitstatus = 1
 
 
 def pytest_unconfigure(config):
