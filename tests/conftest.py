@@ -63,6 +63,7 @@ def pytest_sessionfinish(session, exitstatus):
     if _home_cache_listing() != _HOME_CACHE_BEFORE:
         reporter = session.config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:
+            reporter.ensure_newline()
             reporter.write_line("error: the test run changed the user's kinsens cache (~/.cache/kinsens)", red=True)
         session.exitstatus = 1
 
