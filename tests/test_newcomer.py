@@ -463,6 +463,25 @@ def test_plot_units():
 
 
 # ---------------------------------------------------------------------------
+# 14. the README's sweep from Python runs as printed
+
+
+def test_readme_sweep_example_runs(capsys):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Changed chains from Python", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    exec(compile(code, "README.md", "exec"), {})  # the README's own example, not file input
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 6 and all(line.endswith("(certified)") for line in lines)
+    # the tilt-only part is l2 * rho; with every fine stage moving sigma_p is larger
+    for line in lines:
+        l2 = float(line.split("l2 = ")[1].split(" cm")[0]) / 100
+        rho = float(line.split("tilt ")[1].split(" urad")[0]) * 1e-6
+        value = float(line.split("sigma_p = ")[1].split(" um")[0])
+        assert value >= _tilt_sigma_p(l2, rho) * 1e6 - 5e-4
+
+
+# ---------------------------------------------------------------------------
 # 15. kinsens compare
 
 
