@@ -375,7 +375,7 @@ def load_chain(name_or_path: str | Path) -> Chain:
         A built-in chain name (``"PPPP-Rt-Rz"``, ``"PPPP-Rz-Rt"``,
         ``"PPP-Rz-P-Rt"``, in any letter case) or the path of a TOML chain
         file (a file of that name in the current folder wins over a built-in
-        spelled differently).
+        name spelled in another letter case).
 
     Returns
     -------
@@ -390,7 +390,7 @@ def load_chain(name_or_path: str | Path) -> Chain:
         indices counted from 0) and what is wrong.
     """
     builtin = builtin_name(name_or_path) if isinstance(name_or_path, str) else None
-    if builtin is not None and not Path(name_or_path).is_file():
+    if builtin is not None and (builtin == name_or_path or not Path(name_or_path).is_file()):
         path = builtin_path(builtin)
         label = str(path)
     else:
