@@ -32,9 +32,9 @@ its inputs alone, so the numbers do not depend on which process ran it or in
 what order.
 
 Output (default: the batch file's stem + ``.csv``, beside it; JSON when the
-path ends in ``.json``; any other ending is refused): one row per case, in the order of the file (runs in
-order; within a run the scenarios outermost, then the swept keys in the order
-written, the last varying fastest).  Columns: ``chain`` (as written),
+path ends in ``.json``; any other ending is refused): one row per case, in the
+order of the file (runs in order; within a run the scenarios outermost, then
+the swept keys in the order written, the last varying fastest).  Columns: ``chain`` (as written),
 ``scenario`` (``all`` when the run lists none: every stage moves), one
 column per override key of any run, ``parameters.<name>`` or
 ``repeatability.<stage>``, holding the value as written (empty / null for a
@@ -70,9 +70,8 @@ from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS, to_mdeg, to_um
 from kinsens.core.errors import ChainError, KinsensError, UsageError
 from kinsens.core.fileio import write_atomic
 from kinsens.model.chain import (
-    BUILTIN_FILES,
-    builtin_name,
     Chain,
+    builtin_name,
     load_chain,
     loads_toml,
     parse_chain,
