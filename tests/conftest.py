@@ -6,6 +6,10 @@ Kept small on purpose; test modules import the plain functions with
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 import sympy
@@ -14,6 +18,72 @@ from hypothesis import strategies as st
 from kinsens.model.chain import Chain, chain_from_rows
 
 BUILTINS = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
+
+
+# ---------------------------------------------------------------------------
+# nothing outside temporary folders: the kernel cache and matplotlib's folder
+
+_SESSION_TMP: str | None = None
+
+
+def pytest_configure(config):
+    """Point ``KINSENS_CACHE`` and ``MPLCONFIGDIR`` at a temporary folder before collection.
+
+    Test modules import matplotlib at collection time (it writes its font cache
+    under ``MPLCONFIGDIR``), so this happens before any fixture; the session
+    fixture below then moves both into pytest's own temporary folder.
+    """
+    global _SESSION_TMP, _HOME_CACHE_BEFORE
+    _HOME_CACHE_BEFORE = _home_cache_listing()
+    _SESSION_TMP = tempfile.mkdtemp(prefix="kinsens-tests-")
+    os.environ["KINSENS_CACHE"] = os.path.join(_SESSION_TMP, "kinsens-cache")
+    os.environ["MPLCONFIGDIR"] = os.path.join(_SESSION_TMP, "matplotlib")
+
+
+def _home_cache_listing():
+    """(name, size, mtime) of everything in the user's kinsens cache, None when it does not exist."""
+    import platformdirs
+
+    home = platformdirs.user_cache_dir("kinsens")
+    if not os.path.isdir(home):
+        return None
+    out = []
+    for root, _, files in os.walk(home):
+        for f in files:
+            st = os.stat(os.path.join(root, f))
+            out.append((os.path.relpath(os.path.join(root, f), home), st.st_size, st.st_mtime_ns))
+    return sorted(out)
+
+
+_HOME_CACHE_BEFORE = None
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The whole run must leave ``~/.cache/kinsens`` as it found it: otherwise the run fails."""
+    if _home_cache_listing() != _HOME_CACHE_BEFORE:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.ensure_newline()
+            reporter.write_line("error: the test run changed the user's kinsens cache (~/.cache/kinsens)", red=True)
+        session.exitstatus = 1
+
+
+def pytest_unconfigure(config):
+    if _SESSION_TMP is not None:
+        shutil.rmtree(_SESSION_TMP, ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_folders(tmp_path_factory):
+    """Session-wide: the kernel cache and matplotlib's config folder are temporary folders.
+
+    Tests never write into the user's ``~/.cache/kinsens`` (see
+    ``test_layers.py::test_suite_leaves_the_home_cache_alone``).
+    """
+    base = tmp_path_factory.getbasetemp()
+    os.environ["KINSENS_CACHE"] = str(base / "kinsens-cache")
+    os.environ["MPLCONFIGDIR"] = str(base / "matplotlib")
+    yield base
 
 
 # ---------------------------------------------------------------------------
@@ -255,70 +325,70 @@ BAD_CHAIN_CASES = [
     ("parameter-pi", _set(("parameters",), {"pi": "1 m"}), "parameters.pi", "must be an identifier"),
     ("parameter-unit", _set(("parameters", "l1"), "10 deg"), "parameters.l1", "not a length"),
     ("parameter-unknown-unit", _set(("parameters", "l1"), "10 parsec2"), "parameters.l1", "unknown unit"),
-    ("unknown-stage-key", _set((*S0, "colour"), "red"), "stages[0].colour", "unknown key"),
-    ("missing-stage-key", _set((*S1, "repeatability"), ...), "stages[1].repeatability", "missing required key"),
-    ("missing-range", _set((*S0, "range"), ...), "stages[0].range", "missing required key"),
-    ("joint-kind", _set((*S0, "joint"), "spherical"), "stages[0].joint", 'must be "prismatic" or "revolute"'),
-    ("joint-type", _set((*S0, "joint"), 1), "stages[0].joint", "expected a string"),
+    ("unknown-stage-key", _set((*S0, "colour"), "red"), "stages[0] (x).colour", "unknown key"),
+    ("missing-stage-key", _set((*S1, "repeatability"), ...), "stages[1] (tilt).repeatability", "missing required key"),
+    ("missing-range", _set((*S0, "range"), ...), "stages[0] (x).range", "missing required key"),
+    ("joint-kind", _set((*S0, "joint"), "spherical"), "stages[0] (x).joint", 'must be "prismatic" or "revolute"'),
+    ("joint-type", _set((*S0, "joint"), 1), "stages[0] (x).joint", "expected a string"),
     ("stage-name-quote", _set((*S0, "name"), "x'"), "stages[0].name", "is not an identifier"),
     ("stage-name-newline", _set((*S0, "name"), "x\nimport os"), "stages[0].name", "is not an identifier"),
     ("stage-name-code", _set((*S0, "name"), "__import__('os')"), "stages[0].name", "is not an identifier"),
     ("stage-name-keyword", _set((*S0, "name"), "lambda"), "stages[0].name", "is not an identifier"),
-    ("variable-not-identifier", _set((*S0, "variable"), "d-x"), "stages[0].variable", "is not an identifier"),
-    ("variable-pi", _set((*S1, "variable"), "pi"), "stages[1].variable", "is not an identifier"),
-    ("variable-is-parameter", _rename_var, "stages[1].variable", "has the name of a parameter"),
-    ("variable-absent", _set((*S0, "d"), "1/10"), "stages[0].d", "must appear in d"),
-    ("variable-absent-revolute", _set((*S1, "theta"), "pi/2"), "stages[1].theta", "must appear in theta"),
-    ("variable-misplaced-prismatic", _set((*S0, "theta"), "d_x"), "stages[0].theta", "may appear only in d"),
-    ("variable-misplaced-revolute", _set((*S1, "a"), "theta_t"), "stages[1].a", "may appear only in theta"),
-    ("variable-cancels", _set((*S0, "d"), "d_x - d_x + 1"), "stages[0].d", "must appear in d"),
-    ("other-stage-variable", _set((*S1, "d"), "d_x"), "stages[1].d", "unknown name 'd_x'"),
-    ("unknown-symbol", _set((*S1, "a"), "l7"), "stages[1].a", "unknown name 'l7'"),
-    ("expr-call", _set((*S1, "a"), "__import__('os').system('true')"), "stages[1].a", "a function call"),
-    ("expr-attribute", _set((*S1, "a"), "l1.real"), "stages[1].a", "attribute access"),
-    ("expr-subscript", _set((*S1, "a"), "l1[0]"), "stages[1].a", "subscripting"),
-    ("expr-lambda", _set((*S1, "a"), "lambda: 0"), "stages[1].a", "a lambda"),
-    ("expr-bool", _set((*S1, "a"), True), "stages[1].a", "boolean"),
-    ("expr-list", _set((*S1, "a"), ["l1"]), "stages[1].a", "expected an expression string"),
-    ("expr-huge-power", _set((*S1, "a"), "9**9**9**9"), "stages[1].a", "exponent"),
-    ("expr-tower", _set((*S1, "a"), "((2**16)**16)**16"), "stages[1].a", "too large"),
-    ("expr-nested", _set((*S1, "a"), "(" * 10000 + "1" + ")" * 10000), "stages[1].a", "longer than"),
-    ("expr-long", _set((*S1, "a"), "1+" * 500_000 + "1"), "stages[1].a", "longer than"),
-    ("expr-complex", _set((*S1, "a"), "(-1)**(1/2)"), "stages[1].a", "not real"),
-    ("duplicate-stage", _set((*S1, "name"), "x"), "stages[1].name", "duplicate stage name"),
-    ("duplicate-variable", _dup_var, "stages[1].variable", "duplicate variable name"),
-    ("range-type", _set((*S0, "range"), "0 mm"), "stages[0].range", "expected an array"),
-    ("range-length", _set((*S0, "range"), ["0 mm"]), "stages[0].range", "must be [low, high]"),
-    ("range-reversed", _set((*S0, "range"), ["100 mm", "0 mm"]), "stages[0].range", "low must be less than high"),
-    ("range-empty", _set((*S0, "range"), ["1 mm", "1 mm"]), "stages[0].range", "low must be less than high"),
-    ("range-infinite", _set((*S0, "range"), ["0 mm", "1e999 mm"]), "stages[0].range[1]", "not finite"),
-    ("range-float-inf", _set((*S0, "range"), ["0 mm", float("inf")]), "stages[0].range[1]", "got float"),
-    ("range-unit", _set((*S1, "range"), ["-1 mm", "1 mm"]), "stages[1].range[0]", "not an angle"),
-    ("range-unknown-unit", _set((*S1, "range"), ["-1 blorp", "1 deg"]), "stages[1].range[0]", "unknown unit"),
-    ("repeatability-negative", _set((*S0, "repeatability"), "-1 um"), "stages[0].repeatability", "must be positive"),
-    ("repeatability-zero", _set((*S0, "repeatability"), "0 um"), "stages[0].repeatability", "must be positive"),
-    ("repeatability-bare-zero", _set((*S0, "repeatability"), 0), "stages[0].repeatability", "must be positive"),
-    ("repeatability-nan", _set((*S0, "repeatability"), float("nan")), "stages[0].repeatability", "quantity string"),
-    ("repeatability-nan-text", _set((*S0, "repeatability"), "nan um"), "stages[0].repeatability", "not a quantity"),
-    ("repeatability-inf", _set((*S0, "repeatability"), "1e400 um"), "stages[0].repeatability", "not finite"),
-    ("repeatability-unit", _set((*S1, "repeatability"), "1 um"), "stages[1].repeatability", "not an angle"),
-    ("repeatability-dimension", _set((*S0, "repeatability"), "1 urad"), "stages[0].repeatability", "not a length"),
+    ("variable-not-identifier", _set((*S0, "variable"), "d-x"), "stages[0] (x).variable", "is not an identifier"),
+    ("variable-pi", _set((*S1, "variable"), "pi"), "stages[1] (tilt).variable", "is not an identifier"),
+    ("variable-is-parameter", _rename_var, "stages[1] (tilt).variable", "has the name of a parameter"),
+    ("variable-absent", _set((*S0, "d"), "1/10"), "stages[0] (x).d", "must appear in d"),
+    ("variable-absent-revolute", _set((*S1, "theta"), "pi/2"), "stages[1] (tilt).theta", "must appear in theta"),
+    ("variable-misplaced-prismatic", _set((*S0, "theta"), "d_x"), "stages[0] (x).theta", "may appear only in d"),
+    ("variable-misplaced-revolute", _set((*S1, "a"), "theta_t"), "stages[1] (tilt).a", "may appear only in theta"),
+    ("variable-cancels", _set((*S0, "d"), "d_x - d_x + 1"), "stages[0] (x).d", "must appear in d"),
+    ("other-stage-variable", _set((*S1, "d"), "d_x"), "stages[1] (tilt).d", "unknown name 'd_x'"),
+    ("unknown-symbol", _set((*S1, "a"), "l7"), "stages[1] (tilt).a", "unknown name 'l7'"),
+    ("expr-call", _set((*S1, "a"), "__import__('os').system('true')"), "stages[1] (tilt).a", "a function call"),
+    ("expr-attribute", _set((*S1, "a"), "l1.real"), "stages[1] (tilt).a", "attribute access"),
+    ("expr-subscript", _set((*S1, "a"), "l1[0]"), "stages[1] (tilt).a", "subscripting"),
+    ("expr-lambda", _set((*S1, "a"), "lambda: 0"), "stages[1] (tilt).a", "a lambda"),
+    ("expr-bool", _set((*S1, "a"), True), "stages[1] (tilt).a", "boolean"),
+    ("expr-list", _set((*S1, "a"), ["l1"]), "stages[1] (tilt).a", "expected an expression string"),
+    ("expr-huge-power", _set((*S1, "a"), "9**9**9**9"), "stages[1] (tilt).a", "exponent"),
+    ("expr-tower", _set((*S1, "a"), "((2**16)**16)**16"), "stages[1] (tilt).a", "too large"),
+    ("expr-nested", _set((*S1, "a"), "(" * 10000 + "1" + ")" * 10000), "stages[1] (tilt).a", "longer than"),
+    ("expr-long", _set((*S1, "a"), "1+" * 500_000 + "1"), "stages[1] (tilt).a", "longer than"),
+    ("expr-complex", _set((*S1, "a"), "(-1)**(1/2)"), "stages[1] (tilt).a", "not real"),
+    ("duplicate-stage", _set((*S1, "name"), "x"), "stages[1] (x).name", "duplicate stage name"),
+    ("duplicate-variable", _dup_var, "stages[1] (tilt).variable", "duplicate variable name"),
+    ("range-type", _set((*S0, "range"), "0 mm"), "stages[0] (x).range", "expected an array"),
+    ("range-length", _set((*S0, "range"), ["0 mm"]), "stages[0] (x).range", "must be [low, high]"),
+    ("range-reversed", _set((*S0, "range"), ["100 mm", "0 mm"]), "stages[0] (x).range", "low must be less than high"),
+    ("range-empty", _set((*S0, "range"), ["1 mm", "1 mm"]), "stages[0] (x).range", "low must be less than high"),
+    ("range-infinite", _set((*S0, "range"), ["0 mm", "1e999 mm"]), "stages[0] (x).range[1]", "not finite"),
+    ("range-float-inf", _set((*S0, "range"), ["0 mm", float("inf")]), "stages[0] (x).range[1]", "got float"),
+    ("range-unit", _set((*S1, "range"), ["-1 mm", "1 mm"]), "stages[1] (tilt).range[0]", "not an angle"),
+    ("range-unknown-unit", _set((*S1, "range"), ["-1 blorp", "1 deg"]), "stages[1] (tilt).range[0]", "unknown unit"),
+    ("repeatability-negative", _set((*S0, "repeatability"), "-1 um"), "stages[0] (x).repeatability", "must be positive"),
+    ("repeatability-zero", _set((*S0, "repeatability"), "0 um"), "stages[0] (x).repeatability", "must be positive"),
+    ("repeatability-bare-zero", _set((*S0, "repeatability"), 0), "stages[0] (x).repeatability", "must be positive"),
+    ("repeatability-nan", _set((*S0, "repeatability"), float("nan")), "stages[0] (x).repeatability", "quantity string"),
+    ("repeatability-nan-text", _set((*S0, "repeatability"), "nan um"), "stages[0] (x).repeatability", "not a quantity"),
+    ("repeatability-inf", _set((*S0, "repeatability"), "1e400 um"), "stages[0] (x).repeatability", "not finite"),
+    ("repeatability-unit", _set((*S1, "repeatability"), "1 um"), "stages[1] (tilt).repeatability", "not an angle"),
+    ("repeatability-dimension", _set((*S0, "repeatability"), "1 urad"), "stages[0] (x).repeatability", "not a length"),
     ("scenario-unknown-stage", _set(("scenarios",), {"s": ["x", "zz"]}), "scenarios.s[1]", "unknown stage 'zz'"),
     ("scenario-empty", _set(("scenarios",), {"s": []}), "scenarios.s", "at least one stage"),
     ("scenario-twice", _set(("scenarios",), {"s": ["x", "x"]}), "scenarios.s[1]", "listed twice"),
     ("scenario-type", _set(("scenarios",), {"s": "x"}), "scenarios.s", "expected an array"),
     ("scenario-name", _set(("scenarios",), {"a b": ["x"]}), "scenarios.a b", "scenario name"),
     ("parameter-huge", _set(("parameters", "l1"), "2000 km"), "parameters.l1", "magnitude larger than"),
-    ("range-huge", _set((*S0, "range"), ["0 m", "1e300 m"]), "stages[0].range[1]", "magnitude larger than"),
-    ("repeatability-huge", _set((*S1, "repeatability"), "1e300 rad"), "stages[1].repeatability", "larger than"),
+    ("range-huge", _set((*S0, "range"), ["0 m", "1e300 m"]), "stages[0] (x).range[1]", "magnitude larger than"),
+    ("repeatability-huge", _set((*S1, "repeatability"), "1e300 rad"), "stages[1] (tilt).repeatability", "larger than"),
     ("entry-division-by-zero-parameter", lambda d: (d["parameters"].update(l1="0 m"),
                                                     d["stages"][1].update(a="1/l1")),
-     "stages[1].a", "not a finite real number"),
+     "stages[1] (tilt).a", "not a finite real number"),
     ("entry-root-of-negative-parameter", lambda d: (d["parameters"].update(l1="-1 m"),
                                                     d["stages"][1].update(a="l1**(1/2)")),
-     "stages[1].a", "not a finite real number"),
-    ("entry-pole-in-travel", _set((*S0, "d"), "1/(d_x - 1/20)"), "stages[0].d", "not a finite real number with the parameter values at d_x = 0.05"),
-    ("entry-huge-over-travel", _set((*S1, "theta"), "theta_t**16 * 10**12"), "stages[1].theta", "magnitude larger"),
+     "stages[1] (tilt).a", "not a finite real number"),
+    ("entry-pole-in-travel", _set((*S0, "d"), "1/(d_x - 1/20)"), "stages[0] (x).d", "not a finite real number with the parameter values at d_x = 0.05"),
+    ("entry-huge-over-travel", _set((*S1, "theta"), "theta_t**16 * 10**12"), "stages[1] (tilt).theta", "magnitude larger"),
     ("base-rotation-shape", _set(("base_rotation",), [[1, 0], [0, 1]]), "base_rotation", "3x3"),
     ("base-rotation-row", _set(("base_rotation",), [[1, 0, 0], [0, 1], [0, 0, 1]]), "base_rotation[1]", "3 numbers"),
     ("base-rotation-type", _set(("base_rotation",), [[1, 0, 0], [0, "1", 0], [0, 0, 1]]), "base_rotation[1][1]", "a number"),
