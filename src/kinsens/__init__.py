@@ -15,6 +15,7 @@ The package is layered; each folder is a layer and imports go only downward::
 Computing code returns frozen dataclasses; ``cli/`` renders them.
 ``tests/test_layers.py`` enforces the rule.  This module is the public API:
 :func:`load_chain`, :func:`derive`, :func:`jacobian`, :func:`sigma`,
+:func:`error_jacobian`, :func:`budget`,
 :func:`worst_case`, :mod:`kinsens.plots`, :class:`ChainError`, ...
 """
 
@@ -31,7 +32,8 @@ from kinsens.model.symbolic import Model, derive
 if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.sensitivity import sigma
     from kinsens.analysis.worstcase.search import WorstCase, worst_case
-    from kinsens.codegen.kernels import jacobian
+    from kinsens.codegen.kernels import error_jacobian, jacobian
+    from kinsens.analysis.budget import Budget, budget
 
 __all__ = [
     "__version__",
@@ -44,6 +46,9 @@ __all__ = [
     "load_chain",
     "derive",
     "jacobian",
+    "error_jacobian",
+    "budget",
+    "Budget",
     "sigma",
     "worst_case",
     "WorstCase",
@@ -53,6 +58,9 @@ __all__ = [
 # numeric entry points are imported on first use, so `import kinsens` stays light
 _LAZY = {
     "jacobian": ("kinsens.codegen.kernels", "jacobian"),
+    "error_jacobian": ("kinsens.codegen.kernels", "error_jacobian"),
+    "budget": ("kinsens.analysis.budget", "budget"),
+    "Budget": ("kinsens.analysis.budget", "Budget"),
     "sigma": ("kinsens.analysis.sensitivity", "sigma"),
     "worst_case": ("kinsens.analysis.worstcase.search", "worst_case"),
     "WorstCase": ("kinsens.analysis.worstcase.search", "WorstCase"),

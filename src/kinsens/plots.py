@@ -19,6 +19,7 @@ Main entry points
 * :func:`design_sweep` / :func:`plot_sweep` -- certified worst case as a
   parameter or a repeatability changes.
 * :func:`reproduce_chart` -- the paper's figures beside the computed ones.
+* :func:`plot_budget` -- the error-budget bar chart of ``kinsens budget --plot``.
 * :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
 """
 
@@ -59,6 +60,7 @@ __all__ = [
     "design_sweep",
     "plot_sweep",
     "reproduce_chart",
+    "plot_budget",
     "save_png",
     "check_png_path",
 ]
@@ -819,6 +821,66 @@ def reproduce_chart(rows: Sequence[Mapping[str, Any]] | Mapping[str, Any], path:
     fig.legend(handles, names, loc="outside lower center", ncols=2, fontsize=9, frameon=False)
     if target is not None:
         save_png(fig, target)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# error budgets
+
+#: Most bars per panel of :func:`plot_budget`; the smaller contributions are summed into one bar.
+BUDGET_BARS = 16
+
+
+def plot_budget(b: Any, chain: Chain | None = None, *, bars: int = BUDGET_BARS) -> Figure:
+    """The error-budget bar chart: contributions, largest first, with the cumulative line.
+
+    Parameters
+    ----------
+    b : kinsens.analysis.budget.Budget
+        From :func:`kinsens.budget`.
+    chain : Chain, optional
+        Unused except for the title (the budget names its chain).
+    bars : int
+        Most bars per panel; the rest are summed into one "others" bar.
+
+    Returns
+    -------
+    Figure
+        Two panels (position in µm, rotation in mdeg).  Bars: each component's
+        contribution ``h_k |c_k . u|`` at the worst configuration; line (right
+        axis): cumulative share of the worst case, which reaches 100 %.
+    """
+    fig = _new_figure((13.0, 6.0))
+    axes = fig.subplots(1, 2)
+    for ax, (title, ix, info) in zip(
+        axes, (("position error", b.position, INDICES["sigma_p"]), ("rotation error", b.rotation, INDICES["sigma_r"]))
+    ):
+        rows = sorted((c for c in ix.contributions if c.stage in b.active and c.contribution > 0), key=lambda c: -c.contribution)
+        labels = [f"{c.stage}.{c.component}" for c in rows]
+        vals = [c.contribution * info.scale for c in rows]
+        if len(rows) > bars:
+            rest = sum(vals[bars - 1 :])
+            labels = labels[: bars - 1] + [f"{len(rows) - bars + 1} others"]
+            vals = vals[: bars - 1] + [rest]
+        x = np.arange(len(vals))
+        ax.bar(x, vals, color="tab:blue")
+        ax.set_xticks(x)
+        ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=8)
+        ax.set_ylabel(f"contribution [{info.unit}]")
+        total = ix.worst_case * info.scale
+        ax.set_title(
+            f"{title}: worst case {total:.4g} {info.unit}, RSS {ix.rss * info.scale:.4g} {info.unit}"
+            + ("" if ix.certified else " (not certified)"),
+            fontsize=10,
+        )
+        ax.grid(True, axis="y", alpha=0.3)
+        twin = ax.twinx()
+        cum = np.cumsum(vals) / total * 100 if total > 0 else np.zeros(len(vals))
+        twin.plot(x, cum, color="tab:red", marker="o", markersize=3)
+        twin.set_ylim(0, 105)
+        twin.set_ylabel("cumulative share of the worst case [%]", color="tab:red")
+    where = "at the given configuration" if b.at else "at the worst configuration over the workspace"
+    fig.suptitle(f"{b.chain}: error budget {where} ({', '.join(b.active)})", fontsize=11)
     return fig
 
 

@@ -62,6 +62,7 @@ __all__ = [
     "max_norm_zonotope",
     "max_norm_brute",
     "max_norm_vertex",
+    "max_norm_signs",
     "configurations",
     "BRUTE_FORCE_MAX",
     "FUSED_MAX",
@@ -389,7 +390,45 @@ def max_norm_zonotope(G: Any, *, tol: float = TOL) -> np.ndarray:
     return out
 
 
-def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -> np.ndarray:
+def max_norm_signs(G: Any, *, tol: float = TOL) -> tuple[np.ndarray, np.ndarray]:
+    """``max ||G[k] s||`` over sign vectors and a sign vector attaining it.
+
+    The same candidates as :func:`max_norm_vertex` (every sign vector for at
+    most :data:`BRUTE_FORCE_MAX` columns, else those of the zonotope method),
+    keeping the best one.
+
+    Parameters
+    ----------
+    G : array_like, shape (N, 3, m)
+        Generators per configuration.
+    tol : float
+
+    Returns
+    -------
+    values : ndarray, shape (N,)
+    signs : ndarray, shape (N, m)
+        Entries +1 or -1 with ``||G[k] signs[k]|| = values[k]``.
+    """
+    G = np.asarray(G, dtype=float)
+    N, _, m = G.shape
+    if m == 0:
+        return np.zeros(N), np.zeros((N, 0))
+    if m <= BRUTE_FORCE_MAX:
+        S = _sign_vectors(m)  # (2^(m-1), m)
+        X = np.einsum("ncm,km->nkc", G, S)
+        F = np.einsum("nkc,nkc->nk", X, X)
+        k = np.argmax(F, axis=1)
+        return np.sqrt(F[np.arange(N), k]), S[k]
+    ii, jj = np.triu_indices(m, 1)
+    values = np.empty(N)
+    signs = np.empty((N, m))
+    for n in range(N):
+        v, sg = _zonotope_chunk(G[n : n + 1], ii, jj, tol, want_signs=True)
+        values[n], signs[n] = v[0], sg[0]
+    return values, signs
+
+
+def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float, want_signs: bool = False) -> Any:
     GT = np.ascontiguousarray(np.swapaxes(G, 1, 2))  # (N, m, 3): generators as rows
     gn = np.linalg.norm(GT, axis=2)  # (N, m)
     # unit generators (zero ones stay zero): the sign tests are then plain |dot| > tol
@@ -411,18 +450,33 @@ def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -
     X2 = (np.sign(DW) * decided2) @ GT  # the entries fixed by w
     # the rest is parallel to g_i (or zero): s_l = s_i sign(g_l . g_i)
     rest = ~(decided1 | decided2)
-    X3 = np.copysign(rest, Ui @ U) @ GT
+    S3 = np.copysign(rest, Ui @ U)
+    X3 = S3 @ GT
+    if want_signs:  # one configuration at a time: keep the best candidate's sign vector
+        S1, S2 = np.sign(D) * decided1, np.sign(DW) * decided2
+        best_s = np.ones(G.shape[2])
     for ws in (1.0, -1.0):
         base = X1 + ws * X2
         for ks in (1.0, -1.0):
             X = base + ks * X3
-            np.maximum(best, np.einsum("npc,npc->np", X, X).max(axis=1), out=best)
+            F = np.einsum("npc,npc->np", X, X)
+            if want_signs:
+                p = int(np.argmax(F[0]))
+                if F[0, p] > best[0]:
+                    best_s = _signs(S1[0, p] + ws * S2[0, p] + ks * S3[0, p])
+            np.maximum(best, F.max(axis=1), out=best)
     # the sign vector aligned with the largest generator (all-parallel sets have no v)
     kmax = np.argmax(gn, axis=1)
     gk = GT[np.arange(G.shape[0]), kmax]  # (N, 3)
     s = _signs(np.einsum("nmc,nc->nm", GT, gk))
     x = np.einsum("nmc,nm->nc", GT, s)
-    np.maximum(best, np.einsum("nc,nc->n", x, x), out=best)
+    fx = np.einsum("nc,nc->n", x, x)
+    if want_signs:
+        if fx[0] > best[0]:
+            best_s = s[0]
+        np.maximum(best, fx, out=best)
+        return np.sqrt(best), best_s[None, :]
+    np.maximum(best, fx, out=best)
     return np.sqrt(best)
 
 

@@ -31,6 +31,7 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "mc": ("kinsens.cli.mc", "run"),
     "plot": ("kinsens.cli.plot", "run"),
     "batch": ("kinsens.cli.batch", "run"),
+    "budget": ("kinsens.cli.budget", "run"),
 }
 
 
@@ -69,6 +70,17 @@ def build_parser() -> argparse.ArgumentParser:
     act.add_argument("--scenario", metavar="NAME")
     act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names")
     p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("budget", help="error budget: every error component, worst case, RSS, contributions")
+    p.add_argument("chain", metavar="CHAIN")
+    act = p.add_mutually_exclusive_group()
+    act.add_argument("--scenario", metavar="NAME")
+    act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names")
+    p.add_argument("--at", metavar="var=VALUE,...", default=None, help="a configuration, with units (theta_t=12deg,d_x1=150mm)")
+    p.add_argument("--sigmas", metavar="K", type=float, default=None,
+                   help="quantiles with normal components, half-width = K standard deviations (default: uniform)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="also write the budget bar chart")
 
     p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
     p.add_argument("--json", action="store_true")

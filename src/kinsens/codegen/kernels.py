@@ -39,7 +39,7 @@ from kinsens.core.fileio import write_atomic
 from kinsens.core.resources import generated_dir
 from kinsens.model.chain import Chain
 
-__all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "candidates", "evaluate_chunked"]
+__all__ = ["Kernel", "load", "load_module", "jacobian", "error_jacobian", "cache_dir", "candidates", "evaluate_chunked"]
 
 _MODULES: dict[str, ModuleType] = {}
 _KERNELS: dict[Chain, Kernel] = {}  # per chain (frozen, hashable): no hashing of templates per call
@@ -164,6 +164,16 @@ class Kernel:
         """Jacobian [J_v; J_w], (N, 6, n) or (6, n), D-H frame 0."""
         return self.module.jacobian(Q, self._params(params), out)
 
+    def error_jacobian(
+        self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Error Jacobian of all six components of every stage, (N, 6, 6n) or (6, 6n), D-H frame 0.
+
+        Columns in the order of the module's ``ERROR_SLOTS``; select those of
+        ``chain.error_components`` with ``chain.error_columns()``.
+        """
+        return self.module.error_jacobian(Q, self._params(params), out)
+
     def sigma(
         self, Q: Any, rho: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None
     ) -> np.ndarray:
@@ -213,6 +223,28 @@ def jacobian(chain: Chain, Q: Any) -> np.ndarray:
         Rows vx vy vz wx wy wz, in D-H frame 0, with the chain's parameter values.
     """
     return load(chain).jacobian(Q)
+
+
+def error_jacobian(chain: Chain, Q: Any) -> np.ndarray:
+    """Error Jacobian of *chain* at configurations *Q*: the columns of ``chain.error_components``.
+
+    Parameters
+    ----------
+    chain : Chain
+    Q : array_like, shape (N, n) or (n,)
+        Joint values in SI (metres, radians), in stage order.
+
+    Returns
+    -------
+    ndarray, shape (N, 6, m) or (6, m)
+        ``m = len(chain.error_components)``; column k is the tool's
+        ``[dp; dphi]`` (D-H frame 0; m and rad) per unit (m or rad; per joint
+        unit for a repeatability) of error component k, an error twist
+        ``Trans(dx, dy, dz) Rot(rx, ry, rz)`` at the stage's joint frame.  A
+        stage's repeatability column is its column of :func:`jacobian`.
+    """
+    full = load(chain).error_jacobian(Q)
+    return np.ascontiguousarray(full[..., list(chain.error_columns())])
 
 
 def evaluate_chunked(

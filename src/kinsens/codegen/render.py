@@ -58,9 +58,9 @@ from kinsens.codegen.printer import (
 from kinsens.core.errors import UsageError
 from kinsens.core.fileio import write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
-from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
+from kinsens.model.chain import BUILTIN_FILES, Chain, error_slots, load_chain
 from kinsens.model.expr import is_identifier
-from kinsens.model.symbolic import derive
+from kinsens.model.symbolic import derive, error_jacobian
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -351,6 +351,8 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
     rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
     jac = model.jacobian
     jacobian = [(f"{i}, {j}", jac[i, j]) for i in range(6) for j in range(n)]
+    ejac = error_jacobian(model, simplify=simplify)
+    error_jac = [(f"{i}, {j}", ejac[i, j]) for i in range(6) for j in range(6 * n)]
     blocks = [
         sigma_structure(chain, sympy.Matrix(model.jacobian_w), "sigma_r", 0),
         sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1),
@@ -396,6 +398,8 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
         "position": _function(chain, printer, position),
         "rotation": _function(chain, printer, rotation),
         "jacobian": _function(chain, printer, jacobian),
+        "error_jacobian": _function(chain, printer, error_jac),
+        "error_slots": [list(error_slots(s.joint)) for s in chain.stages],
         "sigma": sigma_fn,
         "kinsens_version": __version__,
         "sympy_version": sympy.__version__,

@@ -44,6 +44,8 @@ __all__ = [
     "read_text_file",
     "loads_toml",
     "type_name",
+    "ERROR_KEYS",
+    "error_slots",
 ]
 
 Joint = Literal["prismatic", "revolute"]
@@ -68,6 +70,21 @@ _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
 _TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios"}
 _STAGE_KEYS = ("name", "joint", "variable", "a", "alpha", "d", "theta", "range", "repeatability")
+_OPTIONAL_STAGE_KEYS = ("errors",)
+#: Error components of a stage's ``errors`` table, in their canonical order: translations
+#: along and rotations about the x, y, z axes of the stage's joint frame.
+ERROR_KEYS = ("dx", "dy", "dz", "rx", "ry", "rz")
+
+
+def error_slots(joint: str) -> tuple[str, ...]:
+    """The six error components of a stage of kind *joint*, in column order.
+
+    ``"repeatability"`` (the error along or about the joint's own axis: ``dz``
+    of a prismatic stage, ``rz`` of a revolute one) first, then the other five
+    of :data:`ERROR_KEYS` in their order.
+    """
+    own = "dz" if joint == "prismatic" else "rz"
+    return ("repeatability", *(k for k in ERROR_KEYS if k != own))
 _DH_KEYS = ("a", "alpha", "d", "theta")
 
 
@@ -90,6 +107,11 @@ class Stage:
         ``(low, high)`` travel of the variable, SI (metres or radians).
     repeatability : float
         Half-width of the stage's error box, SI (metres or radians).
+    errors : tuple of (str, float)
+        The other error components given in the stage's ``errors`` table, as
+        ``(key, half-width)`` pairs in the order of :data:`ERROR_KEYS` (SI:
+        metres for ``dx dy dz``, radians for ``rx ry rz``), in the stage's
+        joint frame.  Empty when the table is absent.
     """
 
     name: str
@@ -101,6 +123,12 @@ class Stage:
     theta: sympy.Expr
     range: tuple[float, float]
     repeatability: float
+    errors: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def error_components(self) -> tuple[tuple[str, float], ...]:
+        """``(component, half-width)`` of this stage: ``("repeatability", r)`` first, then :attr:`errors`."""
+        return (("repeatability", self.repeatability), *self.errors)
 
     @property
     def symbol(self) -> sympy.Symbol:
@@ -242,6 +270,38 @@ class Chain:
                 names.add(item)
         return tuple(s.name for s in self.stages if s.name in names)
 
+    @property
+    def error_components(self) -> tuple[tuple[str, str], ...]:
+        """``(stage, component)`` of every error component, the columns of the error Jacobian.
+
+        Stages in chain order; within a stage ``"repeatability"`` first, then
+        those of ``"dx", "dy", "dz", "rx", "ry", "rz"`` given in its ``errors``
+        table, in that order.  Every stage's components are listed whatever
+        the scenario.
+        """
+        return tuple((s.name, comp) for s in self.stages for comp, _ in s.error_components)
+
+    @property
+    def has_errors(self) -> bool:
+        """Whether any stage has an ``errors`` table (components beyond its repeatability)."""
+        return any(s.errors for s in self.stages)
+
+    def error_half_widths(self, active: str | Iterable[str] | None = None) -> tuple[float, ...]:
+        """Half-width of every error component (order of :attr:`error_components`), SI; 0 for locked stages."""
+        names = set(self.resolve_active(active))
+        return tuple(h if s.name in names else 0.0 for s in self.stages for _, h in s.error_components)
+
+    def error_columns(self) -> tuple[int, ...]:
+        """Index of every error component among the ``6 n`` columns of the generated error-Jacobian kernel.
+
+        The kernel has six columns per stage, in the order of :func:`error_slots`.
+        """
+        out = []
+        for i, s in enumerate(self.stages):
+            slots = error_slots(s.joint)
+            out.extend(6 * i + slots.index(comp) for comp, _ in s.error_components)
+        return tuple(out)
+
     def rho(self, active: str | Iterable[str] | None = None) -> tuple[float, ...]:
         """Error half-widths per stage, SI, with 0 for locked stages."""
         names = set(self.resolve_active(active))
@@ -272,6 +332,42 @@ class Chain:
             stages[i] = dataclasses.replace(stages[i], repeatability=float(value))
         return dataclasses.replace(self, stages=tuple(stages))
 
+    def with_errors(self, values: Mapping[str, float]) -> Chain:
+        """A copy with error half-widths (SI) set, keys ``"stage.component"`` (``"tilt.rx"``).
+
+        A component may be ``repeatability`` or one of the stage's five other
+        components of ``dx dy dz rx ry rz`` (a value of 0 removes it from the
+        stage's ``errors``).
+        """
+        stages = list(self.stages)
+        for key, value in values.items():
+            stage_name, dot, comp = str(key).partition(".")
+            if not dot:
+                raise UsageError(f"error key {key!r} must be \"stage.component\" (e.g. \"tilt.rx\")")
+            i = self.stage_index(stage_name)
+            st = stages[i]
+            slots = error_slots(st.joint)
+            if comp not in slots:
+                raise UsageError(
+                    f"error key {key!r}: unknown component {comp!r} of the {st.joint} stage {stage_name!r} "
+                    f"(allowed: {', '.join(slots)})"
+                )
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                    and 0 <= value <= MAX_MAGNITUDE):
+                raise UsageError(f"error {key!r} must be a finite half-width >= 0 and at most {MAX_MAGNITUDE:g}, got {value!r}")
+            if comp == "repeatability":
+                if not value > 0:
+                    raise UsageError(f"error {key!r}: a repeatability must be positive")
+                stages[i] = dataclasses.replace(st, repeatability=float(value))
+                continue
+            given = dict(st.errors)
+            if value > 0:
+                given[comp] = float(value)
+            else:
+                given.pop(comp, None)
+            stages[i] = dataclasses.replace(st, errors=tuple((k, given[k]) for k in ERROR_KEYS if k in given))
+        return dataclasses.replace(self, stages=tuple(stages))
+
     # ---- identity -----------------------------------------------------------
     def structure(self) -> dict[str, Any]:
         """Canonical content that determines the kinematics' form (no values).
@@ -294,6 +390,8 @@ class Chain:
         data["parameter_values"] = {k: repr(float(v)) for k, v in self.parameters.items()}
         data["ranges"] = [[repr(lo), repr(hi)] for lo, hi in self.ranges]
         data["repeatabilities"] = [repr(r) for r in self.repeatabilities]
+        if self.has_errors:  # absent otherwise, so chains without errors keep their hashes
+            data["errors"] = [{k: repr(v) for k, v in s.errors} for s in self.stages]
         data["scenarios"] = {k: list(v) for k, v in self.scenarios.items()}
         return data
 
@@ -554,8 +652,9 @@ class _Validator:
         at = f"stages[{i}]"
         raw = self.expect(raw, dict, at, "a table")
         for key in raw:
-            if key not in _STAGE_KEYS:
-                raise self.fail(f"{at}.{key}", f"unknown key (allowed: {', '.join(_STAGE_KEYS)})")
+            if key not in _STAGE_KEYS and key not in _OPTIONAL_STAGE_KEYS:
+                allowed = ", ".join((*_STAGE_KEYS, *_OPTIONAL_STAGE_KEYS))
+                raise self.fail(f"{at}.{key}", f"unknown key (allowed: {allowed})")
         for key in _STAGE_KEYS:
             if key not in raw:
                 raise self.fail(f"{at}.{key}", "missing required key")
@@ -600,14 +699,44 @@ class _Validator:
             raise self.fail(f"{at}.repeatability", "must be positive")
         if rep > MAX_MAGNITUDE:
             raise self.fail(f"{at}.repeatability", f"larger than {MAX_MAGNITUDE:g} {unit}")
+        errors = self.errors(raw.get("errors"), at, name, joint)
         return Stage(
             name=name,
             joint=joint,  # type: ignore[arg-type]
             variable=variable,
             range=(lo, hi),
             repeatability=rep,
+            errors=errors,
             **exprs,
         )
+
+    def errors(self, value: Any, at: str, name: str, joint: str) -> tuple[tuple[str, float], ...]:
+        """The stage's ``errors`` table: half-widths (SI) of the components other than the repeatability."""
+        if value is None:
+            return ()
+        where = f"{at}.errors"
+        table = self.expect(value, dict, f"{where} (stage {name})", "a table of half-widths ([stages.errors])")
+        own = "dz" if joint == "prismatic" else "rz"
+        given: dict[str, float] = {}
+        for key, text in table.items():
+            w = f"{where}.{key} (stage {name})"
+            if key not in ERROR_KEYS:
+                raise self.fail(w, f"unknown error component (allowed: {', '.join(ERROR_KEYS)})")
+            if key == own:
+                raise self.fail(
+                    w,
+                    f"the {key} of a {joint} stage is its motion's own axis: that error is the stage's "
+                    f"repeatability; give it once, as repeatability, not also as errors.{key}",
+                )
+            dimension: Literal["length", "angle"] = "length" if key.startswith("d") else "angle"
+            h = parse_quantity(text, dimension, file=self.file, where=w)
+            unit = "m" if dimension == "length" else "rad"
+            if not h >= 0:
+                raise self.fail(w, "must be >= 0 (a half-width)")
+            if h > MAX_MAGNITUDE:
+                raise self.fail(w, f"larger than {MAX_MAGNITUDE:g} {unit}")
+            given[key] = float(h)
+        return tuple((k, given[k]) for k in ERROR_KEYS if k in given)
 
     def scenarios(self, value: Any, stage_names: set[str]) -> dict[str, tuple[str, ...]]:
         table = self.expect(value, dict, "scenarios", "a table of stage-name arrays")

@@ -17,13 +17,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import sympy
 
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import Chain
 
-__all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies"]
+__all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies", "joint_frame", "error_jacobian"]
 
 
 def _rot_z(t: sympy.Expr) -> sympy.Matrix:
@@ -86,6 +87,12 @@ class Model:
         3 x n rotational Jacobian (rows wx wy wz; rad per joint unit).
     frame : {"dh0", "base"}
         The frame the matrices are expressed in.
+    joint_frames : tuple of sympy.ImmutableMatrix
+        Per stage, the exact 4 x 4 transform from D-H frame 0 (or the base
+        frame) to the stage's joint frame: the frame right after the joint's
+        own motion, whose z is the joint axis (standard D-H:
+        ``F_{i-1} Rz(theta_i) Tz(d_i)``; modified D-H: frame ``i``).  The
+        stage's error twist acts there (:func:`error_jacobian`).
     """
 
     chain: Chain
@@ -94,6 +101,7 @@ class Model:
     jacobian_v: sympy.ImmutableMatrix
     jacobian_w: sympy.ImmutableMatrix
     frame: str = "dh0"
+    joint_frames: tuple[sympy.ImmutableMatrix, ...] = ()
 
     @property
     def jacobian(self) -> sympy.ImmutableMatrix:
@@ -117,6 +125,9 @@ class Model:
             jacobian_v=sympy.ImmutableMatrix(b * self.jacobian_v),
             jacobian_w=sympy.ImmutableMatrix(b * self.jacobian_w),
             frame="base",
+            joint_frames=tuple(
+                sympy.ImmutableMatrix(sympy.diag(b, 1) * sympy.Matrix(f)) for f in self.joint_frames
+            ),
         )
 
     def dependencies(self) -> tuple[str, ...]:
@@ -223,9 +234,11 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
     w_columns: list[sympy.Matrix] = []
     prefixes: list[sympy.Matrix] = []  # transform from frame 0 to the frame before stage i
     transforms: list[sympy.Matrix] = []
+    frames: list[sympy.ImmutableMatrix] = []
     for stage in chain.stages:
         frame_before = t
         a_i = dh_transform(stage.a, stage.alpha, stage.d, stage.theta, chain.convention)
+        frames.append(sympy.ImmutableMatrix(frame_before * joint_frame(stage, chain.convention)))
         prefixes.append(frame_before)
         transforms.append(a_i)
         t = t * a_i
@@ -261,7 +274,82 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
         rotation=sympy.ImmutableMatrix(rotation),
         jacobian_v=sympy.ImmutableMatrix(jacobian_v),
         jacobian_w=sympy.ImmutableMatrix(jacobian_w),
+        joint_frames=tuple(frames),
     )
+
+
+def joint_frame(stage: Any, convention: str) -> sympy.Matrix:
+    """Transform from the frame before *stage*'s D-H row to its joint frame (4 x 4, exact).
+
+    Standard D-H: ``Rz(theta) Tz(d)`` (before the link's ``a``, ``alpha``);
+    modified D-H: the whole row ``Rx(alpha) Tx(a) Rz(theta) Tz(d)`` (frame ``i``).
+    """
+    if convention == "standard":
+        return _rot_z(stage.theta) * _trans(z=stage.d)
+    return dh_transform(stage.a, stage.alpha, stage.d, stage.theta, "modified")
+
+
+def _axis_columns(frame: sympy.Matrix, arm: sympy.Matrix) -> list[sympy.Matrix]:
+    """Error-Jacobian columns of ``dx dy dz rx ry rz`` at a joint frame (6 x 1 each).
+
+    ``frame`` is the 4 x 4 joint frame (rotation ``R``, origin ``o``), ``arm``
+    the tool point minus ``o``.  A translation ``e`` along the frame's axis
+    ``k`` moves the tool by ``R[:, k] e``; a small rotation about it by
+    ``(R[:, k] x arm) e`` and turns it by ``R[:, k] e``.
+    """
+    zero = sympy.zeros(3, 1)
+    cols = [sympy.Matrix.vstack(frame[:3, k], zero) for k in range(3)]
+    for k in range(3):
+        axis = sympy.Matrix(frame[:3, k])
+        cols.append(sympy.Matrix.vstack(axis.cross(arm), axis))
+    return cols
+
+
+def error_jacobian(model: Model, simplify: bool = True) -> sympy.ImmutableMatrix:
+    """Error Jacobian of every stage's six error components, 6 x 6n, exact.
+
+    Columns: six per stage, in stage order, within a stage in the order of
+    :func:`kinsens.model.chain.error_slots`: the repeatability (the stage's
+    column of ``J``: the error along or about the joint's own axis, per unit of
+    the joint variable), then the other five of ``dx dy dz rx ry rz``.  Rows
+    ``[dp; dphi]`` in the model's frame (D-H frame 0 from :func:`derive`).
+    To first order, an error twist ``E = Trans(dx, dy, dz) Rot(rx, ry, rz)``
+    inserted at the joint frame ``F_j`` (rotation ``R_j``, origin ``o_j``)
+    gives ``dp = R_j e_d + (R_j e_r) x (p - o_j)``, ``dphi = R_j e_r``, ``p``
+    the tool point (:attr:`Model.position`).
+
+    Parameters
+    ----------
+    model : Model
+        From :func:`derive`, with :attr:`Model.joint_frames`.
+    simplify : bool, default True
+        Trigonometric simplification of the small entries (exact either way).
+
+    Returns
+    -------
+    sympy.ImmutableMatrix, shape (6, 6 n)
+    """
+    return _error_jacobian_cached(model, simplify)
+
+
+@lru_cache(maxsize=64)
+def _error_jacobian_cached(model: Model, simplify: bool) -> sympy.ImmutableMatrix:
+    from kinsens.model.chain import error_slots
+
+    chain = model.chain
+    if len(model.joint_frames) != chain.n:
+        raise ValueError("the model has no joint frames (derive it with kinsens.model.symbolic.derive)")
+    position = sympy.Matrix(model.position)
+    jac = model.jacobian
+    columns: list[sympy.Matrix] = []
+    for j, stage in enumerate(chain.stages):
+        frame = sympy.Matrix(model.joint_frames[j])
+        axis_cols = _axis_columns(frame, position - frame[:3, 3])
+        by_key = dict(zip(("dx", "dy", "dz", "rx", "ry", "rz"), axis_cols))
+        for slot in error_slots(stage.joint):
+            columns.append(sympy.Matrix(jac[:, j]) if slot == "repeatability" else by_key[slot])
+    matrix = sympy.Matrix.hstack(*columns).applyfunc(lambda e: _tidy(e, simplify))
+    return sympy.ImmutableMatrix(matrix)
 
 
 #: Largest total operation count of the 12 entries of a frame transform that

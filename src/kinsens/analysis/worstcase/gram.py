@@ -14,6 +14,7 @@ The result is a :class:`Prep`, cached per kinematic form.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +24,7 @@ from kinsens.core.interval import IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import derive
 
-__all__ = ["MAX_ENUMERATED", "trig_canonical"]
+__all__ = ["MAX_ENUMERATED", "trig_canonical", "prepare_columns"]
 
 #: Largest number of active non-zero columns whose sign vectors the bound enumerates.
 MAX_ENUMERATED = 10
@@ -97,8 +98,47 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
     model = derive(chain, simplify=False)
     block = model.jacobian_w if which == "r" else model.jacobian_v
-    cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
-    columns = [sympy.Matrix(block[:, i]) for i in cols]
+    return prepare_columns(key, chain, which, [block[:, i] for i in range(chain.n)], moving, tuple(range(chain.n)))
+
+
+def prepare_columns(
+    key: Any,
+    chain: Chain,
+    which: str,
+    all_columns: Sequence[sympy.Matrix],
+    moving: tuple[bool, ...],
+    column_stages: tuple[int, ...],
+) -> _Prep:
+    """Symbolic data of one index for any 3 x 1 columns with half-widths (cached under *key*).
+
+    Parameters
+    ----------
+    key : hashable
+        Cache key: it must determine the columns and *moving* (e.g. the
+        kinematic form, the index and the flags).
+    chain : Chain
+        The chain (variables, parameters, stage kinds).
+    which : {"r", "p"}
+        Recorded in the result.
+    all_columns : sequence of sympy.Matrix (3 x 1)
+        The candidate columns (J_w or J_v columns, or error-Jacobian columns),
+        in the chain's variable and parameter symbols.
+    moving : tuple of bool
+        Per column, whether it has a positive half-width.
+    column_stages : tuple of int
+        Per column, the index of the stage it belongs to (for the rotational
+        invariance about the first revolute axis).
+
+    Returns
+    -------
+    _Prep
+        ``cols`` index *all_columns*; the bounders take the half-widths of ``cols``.
+    """
+    hit = _PREP_CACHE.get(key)
+    if hit is not None:
+        return hit
+    cols = tuple(i for i in range(len(all_columns)) if moving[i] and not all(e == 0 for e in all_columns[i]))
+    columns = [sympy.Matrix(all_columns[i]) for i in cols]
     joint = {s.symbol: s.variable for s in chain.stages}
     col_free: set[sympy.Symbol] = set()
     for c in columns:
@@ -126,7 +166,7 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
         # column lies below it, the Gram matrix (hence sigma) does not depend on its variable
         first_rev = next((i for i, st in enumerate(chain.stages) if st.joint == "revolute"), None)
         entries = [e for c in columns for e in c]
-        if first_rev is not None and min(cols) >= first_rev and chain.variables[first_rev] in searched:
+        if first_rev is not None and min(column_stages[i] for i in cols) >= first_rev and chain.variables[first_rev] in searched:
             st = chain.stages[first_rev]
             searched = tuple(v for v in searched if v != st.variable)
             fixed = sympy.Float(0.5 * (st.range[0] + st.range[1]))  # any value: it is set at mid-travel

@@ -70,7 +70,7 @@ from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, _prepare, _reduce_ra
 from kinsens.core.interval import Interval
 from kinsens.model.chain import Chain
 
-__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "MAX_ENUMERATED", "RTOL"]
+__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "maximize_prepared", "MAX_ENUMERATED", "RTOL"]
 
 #: A zero maximum counts as certified when its bound is at most this (SI: metres or radians),
 #: far below any physical error; outward rounding of F = sigma^2 leaves bounds of ~1e-150.
@@ -400,6 +400,53 @@ def maximize_index(
     names = chain.resolve_active(active)
     rho_all = np.asarray(chain.rho(names), dtype=float)
     prep = _prepare(chain, which, tuple(bool(r > 0) for r in rho_all))
+
+    def value_at(q: np.ndarray) -> float:
+        sr, sp = _sigma_values(chain, q, names)
+        return sr if which == "r" else sp
+
+    return maximize_prepared(
+        chain, prep, rho_all, value_at if evaluate else None, time_budget=time_budget, ranges=ranges, rtol=rtol, t0=t0
+    )
+
+
+def maximize_prepared(
+    chain: Chain,
+    prep: Any,
+    half_widths: np.ndarray,
+    value_at: Any = None,
+    *,
+    time_budget: float = 5.0,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+    rtol: float = RTOL,
+    t0: float | None = None,
+) -> IndexMax:
+    """Certified maximum over the workspace of ``max ||sum_k e_k c_k(q)||``, ``|e_k| <= h_k``.
+
+    The columns ``c_k`` are those given to
+    :func:`kinsens.analysis.worstcase.gram.prepare_columns` (or the Jacobian
+    block of :func:`maximize_index`).
+
+    Parameters
+    ----------
+    chain : Chain
+        Its travels define the box.
+    prep : _Prep
+        From :func:`~kinsens.analysis.worstcase.gram.prepare_columns`.
+    half_widths : ndarray, shape (m,)
+        Half-width of every candidate column, SI (0 for inactive ones).
+    value_at : callable, optional
+        ``q (n,) -> value`` computing the index exactly at the returned
+        configuration (else the rigorous lower bound there).
+    time_budget, ranges, rtol
+        As for :func:`maximize_index`.
+
+    Returns
+    -------
+    IndexMax
+    """
+    t0 = time.perf_counter() if t0 is None else t0
+    rho_all = np.asarray(half_widths, dtype=float)
     pvals = [Interval.point(float(chain.parameters[p])) for p in prep.parameters]
     rho = rho_all[list(prep.cols)]
     box = np.asarray(chain.ranges, dtype=float)
@@ -443,9 +490,8 @@ def maximize_index(
         bound_s = float(np.nextafter(math.sqrt(max(bound, 0.0)), np.inf)) if bound > 0 else 0.0
     else:
         lower_s, bound_s = max(lower, 0.0), max(bound, 0.0)
-    if evaluate:
-        sr, sp = _sigma_values(chain, q, names)
-        value = sr if which == "r" else sp
+    if value_at is not None:
+        value = float(value_at(q))
     else:
         value = lower_s
     bound_s = max(bound_s, value)

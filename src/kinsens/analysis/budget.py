@@ -1,0 +1,423 @@
+"""Error budgets: every error component of every stage, worst case, RSS and who contributes.
+
+Each active stage has error components ``e_k`` with half-widths ``h_k``: its
+repeatability (along or about its own axis) and the components of its
+``errors`` table (``dx dy dz rx ry rz``, a small error twist
+``Trans(dx, dy, dz) Rot(rx, ry, rz)`` at the stage's joint frame).  To first
+order the tool error is linear, ``[dp; dphi] = sum_k e_k c_k(q)`` with ``c_k``
+the columns of the error Jacobian (:func:`kinsens.codegen.kernels.error_jacobian`,
+6 x m, D-H frame 0).  For each index (position ``dp``, rotation ``dphi``):
+
+* **worst case** at ``q``: ``max ||sum_k e_k c_k||`` over the box ``|e_k| <= h_k``,
+  exactly, by the zonotope method of :mod:`kinsens.analysis.sensitivity`
+  (any number of components);
+* over the **workspace**: the same maximized over the stages' travels and
+  certified by the worst-case engine (:mod:`kinsens.analysis.worstcase`) fed
+  with the error-Jacobian columns and their half-widths; constant columns
+  that are parallel are merged first (exact: ``[-h_a a, h_a a] + [-h_b b, h_b b]
+  = [-(h_a + |l| h_b) a, ...]`` for ``b = l a``);
+* **contributions** at the worst configuration: with ``u`` the direction of the
+  worst-case error, component ``k`` contributes ``h_k |c_k . u|``; they sum
+  exactly to the worst case (at the maximizing vertex every term
+  ``s_k h_k c_k . u`` is non-negative);
+* **RSS**: ``sqrt(sum_k (h_k |c_k|)^2)``, and each component's share of its square;
+* **quantiles** of ``|dp|`` and ``|dphi|`` at that configuration from a seeded
+  Monte Carlo on the linear model, each component uniform on its interval or
+  normal with the half-width at ``sigmas`` standard deviations.
+
+With no ``errors`` tables the components are the repeatabilities, the columns
+are those of ``J`` and the budget equals sigma.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from kinsens.analysis.sensitivity import configurations, max_norm_signs
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import Chain
+
+__all__ = ["Budget", "IndexBudget", "Contribution", "budget", "budget_at", "SAMPLES"]
+
+#: Monte Carlo samples of the linear model for the quantiles.
+SAMPLES = 200_000
+_ROWS = {"position": slice(0, 3), "rotation": slice(3, 6)}
+
+
+@dataclass(frozen=True)
+class Contribution:
+    """One error component's share of an index's budget (SI: metres or radians).
+
+    Attributes
+    ----------
+    stage, component : str
+        ``component`` is ``"repeatability"`` or one of ``dx dy dz rx ry rz``.
+    half_width : float
+        ``h_k`` (m or rad; the joint unit for a repeatability).
+    contribution : float
+        ``h_k |c_k . u|`` at the worst configuration, ``u`` the direction of the
+        worst-case error (m for position, rad for rotation).
+    rss_share : float
+        ``(h_k |c_k|)^2 / rss^2`` (0 when the RSS is 0).
+    """
+
+    stage: str
+    component: str
+    half_width: float
+    contribution: float
+    rss_share: float
+
+
+@dataclass(frozen=True)
+class IndexBudget:
+    """The budget of one index: tool position error (m) or rotation error (rad).
+
+    Attributes
+    ----------
+    worst_case : float
+        ``max ||sum_k e_k c_k(q)||`` over the box at :attr:`q` (exact).
+    bound : float
+        Upper bound proven over the whole workspace (equal to
+        :attr:`worst_case` when the budget is at a given configuration).
+    certified : bool
+        ``(bound - worst_case) / worst_case <= 1e-6`` (always true at a given configuration).
+    rss : float
+        ``sqrt(sum_k (h_k |c_k(q)|)^2)``.
+    q95, q9973 : float
+        95 % and 99.73 % quantiles of the error's norm at :attr:`q` (linear model, Monte Carlo).
+    q : Mapping[str, float]
+        The configuration (variable -> SI value): the worst one over the workspace, or the given one.
+    contributions : tuple of Contribution
+        Every component of the active stages, in the order of ``chain.error_components``.
+    gap : float
+        ``(bound - worst_case) / worst_case``.
+    method : str
+        How the workspace maximum was bounded (``"at"`` at a given configuration).
+    """
+
+    worst_case: float
+    bound: float
+    certified: bool
+    rss: float
+    q95: float
+    q9973: float
+    q: Mapping[str, float]
+    contributions: tuple[Contribution, ...]
+    gap: float = 0.0
+    method: str = "at"
+
+    def by_stage(self) -> dict[str, float]:
+        """Contribution per stage (sum over its components), in stage order."""
+        out: dict[str, float] = {}
+        for c in self.contributions:
+            out[c.stage] = out.get(c.stage, 0.0) + c.contribution
+        return out
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Error budget of a chain (see the module docstring).
+
+    Attributes
+    ----------
+    chain : str
+    scenario : str or None
+        The scenario name when *active* was one.
+    active : tuple of str
+        Active stages (locked ones contribute nothing).
+    position, rotation : IndexBudget
+        Tool position error (m) and rotation error (rad).
+    at : bool
+        Whether the budget is at a given configuration (else worst over the workspace).
+    distribution : {"uniform", "normal"}
+        Of each component in the quantiles' Monte Carlo.
+    sigmas : float or None
+        For ``"normal"``: the half-width is this many standard deviations.
+    samples, seed : int
+        Of the quantiles' Monte Carlo.
+    seconds : float
+    """
+
+    chain: str
+    scenario: str | None
+    active: tuple[str, ...]
+    position: IndexBudget
+    rotation: IndexBudget
+    at: bool
+    distribution: str
+    sigmas: float | None
+    samples: int
+    seed: int
+    seconds: float = 0.0
+
+    @property
+    def certified(self) -> bool:
+        """Both indices certified."""
+        return self.position.certified and self.rotation.certified
+
+
+# ---------------------------------------------------------------------------
+# at one configuration
+
+
+def _draw(rng: np.random.Generator, h: np.ndarray, samples: int, sigmas: float | None) -> np.ndarray:
+    if sigmas is None:
+        return rng.uniform(-1.0, 1.0, size=(samples, h.size)) * h
+    return rng.standard_normal(size=(samples, h.size)) * (h / sigmas)
+
+
+def _index_at(
+    C: np.ndarray, h: np.ndarray, chain: Chain, E: np.ndarray
+) -> tuple[float, float, float, float, tuple[Contribution, ...]]:
+    """(worst, rss, q95, q9973, contributions) of one 3 x m block *C* at one configuration."""
+    G = C * h[None, :]
+    moving = np.flatnonzero(h > 0)
+    value, signs = max_norm_signs(G[None][:, :, moving])
+    worst = float(value[0])
+    x = G[:, moving] @ signs[0] if moving.size else np.zeros(3)
+    norm = float(np.linalg.norm(x))
+    u = x / norm if norm > 0 else np.zeros(3)
+    contrib = np.abs(G.T @ u)
+    sizes = np.linalg.norm(G, axis=0)
+    rss = float(math.sqrt(float(np.sum(sizes**2))))
+    shares = sizes**2 / rss**2 if rss > 0 else np.zeros_like(sizes)
+    if E.shape[0]:
+        norms = np.linalg.norm(E @ C.T, axis=1)
+        q95, q9973 = (float(v) for v in np.quantile(norms, [0.95, 0.9973]))
+    else:
+        q95 = q9973 = 0.0
+    contributions = tuple(
+        Contribution(stage, comp, float(hk), float(ck), float(sk))
+        for (stage, comp), hk, ck, sk in zip(chain.error_components, h, contrib, shares)
+    )
+    return worst, rss, q95, q9973, contributions
+
+
+def budget_at(
+    chain: Chain,
+    q: np.ndarray,
+    h: np.ndarray,
+    *,
+    samples: int = SAMPLES,
+    seed: int = 0,
+    sigmas: float | None = None,
+) -> dict[str, tuple[float, float, float, float, tuple[Contribution, ...]]]:
+    """Worst case, RSS, quantiles and contributions of both indices at one configuration.
+
+    Parameters
+    ----------
+    chain : Chain
+    q : ndarray, shape (n,)
+        Configuration, SI.
+    h : ndarray, shape (m,)
+        Half-widths of ``chain.error_components`` (0 for locked stages).
+    samples, seed, sigmas
+        Of the Monte Carlo on the linear model (``sigmas`` None: uniform).
+
+    Returns
+    -------
+    dict
+        ``"position"`` / ``"rotation"`` -> ``(worst, rss, q95, q9973, contributions)``.
+    """
+    from kinsens.codegen.kernels import error_jacobian
+
+    C = error_jacobian(chain, q)
+    rng = np.random.default_rng(seed)
+    E = _draw(rng, h, samples, sigmas)
+    return {name: _index_at(C[rows], h, chain, E) for name, rows in _ROWS.items()}
+
+
+# ---------------------------------------------------------------------------
+# over the workspace
+
+
+def _structure_key(chain: Chain) -> Any:
+    stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
+    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages)
+
+
+_COLUMNS_CACHE: dict[Any, Any] = {}
+
+
+def _symbolic_columns(chain: Chain) -> Any:
+    """The symbolic error-Jacobian columns of ``chain.error_components`` (6 x m), unsimplified (cached)."""
+    import sympy
+
+    from kinsens.model.symbolic import derive, error_jacobian
+
+    key = (_structure_key(chain), chain.error_columns())
+    hit = _COLUMNS_CACHE.get(key)
+    if hit is None:
+        full = error_jacobian(derive(chain, simplify=False), simplify=False)
+        hit = sympy.ImmutableMatrix(full[:, list(chain.error_columns())])
+        _COLUMNS_CACHE[key] = hit
+    return hit
+
+
+def _merge_constant_parallel(chain: Chain, cols: list[Any], h: np.ndarray) -> np.ndarray:
+    """Half-widths after merging constant parallel columns into the first of each group (exact)."""
+    import sympy
+
+    qset = set(chain.symbols)
+    env = {sym: sympy.Float(v) for sym, v in zip(chain.parameter_symbols, chain.parameters.values())}
+    h = h.copy()
+    const = [k for k, c in enumerate(cols) if h[k] > 0 and not (c.free_symbols & qset) and any(e != 0 for e in c)]
+    values = {}
+    for k in const:
+        values[k] = np.array([float(sympy.sympify(e).xreplace(env)) for e in cols[k]])
+    used: set[int] = set()
+    for pos, a in enumerate(const):
+        if a in used:
+            continue
+        for b in const[pos + 1 :]:
+            if b in used:
+                continue
+            if all(sympy.simplify(e) == 0 for e in cols[a].cross(cols[b])):
+                va, vb = values[a], values[b]
+                lam = float(va @ vb) / float(va @ va)
+                h[a] = float(np.nextafter(h[a] + abs(lam) * h[b] * (1 + 1e-15), np.inf))
+                h[b] = 0.0
+                used.add(b)
+    return h
+
+
+def _maximize(chain: Chain, which: str, h: np.ndarray, time_budget: float, value_at: Any) -> Any:
+    import sympy
+
+    from kinsens.analysis.worstcase.gram import prepare_columns
+    from kinsens.analysis.worstcase.search import maximize_prepared
+
+    full = _symbolic_columns(chain)
+    rows = range(0, 3) if which == "p" else range(3, 6)
+    cols = [sympy.Matrix([full[r, k] for r in rows]) for k in range(full.shape[1])]
+    hm = _merge_constant_parallel(chain, cols, h)
+    moving = tuple(bool(x > 0) for x in hm)
+    stage_of = tuple(chain.stage_index(stage) for stage, _ in chain.error_components)
+    key = ("budget", _structure_key(chain), chain.error_columns(), which, moving)
+    prep = prepare_columns(key, chain, which, cols, moving, stage_of)
+    return maximize_prepared(chain, prep, hm, value_at, time_budget=time_budget)
+
+
+# ---------------------------------------------------------------------------
+# public API
+
+
+def _configuration(chain: Chain, at: Mapping[str, float]) -> np.ndarray:
+    if not isinstance(at, Mapping):
+        raise UsageError("at must be a mapping variable -> SI value")
+    unknown = sorted(set(at) - set(chain.variables))
+    if unknown:
+        raise UsageError(f"unknown variables {', '.join(unknown)} of chain {chain.name} (variables: {', '.join(chain.variables)})")
+    values = {}
+    for s in chain.stages:
+        v = float(at[s.variable]) if s.variable in at else 0.5 * (s.range[0] + s.range[1])
+        if not math.isfinite(v):
+            raise UsageError(f"{s.variable} must be finite, got {v!r}")
+        values[s.variable] = v
+    return np.asarray(configurations(chain, values), dtype=float)
+
+
+def budget(
+    chain: Chain,
+    active: str | Iterable[str] | None = None,
+    *,
+    at: Mapping[str, float] | None = None,
+    sigmas: float | None = None,
+    samples: int = SAMPLES,
+    seed: int = 0,
+    time_budget: float = 10.0,
+) -> Budget:
+    """Error budget of *chain*: worst case, bound, RSS, quantiles and contributions.
+
+    Parameters
+    ----------
+    chain : Chain
+    active : None, str or iterable of str
+        None (every stage), a scenario name, or stage names; locked stages
+        contribute none of their components.
+    at : Mapping[str, float], optional
+        A configuration (variable -> SI value; variables left out sit at the
+        middle of their travel).  None: the worst over the workspace,
+        certified by the worst-case engine.
+    sigmas : float, optional
+        For the quantiles: each component normal with its half-width at
+        *sigmas* standard deviations (None: uniform on its interval).
+    samples, seed : int
+        Of the quantiles' Monte Carlo on the linear model.
+    time_budget : float, default 10.0
+        Seconds for the two workspace searches together.
+
+    Returns
+    -------
+    Budget
+        ``.position`` (m) and ``.rotation`` (rad).
+
+    Raises
+    ------
+    UsageError
+        For an unknown scenario, stage or variable, or bad *sigmas* / *samples*.
+    """
+    t0 = time.perf_counter()
+    if sigmas is not None and not (math.isfinite(sigmas) and sigmas > 0):
+        raise UsageError(f"sigmas must be a positive number, got {sigmas!r}")
+    if not (isinstance(samples, int) and 1 <= samples <= 10_000_000):
+        raise UsageError(f"samples must be an integer from 1 to 10000000, got {samples!r}")
+    names = chain.resolve_active(active)
+    scenario = active if isinstance(active, str) else None
+    h = np.asarray(chain.error_half_widths(names), dtype=float)
+
+    def build(name: str, q: np.ndarray, bound: float | None, certified: bool, gap: float, method: str) -> IndexBudget:
+        worst, rss, q95, q9973, contributions = budget_at(chain, q, h, samples=samples, seed=seed, sigmas=sigmas)[name]
+        return IndexBudget(
+            worst_case=worst,
+            bound=worst if bound is None else max(bound, worst),
+            certified=certified,
+            rss=rss,
+            q95=q95,
+            q9973=q9973,
+            q={v: float(x) for v, x in zip(chain.variables, q)},
+            contributions=contributions,
+            gap=gap,
+            method=method,
+        )
+
+    indices: dict[str, IndexBudget] = {}
+    if at is not None:
+        q = _configuration(chain, at)
+        for name in _ROWS:
+            indices[name] = build(name, q, None, True, 0.0, "at")
+    else:
+        from kinsens.codegen.kernels import error_jacobian
+
+        for name, which in (("rotation", "r"), ("position", "p")):
+            rows = _ROWS[name]
+
+            def value_at(q: np.ndarray, rows: slice = rows) -> float:
+                G = error_jacobian(chain, q)[rows] * h[None, :]
+                moving = np.flatnonzero(h > 0)
+                return float(max_norm_signs(G[None][:, :, moving])[0][0])
+
+            spent = time.perf_counter() - t0
+            budget_s = 0.5 * time_budget if which == "r" else max(time_budget - spent, 0.05 * time_budget)
+            res = _maximize(chain, which, h, budget_s, value_at)
+            q = np.array([res.q[v] for v in chain.variables])
+            indices[name] = build(name, q, res.bound, res.certified, res.gap, res.method)
+    return Budget(
+        chain=chain.name,
+        scenario=scenario,
+        active=names,
+        position=indices["position"],
+        rotation=indices["rotation"],
+        at=at is not None,
+        distribution="uniform" if sigmas is None else "normal",
+        sigmas=sigmas,
+        samples=samples,
+        seed=seed,
+        seconds=time.perf_counter() - t0,
+    )

@@ -1,0 +1,162 @@
+"""``kinsens budget``: the error budget of a chain (every error component), as text or JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from kinsens.analysis.budget import Budget, IndexBudget, budget
+from kinsens.core.convert import RAD_TO_MDEG
+from kinsens.core.errors import ChainError, UsageError
+from kinsens.model.chain import Chain, load_chain
+from kinsens.model.units import parse_quantity
+
+
+def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
+    parts = []
+    for s in chain.stages:
+        v = q[s.variable]
+        parts.append(f"{s.variable}={math.degrees(v):.4f} deg" if s.joint == "revolute" else f"{s.variable}={v * 1e3:.4f} mm")
+    return ", ".join(parts)
+
+
+def parse_at(chain: Chain, text: str) -> dict[str, float]:
+    """``"theta_t=12deg,d_x1=150mm"`` -> ``{"theta_t": 0.2094..., "d_x1": 0.15}`` (SI)."""
+    values: dict[str, float] = {}
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        name, eq, quantity = item.partition("=")
+        name = name.strip()
+        if not eq:
+            raise UsageError(f"--at: expected variable=VALUE with a unit (e.g. theta_t=12deg), got {item!r}")
+        if name not in chain.variables:
+            raise UsageError(f"--at: unknown variable {name!r} of chain {chain.name} (variables: {', '.join(chain.variables)})")
+        if name in values:
+            raise UsageError(f"--at: variable {name!r} given twice")
+        stage = chain.stages[chain.variables.index(name)]
+        try:
+            values[name] = parse_quantity(quantity.strip(), stage.dimension, where=f"--at {name}")
+        except ChainError as exc:
+            raise UsageError(str(exc)) from None
+        lo, hi = stage.range
+        if not lo <= values[name] <= hi:
+            raise UsageError(f"--at: {name} = {quantity.strip()} is outside the travel of stage {stage.name}")
+    if not values:
+        raise UsageError("--at needs variable=VALUE pairs (e.g. theta_t=12deg,d_x1=150mm)")
+    return values
+
+
+def _index_json(ix: IndexBudget, unit: str, factor: float) -> dict[str, Any]:
+    return {
+        f"worst_case_{unit}": ix.worst_case * factor,
+        f"bound_{unit}": ix.bound * factor,
+        "certified": ix.certified,
+        f"rss_{unit}": ix.rss * factor,
+        f"q95_{unit}": ix.q95 * factor,
+        f"q9973_{unit}": ix.q9973 * factor,
+        "q": dict(ix.q),
+        "contributions": [
+            {
+                "stage": c.stage,
+                "component": c.component,
+                "half_width_si": c.half_width,
+                f"contribution_{unit}": c.contribution * factor,
+                "rss_share": c.rss_share,
+            }
+            for c in ix.contributions
+        ],
+    }
+
+
+def to_json(b: Budget) -> dict[str, Any]:
+    """The pinned JSON document of a budget."""
+    return {
+        "chain": b.chain,
+        "scenario": b.scenario,
+        "active": list(b.active),
+        "position": _index_json(b.position, "um", 1e6),
+        "rotation": _index_json(b.rotation, "mdeg", RAD_TO_MDEG),
+        "distribution": b.distribution,
+        "sigmas": b.sigmas,
+        "samples": b.samples,
+        "seed": b.seed,
+    }
+
+
+def _half_width_text(chain: Chain, stage: str, component: str, h: float) -> str:
+    st = chain.stages[chain.stage_index(stage)]
+    angle = component.startswith("r") if component != "repeatability" else st.joint == "revolute"
+    return f"{h * 1e6:.4g} urad" if angle else f"{h * 1e6:.4g} um"
+
+
+def _table(chain: Chain, title: str, ix: IndexBudget, unit: str, factor: float, active: tuple[str, ...]) -> list[str]:
+    rows = [c for c in ix.contributions if c.stage in active]
+    lines = [title, f"  {'stage':<14}{'component':<15}{'half-width':>12}{'contribution':>16}{'share':>9}{'RSS share':>11}"]
+    total = ix.worst_case
+    for c in rows:
+        share = c.contribution / total * 100 if total > 0 else 0.0
+        lines.append(
+            f"  {c.stage:<14}{c.component:<15}{_half_width_text(chain, c.stage, c.component, c.half_width):>12}"
+            f"{c.contribution * factor:>12.4g} {unit:<4}{share:>8.1f}%{c.rss_share * 100:>10.1f}%"
+        )
+    per_stage = ix.by_stage()
+    lines.append("  per stage: " + ", ".join(f"{s} {per_stage.get(s, 0.0) * factor:.4g} {unit}" for s in active))
+    lines += [
+        f"  worst case {ix.worst_case * factor:.6g} {unit}   bound {ix.bound * factor:.6g} {unit}   "
+        f"{'certified' if ix.certified else 'NOT certified'} (gap {ix.gap:.1e}, {ix.method})",
+        f"  RSS {ix.rss * factor:.6g} {unit}   95 % {ix.q95 * factor:.6g} {unit}   99.73 % {ix.q9973 * factor:.6g} {unit}",
+        f"  at {_fmt_q(chain, ix.q)}",
+    ]
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """``kinsens budget CHAIN [--scenario NAME | --active a,b] [--at var=VALUE,...] [--sigmas K] [--json] [--plot FILE.png]``.
+
+    Exit status 0 when certified (or ``--at`` given), 1 when computed but not certified.
+    """
+    out = None
+    if getattr(args, "plot", None):
+        from kinsens.plots import check_png_path
+
+        out = check_png_path(args.plot)
+    chain = load_chain(args.chain)
+    scenario = getattr(args, "scenario", None)
+    active_arg = getattr(args, "active", None)
+    if active_arg is not None:
+        active: Any = [a.strip() for a in active_arg.split(",") if a.strip()]
+        if not active:
+            raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
+    else:
+        active = scenario
+    chain.resolve_active(active)
+    at = parse_at(chain, args.at) if getattr(args, "at", None) else None
+    sigmas = getattr(args, "sigmas", None)
+    if sigmas is not None and not (math.isfinite(sigmas) and sigmas > 0):
+        raise UsageError(f"--sigmas must be a positive number, got {sigmas!r}")
+    b = budget(chain, active, at=at, sigmas=sigmas)
+    status = 0 if (b.at or b.certified) else 1
+    if out is not None:
+        from kinsens.plots import plot_budget, save_png
+
+        save_png(plot_budget(b, chain), out)
+    if getattr(args, "json", False):
+        print(json.dumps(to_json(b), indent=2))
+        return status
+    label = f"scenario {scenario}" if scenario else ("active " + ",".join(b.active))
+    where = "at the given configuration" if b.at else "worst over the workspace"
+    dist = "uniform" if b.sigmas is None else f"normal, half-width = {b.sigmas:g} sigma"
+    lines = [f"{chain.name}, {label}: error budget, {where}"]
+    lines += _table(chain, "position error at the tool", b.position, "um", 1e6, b.active)
+    lines += _table(chain, "rotation error of the tool", b.rotation, "mdeg", RAD_TO_MDEG, b.active)
+    lines.append(
+        f"quantiles: Monte Carlo on the linear model, {b.samples} samples, seed {b.seed}, each component {dist}"
+    )
+    if out is not None:
+        lines.append(f"wrote {out}")
+    print("\n".join(lines))
+    return status
