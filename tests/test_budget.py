@@ -392,3 +392,90 @@ def test_cli_bad_arguments(args, words, run_cli):
     assert status == 2 and out == "" and err.count("\n") == 1
     for w in words:
         assert w in err
+
+
+# ---------------------------------------------------------------------------
+# Monte Carlo through the nonlinear kinematics with the error transforms inserted
+
+
+def _expm_skew(r):
+    """Rotation of rotation vector r by a truncated exponential series (independent of Rodrigues)."""
+    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    out, term = np.eye(3), np.eye(3)
+    for k in range(1, 30):
+        term = term @ K / k
+        out = out + term
+    return out
+
+
+def _forward_twists(chain, q, twists):
+    funcs = row_functions(chain)
+    t = np.eye(4)
+    for i, (f, qi) in enumerate(zip(funcs, q)):
+        a, alpha, d, theta = (float(np.real(x)) for x in f(qi))
+        e = np.eye(4)
+        e[:3, :3] = _expm_skew(twists[i, 3:])
+        e[:3, 3] = twists[i, :3]
+        if chain.convention == "standard":
+            m = _rz(theta).real @ _tr(z=d).real @ e @ _tr(x=a).real @ _rx(alpha).real
+        else:
+            m = _rx(alpha).real @ _tr(x=a).real @ _rz(theta).real @ _tr(z=d).real @ e
+        t = t @ m
+    return t
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=chain_rows(1, 3), seed=st.integers(0, 2**16))
+def test_pose_with_errors_is_the_product_of_transforms(spec, seed):
+    from kinsens.analysis.montecarlo import pose_with_errors
+    from kinsens.codegen import kernels
+
+    rows, convention = spec
+    try:
+        chain = build(rows, convention, name="errpose")
+        kernel = kernels.load(chain)
+    except ChainError as exc:
+        if too_large(exc):
+            return
+        raise
+    rng = np.random.default_rng(seed)
+    q = random_q(chain, rng)
+    tw = rng.uniform(-0.3, 0.3, size=(chain.n, 6))
+    p, R = pose_with_errors(kernel, chain.parameters, q[None], tw[None])
+    ref = _forward_twists(chain, q, tw)
+    np.testing.assert_allclose(p[0], ref[:3, 3], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(R[0], ref[:3, :3], rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["PPPP-Rt-Rz", "PPP-Rz-P-Rt"])
+def test_monte_carlo_errors_within_bound_plus_allowance(name):
+    from kinsens.analysis.montecarlo import monte_carlo
+
+    chain = with_all_errors(kinsens.load_chain(name), scale=3.0)
+    b = kinsens.budget(chain, "rotary", samples=100)
+    mc = monte_carlo(chain, "rotary", samples=20_000, seed=1, vertex_fraction=0.5, worst=b)
+    assert mc.components == sum(1 for s, _ in chain.error_components if s in b.active)
+    assert mc.within_bound and mc.vertex_within_allowance
+    assert mc.max_p <= b.position.bound + mc.allowance_p and mc.max_r <= b.rotation.bound + mc.allowance_r
+    # the samples at the vertices reach the linear worst case (to second order)
+    assert mc.max_p >= b.position.worst_case - mc.allowance_p - 1e-12
+    assert mc.percentiles_p["95"] <= mc.percentiles_p["99.73"] <= mc.max_p
+    # the independent product of transforms agrees with the sampled pose at the worst vertex
+    from kinsens.analysis.montecarlo import _ComponentErrors
+    from kinsens.codegen import kernels
+
+    h = np.asarray(chain.error_half_widths("rotary"))
+    q = np.array([b.position.q[v] for v in chain.variables])
+    e = np.where(np.arange(h.size) % 2 == 0, h, -h)
+    errs = _ComponentErrors(chain, kernels.load(chain), chain.parameters)
+    p, _ = errs(q, e[None])
+    tw = np.zeros((chain.n, 6))
+    qe = q.copy()
+    for (stage, comp), ek in zip(chain.error_components, e):
+        i = chain.stage_index(stage)
+        if comp == "repeatability":
+            qe[i] += ek
+        else:
+            tw[i, ERROR_KEYS.index(comp)] = ek
+    ref = np.linalg.norm(_forward_twists(chain, qe, tw)[:3, 3] - _forward_twists(chain, q, np.zeros((chain.n, 6)))[:3, 3])
+    assert p[0] == pytest.approx(ref, rel=1e-9)

@@ -52,6 +52,9 @@ __all__ = [
     "second_order_allowance",
     "rotation_angle",
     "worst_signs",
+    "monte_carlo_errors",
+    "pose_with_errors",
+    "error_allowance",
 ]
 
 #: samples per chunk: bounds memory (a chunk holds a few (chunk, 3, 3) arrays)
@@ -122,6 +125,13 @@ class MonteCarlo:
     q_p: Mapping[str, float] = field(default_factory=dict)
     q_r: Mapping[str, float] = field(default_factory=dict)
     workspace: dict[str, Any] | None = None
+    #: Sampled |p| (m) and rotation angle (rad) at the 95 % and 99.73 % levels, over the samples
+    #: at the worst-case configurations: ``{"95": .., "99.73": ..}``.
+    percentiles_p: Mapping[str, float] = field(default_factory=dict)
+    percentiles_r: Mapping[str, float] = field(default_factory=dict)
+    #: Error components sampled: ``len(chain.error_components)`` of the active stages
+    #: (the repeatabilities only when no stage has an ``errors`` table).
+    components: int = 0
 
     def to_json(self, scenario: str | None = None) -> dict[str, Any]:
         """The ``kinsens mc --json`` document (micrometres and millidegrees)."""
@@ -151,6 +161,9 @@ class MonteCarlo:
             "vertex_within_allowance": self.vertex_within_allowance,
             "q_p": dict(self.q_p),
             "q_r": dict(self.q_r),
+            "components": self.components,
+            "percentiles_p_um": {k: v * 1e6 for k, v in self.percentiles_p.items()},
+            "percentiles_r_mdeg": {k: v * RAD_TO_MDEG for k, v in self.percentiles_r.items()},
         }
         if self.workspace is not None:
             w = self.workspace
@@ -333,6 +346,13 @@ def monte_carlo(
         raise UsageError(f"--samples must be at least 1, got {samples}")
     if not 0.0 <= vertex_fraction <= 1.0:
         raise UsageError(f"the vertex fraction must be in [0, 1], got {vertex_fraction}")
+    if chain.has_errors:
+        if workspace:
+            raise UsageError(
+                f"chain {chain.name}: --workspace is not available for chains with errors tables "
+                "(the worst-case configurations of the error budget are sampled)"
+            )
+        return monte_carlo_errors(chain, names, samples=samples, seed=seed, vertex_fraction=vertex_fraction, budget=worst)
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
@@ -358,6 +378,8 @@ def monte_carlo(
     points = ["p"] if np.array_equal(q["p"], q["r"]) else ["p", "r"]
     max_p = max_r = 0.0
     within = True
+    kept_p: list[np.ndarray] = []
+    kept_r: list[np.ndarray] = []
     for which in points:
         q0 = q[which]
         a_r, a_p = float(allow[which][0][0]), float(allow[which][1][0])
@@ -367,6 +389,8 @@ def monte_carlo(
             count = min(CHUNK, samples - start)
             E = _draw_errors(rng, count, rho, vertex_fraction)
             p, r = errors(q0[None], E)  # d(q0), R(q0) once per chunk, broadcast
+            kept_p.append(p)
+            kept_r.append(r)
             max_p, max_r = max(max_p, float(p.max())), max(max_r, float(r.max()))
             within &= bool(np.all(p <= lin_p + a_p)) and bool(np.all(r <= lin_r + a_r))
 
@@ -430,4 +454,266 @@ def monte_carlo(
         q_p=dict(worst.q_p),
         q_r=dict(worst.q_r),
         workspace=ws,
+        percentiles_p=_percentiles(kept_p),
+        percentiles_r=_percentiles(kept_r),
+        components=int(np.count_nonzero(rho > 0)),
+    )
+
+
+def _percentiles(samples: list[np.ndarray]) -> dict[str, float]:
+    values = np.concatenate(samples) if samples else np.zeros(1)
+    q95, q9973 = np.quantile(values, [0.95, 0.9973])
+    return {"95": float(q95), "99.73": float(q9973)}
+
+
+# ---------------------------------------------------------------------------
+# every error component through the nonlinear kinematics
+
+
+def _rotation_matrices(r: np.ndarray) -> np.ndarray:
+    """``exp([r]x)`` (Rodrigues) of rotation vectors r (..., 3) -> (..., 3, 3), accurate for tiny angles."""
+    theta = np.linalg.norm(r, axis=-1)[..., None, None]
+    K = np.zeros((*r.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -r[..., 2], r[..., 1], -r[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = r[..., 2], -r[..., 1], r[..., 0]
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0 + theta**4 / 120.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - theta**2 / 24.0 + theta**4 / 720.0, (1.0 - np.cos(t)) / t**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    out = np.zeros((*R.shape[:-2], 4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _rz4(t: np.ndarray) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    R = np.zeros((*t.shape, 3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _rx4(t: np.ndarray) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    R = np.zeros((*t.shape, 3, 3))
+    R[..., 0, 0], R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = 1.0, c, -s, s, c
+    return R
+
+
+def pose_with_errors(kernel: Any, params: Mapping[str, float], Q: np.ndarray, twists: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tool position and orientation with an error transform inserted at every stage's joint frame.
+
+    Parameters
+    ----------
+    kernel : Kernel
+        The chain's kernel (its ``dh_rows`` give the D-H entries).
+    params : Mapping[str, float]
+    Q : ndarray, shape (N, n)
+        Joint values, SI (the repeatability errors already added).
+    twists : ndarray, shape (N, n, 6)
+        Per stage ``(dx, dy, dz, rx, ry, rz)``: ``E = Trans(dx, dy, dz) Rot(rx, ry, rz)``
+        with ``Rot`` the rotation of rotation vector ``(rx, ry, rz)``, at the joint
+        frame (standard D-H: after ``Rz(theta) Tz(d)``; modified: frame i).
+
+    Returns
+    -------
+    p : ndarray, shape (N, 3)
+        Tool position, m, D-H frame 0.
+    R : ndarray, shape (N, 3, 3)
+    """
+    rows = np.asarray(kernel.module.dh_rows(Q, dict(params)))  # (N, n, 4)
+    a, alpha, d, theta = rows[..., 0], rows[..., 1], rows[..., 2], rows[..., 3]
+    zero = np.zeros_like(a)
+    joint = _homogeneous(_rz4(theta), np.stack([zero, zero, d], axis=-1))
+    link = _homogeneous(_rx4(alpha), np.stack([a, zero, zero], axis=-1))
+    err = _homogeneous(_rotation_matrices(twists[..., 3:6]), twists[..., 0:3])
+    if kernel.module.CONVENTION == "standard":
+        stage = joint @ err @ link
+    else:
+        stage = link @ joint @ err
+    T = stage[:, 0]
+    for i in range(1, stage.shape[1]):
+        T = T @ stage[:, i]
+    return T[:, :3, 3], T[:, :3, :3]
+
+
+def _rotation_vectors(A: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``log(A)`` of rotations (..., 3, 3) with angles well below pi."""
+    skew = 0.5 * np.stack([A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]], axis=-1)
+    angle = rotation_angle(A)[..., None]
+    s = np.linalg.norm(skew, axis=-1, keepdims=True)
+    return np.where(s > 0, skew * angle / np.where(s > 0, s, 1.0), 0.0)
+
+
+class _ComponentErrors:
+    """Nonlinear tool errors for error-component vectors of a chain (order of ``chain.error_components``)."""
+
+    def __init__(self, chain: Chain, kernel: Any, params: Mapping[str, float]):
+        from kinsens.model.chain import ERROR_KEYS
+
+        self.kernel, self.params, self.n = kernel, params, chain.n
+        self.stage = np.array([chain.stage_index(s) for s, _ in chain.error_components])
+        self.slot = np.array([-1 if c == "repeatability" else ERROR_KEYS.index(c) for _, c in chain.error_components])
+
+    def pose(self, q0: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        N = E.shape[0]
+        Q = np.repeat(q0[None], N, axis=0)
+        tw = np.zeros((N, self.n, 6))
+        for k, (i, slot) in enumerate(zip(self.stage, self.slot)):
+            if slot < 0:
+                Q[:, i] += E[:, k]
+            else:
+                tw[:, i, slot] += E[:, k]
+        return pose_with_errors(self.kernel, self.params, Q, tw)
+
+    def __call__(self, q0: np.ndarray, E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|p - p0| (m) and the rotation angle (rad) of errors E (N, m) at q0 (n,)."""
+        p0, R0 = self.pose(q0, np.zeros((1, self.stage.size)))
+        p, R = self.pose(q0, E)
+        return np.linalg.norm(p - p0, axis=-1), rotation_angle(R @ np.swapaxes(R0, -1, -2))
+
+
+def error_allowance(errors: _ComponentErrors, q0: np.ndarray, h: np.ndarray, step: float = 1e-4) -> tuple[float, float]:
+    """Second-order allowance (rad, m) of the linear error budget at q0 for half-widths *h*.
+
+    ``1.01 * 1/2 * sum_ij h_i h_j ||H_ij||`` with ``H_ij`` the second derivatives of the
+    tool position and of the rotation vector ``log(R(e) R(0)^T)`` with respect to the
+    components ``i, j`` at ``e = 0``, by central second differences of the
+    nonlinear kinematics (step 1e-4 SI; truncation ~1e-9 relative), plus the
+    rounding floors of :func:`monte_carlo`.
+    """
+    moving = np.flatnonzero(h > 0)
+    m = h.size
+    p0, R0 = errors.pose(q0, np.zeros((1, m)))
+    if moving.size == 0:
+        return 64 * _EPS, float(64 * _EPS * (np.linalg.norm(p0) + 1.0))
+    pairs = [(i, j) for a, i in enumerate(moving) for j in moving[a:]]
+    signs = ((1, 1), (1, -1), (-1, 1), (-1, -1))
+    E = np.zeros((4 * len(pairs), m))
+    for k, (i, j) in enumerate(pairs):
+        for s, (si, sj) in enumerate(signs):
+            E[4 * k + s, i] += si * step
+            E[4 * k + s, j] += sj * step
+    p, R = errors.pose(q0, E)
+    dp = (p - p0).reshape(len(pairs), 4, 3)
+    phi = _rotation_vectors(R @ np.swapaxes(R0, -1, -2)).reshape(len(pairs), 4, 3)
+    acc_p = acc_r = 0.0
+    for k, (i, j) in enumerate(pairs):
+        # f(+,+) - f(+,-) - f(-,+) + f(-,-) = 4 step^2 f_ij; for i == j the points are
+        # e_i = 2 step, 0, 0, -2 step: f(2 step) - 2 f(0) + f(-2 step) = 4 step^2 f_ii too
+        hp = (dp[k, 0] - dp[k, 1] - dp[k, 2] + dp[k, 3]) / (4 * step**2)
+        hr = (phi[k, 0] - phi[k, 1] - phi[k, 2] + phi[k, 3]) / (4 * step**2)
+        weight = h[i] * h[j] * (1.0 if i == j else 2.0)
+        acc_p += weight * float(np.linalg.norm(hp))
+        acc_r += weight * float(np.linalg.norm(hr))
+    return 0.5 * MARGIN * acc_r + 64 * _EPS, 0.5 * MARGIN * acc_p + float(64 * _EPS * (np.linalg.norm(p0) + 1.0))
+
+
+def monte_carlo_errors(
+    chain: Chain,
+    active: str | Iterable[str] | None = None,
+    *,
+    samples: int = 100_000,
+    seed: int = 0,
+    vertex_fraction: float = 0.0,
+    budget: Any = None,
+) -> MonteCarlo:
+    """Sample every error component of the active stages through the nonlinear kinematics.
+
+    Each component is uniform on its interval (repeatabilities as joint
+    offsets, the others as the error transform ``Trans(dx, dy, dz) Rot(rx, ry, rz)``
+    at the stage's joint frame, :func:`pose_with_errors`), at the worst-case
+    configurations of the error budget (:func:`kinsens.analysis.budget.budget`).
+    Every sample must satisfy ``|p| <= budget_p(q) + allowance_p(q)`` (and the
+    same for the rotation), :func:`error_allowance`.
+
+    Parameters
+    ----------
+    chain : Chain
+    active : None, str or iterable of str
+    samples, seed, vertex_fraction
+        As for :func:`monte_carlo`.
+    budget : Budget, optional
+        A precomputed budget of *chain* and *active* over the workspace.
+
+    Returns
+    -------
+    MonteCarlo
+        ``sigma_p`` / ``sigma_r`` hold the budget's worst cases.
+    """
+    from kinsens.analysis.budget import budget as compute_budget
+    from kinsens.analysis.sensitivity import max_norm_signs
+    from kinsens.codegen import kernels
+
+    names = chain.resolve_active(active)
+    b = budget if budget is not None else compute_budget(chain, names, samples=1000)
+    h = np.asarray(chain.error_half_widths(names), dtype=float)
+    params = dict(chain.parameters)
+    kernel = kernels.load(chain)
+    errors = _ComponentErrors(chain, kernel, params)
+    rng = np.random.default_rng(seed)
+    q = {"p": configurations(chain, dict(b.position.q)), "r": configurations(chain, dict(b.rotation.q))}
+    lin = {"p": b.position.worst_case, "r": b.rotation.worst_case}
+    points = ["p"] if np.array_equal(q["p"], q["r"]) else ["p", "r"]
+    allowance = {"r": 0.0, "p": 0.0}
+    max_p = max_r = 0.0
+    within = True
+    kept_p: list[np.ndarray] = []
+    kept_r: list[np.ndarray] = []
+    C = {which: kernels.error_jacobian(chain, q[which]) for which in ("p", "r")}
+    for which in points:
+        q0 = q[which]
+        a_r, a_p = error_allowance(errors, q0, h)
+        allowance["r"], allowance["p"] = max(allowance["r"], a_r), max(allowance["p"], a_p)
+        moving = np.flatnonzero(h > 0)
+        lin_p = float(max_norm_signs((C[which][0:3] * h)[None][:, :, moving])[0][0])
+        lin_r = float(max_norm_signs((C[which][3:6] * h)[None][:, :, moving])[0][0])
+        for start in range(0, samples, CHUNK):
+            count = min(CHUNK, samples - start)
+            E = _draw_errors(rng, count, h, vertex_fraction)
+            p, r = errors(q0, E)
+            kept_p.append(p)
+            kept_r.append(r)
+            max_p, max_r = max(max_p, float(p.max())), max(max_r, float(r.max()))
+            within &= bool(np.all(p <= lin_p + a_p)) and bool(np.all(r <= lin_r + a_r))
+    # the vertex attaining the linear maximum: the nonlinear value is the budget within the allowance
+    vertex: dict[str, float] = {}
+    vertex_ok = True
+    for which, rows in (("p", slice(0, 3)), ("r", slice(3, 6))):
+        moving = np.flatnonzero(h > 0)
+        _, signs = max_norm_signs((C[which][rows] * h)[None][:, :, moving])
+        e = np.zeros(h.size)
+        e[moving] = signs[0] * h[moving]
+        p, r = errors(q[which], e[None])
+        vertex[which] = float(p[0]) if which == "p" else float(r[0])
+        a_r, a_p = error_allowance(errors, q[which], h)
+        vertex_ok &= abs(vertex[which] - lin[which]) <= (a_p if which == "p" else a_r)
+    return MonteCarlo(
+        chain=chain.name,
+        active=names,
+        samples=samples,
+        seed=seed,
+        vertex_fraction=vertex_fraction,
+        max_p=max_p,
+        max_r=max_r,
+        sigma_p=float(lin["p"]),
+        sigma_r=float(lin["r"]),
+        allowance_p=allowance["p"],
+        allowance_r=allowance["r"],
+        vertex_p=vertex["p"],
+        vertex_r=vertex["r"],
+        within_bound=within,
+        vertex_within_allowance=bool(vertex_ok),
+        certified=b.certified,
+        q_p=dict(b.position.q),
+        q_r=dict(b.rotation.q),
+        workspace=None,
+        percentiles_p=_percentiles(kept_p),
+        percentiles_r=_percentiles(kept_r),
+        components=int(np.count_nonzero(h > 0)),
     )

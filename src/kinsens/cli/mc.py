@@ -31,13 +31,23 @@ def run(args: argparse.Namespace) -> int:
         return 0 if ok else 1
     d = result.to_json(scenario)
     label = f"scenario {scenario}" if scenario else "all stages"
+    what = (
+        f"{result.components} error components (every component of the active stages' errors tables)"
+        if chain.has_errors
+        else "joint errors"
+    )
     lines = [
-        f"{chain.name}, {label}: {result.samples} error samples per worst-case configuration (seed {result.seed})",
+        f"{chain.name}, {label}: {result.samples} samples of {what} per worst-case configuration (seed {result.seed})",
         f"  displacement: max {d['max_p_um']:.6g} um   linear worst case {d['sigma_p_um']:.6g} um"
         f"   (+ second-order allowance {d['allowance_p_um']:.3g} um; ratio {_fmt(d['ratio_p'])})",
         f"  rotation:     max {d['max_r_mdeg']:.6g} mdeg linear worst case {d['sigma_r_mdeg']:.6g} mdeg"
         f" (+ second-order allowance {d['allowance_r_mdeg']:.3g} mdeg; ratio {_fmt(d['ratio_r'])})",
     ]
+    pp, pr = d["percentiles_p_um"], d["percentiles_r_mdeg"]
+    lines.append(
+        f"  percentiles of the samples: displacement 95 % {pp['95']:.6g} um, 99.73 % {pp['99.73']:.6g} um;"
+        f" rotation 95 % {pr['95']:.6g} mdeg, 99.73 % {pr['99.73']:.6g} mdeg"
+    )
     if d["vertex_p_um"] is not None:
         lines.append(
             f"  at the worst vertex of the box: {d['vertex_p_um']:.6g} um, {d['vertex_r_mdeg']:.6g} mdeg"
@@ -49,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
             f"  over the workspace ({w['samples']} configurations): max {w['max_p_um']:.6g} um, {w['max_r_mdeg']:.6g} mdeg;"
             f" largest sample / (sigma(q) + allowance): {w['max_ratio_p']:.4f} (p), {w['max_ratio_r']:.4f} (r)"
         )
+    if chain.has_errors:
+        lines.append("  (linear worst case: the error budget's, kinsens budget)")
     lines.append("  within the linear worst case up to second order" if ok else "  OUTSIDE the linear worst case plus the second-order allowance")
     print("\n".join(lines))
     return 0 if ok else 1

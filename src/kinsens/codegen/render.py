@@ -351,6 +351,7 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
     rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
     jac = model.jacobian
     jacobian = [(f"{i}, {j}", jac[i, j]) for i in range(6) for j in range(n)]
+    dh_rows = [(f"{i}, {k}", getattr(st, key)) for i, st in enumerate(chain.stages) for k, key in enumerate(("a", "alpha", "d", "theta"))]
     ejac = error_jacobian(model, simplify=simplify)
     error_jac = [(f"{i}, {j}", ejac[i, j]) for i in range(6) for j in range(6 * n)]
     blocks = [
@@ -399,6 +400,8 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
         "rotation": _function(chain, printer, rotation),
         "jacobian": _function(chain, printer, jacobian),
         "error_jacobian": _function(chain, printer, error_jac),
+        "dh_rows": _function(chain, printer, dh_rows),
+        "convention": chain.convention,
         "error_slots": [list(error_slots(s.joint)) for s in chain.stages],
         "sigma": sigma_fn,
         "kinsens_version": __version__,
