@@ -479,3 +479,73 @@ def test_monte_carlo_errors_within_bound_plus_allowance(name):
             tw[i, ERROR_KEYS.index(comp)] = ek
     ref = np.linalg.norm(_forward_twists(chain, qe, tw)[:3, 3] - _forward_twists(chain, q, np.zeros((chain.n, 6)))[:3, 3])
     assert p[0] == pytest.approx(ref, rel=1e-9)
+
+
+# ---------------------------------------------------------------------------
+# batch and plot
+
+
+def test_batch_errors_sweep_adds_budget_columns(tmp_path):
+    from kinsens.studies.batch import BUDGET_COLUMNS, RESULT_COLUMNS, parse_batch, run_batch
+
+    text = (
+        '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["rotary", "linear-fine"]\n'
+        '[runs.errors]\n"tilt.rx" = ["10 urad", "20 urad"]\nrot.dx = "1 um"\n'
+    )
+    path = tmp_path / "b.toml"
+    path.write_text(text)
+    batch = parse_batch(text, file=str(path), base_dir=tmp_path)
+    assert batch.columns == ("errors.tilt.rx", "errors.rot.dx")
+    assert batch.header[-len(BUDGET_COLUMNS):] == BUDGET_COLUMNS
+    out = tmp_path / "b.json"
+    run_batch(batch, out)
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["scenario"] for r in rows] == ["rotary", "rotary", "linear-fine", "linear-fine"]
+    chain = kinsens.load_chain("PPPP-Rt-Rz").with_errors({"tilt.rx": 20e-6, "rot.dx": 1e-6})
+    b = kinsens.budget(chain, "rotary", samples=100)
+    assert rows[1]["budget_p_um"] == pytest.approx(b.position.worst_case * 1e6, rel=1e-12)
+    assert rows[1]["rss_r_mdeg"] == pytest.approx(math.degrees(b.rotation.rss) * 1e3, rel=1e-12)
+    assert rows[1]["budget_certified"] is True
+    assert rows[0]["budget_p_um"] < rows[1]["budget_p_um"]
+    # linear-fine has no active stage with errors: the budget cells are empty, sigma is there
+    assert rows[2]["budget_p_um"] is None and rows[2]["sigma_p_um"] > 0
+    assert all(c in rows[0] for c in RESULT_COLUMNS)
+
+
+@pytest.mark.parametrize(
+    "errors, words",
+    [
+        ('"tilt.qq" = "1 urad"', ["runs[0].errors.tilt.qq", "unknown component"]),
+        ('"nope.rx" = "1 urad"', ["runs[0].errors.nope.rx", "unknown stage"]),
+        ('"tilt.rx" = "1 um"', ["runs[0].errors.tilt.rx", "angle"]),
+        ('"tilt.dx" = "-1 um"', ["runs[0].errors.tilt.dx"]),
+        ('tilt = "1 um"', ["runs[0].errors.tilt", "stage.component"]),
+    ],
+)
+def test_batch_bad_errors(errors, words):
+    from kinsens.studies.batch import parse_batch
+
+    with pytest.raises(ChainError) as exc:
+        parse_batch(f'[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.errors]\n{errors}\n', file="b.toml")
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_plot_budget_index(tmp_path, run_cli):
+    from kinsens.plots import index_values
+
+    chain = kinsens.load_chain("PPPP-Rt-Rz").with_errors({"tilt.rx": 20e-6, "tilt.dx": 1e-6})
+    rng = np.random.default_rng(0)
+    Q = np.array([random_q(chain, rng) for _ in range(5)])
+    got = index_values(chain, Q, "rotary", "budget_p")
+    for q, v in zip(Q, got):
+        b = kinsens.budget(chain, "rotary", at=dict(zip(chain.variables, q)), samples=10)
+        assert v == pytest.approx(b.position.worst_case, rel=1e-12)
+    # without errors, the budget map is the sigma map
+    plain = kinsens.load_chain("PPPP-Rt-Rz")
+    np.testing.assert_allclose(index_values(plain, Q, None, "budget_r"), index_values(plain, Q, None, "sigma_r"), rtol=1e-14)
+    path = _errors_file(tmp_path)
+    png = tmp_path / "map.png"
+    status, out, err = run_cli("plot", str(path), "--index", "budget_p", "--out", str(png))
+    assert status == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

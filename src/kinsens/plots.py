@@ -101,11 +101,47 @@ class IndexInfo:
         return f"{si_value * self.scale:.2f} {self.unit}"
 
 
-#: The two indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg.
+#: The indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg, and the worst-case
+#: error budgets (every error component, :func:`kinsens.budget`) in the same units.
 INDICES: Mapping[str, IndexInfo] = {
     "sigma_p": IndexInfo("sigma_p", "v", "µm", 1e6, r"$\sigma_p$", "sigma_p_um"),
     "sigma_r": IndexInfo("sigma_r", "w", "mdeg", 180.0 / math.pi * 1e3, r"$\sigma_r$", "sigma_r_mdeg"),
+    "budget_p": IndexInfo("budget_p", "v", "µm", 1e6, r"budget$_p$", "budget_p_um"),
+    "budget_r": IndexInfo("budget_r", "w", "mdeg", 180.0 / math.pi * 1e3, r"budget$_r$", "budget_r_mdeg"),
 }
+
+
+@dataclass(frozen=True)
+class _BudgetPart:
+    certified: bool
+    column_dependencies: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _BudgetWorst:
+    """A :class:`kinsens.analysis.budget.Budget` seen as a worst case (the fields the pictures read)."""
+
+    sigma_p: float
+    sigma_r: float
+    bound_p: float
+    bound_r: float
+    q_p: Mapping[str, float]
+    q_r: Mapping[str, float]
+    certified: bool
+    p: _BudgetPart
+    r: _BudgetPart
+
+
+def _budget_worst(chain: Chain, active: str | Iterable[str] | None) -> _BudgetWorst:
+    from kinsens.analysis.budget import budget
+
+    b = budget(chain, active, samples=1000)
+    return _BudgetWorst(
+        b.position.worst_case, b.rotation.worst_case, b.position.bound, b.rotation.bound,
+        dict(b.position.q), dict(b.rotation.q), b.certified,
+        _BudgetPart(b.position.certified, index_dependencies(chain, active, "budget_p")),
+        _BudgetPart(b.rotation.certified, index_dependencies(chain, active, "budget_r")),
+    )
 
 
 def _info(index: str) -> IndexInfo:
@@ -174,6 +210,16 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     """
     info = _info(index)
     names = set(chain.resolve_active(active))
+    if info.name.startswith("budget"):
+        from kinsens.analysis.budget import _symbolic_columns
+
+        cols = _symbolic_columns(chain)
+        rows = slice(0, 3) if info.half == "v" else slice(3, 6)
+        free_b: set[sympy.Symbol] = set()
+        for k, ((stage, _), h) in enumerate(zip(chain.error_components, chain.error_half_widths(active))):
+            if stage in names and h > 0:
+                free_b |= cols[rows, k].free_symbols
+        return tuple(s.variable for s in chain.stages if s.symbol in free_b)
     # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
     model = derive(chain, simplify=False)
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
@@ -206,9 +252,17 @@ def index_values(
     ndarray, shape (N,)
         sigma_p [m] or sigma_r [rad].
     """
-    from kinsens.analysis.sensitivity import sigma
+    from kinsens.analysis.sensitivity import sigma, sigma_from_jacobian
 
     info = _info(index)
+    if info.name.startswith("budget"):
+        from kinsens.codegen.kernels import error_jacobian
+
+        c = chain.with_parameters(params) if params else chain
+        h = np.asarray(c.error_half_widths(active), dtype=float)
+        # the error Jacobian with the half-widths: sigma_from_jacobian's exact zonotope maximum is the budget
+        out = np.atleast_2d(sigma_from_jacobian(error_jacobian(c, np.atleast_2d(np.asarray(Q, dtype=float))), h))
+        return np.asarray(out[:, 1] if info.half == "v" else out[:, 0], dtype=float)
     sr, sp = sigma(chain, np.asarray(Q, dtype=float), active, params)
     return np.asarray(sp if info.name == "sigma_p" else sr, dtype=float)
 
@@ -223,13 +277,15 @@ class _Worst:
     q: Mapping[str, float]
 
 
-def _worst(chain: Chain, active: str | Iterable[str] | None, index: str, worst: WorstCase | None = None) -> _Worst:
+def _worst(chain: Chain, active: str | Iterable[str] | None, index: str, worst: Any = None) -> _Worst:
+    if worst is None and _info(index).name.startswith("budget"):
+        worst = _budget_worst(chain, active)
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
     # per-index certification when the result carries it (WorstCase.p / .r), else the joint flag
-    if _info(index).name == "sigma_p":
+    if _info(index).half == "v":
         part = getattr(worst, "p", None)
         cert = bool(getattr(part, "certified", worst.certified))
         return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p))
@@ -600,12 +656,14 @@ def plot_index(
     """
     info = _info(index)
     chain.resolve_active(active)
+    if worst is None and info.name.startswith("budget"):
+        worst = _budget_worst(chain, active)  # type: ignore[assignment]
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
     # the worst case has read the dependencies off the symbolic Jacobian already
-    part = getattr(worst, "p" if info.name == "sigma_p" else "r", None)
+    part = getattr(worst, "p" if info.half == "v" else "r", None)
     deps = tuple(getattr(part, "column_dependencies", None) or ()) if part is not None else index_dependencies(chain, active, index)
     if not deps:
         return _constant_figure(chain, active, index)

@@ -97,10 +97,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fraction of error samples put at random vertices of the box (default 0: uniform)")
     p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("plot", help="heat map of sigma_p or sigma_r over the workspace")
+    p = sub.add_parser("plot", help="heat map of sigma_p, sigma_r or the error budget over the workspace")
     p.add_argument("chain", metavar="CHAIN")
     p.add_argument("--scenario", metavar="NAME")
-    p.add_argument("--index", choices=("sigma_p", "sigma_r"), default="sigma_p")
+    p.add_argument("--index", choices=("sigma_p", "sigma_r", "budget_p", "budget_r"), default="sigma_p")
     p.add_argument("--out", metavar="FILE.png", required=True)
 
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")

@@ -13,6 +13,8 @@ certified worst-case search (:func:`kinsens.analysis.worstcase.worst_case`)::
     l2 = ["4 cm", "6 cm", "8 cm"]
     [runs.repeatability]                 # optional, by stage name; a list sweeps
     tilt = ["50 urad", "113 urad"]
+    [runs.errors]                        # optional error components, "stage.component"; a list sweeps
+    "tilt.rx" = ["10 urad", "20 urad"]
 
 The whole file is validated before any case runs (:func:`load_batch`), and a
 problem is reported as one line naming the file and the place, e.g.
@@ -40,7 +42,11 @@ column per override key of any run, ``parameters.<name>`` or
 ``repeatability.<stage>``, holding the value as written (empty / null for a
 case without it), then ``sigma_r_mdeg``, ``sigma_p_um``, ``bound_r_mdeg``,
 ``bound_p_um`` (floats printed to round-trip) and ``certified``
-(``true``/``false``).
+(``true``/``false``).  When any case has an active stage with error
+components (``errors`` tables of the chain file or ``[runs.errors]``, columns
+``errors.<stage>.<component>``), the output adds :data:`BUDGET_COLUMNS`: the
+certified error budget of :func:`kinsens.analysis.budget.budget` (empty / null
+for the cases without).
 
 Finished cases are appended to a progress file ``OUT.partial.jsonl`` as they
 arrive; ``--resume`` skips the cases recorded there.  The output file appears
@@ -85,6 +91,7 @@ __all__ = [
     "Batch",
     "BatchSummary",
     "RESULT_COLUMNS",
+    "BUDGET_COLUMNS",
     "load_batch",
     "parse_batch",
     "default_output",
@@ -94,11 +101,22 @@ __all__ = [
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
 RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
+#: Columns added when any case has error components (the error budget).
+BUDGET_COLUMNS: tuple[str, ...] = (
+    "budget_p_um",
+    "budget_r_mdeg",
+    "budget_bound_p_um",
+    "budget_bound_r_mdeg",
+    "budget_certified",
+    "rss_p_um",
+    "rss_r_mdeg",
+)
+_BUDGET_KEYS = ("budget_p", "budget_r", "budget_bound_p", "budget_bound_r", "budget_certified", "rss_p", "rss_r")
 
 #: Upper limit on the number of cases one batch file may expand to.
 MAX_CASES = 1_000_000
 _TOP_KEYS = ("runs",)
-_RUN_KEYS = ("chain", "scenarios", "parameters", "repeatability")
+_RUN_KEYS = ("chain", "scenarios", "parameters", "repeatability", "errors")
 _DEFAULT_EVALUATOR = "kinsens.analysis.worstcase.search:worst_case"
 _PARTIAL_SUFFIX = ".partial.jsonl"
 
@@ -140,6 +158,8 @@ class Case:
     repeatability: tuple[tuple[str, float], ...]
     written: Mapping[str, str]
     key: str
+    errors: tuple[tuple[str, float], ...] = ()
+    has_errors: bool = False
 
 
 @dataclass(frozen=True)
@@ -161,8 +181,8 @@ class Batch:
     file : str
         The batch file, as given.
     columns : tuple of str
-        Sweep columns (``parameters.<name>``, ``repeatability.<stage>``), the
-        union over the runs in first-seen order.
+        Sweep columns (``parameters.<name>``, ``repeatability.<stage>``,
+        ``errors.<stage>.<component>``), the union over the runs in first-seen order.
     cases : tuple of Case
         Every case, in output order.
     """
@@ -173,9 +193,14 @@ class Batch:
     sources: Mapping[str, _ChainSource] = field(repr=False, default_factory=dict)
 
     @property
+    def budgets(self) -> bool:
+        """Whether any case has an active stage with error components (the budget columns are added)."""
+        return any(c.has_errors for c in self.cases)
+
+    @property
     def header(self) -> tuple[str, ...]:
-        """Every output column: ``chain``, ``scenario``, sweep columns, results."""
-        return ("chain", "scenario", *self.columns, *RESULT_COLUMNS)
+        """Every output column: ``chain``, ``scenario``, sweep columns, results (and the budget's)."""
+        return ("chain", "scenario", *self.columns, *RESULT_COLUMNS, *(BUDGET_COLUMNS if self.budgets else ()))
 
 
 @dataclass(frozen=True)
@@ -293,9 +318,13 @@ class _BatchValidator:
                 for combo in itertools.product(*value_lists):
                     params = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("parameters."))
                     reps = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("repeatability."))
+                    errs = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("errors."))
                     written = {col: w for (col, _), (w, _) in zip(sweeps, combo)}
-                    key = _case_key(source.content_hash, scenario, params, reps)
-                    cases.append(Case(len(cases), i, chain_ref, scenario, params, reps, written, key))
+                    key = _case_key(source.content_hash, scenario, params, reps, errs)
+                    active = set(chain.resolve_active(scenario))
+                    budgeted = chain.with_errors(dict(errs)) if errs else chain
+                    has = any(st.errors for st in budgeted.stages if st.name in active)
+                    cases.append(Case(len(cases), i, chain_ref, scenario, params, reps, written, key, errs, has))
         return Batch(self.file, tuple(columns), tuple(cases), sources)
 
     def chain(self, value: Any, where: str) -> tuple[str, Chain]:
@@ -353,16 +382,27 @@ class _BatchValidator:
             scenarios = [None]
 
         sweeps: list[tuple[str, list[tuple[str, float]]]] = []
-        for section in ("parameters", "repeatability"):
+        for section in ("parameters", "repeatability", "errors"):
             if section not in run:
                 continue
             table = run[section]
             where = f"{at}.{section}"
             if not isinstance(table, dict):
                 raise self.fail(where, f"expected a table, got {type_name(table)}")
+            if section == "errors":  # tilt.rx = ... (a nested table) or "tilt.rx" = ... (one key)
+                flat: dict[str, Any] = {}
+                for name, raw in table.items():
+                    if isinstance(raw, dict):
+                        for comp, value in raw.items():
+                            flat[f"{name}.{comp}"] = value
+                    else:
+                        flat[name] = raw
+                table = flat
             for name, raw in table.items():
                 w = f"{where}.{name}"
-                if section == "parameters":
+                if section == "errors":
+                    dimension = self.error_dimension(chain, name, w)
+                elif section == "parameters":
                     if name not in chain.parameters:
                         known = ", ".join(chain.parameters) or "none"
                         raise self.fail(w, f"unknown parameter of chain {chain.name} (known: {known})")
@@ -379,6 +419,23 @@ class _BatchValidator:
             if count > MAX_CASES:
                 raise self.fail(at, f"the run expands to more than {MAX_CASES} cases")
         return chain_ref, scenarios, sweeps, count
+
+    def error_dimension(self, chain: Chain, name: str, where: str) -> str:
+        """The dimension of error component ``"stage.component"`` of *chain* (a one-line error if unknown)."""
+        from kinsens.model.chain import error_slots
+
+        stage_name, dot, comp = name.partition(".")
+        if not dot:
+            raise self.fail(where, 'error keys are "stage.component", e.g. "tilt.rx"')
+        if stage_name not in chain.stage_names:
+            raise self.fail(where, f"unknown stage of chain {chain.name} (known: {', '.join(chain.stage_names)})")
+        st = chain.stages[chain.stage_index(stage_name)]
+        slots = error_slots(st.joint)
+        if comp not in slots:
+            raise self.fail(where, f"unknown component {comp!r} of the {st.joint} stage {stage_name} (allowed: {', '.join(slots)})")
+        if comp == "repeatability":
+            return st.dimension
+        return "length" if comp.startswith("d") else "angle"
 
     def values(self, raw: Any, where: str, section: str, name: str, dimension: Any, chain: Chain) -> list[tuple[str, float]]:
         if isinstance(raw, list):
@@ -408,6 +465,8 @@ class _BatchValidator:
             try:  # the same checks the chain applies (finite; repeatability > 0)
                 if section == "parameters":
                     chain.with_parameters({name: si})
+                elif section == "errors":
+                    chain.with_errors({name: si})
                 else:
                     chain.with_repeatabilities({name: si})
             except KinsensError as exc:
@@ -416,8 +475,16 @@ class _BatchValidator:
         return out
 
 
-def _case_key(content_hash: str, scenario: str | None, params: Sequence[tuple[str, float]], reps: Sequence[tuple[str, float]]) -> str:
-    data = [content_hash, scenario, sorted((k, repr(v)) for k, v in params), sorted((k, repr(v)) for k, v in reps)]
+def _case_key(
+    content_hash: str,
+    scenario: str | None,
+    params: Sequence[tuple[str, float]],
+    reps: Sequence[tuple[str, float]],
+    errs: Sequence[tuple[str, float]] = (),
+) -> str:
+    data: list[Any] = [content_hash, scenario, sorted((k, repr(v)) for k, v in params), sorted((k, repr(v)) for k, v in reps)]
+    if errs:  # absent otherwise: the keys of batches without errors stay as they were
+        data.append(sorted((k, repr(v)) for k, v in errs))
     return hashlib.sha256(json.dumps(data, separators=(",", ":")).encode()).hexdigest()[:32]
 
 
@@ -425,8 +492,10 @@ def _case_key(content_hash: str, scenario: str | None, params: Sequence[tuple[st
 # evaluation (runs in workers)
 
 #: One case as sent to a worker: (index, chain as written, chain source,
-#: scenario, parameter overrides, repeatability overrides), plain picklable data.
-_TASK = tuple[int, str, _ChainSource, "str | None", tuple[tuple[str, float], ...], tuple[tuple[str, float], ...]]
+#: scenario, parameter overrides, repeatability overrides, error overrides), plain picklable data.
+_TASK = tuple[
+    int, str, _ChainSource, "str | None", tuple[tuple[str, float], ...], tuple[tuple[str, float], ...], tuple[tuple[str, float], ...]
+]
 _LOADED: dict[tuple[str, str], Chain] = {}
 
 
@@ -471,19 +540,40 @@ def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR)
     """
     func = _resolve(evaluator)
     out: list[tuple[int, str, Any]] = []
-    for index, ref, source, scenario, params, reps in tasks:
+    for index, ref, source, scenario, params, reps, errs in tasks:
         chain = _worker_chain(ref, source)
         try:
             if params:
                 chain = chain.with_parameters(dict(params))
             if reps:
                 chain = chain.with_repeatabilities(dict(reps))
+            if errs:
+                chain = chain.with_errors(dict(errs))
             w = func(chain, active=scenario)
+            result = _result(w)
+            active = set(chain.resolve_active(scenario))
+            if any(st.errors for st in chain.stages if st.name in active):
+                result.update(_budget_result(chain, scenario))
         except KinsensError as exc:
             out.append((index, "error", str(exc)))
             continue
-        out.append((index, "ok", _result(w)))
+        out.append((index, "ok", result))
     return out
+
+
+def _budget_result(chain: Chain, scenario: str | None) -> dict[str, Any]:
+    from kinsens.analysis.budget import budget
+
+    b = budget(chain, scenario, samples=1000)
+    return {
+        "budget_p": float(b.position.worst_case),
+        "budget_r": float(b.rotation.worst_case),
+        "budget_bound_p": float(b.position.bound),
+        "budget_bound_r": float(b.rotation.bound),
+        "budget_certified": bool(b.certified),
+        "rss_p": float(b.position.rss),
+        "rss_r": float(b.rotation.rss),
+    }
 
 
 # ---------------------------------------------------------------------------
@@ -519,6 +609,8 @@ def _read_partial(path: Path, keys: set[str]) -> dict[str, dict[str, Any]]:
                         "bound_p": float(res["bound_p"]),
                         "certified": res["certified"],
                     }
+                    if "budget_p" in res:
+                        row.update({k: (bool(res[k]) if k == "budget_certified" else float(res[k])) for k in _BUDGET_KEYS})
                 except (ValueError, KeyError, TypeError):
                     continue  # a line cut short by the interruption
                 if isinstance(key, str) and key in keys and isinstance(row["certified"], bool):
@@ -535,13 +627,26 @@ def _partial_line(key: str, result: Mapping[str, Any]) -> str:
 
 
 def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
-    return {
+    row = {
         "sigma_r_mdeg": to_mdeg(res["sigma_r"]),
         "sigma_p_um": to_um(res["sigma_p"]),
         "bound_r_mdeg": to_mdeg(res["bound_r"]),
         "bound_p_um": to_um(res["bound_p"]),
         "certified": bool(res["certified"]),
     }
+    has = "budget_p" in res
+    row.update(
+        {
+            "budget_p_um": to_um(res["budget_p"]) if has else None,
+            "budget_r_mdeg": to_mdeg(res["budget_r"]) if has else None,
+            "budget_bound_p_um": to_um(res["budget_bound_p"]) if has else None,
+            "budget_bound_r_mdeg": to_mdeg(res["budget_bound_r"]) if has else None,
+            "budget_certified": bool(res["budget_certified"]) if has else None,
+            "rss_p_um": to_um(res["rss_p"]) if has else None,
+            "rss_r_mdeg": to_mdeg(res["rss_r"]) if has else None,
+        }
+    )
+    return row
 
 
 def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bool) -> str:
@@ -552,7 +657,7 @@ def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bo
         for col in batch.columns:
             row[col] = case.written.get(col)
         row.update(values)
-        rows.append(row)
+        rows.append({k: row[k] for k in batch.header})
     if json_out:
         def clean(v: Any) -> Any:
             return None if isinstance(v, float) and not math.isfinite(v) else v
@@ -596,11 +701,11 @@ def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TAS
         source = batch.sources[ref]
         # the cases of one set of overrides run together (whatever their
         # scenario), so a worker's caches keyed on the chain serve them all
-        cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.index))
+        cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.errors, c.index))
         size = max(1, min(8, math.ceil(len(cases) / (4 * max(1, parallel)))))
         for start in range(0, len(cases), size):
             chunks.append(
-                [(c.index, ref, source, c.scenario, c.parameters, c.repeatability) for c in cases[start : start + size]]
+                [(c.index, ref, source, c.scenario, c.parameters, c.repeatability, c.errors) for c in cases[start : start + size]]
             )
     return chunks
 
@@ -695,7 +800,7 @@ def _prepare(chunks: list[list[_TASK]]) -> None:
 
     seen: set[tuple[str, str | None]] = set()
     for chunk in chunks:
-        for _, ref, source, scenario, _, _ in chunk:
+        for _, ref, source, scenario, _, _, _ in chunk:
             if (ref, scenario) in seen:
                 continue
             seen.add((ref, scenario))
