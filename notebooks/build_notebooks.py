@@ -2,7 +2,7 @@
 
 Usage (from the repository root)::
 
-    python notebooks/build_notebooks.py            # write and execute all three
+    python notebooks/build_notebooks.py            # write and execute all four
     python notebooks/build_notebooks.py --no-run   # write only (outputs empty)
 
 The cells are defined here, once; the ``.ipynb`` files are build products
@@ -448,10 +448,164 @@ plots.plot_sweep(rho_values * 1e6, {"certified worst case (all four cases)": ser
 '''),
 ]
 
+
+# ---------------------------------------------------------------------------
+# 4. error budgets
+
+NB4 = [
+    ("md", r"""
+# 4. Error budgets: every error motion of every stage
+
+The paper models one error per stage, its repeatability along or about its own
+axis. A stage's datasheet lists more: a linear stage's straightness in two
+directions, its pitch, yaw and roll; a rotary stage's radial and axial error
+motion and its tilt. kinsens takes them as an `errors` table per stage
+(`dx dy dz rx ry rz`, half-widths in the stage's joint frame) and adds them up
+at the tool: the exact worst case, certified over the workspace, the RSS, the
+quantiles and who contributes.
+
+**The error motions below are assumed**, datasheet-like figures of the order
+of commercial precision stages; they are not from the paper (which gives
+repeatabilities only) nor from any particular datasheet:
+
+| stage | straightness dx, dy | pitch, yaw rx, ry | roll rz | radial dx, dy | axial dz | tilt rx, ry |
+|---|---|---|---|---|---|---|
+| linear (x_coarse, y, x_fine, z) | 1 µm | 25 µrad | 10 µrad | | | |
+| rotary (tilt, rot) | | | | 0.5 µm | 0.3 µm | 10 µrad |
+
+The repeatabilities stay the paper's (Eq. 10).
+"""),
+    ("code", SETUP),
+    ("code", r"""
+from kinsens import budget, plots, worst_case
+from kinsens.model.chain import error_slots
+
+LINEAR = {"dx": 1e-6, "dy": 1e-6, "rx": 25e-6, "ry": 25e-6, "rz": 10e-6}   # m, rad (assumed)
+ROTARY = {"dx": 0.5e-6, "dy": 0.5e-6, "dz": 0.3e-6, "rx": 10e-6, "ry": 10e-6}
+
+def with_datasheet(chain, pitch_yaw=True):
+    # the assumed error motions as "stage.component" half-widths (Chain.with_errors)
+    values = {}
+    for s in chain.stages:
+        for key, h in (LINEAR if s.joint == "prismatic" else ROTARY).items():
+            if key in error_slots(s.joint) and (pitch_yaw or s.joint != "prismatic" or key not in ("rx", "ry")):
+                values[f"{s.name}.{key}"] = h
+    return chain.with_errors(values)
+
+names = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
+plain = {n: load_chain(n) for n in names}
+full = {n: with_datasheet(c) for n, c in plain.items()}
+print("error components of PPPP-Rt-Rz:", len(full["PPPP-Rt-Rz"].error_components))
+"""),
+    ("md", r"""
+## The budget of the paper's positioner
+
+PPPP-Rt-Rz with the coarse stages moving (scenario all-coarse), worst over the
+workspace. The search is given 3 s per index (`time_budget=6.0`); the table
+states whether the maximum is certified, and the proven bound when it is not.
+"""),
+    ("code", r"""
+b = budget(full["PPPP-Rt-Rz"], "all-coarse", samples=50_000, time_budget=6.0)
+
+def budget_table(b, ix, unit, scale, top=12):
+    rows = sorted((c for c in ix.contributions if c.stage in b.active), key=lambda c: -c.contribution)
+    lines = [f"| stage | component | half-width | contribution [{unit}] | share | RSS share |", "|---|---|---|---|---|---|"]
+    for c in rows[:top]:
+        angle = c.component.startswith("r") if c.component != "repeatability" else c.stage in ("tilt", "rot")
+        hw = f"{c.half_width * 1e6:.3g} " + ("µrad" if angle else "µm")
+        lines.append(f"| {c.stage} | {c.component} | {hw} | {c.contribution * scale:.3f} | "
+                     f"{100 * c.contribution / ix.worst_case:.1f} % | {100 * c.rss_share:.1f} % |")
+    rest = sum(c.contribution for c in rows[top:])
+    lines.append(f"| {len(rows) - top} others | | | {rest * scale:.3f} | {100 * rest / ix.worst_case:.1f} % | |")
+    status = "certified" if ix.certified else f"not certified, proven bound {ix.bound * scale:.3f} {unit} (gap {ix.gap:.1e})"
+    lines.append("")
+    lines.append(f"worst case **{ix.worst_case * scale:.3f} {unit}** ({status}); RSS {ix.rss * scale:.3f} {unit}; "
+                 f"95 % {ix.q95 * scale:.3f} {unit}, 99.73 % {ix.q9973 * scale:.3f} {unit} "
+                 f"(Monte Carlo on the linear model, {b.samples} samples, seed {b.seed}, uniform components)")
+    return "\n".join(lines)
+
+display(Markdown("### Position error at the tool\n\n" + budget_table(b, b.position, "µm", 1e6)))
+display(Markdown("### Rotation error of the tool\n\n" + budget_table(b, b.rotation, "mdeg", math.degrees(1) * 1e3)))
+print("per stage (position, um):", {k: round(v * 1e6, 3) for k, v in b.position.by_stage().items()})
+"""),
+    ("code", r"""
+plots.plot_budget(b)
+"""),
+    ("md", r"""
+The contributions are `h_k |c_k · u|` at the worst configuration, `u` the
+direction of the worst error: they add up exactly to the worst case (the
+cumulative line ends at 100 %). The RSS is the engineer's root-sum-square
+budget; the 99.73 % quantile shows how rarely the worst case is approached when
+the errors are independent and uniform.
+
+## Which arrangement?
+
+The paper compares arrangements of the same stages by σ, the repeatabilities
+alone. Below, the worst case of the tool's position error over the workspace
+for each arrangement, scenario all-coarse: with the repeatabilities only (σ),
+with the assumed error motions except the linear stages' pitch and yaw, and
+with everything.
+"""),
+    ("code", r"""
+rows = []
+for n in names:
+    w = worst_case(plain[n], "all-coarse")
+    nopy = budget(with_datasheet(plain[n], pitch_yaw=False), "all-coarse", samples=2000, time_budget=3.0)
+    allb = budget(full[n], "all-coarse", samples=2000, time_budget=3.0)
+    rows.append((n, w, nopy, allb))
+
+def cell(ix):
+    return f"{ix.worst_case * 1e6:.3f}" + ("" if ix.certified else f" (≤ {ix.bound * 1e6:.3f})")
+
+lines = ["| arrangement | σ_p, repeatabilities only | budget without pitch and yaw | budget with pitch and yaw |", "|---|---|---|---|"]
+for n, w, nopy, allb in rows:
+    lines.append(f"| {n} | {w.sigma_p * 1e6:.3f} | {cell(nopy.position)} | {cell(allb.position)} |")
+display(Markdown("Worst-case tool position error over the workspace, µm (in brackets: the proven bound where the search did not close the gap to 1e-6).\n\n" + "\n".join(lines)))
+"""),
+    ("code", r"""
+def ranking(key):
+    return sorted(rows, key=key)
+
+def spread(values):
+    return (max(values) - min(values)) / min(values) * 100
+
+sig = [w.sigma_p for _, w, _, _ in rows]
+full_values = [a.position.worst_case for _, _, _, a in rows]
+order = ranking(lambda r: r[3].position.worst_case)
+best, *others = order
+# a ranking is proven when the better arrangement's bound is below the other's computed worst case
+proven = all(best[3].position.bound < o[3].position.worst_case for o in others)
+text = [
+    f"- By σ_p alone the three arrangements differ by {spread(sig):.3f} %: "
+    + ", ".join(f"{n} {w.sigma_p * 1e6:.3f} µm" for n, w, _, _ in ranking(lambda r: r[1].sigma_p)) + ".",
+    f"- With pitch and yaw counted they differ by {spread(full_values):.1f} %: "
+    + ", ".join(f"{n} {a.position.worst_case * 1e6:.2f} µm" for n, _, _, a in order) + ".",
+    f"- {best[0]} is the best arrangement once pitch and yaw are counted"
+    + (" — proven: its bound is below the others' computed worst cases." if proven else " (not proven by the bounds)."),
+]
+pitch_share = sum(c.contribution for c in b.position.contributions if c.component in ("rx", "ry")
+                  and c.stage in ("x_coarse", "y", "x_fine", "z")) / b.position.worst_case
+text.append(f"- For PPPP-Rt-Rz, the linear stages' pitch and yaw make {100 * pitch_share:.0f} % of the worst-case "
+            "position error: their Abbe arms (the distance from each stage to the tool) multiply angular errors "
+            "that the paper's model leaves out.")
+display(Markdown("\n".join(text)))
+"""),
+    ("md", "Where the difference comes from: the worst-case position error of each arrangement, stage by stage (sum of its components' contributions at that arrangement's worst configuration)."),
+    ("code", r"""
+stages = plain[names[0]].stage_names
+lines = ["| arrangement | " + " | ".join(stages) + " |", "|---" * (len(stages) + 1) + "|"]
+for n, _, _, a in rows:
+    per = a.position.by_stage()
+    lines.append(f"| {n} | " + " | ".join(f"{per.get(s, 0.0) * 1e6:.2f}" for s in stages) + " |")
+display(Markdown("Contribution per stage, µm (all-coarse: x_fine is locked).\n\n" + "\n".join(lines)))
+"""),
+]
+
 NOTEBOOKS = {
     "01_symbolic_model.ipynb": NB1,
     "02_paper_reproduced.ipynb": NB2,
     "03_workspace_maps_and_design.ipynb": NB3,
+    "04_error_budgets.ipynb": NB4,
 }
 
 
