@@ -549,3 +549,17 @@ def test_plot_budget_index(tmp_path, run_cli):
     status, out, err = run_cli("plot", str(path), "--index", "budget_p", "--out", str(png))
     assert status == 0, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_mc_with_errors(tmp_path, run_cli):
+    path = _errors_file(tmp_path)
+    status, out, err = run_cli("mc", str(path), "--samples", "3000", "--vertex-fraction", "0.5", "--json")
+    assert status == 0, err
+    data = json.loads(out)
+    assert data["within_bound"] is True and data["vertex_within_allowance"] is True
+    assert data["components"] == 7
+    assert data["percentiles_p_um"]["95"] <= data["percentiles_p_um"]["99.73"] <= data["max_p_um"]
+    status, out, err = run_cli("mc", str(path), "--samples", "3000")
+    assert status == 0 and "7 error components" in out and "99.73 %" in out
+    status, out, err = run_cli("mc", str(path), "--workspace")
+    assert status == 2 and "--workspace" in err and err.count("\n") == 1
