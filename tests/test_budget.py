@@ -145,7 +145,7 @@ def test_budget_equals_sigma_without_errors_at_configurations(name):
 @pytest.mark.parametrize("name", BUILTINS)
 def test_budget_equals_sigma_without_errors_over_the_workspace(name):
     chain = kinsens.load_chain(name)
-    for active in (None, "tilt"):
+    for active in (None, *chain.scenarios):
         b = kinsens.budget(chain, active, samples=100)
         w = kinsens.worst_case(chain, active)
         assert b.position.worst_case == pytest.approx(w.sigma_p, rel=1e-15, abs=0)
