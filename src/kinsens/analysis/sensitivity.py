@@ -419,12 +419,38 @@ def max_norm_signs(G: Any, *, tol: float = TOL) -> tuple[np.ndarray, np.ndarray]
         F = np.einsum("nkc,nkc->nk", X, X)
         k = np.argmax(F, axis=1)
         return np.sqrt(F[np.arange(N), k]), S[k]
-    ii, jj = np.triu_indices(m, 1)
     values = np.empty(N)
-    signs = np.empty((N, m))
+    signs = np.ones((N, m))
     for n in range(N):
-        v, sg = _zonotope_chunk(G[n : n + 1], ii, jj, tol, want_signs=True)
-        values[n], signs[n] = v[0], sg[0]
+        # drop zero columns and merge parallel ones first (exact; fewer pairs), then map the signs back
+        g = G[n]
+        norms = np.linalg.norm(g, axis=0)
+        scale = norms.sum()
+        keep: list[int] = []
+        follow: dict[int, tuple[int, float]] = {}  # column -> (representative, sign relative to it)
+        for k in np.argsort(-norms, kind="stable"):
+            if norms[k] <= 1e-15 * scale:
+                continue
+            for r in keep:
+                if np.linalg.norm(np.cross(g[:, r], g[:, k])) <= tol * norms[r] * norms[k]:
+                    follow[int(k)] = (r, 1.0 if float(g[:, r] @ g[:, k]) >= 0 else -1.0)
+                    break
+            else:
+                keep.append(int(k))
+        merged = g[:, keep].copy()
+        for k, (r, sgn) in follow.items():
+            merged[:, keep.index(r)] += sgn * g[:, k]
+        if len(keep) <= BRUTE_FORCE_MAX:
+            v, sg = max_norm_signs(merged[None])
+        else:
+            ii, jj = np.triu_indices(len(keep), 1)
+            v, sg = _zonotope_chunk(merged[None], ii, jj, tol, want_signs=True)
+        for pos, r in enumerate(keep):
+            signs[n, r] = sg[0, pos]
+        for k, (r, sgn) in follow.items():
+            signs[n, k] = sgn * signs[n, r]
+        values[n] = float(np.linalg.norm(g @ signs[n])) if keep else 0.0
+        values[n] = max(values[n], float(v[0]))
     return values, signs
 
 
