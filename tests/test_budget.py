@@ -86,10 +86,11 @@ def with_all_errors(chain, scale=1.0):
 # error Jacobian
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("convention", ["standard", "modified"])
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=chain_rows(1, 3), seed=st.integers(0, 2**16))
-def test_error_jacobian_against_complex_step_of_the_error_transforms(spec, seed):
-    rows, convention = spec
+def test_error_jacobian_against_complex_step_of_the_error_transforms(convention, spec, seed):
+    rows, _ = spec  # both conventions, whatever the strategy drew
     try:
         chain = with_all_errors(build(rows, convention, name="errjac"))
         rng = np.random.default_rng(seed)
