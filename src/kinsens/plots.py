@@ -19,6 +19,7 @@ Main entry points
 * :func:`design_sweep` / :func:`plot_sweep` -- certified worst case as a
   parameter or a repeatability changes.
 * :func:`reproduce_chart` -- the paper's figures beside the computed ones.
+* :func:`plot_budget` -- the error-budget bar chart of ``kinsens budget --plot``.
 * :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
 """
 
@@ -59,6 +60,7 @@ __all__ = [
     "design_sweep",
     "plot_sweep",
     "reproduce_chart",
+    "plot_budget",
     "save_png",
     "save_figure",
     "check_png_path",
@@ -115,11 +117,47 @@ def _num(x: float, digits: int = 3) -> str:
     return f"{x:.{decimals}f}"
 
 
-#: The two indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg.
+#: The indices: sigma_p [m] shown in µm, sigma_r [rad] shown in mdeg, and the worst-case
+#: error budgets (every error component, :func:`kinsens.budget`) in the same units.
 INDICES: Mapping[str, IndexInfo] = {
     "sigma_p": IndexInfo("sigma_p", "v", "µm", 1e6, r"$\sigma_p$", "sigma_p_um"),
     "sigma_r": IndexInfo("sigma_r", "w", "mdeg", 180.0 / math.pi * 1e3, r"$\sigma_r$", "sigma_r_mdeg"),
+    "budget_p": IndexInfo("budget_p", "v", "µm", 1e6, r"budget$_p$", "budget_p_um"),
+    "budget_r": IndexInfo("budget_r", "w", "mdeg", 180.0 / math.pi * 1e3, r"budget$_r$", "budget_r_mdeg"),
 }
+
+
+@dataclass(frozen=True)
+class _BudgetPart:
+    certified: bool
+    column_dependencies: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _BudgetWorst:
+    """A :class:`kinsens.analysis.budget.Budget` seen as a worst case (the fields the pictures read)."""
+
+    sigma_p: float
+    sigma_r: float
+    bound_p: float
+    bound_r: float
+    q_p: Mapping[str, float]
+    q_r: Mapping[str, float]
+    certified: bool
+    p: _BudgetPart
+    r: _BudgetPart
+
+
+def _budget_worst(chain: Chain, active: str | Iterable[str] | None) -> _BudgetWorst:
+    from kinsens.analysis.budget import budget
+
+    b = budget(chain, active, samples=1000)
+    return _BudgetWorst(
+        b.position.worst_case, b.rotation.worst_case, b.position.bound, b.rotation.bound,
+        dict(b.position.q), dict(b.rotation.q), b.certified,
+        _BudgetPart(b.position.certified, index_dependencies(chain, active, "budget_p")),
+        _BudgetPart(b.rotation.certified, index_dependencies(chain, active, "budget_r")),
+    )
 
 
 #: How display units are written on figures.
@@ -131,7 +169,7 @@ def index_info(index: str, length_unit: str = "um", angle_unit: str = "mdeg") ->
 
     Parameters
     ----------
-    index : {"sigma_p", "sigma_r"}
+    index : {"sigma_p", "sigma_r", "budget_p", "budget_r"}
     length_unit : {"um", "nm", "mm"}
         Unit of sigma_p (:data:`kinsens.core.convert.LENGTH_UNITS`).
     angle_unit : {"mdeg", "urad", "arcsec"}
@@ -140,8 +178,8 @@ def index_info(index: str, length_unit: str = "um", angle_unit: str = "mdeg") ->
     from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS
 
     base = _info(index)
-    unit = length_unit if base.name == "sigma_p" else angle_unit
-    table = LENGTH_UNITS if base.name == "sigma_p" else ANGLE_UNITS
+    unit = length_unit if base.half == "v" else angle_unit
+    table = LENGTH_UNITS if base.half == "v" else ANGLE_UNITS
     if unit not in table:
         raise UsageError(f"unknown unit {unit!r} for {index} (known: {', '.join(table)})")
     return IndexInfo(base.name, base.half, _UNIT_TEXT[unit], table[unit], base.tex, f"{base.name}_{unit}")
@@ -215,6 +253,16 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     """
     info = _info(index)
     names = set(chain.resolve_active(active))
+    if info.name.startswith("budget"):
+        from kinsens.analysis.budget import _symbolic_columns
+
+        cols = _symbolic_columns(chain)
+        rows = slice(0, 3) if info.half == "v" else slice(3, 6)
+        free_b: set[sympy.Symbol] = set()
+        for k, ((stage, _), h) in enumerate(zip(chain.error_components, chain.error_half_widths(active))):
+            if stage in names and h > 0:
+                free_b |= cols[rows, k].free_symbols
+        return tuple(s.variable for s in chain.stages if s.symbol in free_b)
     # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
     model = derive(chain, simplify=False)
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
@@ -247,9 +295,17 @@ def index_values(
     ndarray, shape (N,)
         sigma_p [m] or sigma_r [rad].
     """
-    from kinsens.analysis.sensitivity import sigma
+    from kinsens.analysis.sensitivity import sigma, sigma_from_jacobian
 
     info = _info(index)
+    if info.name.startswith("budget"):
+        from kinsens.codegen.kernels import error_jacobian
+
+        c = chain.with_parameters(params) if params else chain
+        h = np.asarray(c.error_half_widths(active), dtype=float)
+        # the error Jacobian with the half-widths: sigma_from_jacobian's exact zonotope maximum is the budget
+        out = np.atleast_2d(sigma_from_jacobian(error_jacobian(c, np.atleast_2d(np.asarray(Q, dtype=float))), h))
+        return np.asarray(out[:, 1] if info.half == "v" else out[:, 0], dtype=float)
     sr, sp = sigma(chain, np.asarray(Q, dtype=float), active, params)
     return np.asarray(sp if info.name == "sigma_p" else sr, dtype=float)
 
@@ -265,7 +321,9 @@ class _Worst:
     depends: tuple[str, ...]
 
 
-def _worst(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo, worst: WorstCase | None = None) -> _Worst:
+def _worst(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo, worst: Any = None) -> _Worst:
+    if worst is None and _info(index).name.startswith("budget"):
+        worst = _budget_worst(chain, active)
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
@@ -273,10 +331,11 @@ def _worst(chain: Chain, active: str | Iterable[str] | None, index: str | IndexI
     # per-index certification and searched variables when the result carries them
     # (WorstCase.p / .r), else the joint flag and the symbolic dependencies
     name = _info(index).name
-    part = getattr(worst, "p" if name == "sigma_p" else "r", None)
+    half = _info(index).half
+    part = getattr(worst, "p" if half == "v" else "r", None)
     searched = getattr(part, "searched", None)
     depends = tuple(searched) if searched is not None else index_dependencies(chain, active, name)
-    if name == "sigma_p":
+    if half == "v":
         cert = bool(getattr(part, "certified", worst.certified))
         return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p), depends)
     cert = bool(getattr(part, "certified", worst.certified))
@@ -685,12 +744,14 @@ def plot_index(
     """
     info = index_info(index, length_unit, angle_unit)
     chain.resolve_active(active)
+    if worst is None and info.name.startswith("budget"):
+        worst = _budget_worst(chain, active)  # type: ignore[assignment]
     if worst is None:
         from kinsens.analysis.worstcase.search import worst_case
 
         worst = worst_case(chain, active)
     # the worst case has read the dependencies off the symbolic Jacobian already
-    part = getattr(worst, "p" if info.name == "sigma_p" else "r", None)
+    part = getattr(worst, "p" if info.half == "v" else "r", None)
     deps = tuple(getattr(part, "column_dependencies", None) or ()) if part is not None else index_dependencies(chain, active, index)
     if not deps:
         return _constant_figure(chain, active, info)
@@ -979,6 +1040,66 @@ def compare_chart(result: Any, *, length_unit: str = "um", angle_unit: str = "md
     state = "every value certified" if result.certified else "hatched: not certified"
     missing = f"; n/a: {len(result.missing)} chain(s) lack a scenario" if result.missing else ""
     fig.suptitle(f"Certified worst cases compared (★ lowest of its scenario; {state}{missing})", fontsize=11)
+    return fig
+
+
+# ---------------------------------------------------------------------------
+# error budgets
+
+#: Most bars per panel of :func:`plot_budget`; the smaller contributions are summed into one bar.
+BUDGET_BARS = 16
+
+
+def plot_budget(b: Any, chain: Chain | None = None, *, bars: int = BUDGET_BARS) -> Figure:
+    """The error-budget bar chart: contributions, largest first, with the cumulative line.
+
+    Parameters
+    ----------
+    b : kinsens.analysis.budget.Budget
+        From :func:`kinsens.budget`.
+    chain : Chain, optional
+        Unused except for the title (the budget names its chain).
+    bars : int
+        Most bars per panel; the rest are summed into one "others" bar.
+
+    Returns
+    -------
+    Figure
+        Two panels (position in µm, rotation in mdeg).  Bars: each component's
+        contribution ``h_k |c_k . u|`` at the worst configuration; line (right
+        axis): cumulative share of the worst case, which reaches 100 %.
+    """
+    fig = _new_figure((13.0, 6.0))
+    axes = fig.subplots(1, 2)
+    for ax, (title, ix, info) in zip(
+        axes, (("position error", b.position, INDICES["sigma_p"]), ("rotation error", b.rotation, INDICES["sigma_r"]))
+    ):
+        rows = sorted((c for c in ix.contributions if c.stage in b.active and c.contribution > 0), key=lambda c: -c.contribution)
+        labels = [f"{c.stage}.{c.component}" for c in rows]
+        vals = [c.contribution * info.scale for c in rows]
+        if len(rows) > bars:
+            rest = sum(vals[bars - 1 :])
+            labels = labels[: bars - 1] + [f"{len(rows) - bars + 1} others"]
+            vals = vals[: bars - 1] + [rest]
+        x = np.arange(len(vals))
+        ax.bar(x, vals, color="tab:blue")
+        ax.set_xticks(x)
+        ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=8)
+        ax.set_ylabel(f"contribution [{info.unit}]")
+        total = ix.worst_case * info.scale
+        ax.set_title(
+            f"{title}: worst case {total:.4g} {info.unit}, RSS {ix.rss * info.scale:.4g} {info.unit}"
+            + ("" if ix.certified else " (not certified)"),
+            fontsize=10,
+        )
+        ax.grid(True, axis="y", alpha=0.3)
+        twin = ax.twinx()
+        cum = np.cumsum(vals) / total * 100 if total > 0 else np.zeros(len(vals))
+        twin.plot(x, cum, color="tab:red", marker="o", markersize=3)
+        twin.set_ylim(0, 105)
+        twin.set_ylabel("cumulative share of the worst case [%]", color="tab:red")
+    where = "at the given configuration" if b.at else "at the worst configuration over the workspace"
+    fig.suptitle(f"{b.chain}: error budget {where} ({', '.join(b.active)})", fontsize=11)
     return fig
 
 

@@ -62,6 +62,7 @@ __all__ = [
     "max_norm_zonotope",
     "max_norm_brute",
     "max_norm_vertex",
+    "max_norm_signs",
     "configurations",
     "BRUTE_FORCE_MAX",
     "FUSED_MAX",
@@ -395,7 +396,71 @@ def max_norm_zonotope(G: Any, *, tol: float = TOL) -> np.ndarray:
     return out
 
 
-def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -> np.ndarray:
+def max_norm_signs(G: Any, *, tol: float = TOL) -> tuple[np.ndarray, np.ndarray]:
+    """``max ||G[k] s||`` over sign vectors and a sign vector attaining it.
+
+    The same candidates as :func:`max_norm_vertex` (every sign vector for at
+    most :data:`BRUTE_FORCE_MAX` columns, else those of the zonotope method),
+    keeping the best one.
+
+    Parameters
+    ----------
+    G : array_like, shape (N, 3, m)
+        Generators per configuration.
+    tol : float
+
+    Returns
+    -------
+    values : ndarray, shape (N,)
+    signs : ndarray, shape (N, m)
+        Entries +1 or -1 with ``||G[k] signs[k]|| = values[k]``.
+    """
+    G = np.asarray(G, dtype=float)
+    N, _, m = G.shape
+    if m == 0:
+        return np.zeros(N), np.zeros((N, 0))
+    if m <= BRUTE_FORCE_MAX:
+        S = _sign_vectors(m)  # (2^(m-1), m)
+        X = np.einsum("ncm,km->nkc", G, S)
+        F = np.einsum("nkc,nkc->nk", X, X)
+        k = np.argmax(F, axis=1)
+        return np.sqrt(F[np.arange(N), k]), S[k]
+    values = np.empty(N)
+    signs = np.ones((N, m))
+    for n in range(N):
+        # drop zero columns and merge parallel ones first (exact; fewer pairs), then map the signs back
+        g = G[n]
+        norms = np.linalg.norm(g, axis=0)
+        scale = norms.sum()
+        keep: list[int] = []
+        follow: dict[int, tuple[int, float]] = {}  # column -> (representative, sign relative to it)
+        for k in np.argsort(-norms, kind="stable"):
+            if norms[k] <= 1e-15 * scale:
+                continue
+            for r in keep:
+                if np.linalg.norm(np.cross(g[:, r], g[:, k])) <= tol * norms[r] * norms[k]:
+                    follow[int(k)] = (r, 1.0 if float(g[:, r] @ g[:, k]) >= 0 else -1.0)
+                    break
+            else:
+                keep.append(int(k))
+        merged = g[:, keep].copy()
+        for k, (r, sgn) in follow.items():
+            merged[:, keep.index(r)] += sgn * g[:, k]
+        if len(keep) <= BRUTE_FORCE_MAX:
+            v, sg = max_norm_signs(merged[None])
+        else:
+            ii, jj = np.triu_indices(len(keep), 1)
+            v, sg = _zonotope_chunk(merged[None], ii, jj, tol, want_signs=True)
+        for pos, r in enumerate(keep):
+            signs[n, r] = sg[0, pos]
+        for k, (r, sgn) in follow.items():
+            signs[n, k] = sgn * signs[n, r]
+        values[n] = float(np.linalg.norm(g @ signs[n])) if keep else 0.0
+        values[n] = max(values[n], float(v[0]))
+    return values, signs
+
+
+def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float, want_signs: bool = False) -> Any:
     GT = np.ascontiguousarray(np.swapaxes(G, 1, 2))  # (N, m, 3): generators as rows
     gn = np.linalg.norm(GT, axis=2)  # (N, m)
     # unit generators (zero ones stay zero): the sign tests are then plain |dot| > tol
@@ -417,18 +482,33 @@ def _zonotope_chunk(G: np.ndarray, ii: np.ndarray, jj: np.ndarray, tol: float) -
     X2 = (np.sign(DW) * decided2) @ GT  # the entries fixed by w
     # the rest is parallel to g_i (or zero): s_l = s_i sign(g_l . g_i)
     rest = ~(decided1 | decided2)
-    X3 = np.copysign(rest, Ui @ U) @ GT
+    S3 = np.copysign(rest, Ui @ U)
+    X3 = S3 @ GT
+    if want_signs:  # one configuration at a time: keep the best candidate's sign vector
+        S1, S2 = np.sign(D) * decided1, np.sign(DW) * decided2
+        best_s = np.ones(G.shape[2])
     for ws in (1.0, -1.0):
         base = X1 + ws * X2
         for ks in (1.0, -1.0):
             X = base + ks * X3
-            np.maximum(best, np.einsum("npc,npc->np", X, X).max(axis=1), out=best)
+            F = np.einsum("npc,npc->np", X, X)
+            if want_signs:
+                p = int(np.argmax(F[0]))
+                if F[0, p] > best[0]:
+                    best_s = _signs(S1[0, p] + ws * S2[0, p] + ks * S3[0, p])
+            np.maximum(best, F.max(axis=1), out=best)
     # the sign vector aligned with the largest generator (all-parallel sets have no v)
     kmax = np.argmax(gn, axis=1)
     gk = GT[np.arange(G.shape[0]), kmax]  # (N, 3)
     s = _signs(np.einsum("nmc,nc->nm", GT, gk))
     x = np.einsum("nmc,nm->nc", GT, s)
-    np.maximum(best, np.einsum("nc,nc->n", x, x), out=best)
+    fx = np.einsum("nc,nc->n", x, x)
+    if want_signs:
+        if fx[0] > best[0]:
+            best_s = s[0]
+        np.maximum(best, fx, out=best)
+        return np.sqrt(best), best_s[None, :]
+    np.maximum(best, fx, out=best)
     return np.sqrt(best)
 
 

@@ -32,6 +32,7 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "plot": ("kinsens.cli.plot", "run"),
     "batch": ("kinsens.cli.batch", "run"),
     "compare": ("kinsens.cli.compare", "run"),
+    "budget": ("kinsens.cli.budget", "run"),
 }
 
 
@@ -86,6 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help=json_help)
     p.add_argument("--plot", metavar="FILE", default=None, help="also write a grouped bar chart (.png, .svg or .pdf; default: none)")
 
+    p = sub.add_parser("budget", help="error budget: every error component, worst case, RSS, contributions")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
+    act = p.add_mutually_exclusive_group()
+    act.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario (default: every stage moves)")
+    act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names that move (default: every stage)")
+    p.add_argument("--at", metavar="var=VALUE,...", default=None,
+                   help="the budget at this configuration, values with units (theta_t=12deg,d_x1=150mm); "
+                   "unnamed variables at mid-travel (default: the worst case over the workspace, certified)")
+    p.add_argument("--sigmas", metavar="K", type=float, default=None,
+                   help="quantiles with normal components, half-width = K standard deviations (default: uniform components)")
+    opt.add_overrides(p)
+    p.add_argument("--json", action="store_true", help="JSON output (keys in um and mdeg, as pinned; default: text tables)")
+    p.add_argument("--plot", metavar="FILE", default=None, help="also write the budget bar chart (.png, .svg or .pdf; default: none)")
+
     p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
     p.add_argument("--json", action="store_true", help=json_help)
     p.add_argument("--markdown", action="store_true", help="print a Markdown table (default: text)")
@@ -103,10 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_units(p)
     p.add_argument("--json", action="store_true", help=json_help)
 
-    p = sub.add_parser("plot", help="heat map of sigma_p or sigma_r over the workspace")
+    p = sub.add_parser("plot", help="heat map of sigma_p, sigma_r or the error budget over the workspace")
     p.add_argument("chain", metavar="CHAIN", help=chain_help)
     p.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario (default: every stage moves)")
-    p.add_argument("--index", choices=("sigma_p", "sigma_r"), default="sigma_p", help="the index drawn (default sigma_p)")
+    p.add_argument(
+        "--index",
+        choices=("sigma_p", "sigma_r", "budget_p", "budget_r"),
+        default="sigma_p",
+        help="the index drawn: sigma_p, sigma_r, or the worst-case error budget budget_p, budget_r (default sigma_p)",
+    )
     p.add_argument("--out", metavar="FILE", required=True, help="the figure to write: .png, .svg or .pdf (required)")
     p.add_argument("--zero-based", action="store_true", help="start the value axis (line) or colour scale (map) at 0 (default: zoom to the data)")
     opt.add_overrides(p)

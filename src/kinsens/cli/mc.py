@@ -31,6 +31,7 @@ def document(result: MonteCarlo, chain: Chain, scenario: str | None, units: Unit
         "scenario": scenario,
         "active": list(result.active),
         "samples": result.samples,
+        "components": result.components,
         "seed": result.seed,
         "vertex_fraction": result.vertex_fraction,
         f"max_p_{L}": p(result.max_p),
@@ -46,13 +47,17 @@ def document(result: MonteCarlo, chain: Chain, scenario: str | None, units: Unit
         "ratio_r": result.max_r / result.sigma_r if result.sigma_r > 0 else None,
         f"vertex_p_{L}": p(result.vertex_p),
         f"vertex_r_{A}": r(result.vertex_r),
+        f"percentiles_p_{L}": {k: units.p(v) for k, v in result.percentiles_p.items()},
+        f"percentiles_r_{A}": {k: units.r(v) for k, v in result.percentiles_r.items()},
         "within_bound": result.within_bound,
         "vertex_within_allowance": result.vertex_within_allowance,
         "q_p": dict(result.q_p),
         "q_r": dict(result.q_r),
     }
-    units_table: dict[str, Any] = {"samples": "count", "seed": "1", "vertex_fraction": "1", "ratio_p": "1", "ratio_r": "1",
-                                   "q_p": q_units(chain), "q_r": q_units(chain)}
+    units_table: dict[str, Any] = {"samples": "count", "components": "count", "seed": "1", "vertex_fraction": "1", "ratio_p": "1", "ratio_r": "1",
+                                   "q_p": q_units(chain), "q_r": q_units(chain),
+                                   # percentile -> value: the keys are percentages, the values in the key's unit
+                                   f"percentiles_p_{L}": L, f"percentiles_r_{A}": A}
     if result.workspace is not None:
         w = result.workspace
         data["workspace"] = {
@@ -93,13 +98,24 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(d, indent=2))
         return 0 if ok else 1
     label = f"scenario {scenario}" if scenario else "all stages"
+    what = (
+        f"{result.components} error components (every component of the active stages' errors tables)"
+        if chain.has_errors
+        else "joint errors"
+    )
     lines = [
-        f"{chain.name}, {label}: {result.samples} error samples per worst-case configuration (seed {result.seed})",
+        f"{chain.name}, {label}: {result.samples} samples of {what} per worst-case configuration (seed {result.seed})",
         f"  displacement: max {d[f'max_p_{L}']:.6g} {L}   linear worst case {d[f'sigma_p_{L}']:.6g} {L}"
         f"   (+ second-order allowance {d[f'allowance_p_{L}']:.3g} {L}; ratio {_fmt(d['ratio_p'])})",
         f"  rotation:     max {d[f'max_r_{A}']:.6g} {A} linear worst case {d[f'sigma_r_{A}']:.6g} {A}"
         f" (+ second-order allowance {d[f'allowance_r_{A}']:.3g} {A}; ratio {_fmt(d['ratio_r'])})",
     ]
+    pp, pr = d[f"percentiles_p_{L}"], d[f"percentiles_r_{A}"]
+    if pp and pr:
+        lines.append(
+            f"  percentiles of the samples: displacement 95 % {pp['95']:.6g} {L}, 99.73 % {pp['99.73']:.6g} {L};"
+            f" rotation 95 % {pr['95']:.6g} {A}, 99.73 % {pr['99.73']:.6g} {A}"
+        )
     if d[f"vertex_p_{L}"] is not None:
         lines.append(
             f"  at the worst vertex of the box: {d[f'vertex_p_{L}']:.6g} {L}, {d[f'vertex_r_{A}']:.6g} {A}"
@@ -111,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
             f"  over the workspace ({w['samples']} configurations): max {w[f'max_p_{L}']:.6g} {L}, {w[f'max_r_{A}']:.6g} {A};"
             f" largest sample / (sigma(q) + allowance): {w['max_ratio_p']:.4f} (p), {w['max_ratio_r']:.4f} (r)"
         )
+    if chain.has_errors:
+        lines.append("  (linear worst case: the error budget's, kinsens budget)")
     lines.append("  within the linear worst case up to second order" if ok else "  OUTSIDE the linear worst case plus the second-order allowance")
     print("\n".join(lines))
     return 0 if ok else 1
