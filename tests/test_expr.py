@@ -106,7 +106,7 @@ def test_decimals_are_exact():
         ("l1**16*l1**16", "exponent"),
         ("1e13", "larger than"),
         ("1e999", "not finite"),
-        ("1e-400", "too large"),
+        ("1e-400", "too small"),
         ("1/1e-400", "too large"),
         ("*".join(["999999999999"] * 15), "too large"),
         ("(-1)**(1/2)", "not real"),

@@ -17,7 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from kinsens.core.version import __version__
-from kinsens.core.errors import KinsensError
+from kinsens.core.errors import KinsensError, one_line
 
 __all__ = ["main", "build_parser"]
 
@@ -138,7 +138,7 @@ def _non_negative_int(text: str) -> int:
 
 
 def _one_line(text: str) -> str:
-    return " ".join(text.split())
+    return one_line(" ".join(text.split()))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,21 +11,29 @@ Where the module comes from:
    folder (``platformdirs.user_cache_dir("kinsens")``), file
    ``<module>_<kernel-hash[:16]>.py``;
 3. else it is generated into the user cache (atomically: temporary file, then
-   rename) and imported from there.
+   rename) and run from the text just rendered.
 
-A module is used only when its header's ``kernel-hash`` equals
+The file is read once; those bytes are checked and then compiled and
+executed (no import machinery, no bytecode cache, no second read).  A module
+is used only when its header's ``kernel-hash`` equals
 :func:`kinsens.codegen.render.kernel_hash` of the chain (the chain's structure, the
 templates, the printer settings and the versions: everything that determines
 the code) and its body matches its ``body-hash``: a stale or edited kernel is
-never used.  Parameter values, travels and repeatabilities are not part of the
+never used.  Its body's ``KERNEL_HASH`` constant is checked in the parsed
+source before anything runs.  The cache folder is used only when it is a
+folder owned by this user and not writable by its group or others (as ssh
+treats a key's folder); a cache entry that is not a regular file is refused.
+The trust model: the committed kernels are as trusted as the installed
+package; the cache as trusted as the user's own files.  Parameter values, travels and repeatabilities are not part of the
 kernel: they are passed at call time, so chains that differ only in them share
 one module (one import per process).
 """
 
 from __future__ import annotations
 
-import importlib.util
+import ast
 import os
+import stat
 import threading
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -35,11 +43,21 @@ from typing import Any
 import numpy as np
 
 from kinsens.codegen import render as codegen
-from kinsens.core.fileio import write_atomic
+from kinsens.core.errors import UsageError
+from kinsens.core.fileio import file_kind, read_regular, write_atomic
 from kinsens.core.resources import generated_dir
 from kinsens.model.chain import Chain
 
-__all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "candidates", "evaluate_chunked"]
+__all__ = [
+    "Kernel",
+    "load",
+    "load_module",
+    "jacobian",
+    "cache_dir",
+    "trusted_cache_dir",
+    "candidates",
+    "evaluate_chunked",
+]
 
 _MODULES: dict[str, ModuleType] = {}
 _KERNELS: dict[Chain, Kernel] = {}  # per chain (frozen, hashable): no hashing of templates per call
@@ -56,20 +74,113 @@ def cache_dir() -> Path:
     return Path(platformdirs.user_cache_dir("kinsens"))
 
 
-def _usable(path: Path, expected: str) -> bool:
-    header = codegen.read_header(path)
-    return header is not None and header["kernel-hash"] == expected and header["body-ok"] == "yes"
+def _cache_label(folder: Path) -> str:
+    return f"kernel cache {folder}" + (" (KINSENS_CACHE)" if os.environ.get("KINSENS_CACHE") else "")
 
 
-def _import(path: Path, expected: str) -> ModuleType:
-    name = f"kinsens_kernel_{path.stem}_{expected[:12]}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:  # pragma: no cover - importlib always finds a .py
-        raise ImportError(f"cannot import kernel {path}")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if getattr(module, "KERNEL_HASH", None) != expected:
-        raise ImportError(f"kernel {path} changed while it was imported")
+def trusted_cache_dir() -> Path:
+    """The kernel cache folder, created (mode 0700) if missing, checked as ssh checks a key's folder.
+
+    Code in the cache is executed, so the folder must be one only this user
+    can write to.
+
+    Raises
+    ------
+    UsageError
+        When the folder is not a folder, is not owned by this user, or is
+        writable by its group or by others; the message says how to fix it.
+    """
+    folder = cache_dir()
+    label = _cache_label(folder)
+    try:
+        if not os.path.lexists(folder):
+            os.makedirs(folder, mode=0o700, exist_ok=True)
+        st = os.stat(folder)
+    except (OSError, ValueError) as exc:
+        what = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+        raise UsageError(f"{label}: cannot create or open the folder ({what}); point KINSENS_CACHE at a folder of your own") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise UsageError(f"{label} is {file_kind(st.st_mode)}, not a folder: point KINSENS_CACHE at a folder")
+    if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+        raise UsageError(
+            f"{label} is owned by user id {st.st_uid}, not by you: refusing to run kernels from it "
+            "(use a folder of your own, e.g. KINSENS_CACHE=~/.cache/kinsens)"
+        )
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UsageError(
+            f"{label} is writable by others (mode {stat.S_IMODE(st.st_mode):04o}): refusing to run kernels from it "
+            f"(fix: chmod go-w {folder})"
+        )
+    return folder
+
+
+def _read_kernel(path: Path, *, in_cache: bool) -> str | None:
+    """The text of a kernel module, read once; None when missing or unreadable.
+
+    Raises
+    ------
+    UsageError
+        For an entry of the kernel cache that is not a regular file (a
+        FIFO, a device, a folder): it is never read nor replaced.
+    """
+    try:
+        st = os.lstat(path)
+    except (OSError, ValueError):
+        return None
+    if in_cache and not stat.S_ISREG(st.st_mode):
+        raise UsageError(
+            f"{_cache_label(path.parent)}: {path.name} is {file_kind(st.st_mode)}, not a regular file: "
+            f"refusing it (delete it: rm {path})"
+        )
+    try:
+        raw = read_regular(path, codegen.MAX_MODULE_BYTES)
+    except (OSError, ValueError):
+        return None
+    if len(raw) > codegen.MAX_MODULE_BYTES:
+        return None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+
+
+def _declared_hash(tree: ast.Module) -> str | None:
+    """The value of the module-level ``KERNEL_HASH = "..."`` of a parsed kernel."""
+    for node in tree.body:
+        if (
+            isinstance(node, ast.Assign)
+            and len(node.targets) == 1
+            and isinstance(node.targets[0], ast.Name)
+            and node.targets[0].id == "KERNEL_HASH"
+            and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)
+        ):
+            return node.value.value
+    return None
+
+
+def _exec_kernel(text: str, path: Path, expected: str) -> ModuleType | None:
+    """Run exactly the checked *text* as a new module; None when it is not *expected*'s kernel.
+
+    The bytes read once are the bytes checked (header ``kernel-hash``, body
+    ``body-hash``, the body's ``KERNEL_HASH``), compiled and executed: no
+    import machinery, no bytecode cache, no second read of the file.
+    """
+    header = codegen.parse_header(text)
+    if header is None or header["kernel-hash"] != expected or header["body-ok"] != "yes":
+        return None
+    try:
+        tree = ast.parse(text, filename=str(path))
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        return None
+    if _declared_hash(tree) != expected:
+        return None
+    code = compile(tree, str(path), "exec", dont_inherit=True)
+    module = ModuleType(f"kinsens_kernel_{path.stem}_{expected[:12]}")
+    module.__file__ = str(path)
+    exec(code, module.__dict__)  # noqa: S102 - the verified generated kernel (see the module docstring)
+    if module.__dict__.get("KERNEL_HASH") != expected:  # pragma: no cover - checked in the source above
+        return None
     return module
 
 
@@ -83,7 +194,7 @@ def candidates(chain: Chain) -> tuple[Path, Path]:
 
 
 def load_module(chain: Chain) -> ModuleType:
-    """The generated module for *chain*'s structure (imported once per process).
+    """The generated module for *chain*'s structure (executed once per process).
 
     Parameters
     ----------
@@ -97,6 +208,11 @@ def load_module(chain: Chain) -> ModuleType:
         constants ``VARIABLES``, ``STAGES``, ``PARAMETERS`` (defaults of the
         chain it was generated from), ``SOURCE_HASH``, ``STRUCTURE_HASH``,
         ``KERNEL_HASH``, ``SIGMA_ENUMERATED``.
+
+    Raises
+    ------
+    UsageError
+        When the kernel cache may not be used (see :func:`trusted_cache_dir`).
     """
     kh = codegen.kernel_hash(chain)
     with _LOCK:
@@ -104,13 +220,18 @@ def load_module(chain: Chain) -> ModuleType:
         if module is not None:
             return module
         committed, cached = candidates(chain)
-        for path in (committed, cached):
-            if _usable(path, kh):
-                module = _import(path, kh)
-                break
-        else:
-            write_atomic(cached, codegen.render(chain), mkdir=True)
-            module = _import(cached, kh)
+        text = _read_kernel(committed, in_cache=False)
+        module = _exec_kernel(text, committed, kh) if text is not None else None
+        if module is None:
+            trusted_cache_dir()
+            text = _read_kernel(cached, in_cache=True)
+            module = _exec_kernel(text, cached, kh) if text is not None else None
+        if module is None:
+            text = codegen.render(chain)
+            write_atomic(cached, text, mkdir=False)
+            module = _exec_kernel(text, cached, kh)
+            if module is None:  # pragma: no cover - render() writes the header it checks
+                raise RuntimeError(f"the kernel rendered for {chain.name} does not verify")
         _MODULES[kh] = module
         return module
 

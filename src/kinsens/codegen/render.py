@@ -56,7 +56,7 @@ from kinsens.codegen.printer import (
     KernelPrinter,
 )
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output, read_regular, write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
 from kinsens.model.expr import is_identifier
@@ -74,6 +74,7 @@ __all__ = [
     "generate",
     "module_path",
     "read_header",
+    "parse_header",
     "check_module",
     "write_atomic",
 ]
@@ -463,14 +464,24 @@ def generate(chain: Chain, out_dir: str | Path | None = None, simplify: bool | N
         The module written (left untouched when its text is already current).
     """
     path = module_path(chain, generated_dir() if out_dir is None else out_dir)
+    # the committed kernels may live inside the installed package (a wheel): only there
+    committed = out_dir is None or _same_folder(out_dir, generated_dir())
+    check_output(path, inside_package=committed)
     text = render(chain, simplify)
     try:
-        if path.read_text(encoding="utf-8") == text:
+        if read_regular(path, 1 << 24).decode("utf-8") == text:
             return path
-    except OSError:
+    except (OSError, UnicodeDecodeError):
         pass
-    write_atomic(path, text, mkdir=True)
+    write_atomic(path, text, mkdir=True, inside_package=committed)
     return path
+
+
+def _same_folder(a: str | Path, b: str | Path) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except (OSError, RuntimeError, ValueError):
+        return False
 
 
 def read_header(path: str | Path) -> dict[str, str] | None:
@@ -479,8 +490,19 @@ def read_header(path: str | Path) -> dict[str, str] | None:
     Returns None when the file is missing or has no kinsens header.
     """
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_regular(path, MAX_MODULE_BYTES).decode("utf-8")
     except (OSError, UnicodeDecodeError):
+        return None
+    return parse_header(text)
+
+
+#: Largest kernel module read (bytes); a longer file is not a kinsens kernel.
+MAX_MODULE_BYTES = 1 << 26
+
+
+def parse_header(text: str) -> dict[str, str] | None:
+    """The header of kernel-module *text*, with ``body-ok`` (see :func:`read_header`)."""
+    if len(text) > MAX_MODULE_BYTES:
         return None
     lines = text.splitlines(keepends=True)
     header: dict[str, str] = {}

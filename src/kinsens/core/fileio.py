@@ -11,13 +11,17 @@ never a torn one, and no temporary file behind.
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["write_atomic", "default_file_mode"]
+from kinsens.core.errors import UsageError
+from kinsens.core.resources import package_dir
+
+__all__ = ["write_atomic", "default_file_mode", "check_output", "read_regular", "file_kind"]
 
 _UMASK_LOCK = threading.Lock()
 
@@ -30,7 +34,119 @@ def default_file_mode() -> int:
     return 0o666 & ~mask
 
 
-def write_atomic(path: str | os.PathLike[str], data: str | bytes | Callable[[IO[bytes]], None], *, mkdir: bool = True) -> Path:
+def file_kind(mode: int) -> str:
+    """How a file type is named in messages (``"a FIFO"``, ``"a character device"``, ...)."""
+    for test, name in (
+        (stat.S_ISREG, "a regular file"),
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISLNK, "a symbolic link"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.relative_to(folder)
+    except ValueError:
+        return False
+    return True
+
+
+def check_output(path: str | os.PathLike[str], *, inside_package: bool = False) -> Path:
+    """Refuse an output path that kinsens must not replace; the one place every writer checks.
+
+    Parameters
+    ----------
+    path : path-like
+        The file about to be written (it need not exist).
+    inside_package : bool, default False
+        Allow a path inside the installed ``kinsens`` package (only
+        ``kinsens generate`` of the committed kernels writes there).
+
+    Returns
+    -------
+    Path
+        *path*.
+
+    Raises
+    ------
+    UsageError
+        When *path* exists and is not a regular file (a symbolic link, a
+        FIFO, a device node, a socket, a folder: it is never replaced), or
+        lies inside the installed package (its chain files and kernels).
+    """
+    target = Path(os.fspath(path))
+    try:
+        st = os.lstat(target)
+    except FileNotFoundError:
+        pass
+    except (OSError, ValueError):
+        pass  # a path that cannot be examined fails when written, under its own name
+    else:
+        if not stat.S_ISREG(st.st_mode):
+            raise UsageError(
+                f"output {target} exists and is {file_kind(st.st_mode)}, not a regular file: "
+                "refusing to replace it (remove it or choose another name)"
+            )
+    if not inside_package:
+        try:
+            resolved = target.resolve()
+            package = package_dir().resolve()
+        except (OSError, RuntimeError, ValueError):
+            return target
+        if _inside(resolved, package):
+            raise UsageError(f"output {target} is inside the installed kinsens package ({package}): choose another place")
+    return target
+
+
+def read_regular(path: str | os.PathLike[str], limit: int) -> bytes:
+    """Read at most ``limit + 1`` bytes of a regular file, never blocking on a FIFO or a device.
+
+    The file type is checked with ``os.stat`` before opening and with
+    ``os.fstat`` on the opened descriptor (opened non-blocking, so a FIFO
+    cannot hang the open); anything but a regular file is refused.
+
+    Raises
+    ------
+    OSError
+        Also (``errno`` None, ``strerror`` saying what the file is) for a
+        file that is not a regular file.
+    """
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise OSError(None, f"{file_kind(st.st_mode)}, not a regular file", os.fspath(path))
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0)
+    fd = os.open(path, flags)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):  # swapped between the stat and the open
+            raise OSError(None, f"{file_kind(st.st_mode)}, not a regular file", os.fspath(path))
+        chunks = []
+        left = limit + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def write_atomic(
+    path: str | os.PathLike[str],
+    data: str | bytes | Callable[[IO[bytes]], None],
+    *,
+    mkdir: bool = True,
+    inside_package: bool = False,
+) -> Path:
     """Write *data* to *path* atomically.
 
     Parameters
@@ -42,6 +158,8 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes | Callable[[IO[
         a function that writes into the binary file object it is given.
     mkdir : bool, default True
         Create the target's folder (and its parents) first.
+    inside_package : bool, default False
+        Allow a target inside the installed package (see :func:`check_output`).
 
     Returns
     -------
@@ -53,11 +171,16 @@ def write_atomic(path: str | os.PathLike[str], data: str | bytes | Callable[[IO[
     OSError
         When the folder is missing or unwritable, or the disk is full; the
         error names *path*, never the temporary file.
+    UsageError
+        When *path* may not be replaced (see :func:`check_output`).
     """
-    target = Path(os.fspath(path))
+    target = check_output(path, inside_package=inside_package)
     folder = target.parent if str(target.parent) else Path(".")
     if mkdir:
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(folder)) from None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=str(folder))
     except OSError as exc:

@@ -28,6 +28,7 @@ from typing import Any, Literal
 import sympy
 
 from kinsens.core.errors import ChainError, UsageError
+from kinsens.core.fileio import read_regular
 from kinsens.model.expr import is_identifier, parse_expression, symbol
 from kinsens.model.units import parse_quantity
 
@@ -403,8 +404,7 @@ def read_text_file(path: Path, label: str, kind: str, hint: str = "") -> str:
     try:
         if path.is_dir():
             raise ChainError(f"is a directory, not a {kind}", label)
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
+        raw = read_regular(path, MAX_FILE_BYTES)  # a FIFO or a device is refused, never opened blocking
     except ChainError:
         raise
     except FileNotFoundError:
@@ -415,14 +415,18 @@ def read_text_file(path: Path, label: str, kind: str, hint: str = "") -> str:
         raise ChainError("not a valid file path", label) from None
     if len(raw) > MAX_FILE_BYTES:
         raise ChainError(f"file larger than {MAX_FILE_BYTES} bytes", label)
+    if raw.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark, as some editors write
+        raw = raw[3:]
     try:
         return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ChainError("file is not UTF-8 text", label) from None
+    except UnicodeDecodeError as exc:
+        raise ChainError(f"file is not UTF-8 text (byte {exc.start})", label) from None
 
 
 def loads_toml(text: str, file: str) -> dict[str, Any]:
     """Parse TOML text; every failure (syntax, nesting, huge integers) a one-line :class:`ChainError`."""
+    if text.startswith("\ufeff"):  # a byte-order mark is not TOML, but editors write it
+        text = text[1:]
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -519,8 +523,8 @@ class _Validator:
                 raise self.fail(f"{where}[{r}]", "must hold 3 numbers")
             for c, x in enumerate(row):
                 self.expect(x, (int, float), f"{where}[{r}][{c}]", "a number")
-                if not math.isfinite(x):
-                    raise self.fail(f"{where}[{r}][{c}]", "must be finite")
+                if not math.isfinite(x) or abs(x) > 2:  # an entry of a rotation is in [-1, 1]
+                    raise self.fail(f"{where}[{r}][{c}]", "must be a finite number in [-1, 1]")
             matrix.append(tuple(float(x) for x in row))
         # orthonormal with determinant +1
         for i in range(3):
@@ -664,7 +668,55 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
                     f"stages[{i}].{key}",
                     f"not provably finite over the travel {stage.variable} in [{lo!r}, {hi!r}] (a pole inside it?)",
                 )
+            if depends:
+                # the Jacobian column of the stage is this derivative times bounded
+                # geometry: prove it finite (and not huge) over the travel as well
+                slope = sympy.diff(expr, stage.symbol)
+                for q in points:
+                    number = _finite_real(slope.xreplace({stage.symbol: sympy.Float(q)}))
+                    if number is None or abs(number) > MAX_DERIVATIVE:
+                        return (
+                            f"stages[{i}].{key}",
+                            f"its derivative in {stage.variable} is not finite (or larger than {MAX_DERIVATIVE:g})"
+                            f" at {stage.variable} = {q!r}: the Jacobian would not be",
+                        )
+                bound = _enclosure_magnitude(slope, stage.variable, lo, hi)
+                if bound is not None and not bound <= MAX_DERIVATIVE:
+                    return (
+                        f"stages[{i}].{key}",
+                        f"its derivative in {stage.variable} is not provably finite (at most {MAX_DERIVATIVE:g}) over the travel"
+                        f" {stage.variable} in [{lo!r}, {hi!r}]: the Jacobian would not be",
+                    )
     return None
+
+
+#: Largest magnitude of the derivative of a joint's own D-H entry in its
+#: variable (an enclosure over the travel): a gear ratio of 1e6 passes, the
+#: slope of ``d_x**(1/2)`` near 0 does not.
+MAX_DERIVATIVE = 1e9
+
+
+def _enclosure_magnitude(expr: sympy.Expr, variable: str, lo: float, hi: float) -> float | None:
+    """Largest magnitude of an interval enclosure of *expr* over ``variable in [lo, hi]``.
+
+    ``inf`` when the enclosure is not finite; None when the interval compiler
+    does not know a construct of *expr* (the point checks stand alone then).
+    """
+    import numpy as np
+
+    from kinsens.core.interval import Interval, compile_intervals
+
+    if not expr.free_symbols:
+        number = _finite_real(expr)
+        return math.inf if number is None else abs(number)
+    try:
+        program = compile_intervals([expr], [variable])
+    except ValueError:
+        return None
+    (enclosure,) = program(Interval(np.float64(lo), np.float64(hi)))
+    with np.errstate(all="ignore"):
+        top = float(np.max(np.maximum(np.abs(enclosure.lo), np.abs(enclosure.hi))))
+    return top if math.isfinite(top) else math.inf
 
 
 def _finite_over(expr: sympy.Expr, variable: str, lo: float, hi: float) -> bool:

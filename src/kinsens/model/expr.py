@@ -130,7 +130,8 @@ def parse_expression(
             # e.g. "1if x else y" warns "invalid decimal literal" on stderr: the
             # command line must print one error line and nothing else
             warnings.simplefilter("ignore")
-            tree = ast.parse(text.strip(), mode="eval")
+            source = text.strip()
+            tree = ast.parse(source, mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         msg = exc.msg if isinstance(exc, SyntaxError) and exc.msg else type(exc).__name__
         raise fail(f"not a valid expression ({msg})") from None
@@ -149,6 +150,13 @@ def parse_expression(
             frac = Fraction(value) if isinstance(value, int) else _decimal_fraction(node, text, value)
             return sympy.Rational(frac.numerator, frac.denominator)
         if isinstance(node, ast.Name):
+            raw = ast.get_source_segment(source, node)
+            if raw is None or raw != node.id or not raw.isascii():
+                # Python's parser NFKC-normalises identifiers (fullwidth "ｌ1", "ℓ1" and
+                # mathematical "𝐥1" all become "l1"): names are plain ASCII, as written
+                shown = raw if raw is not None else node.id
+                odd = next((c for c in shown if not c.isascii()), "?")
+                raise fail(f"name {shown!r} is not plain ASCII (character {odd!r}, U+{ord(odd):04X}); write names in ASCII letters, digits and _")
             if node.id == "pi":
                 return sympy.pi
             if node.id in allowed:
@@ -185,6 +193,10 @@ def parse_expression(
     result = walk(tree.body, 0)
     if result.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
         raise fail("expression is not finite")
+    if result.has(sympy.Abs, sympy.sign):
+        # (x**2)**(1/2) is |x|: not differentiable where x = 0, and the certified
+        # bounds need smooth entries
+        raise fail("an absolute value (such as (x**2)**(1/2)) is not supported: D-H entries must be smooth")
     # sympy combines factors (l1**16 * l1**16 -> l1**32, 1e12*1e12*... -> one
     # rational) after the per-operator checks: check the whole result again
     _check_size(result, fail)
@@ -197,17 +209,24 @@ def parse_expression(
 
 def _check_size(value: sympy.Expr, fail) -> None:
     """Reject powers whose result would grow without bound when nested."""
-    if value.is_Rational:
-        if max(abs(value.p), value.q) > 10**40:
-            raise fail("number in expression too large")
-        return
-    for number in value.atoms(sympy.Rational):
+    for number in (value,) if value.is_Rational else value.atoms(sympy.Rational):
         if max(abs(number.p), number.q) > 10**40:
-            raise fail("number in expression too large")
+            raise fail(_size_problem(number))
+    if value.is_Rational:
+        return
     for power in value.atoms(sympy.Pow):
         exponent = power.exp
         if not exponent.is_Rational or abs(exponent) > MAX_EXPONENT:
             raise fail(f"exponent must be a number of magnitude at most {MAX_EXPONENT}")
+
+
+def _size_problem(number: sympy.Rational) -> str:
+    """Why an exact number needs more than 40 digits: too large, too small or too precise."""
+    if abs(number.p) >= number.q:
+        return "number in expression too large"
+    if abs(number) < sympy.Rational(1, 10**12):
+        return "number in expression too small (its exact value needs more than 40 digits)"
+    return "number in expression has too many digits (more than 40)"
 
 
 def _decimal_fraction(node: ast.Constant, text: str, value: float) -> Fraction:
