@@ -13,8 +13,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 from kinsens.core.version import __version__
 from kinsens.core.errors import KinsensError, one_line
@@ -38,7 +41,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line and exit status 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"error: {self.prog}: {message}\n")
+        sys.stderr.write(f"error: {_one_line(f'{self.prog}: {message}')}\n")
         raise SystemExit(2)
 
 
@@ -108,6 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     module_name, func_name = _HANDLERS[args.command]
+    previous = _interrupt_once()
     try:
         handler = getattr(importlib.import_module(module_name), func_name)
         return int(handler(args) or 0)
@@ -124,6 +128,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         what = exc.strerror or type(exc).__name__
         sys.stderr.write(f"error: {_one_line(f'{where}: {what}' if where else what)}\n")
         return 2
+    finally:
+        # after an interrupt, further Ctrl-C stay ignored until the process has exited
+        if previous is not None and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _interrupt_once() -> Any:
+    """Make the first Ctrl-C raise KeyboardInterrupt and ignore any further one.
+
+    A second Ctrl-C while the first is handled (workers being ended, files
+    closed) would otherwise interrupt the clean-up and print a traceback.
+    Returns the previous handler (None when not in the main thread).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+        return previous if previous is not None else signal.default_int_handler
+    except (ValueError, OSError):  # pragma: no cover - not the main thread of the main interpreter
+        return None
 
 
 def _non_negative_int(text: str) -> int:

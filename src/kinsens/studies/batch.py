@@ -59,16 +59,19 @@ import json
 import math
 import multiprocessing
 import os
+import re
+import stat
+import textwrap
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from kinsens.core.convert import to_mdeg, to_um
 from kinsens.core.errors import ChainError, KinsensError, UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output, file_kind, read_regular, write_atomic
 from kinsens.model.chain import (
     BUILTIN_FILES,
     Chain,
@@ -83,6 +86,7 @@ from kinsens.model.units import parse_quantity
 __all__ = [
     "Case",
     "Batch",
+    "CaseList",
     "BatchSummary",
     "RESULT_COLUMNS",
     "load_batch",
@@ -90,6 +94,8 @@ __all__ = [
     "default_output",
     "partial_path",
     "run_batch",
+    "max_workers",
+    "csv_cell",
 ]
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
@@ -153,6 +159,103 @@ class _ChainSource:
 
 
 @dataclass(frozen=True)
+class _Run:
+    """One run of a batch file, expanded lazily (see :class:`CaseList`)."""
+
+    index: int
+    chain: str
+    content_hash: str
+    scenarios: tuple[str | None, ...]
+    sweeps: tuple[tuple[str, tuple[tuple[str, float], ...]], ...]
+    start: int
+    count: int
+
+    @property
+    def inner(self) -> int:
+        """Number of override combinations (cases per scenario)."""
+        return self.count // len(self.scenarios)
+
+    def case(self, scenario_pos: int, combo: Sequence[tuple[str, float]], combo_pos: int) -> Case:
+        params = tuple(
+            (col.split(".", 1)[1], si) for (col, _), (_, si) in zip(self.sweeps, combo) if col.startswith("parameters.")
+        )
+        reps = tuple(
+            (col.split(".", 1)[1], si) for (col, _), (_, si) in zip(self.sweeps, combo) if col.startswith("repeatability.")
+        )
+        written = {col: w for (col, _), (w, _) in zip(self.sweeps, combo)}
+        scenario = self.scenarios[scenario_pos]
+        key = _case_key(self.content_hash, scenario, params, reps)
+        index = self.start + scenario_pos * self.inner + combo_pos
+        return Case(index, self.index, self.chain, scenario, params, reps, written, key)
+
+
+class CaseList(Sequence[Case]):
+    """The cases of a batch, made one by one when asked for (a million cases cost nothing up front).
+
+    Supports ``len``, indexing (``cases[i]``, slices give a list) and
+    iteration in output order: runs in order, within a run the scenarios
+    outermost, then the swept keys in the order written, the last varying
+    fastest.
+    """
+
+    def __init__(self, runs: Sequence[_Run]):
+        self.runs: tuple[_Run, ...] = tuple(runs)
+        self._len = sum(r.count for r in self.runs)
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(self._len))]
+        if isinstance(i, bool) or not isinstance(i, int):
+            raise TypeError(f"case indices must be integers, got {type(i).__name__}")
+        if i < 0:
+            i += self._len
+        if not 0 <= i < self._len:
+            raise IndexError("case index out of range")
+        for run in self.runs:
+            if i < run.start + run.count:
+                local = i - run.start
+                scenario_pos, combo_pos = divmod(local, run.inner)
+                combo = []
+                rest = combo_pos
+                for _, values in reversed(run.sweeps):
+                    rest, k = divmod(rest, len(values))
+                    combo.append(values[k])
+                return run.case(scenario_pos, combo[::-1], combo_pos)
+        raise IndexError("case index out of range")  # pragma: no cover
+
+    def __iter__(self) -> Iterator[Case]:
+        for run in self.runs:
+            value_lists = [values for _, values in run.sweeps]
+            for s in range(len(run.scenarios)):
+                for combo_pos, combo in enumerate(itertools.product(*value_lists)):
+                    yield run.case(s, combo, combo_pos)
+
+    def grouped(self) -> Iterator[Case]:
+        """Every case, the scenarios of one set of overrides together (the order work is sent in)."""
+        for run in self.runs:
+            value_lists = [values for _, values in run.sweeps]
+            for combo_pos, combo in enumerate(itertools.product(*value_lists)):
+                for s in range(len(run.scenarios)):
+                    yield run.case(s, combo, combo_pos)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, CaseList):
+            return self.runs == other.runs
+        if isinstance(other, Sequence):
+            return len(self) == len(other) and all(a == b for a, b in zip(self, other))
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self.runs)
+
+    def __repr__(self) -> str:
+        return f"<{self._len} cases in {len(self.runs)} runs>"
+
+
+@dataclass(frozen=True)
 class Batch:
     """A validated batch file, expanded into cases.
 
@@ -163,13 +266,13 @@ class Batch:
     columns : tuple of str
         Sweep columns (``parameters.<name>``, ``repeatability.<stage>``), the
         union over the runs in first-seen order.
-    cases : tuple of Case
-        Every case, in output order.
+    cases : sequence of Case
+        Every case, in output order (a :class:`CaseList`, expanded lazily).
     """
 
     file: str
     columns: tuple[str, ...]
-    cases: tuple[Case, ...]
+    cases: Sequence[Case]
     sources: Mapping[str, _ChainSource] = field(repr=False, default_factory=dict)
 
     @property
@@ -283,20 +386,16 @@ class _BatchValidator:
             for col, _ in plan[2]:
                 if col not in columns:
                     columns.append(col)
-        cases: list[Case] = []
+        runs_out: list[_Run] = []
         sources: dict[str, _ChainSource] = {}
-        for i, (chain_ref, scenarios, sweeps, _count) in enumerate(expanded):
-            chain, source = self.chains[chain_ref]
+        start = 0
+        for i, (chain_ref, scenarios, sweeps, count) in enumerate(expanded):
+            _chain, source = self.chains[chain_ref]
             sources[chain_ref] = source
-            value_lists = [values for _, values in sweeps]
-            for scenario in scenarios:
-                for combo in itertools.product(*value_lists):
-                    params = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("parameters."))
-                    reps = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("repeatability."))
-                    written = {col: w for (col, _), (w, _) in zip(sweeps, combo)}
-                    key = _case_key(source.content_hash, scenario, params, reps)
-                    cases.append(Case(len(cases), i, chain_ref, scenario, params, reps, written, key))
-        return Batch(self.file, tuple(columns), tuple(cases), sources)
+            frozen = tuple((col, tuple(values)) for col, values in sweeps)
+            runs_out.append(_Run(i, chain_ref, source.content_hash, tuple(scenarios), frozen, start, count))
+            start += count
+        return Batch(self.file, tuple(columns), CaseList(runs_out), sources)
 
     def chain(self, value: Any, where: str) -> tuple[str, Chain]:
         if not isinstance(value, str):
@@ -311,14 +410,15 @@ class _BatchValidator:
                 target = self.base_dir / value
                 label = str(target)
             try:
-                chain = load_chain(target)
+                if value in BUILTIN_FILES:
+                    chain = load_chain(target)
+                    text = None
+                else:  # read once: the text validated is the text the workers get
+                    text = read_text_file(Path(target), label, "chain file")
+                    chain = parse_chain(text, file=label)
             except ChainError as exc:
                 raise self.fail(where, str(exc)) from None
-            if value in BUILTIN_FILES:
-                source = _ChainSource(value, None, label, chain.content_hash())
-            else:
-                text = Path(target).read_text(encoding="utf-8")
-                source = _ChainSource(None, text, label, chain.content_hash())
+            source = _ChainSource(value if text is None else None, text, label, chain.content_hash())
             self.chains[value] = (chain, source)
         return value, self.chains[value][0]
 
@@ -489,6 +589,19 @@ def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR)
 # ---------------------------------------------------------------------------
 # progress file, output
 
+#: Longest line of a progress file (characters); a record is about 200.
+MAX_PARTIAL_LINE = 2000
+#: Largest progress file read: this many bytes per case of the batch (plus 64 KiB).
+PARTIAL_BYTES_PER_CASE = 1024
+_RESULT_KEYS = ("sigma_r", "sigma_p", "bound_r", "bound_p", "certified")
+#: Characters that make a spreadsheet read a cell as a formula (the CSV-injection guard).
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def max_workers() -> int:
+    """Most local worker processes a batch may use: 4 per CPU, at most 64."""
+    return max(1, min(64, 4 * (os.cpu_count() or 1)))
+
 
 def default_output(batch_file: str | Path) -> Path:
     """Default output path: the batch file's stem + ``.csv``, in its folder."""
@@ -502,36 +615,97 @@ def partial_path(out: str | Path) -> Path:
     return p.with_name(p.name + _PARTIAL_SUFFIX)
 
 
-def _read_partial(path: Path, keys: set[str]) -> dict[str, dict[str, Any]]:
-    """Finished results in a progress file, by case key (unreadable lines are skipped)."""
-    done: dict[str, dict[str, Any]] = {}
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
+
+
+def _record(line: str) -> tuple[str, dict[str, Any]]:
+    """``(key, result)`` of one progress-file line; ValueError saying what is wrong."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            for line in fh:
-                try:
-                    entry = json.loads(line)
-                    key = entry["key"]
-                    res = entry["result"]
-                    row = {
-                        "sigma_r": float(res["sigma_r"]),
-                        "sigma_p": float(res["sigma_p"]),
-                        "bound_r": float(res["bound_r"]),
-                        "bound_p": float(res["bound_p"]),
-                        "certified": res["certified"],
-                    }
-                except (ValueError, KeyError, TypeError):
-                    continue  # a line cut short by the interruption
-                if isinstance(key, str) and key in keys and isinstance(row["certified"], bool):
-                    done[key] = row
+        entry = json.loads(line, parse_constant=_no_constant)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    except ValueError as exc:
+        raise ValueError(f"not JSON ({' '.join(str(exc).split())[:80]})") from None
+    if not isinstance(entry, dict) or set(entry) != {"key", "result"}:
+        raise ValueError('expected {"key": ..., "result": {...}}')
+    key, res = entry["key"], entry["result"]
+    if not isinstance(key, str) or not key:
+        raise ValueError("the key is not a string")
+    if not isinstance(res, dict) or set(res) != set(_RESULT_KEYS):
+        raise ValueError(f"the result must hold exactly {', '.join(_RESULT_KEYS)}")
+    row: dict[str, Any] = {}
+    for name in _RESULT_KEYS[:4]:
+        value = res[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name} is not a number")
+        try:
+            number = float(value)
+        except OverflowError:
+            raise ValueError(f"{name} is not a finite number") from None
+        if not math.isfinite(number) or number < 0:
+            raise ValueError(f"{name} is not a finite number >= 0")
+        row[name] = number
+    if not isinstance(res["certified"], bool):
+        raise ValueError("certified is not true or false")
+    row["certified"] = res["certified"]
+    if row["bound_r"] < row["sigma_r"] or row["bound_p"] < row["sigma_p"]:
+        raise ValueError("a bound is below its value")
+    return key, row
+
+
+def _read_partial(path: Path, n_cases: int) -> dict[str, dict[str, Any]]:
+    """Finished results in a progress file, by case key; every record validated.
+
+    The last line may be cut short (the run was killed while writing it) and
+    is then ignored; any other problem stops with a one-line
+    :class:`UsageError` that says how to recover.
+
+    Raises
+    ------
+    UsageError
+        For a progress file that is not a regular file, too large, not UTF-8,
+        or holding a record that is not a finished case.
+    """
+    recover = f"delete it (rm {path}) to start over, or fix it"
+    try:
+        st = os.lstat(path)
     except FileNotFoundError:
-        pass
+        return {}
     except OSError as exc:
         raise UsageError(f"cannot read the progress file {path} ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(f"progress file {path} is {file_kind(st.st_mode)}, not a regular file: {recover}")
+    limit = PARTIAL_BYTES_PER_CASE * n_cases + (1 << 16)
+    if st.st_size > limit:
+        raise UsageError(f"progress file {path} is larger than {limit} bytes, too large for this batch: {recover}")
+    try:
+        raw = read_regular(path, limit)
+    except OSError as exc:
+        raise UsageError(f"cannot read the progress file {path} ({exc.strerror or exc})") from None
+    if len(raw) > limit:
+        raise UsageError(f"progress file {path} is larger than {limit} bytes, too large for this batch: {recover}")
+    done: dict[str, dict[str, Any]] = {}
+    lines = raw.split(b"\n")
+    for number, line in enumerate(lines[:-1], 1):  # lines[-1]: after the last newline, maybe cut short
+        if not line.strip():
+            continue
+        try:
+            if len(line) > MAX_PARTIAL_LINE:
+                raise ValueError(f"line longer than {MAX_PARTIAL_LINE} characters")
+            try:
+                text = line.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ValueError("not UTF-8 text") from None
+            key, row = _record(text)
+        except ValueError as exc:
+            raise UsageError(f"progress file {path}: line {number}: {exc}: {recover}") from None
+        done[key] = row
     return done
 
 
 def _partial_line(key: str, result: Mapping[str, Any]) -> str:
-    return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":")) + "\n"
+    return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":"), allow_nan=False) + "\n"
 
 
 def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
@@ -544,65 +718,151 @@ def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
-def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bool) -> str:
-    rows = []
+def csv_cell(value: Any) -> str:
+    """A value as a CSV cell, text that a spreadsheet would run as a formula neutralised.
+
+    ``None`` is empty, booleans are ``true``/``false``, floats print to
+    round-trip; a string starting with ``= + - @`` (or a tab or carriage
+    return) is prefixed with a single quote unless it is a number (``-1.5``).
+    """
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    text = str(value)
+    if text.startswith(_FORMULA_START):
+        try:
+            float(text)
+        except ValueError:
+            return "'" + text
+    return text
+
+
+class _Results:
+    """Results of every case, by index, in flat arrays (bounded memory for a million cases)."""
+
+    def __init__(self, n: int):
+        import numpy as np
+
+        self.values = np.zeros((n, 4))
+        self.certified = np.zeros(n, dtype=bool)
+        self.done = np.zeros(n, dtype=bool)
+
+    def __contains__(self, index: int) -> bool:
+        return bool(self.done[index])
+
+    def __len__(self) -> int:
+        return int(self.done.sum())
+
+    def __setitem__(self, index: int, res: Mapping[str, Any]) -> None:
+        self.values[index] = [res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"]]
+        self.certified[index] = bool(res["certified"])
+        self.done[index] = True
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        r = self.values[index]
+        return {
+            "sigma_r": float(r[0]),
+            "sigma_p": float(r[1]),
+            "bound_r": float(r[2]),
+            "bound_p": float(r[3]),
+            "certified": bool(self.certified[index]),
+        }
+
+
+def _rows(batch: Batch, results: Any) -> Iterator[dict[str, Any]]:
     for case in batch.cases:
         values = _row_values(case, results[case.index])
         row: dict[str, Any] = {"chain": case.chain, "scenario": case.scenario}
         for col in batch.columns:
             row[col] = case.written.get(col)
         row.update(values)
-        rows.append(row)
-    if json_out:
+        yield row
+
+
+def _writer(batch: Batch, results: Any, json_out: bool) -> Callable[[IO[bytes]], None]:
+    """A function writing the output, row by row, into a binary file (see ``write_atomic``)."""
+
+    def write_json(fh: IO[bytes]) -> None:
         def clean(v: Any) -> Any:
             return None if isinstance(v, float) and not math.isfinite(v) else v
 
-        doc = {
-            "file": batch.file,
-            "columns": list(batch.header),
-            "rows": [{k: clean(v) for k, v in r.items()} for r in rows],
-        }
-        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(batch.header)
-    for r in rows:
-        out = []
-        for k in batch.header:
-            v = r[k]
-            if v is None:
-                out.append("")
-            elif isinstance(v, bool):
-                out.append("true" if v else "false")
-            elif isinstance(v, float):
-                out.append(repr(v))
-            else:
-                out.append(v)
-        writer.writerow(out)
-    return buf.getvalue()
+        # the layout of json.dumps(doc, indent=2), one row at a time
+        head = json.dumps({"file": batch.file, "columns": list(batch.header), "rows": []}, indent=2)
+        assert head.endswith("[]\n}")
+        fh.write(head[: -len("[]\n}")].encode("utf-8") + b"[\n")
+        for k, row in enumerate(_rows(batch, results)):
+            text = json.dumps({key: clean(v) for key, v in row.items()}, indent=2, allow_nan=False)
+            fh.write((",\n" if k else "").encode("utf-8") + textwrap.indent(text, "    ").encode("utf-8"))
+        fh.write(b"\n  ]\n}\n")
+
+    def write_csv(fh: IO[bytes]) -> None:
+        text = io.TextIOWrapper(fh, encoding="utf-8", newline="", write_through=False)
+        try:
+            writer = csv.writer(text, lineterminator="\n")
+            writer.writerow([csv_cell(h) for h in batch.header])
+            for row in _rows(batch, results):
+                writer.writerow([csv_cell(row[k]) for k in batch.header])
+            text.flush()
+        finally:
+            text.detach()
+
+    return write_json if json_out else write_csv
+
+
+def _render(batch: Batch, results: Any, json_out: bool) -> str:
+    """The whole output as text (see :func:`_writer`, which streams it)."""
+    buf = io.BytesIO()
+    _writer(batch, results, json_out)(buf)
+    return buf.getvalue().decode("utf-8")
 
 
 # ---------------------------------------------------------------------------
 # execution
 
 
-def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TASK]]:
-    """Tasks grouped by chain, in chunks small enough to balance *parallel* workers."""
+def _task(ref: str, source: _ChainSource, case: Case) -> _TASK:
+    return (case.index, ref, source, case.scenario, case.parameters, case.repeatability)
+
+
+def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterator[list[_TASK]]:
+    """Tasks in chunks of one chain, made as they are needed (never all at once).
+
+    The cases of one set of overrides run together (whatever their scenario),
+    so a worker's caches keyed on the chain serve them all.
+    """
+    cases = batch.cases
+    if isinstance(cases, CaseList):
+        for run in cases.runs:
+            source = batch.sources[run.chain]
+            size = max(1, min(8, math.ceil(run.count / (4 * max(1, parallel)))))
+            chunk: list[_TASK] = []
+            sub = CaseList([run])
+            for case in sub.grouped():
+                if done(case.index):
+                    continue
+                chunk.append(_task(run.chain, source, case))
+                if len(chunk) >= size:
+                    yield chunk
+                    chunk = []
+            if chunk:
+                yield chunk
+        return
+    # a hand-made Batch (a plain sequence of cases): group by chain, then by overrides
     by_chain: dict[str, list[Case]] = {}
-    for case in todo:
-        by_chain.setdefault(case.chain, []).append(case)
-    chunks: list[list[_TASK]] = []
-    for ref, cases in by_chain.items():
+    for case in cases:
+        if not done(case.index):
+            by_chain.setdefault(case.chain, []).append(case)
+    for ref, group in by_chain.items():
         source = batch.sources[ref]
-        # the cases of one set of overrides run together (whatever their
-        # scenario), so a worker's caches keyed on the chain serve them all
-        cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.index))
-        size = max(1, min(8, math.ceil(len(cases) / (4 * max(1, parallel)))))
-        for start in range(0, len(cases), size):
-            chunks.append(
-                [(c.index, ref, source, c.scenario, c.parameters, c.repeatability) for c in cases[start : start + size]]
-            )
-    return chunks
+        group = sorted(group, key=lambda c: (c.parameters, c.repeatability, c.index))
+        size = max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
+        for start in range(0, len(group), size):
+            yield [_task(ref, source, c) for c in group[start : start + size]]
 
 
 class _Progress:
@@ -628,26 +888,38 @@ class _Recorder:
 
     def __init__(self, batch: Batch, partial: Path, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
         self.batch = batch
-        self.by_index = {case.index: case for case in batch.cases}
         self.bar = bar
-        self.results: dict[int, Mapping[str, Any]] = {}
-        for case in batch.cases:
-            if case.key in resumed:
-                self.results[case.index] = resumed[case.key]
+        self.results = _Results(len(batch.cases))
+        self.partial = partial
+        kept: dict[str, Mapping[str, Any]] = {}
+        if resumed:
+            for case in batch.cases:
+                if case.key in resumed:
+                    self.results[case.index] = resumed[case.key]
+                    kept[case.key] = resumed[case.key]
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
-        text = "".join(_partial_line(k, v) for k, v in resumed.items())
-        write_atomic(partial, text)
-        self.fh = open(partial, "a", encoding="utf-8")
+        write_atomic(partial, "".join(_partial_line(k, v) for k, v in kept.items()))
+        try:
+            self.fh = open(partial, "a", encoding="utf-8")
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(partial)) from None
 
     def add(self, items: Iterable[tuple[int, str, Any]]) -> None:
         for index, status, payload in items:
-            case = self.by_index[index]
+            case = self.batch.cases[index]
             if status != "ok":
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
-            self.fh.write(_partial_line(case.key, payload))
-            self.fh.flush()
+            try:
+                self.fh.write(_partial_line(case.key, payload))
+                self.fh.flush()
+            except ValueError:
+                raise KinsensError(
+                    f"{self.batch.file}: case {index} ({_describe(case)}): the result is not finite"
+                ) from None
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, str(self.partial)) from None
             self.bar.update(1)
 
     def close(self) -> None:
@@ -659,20 +931,26 @@ def _describe(case: Case) -> str:
     return ", ".join(parts)
 
 
-def _run_local(chunks: list[list[_TASK]], rec: _Recorder, evaluator: str) -> None:
+def _run_local(chunks: Iterable[list[_TASK]], rec: _Recorder, evaluator: str) -> None:
     for chunk in chunks:
         for task in chunk:  # one case at a time: each is recorded as soon as it is done
             rec.add(_evaluate_chunk([task], evaluator))
 
 
-def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker processes
-    """Worker initializer: exit when the batch process is gone.
+def _worker_init(parent: int) -> None:  # pragma: no cover - runs in worker processes
+    """Worker initializer: ignore Ctrl-C (the batch process ends its workers) and exit when the batch process is gone.
 
     A pool worker blocked on its task queue never sees the parent die (it
     holds both ends of the queue's pipe), so a killed batch would leave its
     workers running forever; a daemon thread checks the parent every second.
+    A Ctrl-C at the terminal reaches every process of the group: the workers
+    leave it to the batch process, which terminates them, so no worker
+    prints a traceback.
     """
+    import signal
     import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while True:
@@ -683,7 +961,10 @@ def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker pro
     threading.Thread(target=watch, name="kinsens-batch-watch-parent", daemon=True).start()
 
 
-def _prepare(chunks: list[list[_TASK]]) -> None:
+_watch_parent = _worker_init  # the former name
+
+
+def _prepare(batch: Batch, done: Callable[[int], bool]) -> None:
     """Generate each chain's kernel and its symbolic search data once, here, before the workers start.
 
     Forked workers inherit both; spawned workers import the kernel from the
@@ -694,52 +975,142 @@ def _prepare(chunks: list[list[_TASK]]) -> None:
     from kinsens.codegen import kernels
 
     seen: set[tuple[str, str | None]] = set()
-    for chunk in chunks:
-        for _, ref, source, scenario, _, _ in chunk:
-            if (ref, scenario) in seen:
-                continue
-            seen.add((ref, scenario))
-            chain = _worker_chain(ref, source)
-            kernels.load(chain)
-            prepare(chain, scenario)
+    if isinstance(batch.cases, CaseList):
+        pairs = [(run.chain, scenario) for run in batch.cases.runs for scenario in run.scenarios]
+    else:
+        pairs = [(c.chain, c.scenario) for c in batch.cases if not done(c.index)]
+    for ref, scenario in pairs:
+        if (ref, scenario) in seen:
+            continue
+        seen.add((ref, scenario))
+        chain = _worker_chain(ref, batch.sources[ref])
+        kernels.load(chain)
+        prepare(chain, scenario)
 
 
-def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator: str) -> None:
-    _prepare(chunks)
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's processes now (after an interruption), then kill what is left."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in processes:
+        try:
+            proc.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + 5.0
+    for proc in processes:
+        try:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        except (OSError, ValueError, AssertionError, AttributeError):
+            pass
+
+
+def _run_pool(batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool]) -> None:
+    _prepare(batch, done)
     # fork where the platform has it: the workers start with the kernels and the symbolic
     # preparation in memory (no imports, no derivation); spawn elsewhere
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     ctx = multiprocessing.get_context(method)
     pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(chunks)),
+        max_workers=workers,
         mp_context=ctx,
-        initializer=_watch_parent,
+        initializer=_worker_init,
         initargs=(os.getpid(),),
     )
     ok = False
+    window = 4 * workers  # chunks in flight: the rest are made when these finish
     try:
-        pending: set[Future[Any]] = {pool.submit(_evaluate_chunk, chunk, evaluator) for chunk in chunks}
+        pending: set[Future[Any]] = set()
+        for chunk in itertools.islice(chunks, window):
+            pending.add(pool.submit(_evaluate_chunk, chunk, evaluator))
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
                 rec.add(fut.result())
+            for chunk in itertools.islice(chunks, window - len(pending)):
+                pending.add(pool.submit(_evaluate_chunk, chunk, evaluator))
         ok = True
+    except BaseException:
+        _end_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=ok, cancel_futures=not ok)
 
 
+#: Seconds the whole connection to a dask scheduler may take (connect and handshake).
+SCHEDULER_TIMEOUT = 10.0
+_ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})\Z")
+
+
+def _check_address(address: str) -> str:
+    """A ``tcp://host:port`` address from *address* (or an in-process ``inproc://`` one); :class:`UsageError` for anything else."""
+    if not isinstance(address, str) or len(address) > 300:
+        raise UsageError("--scheduler needs an address tcp://HOST:PORT")
+    if address.startswith("inproc://"):  # a cluster in this very process (LocalCluster(processes=False))
+        return address
+    m = _ADDRESS.match(address.strip())
+    if m is None:
+        raise UsageError(f"--scheduler {address!r} is not an address of the form tcp://HOST:PORT")
+    scheme = (m["scheme"] or "tcp").lower()
+    if scheme != "tcp":
+        raise UsageError(f"--scheduler {address!r}: only tcp:// scheduler addresses are supported, not {scheme}://")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise UsageError(f"--scheduler {address!r}: port {port} is not in 1-65535")
+    return f"tcp://{m['host']}:{port}"
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Connect to *address* and ask its identity, all within *timeout* seconds.
+
+    ``distributed.Client`` bounds only the TCP connect: a peer that accepts
+    and never answers the handshake would hang it.  This probe bounds the
+    whole exchange and checks that the peer is a dask scheduler.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(ask(), timeout)
+
+    try:
+        info = asyncio.run(bounded())
+    except (asyncio.TimeoutError, TimeoutError):
+        raise UsageError(f"cannot connect to the dask scheduler at {address} (no answer within {timeout:g} s)") from None
+    except Exception as exc:  # refused, reset, a bogus frame (struct.error), garbage
+        what = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise UsageError(f"cannot connect to the dask scheduler at {address} ({type(exc).__name__}: {what})") from None
+    if not isinstance(info, dict) or info.get("type") != "Scheduler":
+        raise UsageError(f"cannot connect to the dask scheduler at {address} (the peer is not a dask scheduler)")
+
+
 def _connect(address: str) -> Any:
     """A dask.distributed client of the scheduler at *address* (:class:`UsageError` if impossible)."""
+    address = _check_address(address)
     try:
         import distributed
     except ImportError:
         raise UsageError(
             "--scheduler needs dask.distributed, which is not installed (pip install 'kinsens[dask]')"
         ) from None
+    if not address.startswith("inproc://"):
+        _probe(address, SCHEDULER_TIMEOUT)
     try:
-        return distributed.Client(address, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise UsageError(f"cannot connect to the dask scheduler at {address} ({exc})") from None
+        return distributed.Client(address, timeout=f"{SCHEDULER_TIMEOUT:g}s", set_as_default=False)
+    except Exception as exc:
+        what = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise UsageError(f"cannot connect to the dask scheduler at {address} ({type(exc).__name__}: {what})") from None
 
 
 def _cluster_threads(client: Any) -> int:
@@ -750,18 +1121,36 @@ def _cluster_threads(client: Any) -> int:
         return 1
 
 
-def _run_dask(chunks: list[list[_TASK]], rec: _Recorder, client: Any, evaluator: str) -> None:
+def _run_dask(chunks: Iterator[list[_TASK]], rec: _Recorder, client: Any, evaluator: str, window: int) -> None:
     import distributed
 
     futures: list[Any] = []
     try:
-        futures = [client.submit(_evaluate_chunk, chunk, evaluator, pure=False) for chunk in chunks]
-        for fut in distributed.as_completed(futures, loop=client.loop):
-            rec.add(fut.result())
+        futures = [client.submit(_evaluate_chunk, chunk, evaluator, pure=False) for chunk in itertools.islice(chunks, window)]
+        pending = distributed.as_completed(futures, loop=client.loop)
+        for fut in pending:
+            try:
+                items = fut.result()
+            except (KinsensError, KeyboardInterrupt):
+                raise
+            except Exception as exc:  # the scheduler closed, a worker died, the connection broke
+                what = " ".join(str(exc).split())[:160] or type(exc).__name__
+                raise UsageError(
+                    f"the dask scheduler at {client.scheduler.address if client.scheduler else '?'} failed during the run "
+                    f"({type(exc).__name__}: {what}); the finished cases are kept: rerun with --resume"
+                ) from None
+            rec.add(items)
+            for chunk in itertools.islice(chunks, 1):
+                nxt = client.submit(_evaluate_chunk, chunk, evaluator, pure=False)
+                futures.append(nxt)
+                pending.add(nxt)
     finally:
         unfinished = [f for f in futures if not f.done()]
         if unfinished:
-            client.cancel(unfinished)
+            try:
+                client.cancel(unfinished)
+            except Exception:
+                pass
 
 
 def run_batch(
@@ -784,10 +1173,12 @@ def run_batch(
         Output file: JSON when it ends in ``.json``, CSV otherwise.  Default
         :func:`default_output` of the batch file.
     workers : int, default 1
-        Number of local processes; 1 runs the cases in this process.
+        Number of local processes, at most :func:`max_workers`; 1 runs the
+        cases in this process.
     scheduler : str, optional
-        Address of a running dask.distributed scheduler (then *workers* is
-        not used: the cluster's workers run the cases).
+        Address ``tcp://HOST:PORT`` of a running dask.distributed scheduler
+        (then *workers* is not used: the cluster's workers run the cases).
+        Connecting, handshake included, is bounded by :data:`SCHEDULER_TIMEOUT`.
     resume : bool, default False
         Skip the cases recorded in the progress file ``OUT.partial.jsonl`` of
         an interrupted run.  Without it, a progress file holding finished
@@ -803,25 +1194,45 @@ def run_batch(
     Raises
     ------
     UsageError
-        For bad arguments (workers < 1, no such output folder, a progress file
-        present without *resume*), before any case runs.
+        For bad arguments (workers < 1 or above :func:`max_workers`, no such
+        output folder, an output that is not a regular file, a progress file
+        present without *resume* or invalid), before any case runs.
     KinsensError
         If the search rejects a case; the cases finished so far stay in the
         progress file.
     """
     start = time.perf_counter()
-    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise UsageError(f"--workers must be a positive integer, got {workers!r}")
+    if scheduler is None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise UsageError(f"--workers must be a positive integer, got {workers!r}")
+        if workers > max_workers():
+            raise UsageError(
+                f"--workers {workers if workers < 10**6 else 'above 1000000'} is more than the limit of {max_workers()} "
+                f"(4 per CPU, at most 64)"
+            )
     out_path = Path(out) if out is not None else default_output(batch.file)
     if out_path.is_dir():
         raise UsageError(f"--out {out_path} is a directory")
     if not out_path.parent.is_dir():
         raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
+    check_output(out_path)
     inputs = [Path(batch.file), *(Path(s.label) for s in batch.sources.values() if s.builtin is None)]
     if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
         raise UsageError(f"--out {out_path} is an input of the batch")
     partial = partial_path(out_path)
-    finished = _read_partial(partial, {c.key for c in batch.cases}) if partial.exists() else {}
+    check_output(partial)
+    n = len(batch.cases)
+    finished = _read_partial(partial, n)
+    if finished:
+        matched = 0
+        for case in batch.cases:
+            if case.key in finished:
+                matched += 1
+        if matched != len(finished):
+            raise UsageError(
+                f"progress file {partial} holds {len(finished) - matched} records of cases that are not in this batch "
+                f"(was the batch file changed?): delete it (rm {partial}) to start over"
+            )
     if finished and not resume:
         raise UsageError(
             f"{partial} holds {len(finished)} finished cases of an interrupted run: "
@@ -830,8 +1241,7 @@ def run_batch(
     resumed = finished if resume else {}
     client = _connect(scheduler) if scheduler is not None else None
 
-    todo_count = sum(1 for c in batch.cases if c.key not in resumed)
-    bar = _Progress(progress, len(batch.cases), len(batch.cases) - todo_count)
+    bar = _Progress(progress, n, len(resumed))
     if scheduler is not None:
         where = f"dask scheduler {scheduler}"
     elif workers == 1:
@@ -841,30 +1251,36 @@ def run_batch(
     try:
         rec = _Recorder(batch, partial, resumed, bar)
         resumed_count = len(rec.results)
-        todo = [c for c in batch.cases if c.index not in rec.results]
+        todo = n - resumed_count
+        done = rec.results.__contains__
         try:
             if todo:
                 if client is not None:
-                    _run_dask(_chunks(batch, todo, _cluster_threads(client)), rec, client, _evaluator)
+                    threads = _cluster_threads(client)
+                    _run_dask(_chunks(batch, done, threads), rec, client, _evaluator, 4 * threads)
                 elif workers == 1:
-                    _run_local(_chunks(batch, todo, 1), rec, _evaluator)
+                    _run_local(_chunks(batch, done, 1), rec, _evaluator)
                 else:
-                    _run_pool(_chunks(batch, todo, workers), rec, workers, _evaluator)
+                    count = min(workers, todo)
+                    _run_pool(batch, _chunks(batch, done, count), rec, count, _evaluator, done)
         finally:
             rec.close()
     finally:
         bar.close()
         if client is not None:
-            client.close()
-    missing = [c.index for c in batch.cases if c.index not in rec.results]
+            try:
+                client.close(timeout=SCHEDULER_TIMEOUT)
+            except Exception:  # a scheduler already gone: nothing to close
+                pass
+    missing = n - len(rec.results)
     if missing:  # pragma: no cover - every path above either fills all or raises
-        raise KinsensError(f"{len(missing)} cases did not finish")
-    write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json"))
+        raise KinsensError(f"{missing} cases did not finish")
+    write_atomic(out_path, _writer(batch, rec.results, out_path.suffix.lower() == ".json"))
     partial.unlink(missing_ok=True)
     return BatchSummary(
         out=out_path,
-        cases=len(batch.cases),
-        computed=len(batch.cases) - resumed_count,
+        cases=n,
+        computed=n - resumed_count,
         resumed=resumed_count,
         seconds=time.perf_counter() - start,
         where=where,
