@@ -40,7 +40,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
 
@@ -833,7 +833,9 @@ def check_png_path(path: str | os.PathLike[str]) -> Path:
     ------
     UsageError
         When the name does not end in ``.png``, names a folder, or its folder
-        does not exist or is not writable.
+        does not exist or is not writable, or the path exists and is not a
+        regular file, or lies inside the installed package
+        (:func:`kinsens.core.fileio.check_output`).
     """
     p = Path(os.fspath(path))
     if p.suffix.lower() != ".png":
@@ -845,7 +847,7 @@ def check_png_path(path: str | os.PathLike[str]) -> Path:
         raise UsageError(f"output folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"output folder {str(parent)!r} is not writable")
-    return p
+    return check_output(p)
 
 
 def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:

@@ -26,8 +26,10 @@ where ``H`` comes from central differences of the kernel's Jacobian (step
 1e-5 SI; truncation and rounding errors ~1e-10 relative), the factor 1.01
 covers the change of the second derivatives over the error box and the
 third-order terms (both relative ``O(max rho)``, about 1e-4 for the paper's
-stages), and ``rounding = 64 eps (|d(q)| + 1 m)`` (metres) or ``64 eps`` (rad)
-covers the cancellation in ``d(q + e) - d(q)``.  Then every sample obeys
+stages), and ``rounding = 64 eps (|d(q)| + 1 m + sum_i ||J_v[:, i]|| (|q_i| + rho_i))``
+(metres) or ``64 eps (1 + sum_i ||J_w[:, i]|| (|q_i| + rho_i))`` (rad) covers the
+cancellation in ``d(q + e) - d(q)`` and the rounding of large joint values
+(see :func:`rounding_allowance`).  Then every sample obeys
 ``|p| <= sigma_p(q) + allowance_p(q)``; and at the box vertex ``s* rho`` that
 attains the linear maximum, ``|p| >= sigma_p - allowance_p``: the sampled
 maximum approaches sigma from below.
@@ -35,6 +37,7 @@ maximum approaches sigma from below.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,12 +53,15 @@ __all__ = [
     "MonteCarlo",
     "monte_carlo",
     "second_order_allowance",
+    "rounding_allowance",
     "rotation_angle",
     "worst_signs",
 ]
 
 #: samples per chunk: bounds memory (a chunk holds a few (chunk, 3, 3) arrays)
 CHUNK = 50_000
+#: most error samples per configuration (``--samples``): bounds the run time
+MAX_SAMPLES = 10_000_000
 #: relative margin on the second-order term (see the module docstring)
 MARGIN = 1.01
 _FD_STEP = 1e-5
@@ -218,6 +224,30 @@ def second_order_allowance(kernel: Any, Q: np.ndarray, rho: np.ndarray, params: 
     return 0.5 * MARGIN * acc
 
 
+def rounding_allowance(kernel: Any, Q: np.ndarray, rho: np.ndarray, params: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Allowance for floating-point rounding in ``d(q + e) - d(q)`` and ``R(q + e) R(q)^T``.
+
+    Rounding ``q + e`` and the D-H entries of large joint values moves each
+    joint by up to about ``eps (|q_i| + rho_i)``, which the Jacobian turns into
+    ``||J[:, i]|| eps (|q_i| + rho_i)`` at the tool; the cancellation of the
+    difference adds ``eps (|d(q)| + 1 m)``.  The allowance is 64 times their
+    sum, so it grows with the magnitudes of the joint values (a revolute
+    range near 1e5 rad) instead of staying at ``64 eps``.
+
+    Returns
+    -------
+    (rotation, displacement) : ndarrays of shape (N,)
+        Radians and metres.
+    """
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    J = np.asarray(kernel.jacobian(Q, params))
+    size = np.abs(Q) + rho  # (N, n)
+    moved_r = np.einsum("kn,kn->k", np.linalg.norm(J[:, 3:6, :], axis=1), size)
+    moved_p = np.einsum("kn,kn->k", np.linalg.norm(J[:, 0:3, :], axis=1), size)
+    d = np.linalg.norm(np.asarray(kernel.position(Q, params)), axis=-1)
+    return 64 * _EPS * (1.0 + moved_r), 64 * _EPS * (d + 1.0 + moved_p)
+
+
 def worst_signs(J: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Box vertices attaining sigma_r and sigma_p at one configuration.
 
@@ -323,14 +353,23 @@ def monte_carlo(
     Raises
     ------
     UsageError
-        For unknown stage or scenario names, ``samples < 1`` or a vertex
-        fraction outside [0, 1].
+        For unknown stage or scenario names, ``samples`` below 1 or above
+        :data:`MAX_SAMPLES`, or a vertex fraction outside [0, 1].
     """
     from kinsens.codegen import kernels
 
     names = chain.resolve_active(active)
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+        raise UsageError(f"--samples must be an integer, got {type(samples).__name__}")
     if samples < 1:
         raise UsageError(f"--samples must be at least 1, got {samples}")
+    if samples > MAX_SAMPLES:
+        shown = samples if samples < 10**12 else "above 1e12"
+        raise UsageError(f"--samples {shown} is more than the limit of {MAX_SAMPLES} (10 million take about a minute with --workspace)")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UsageError(f"the seed must be a non-negative integer, got {seed!r}")
+    if isinstance(vertex_fraction, bool) or not isinstance(vertex_fraction, (int, float)) or not math.isfinite(vertex_fraction):
+        raise UsageError(f"the vertex fraction must be a number in [0, 1], got {vertex_fraction!r}")
     if not 0.0 <= vertex_fraction <= 1.0:
         raise UsageError(f"the vertex fraction must be in [0, 1], got {vertex_fraction}")
     if worst is None:
@@ -348,8 +387,8 @@ def monte_carlo(
     def allowances(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full allowances (rad, m) at rows Q: second order, 1e-9 sigma, rounding."""
         a = second_order_allowance(kernel, Q, rho, params)
-        floor = 64 * _EPS * (np.linalg.norm(np.asarray(kernel.position(Q, params)), axis=-1) + 1.0)
-        return a[:, 0] + 1e-9 * sig["r"] + 64 * _EPS, a[:, 1] + 1e-9 * sig["p"] + floor
+        round_r, round_p = rounding_allowance(kernel, Q, rho, params)
+        return a[:, 0] + 1e-9 * sig["r"] + round_r, a[:, 1] + 1e-9 * sig["p"] + round_p
 
     q = {"p": configurations(chain, dict(worst.q_p)), "r": configurations(chain, dict(worst.q_r))}
     allow = {which: allowances(q[which][None]) for which in q}

@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from kinsens.core.arrays import real_array, real_number
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import Chain
 
@@ -118,9 +119,14 @@ def configurations(chain: Chain, Q: Any) -> np.ndarray:
                 + (f"missing variables {', '.join(missing)}; " if missing else "")
                 + f"variables are {', '.join(chain.variables)}"
             )
-        cols = np.broadcast_arrays(*[np.asarray(Q[v], dtype=float) for v in chain.variables])
+        try:
+            cols = np.broadcast_arrays(*[real_array(Q[v], f"configuration value {v!r}") for v in chain.variables])
+        except ValueError as exc:
+            if isinstance(exc, UsageError):
+                raise
+            raise UsageError(f"configuration of chain {chain.name}: the variables' arrays do not broadcast together") from None
         return np.stack(cols, axis=-1)
-    arr = np.asarray(Q, dtype=float)
+    arr = real_array(Q, f"configurations Q of chain {chain.name}")
     if arr.ndim not in (1, 2) or arr.shape[-1] != chain.n:
         raise UsageError(f"configurations of chain {chain.name} must have shape (N, {chain.n}) or ({chain.n},), got {arr.shape}")
     return arr
@@ -132,7 +138,7 @@ def _parameters(chain: Chain, params: Mapping[str, float] | None) -> dict[str, f
         if key not in values:
             known = ", ".join(values) or "none"
             raise UsageError(f"unknown parameter {key!r} of chain {chain.name} (known: {known})")
-        values[key] = float(value)
+        values[key] = real_number(value, f"parameter {key!r} (metres)")
     return values
 
 
@@ -191,12 +197,12 @@ def sigma(
 
 
 def _as_batch(J: Any, rho: Any) -> tuple[np.ndarray, np.ndarray, bool]:
-    J = np.asarray(J, dtype=float)
+    J = real_array(J, "J")
     single = J.ndim == 2
     J3 = J[None] if single else J
     if J3.ndim != 3 or J3.shape[1] != 6:
         raise ValueError(f"J must have shape (N, 6, n) or (6, n), got {J.shape}")
-    rho = np.asarray(rho, dtype=float).reshape(-1)
+    rho = real_array(rho, "rho").reshape(-1)
     if rho.shape[0] != J3.shape[2]:
         raise ValueError(f"rho has {rho.shape[0]} entries, J has {J3.shape[2]} columns")
     if np.any(rho < 0) or not np.all(np.isfinite(rho)):

@@ -22,7 +22,7 @@ from typing import Any
 from kinsens.core.version import __version__
 from kinsens.core.errors import KinsensError, one_line
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "json_text"]
 
 #: command -> (module, function)
 _HANDLERS: dict[str, tuple[str, str]] = {
@@ -153,6 +153,19 @@ def _interrupt_once() -> Any:
         return previous if previous is not None else signal.default_int_handler
     except (ValueError, OSError):  # pragma: no cover - not the main thread of the main interpreter
         return None
+
+
+def json_text(data: Any) -> str:
+    """*data* as indented JSON; never NaN or Infinity (invalid JSON): a one-line error instead."""
+    import json
+
+    try:
+        return json.dumps(data, indent=2, allow_nan=False)
+    except ValueError:
+        raise KinsensError(
+            "the result holds a number that is not finite (NaN or infinity), which JSON cannot represent: "
+            "refusing to write invalid JSON"
+        ) from None
 
 
 def _non_negative_int(text: str) -> int:

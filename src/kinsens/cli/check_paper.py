@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from kinsens.studies.paper import check_paper
+from kinsens.cli import json_text
 
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens check-paper [--json]``."""
     result = check_paper()
     if args.json:
-        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write(json_text(result))
         sys.stdout.write("\n")
         return 0
     out = [f"Paper check for {result['chain']} (symbolic, differences simplified):", ""]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any
 
@@ -11,6 +10,7 @@ import sympy
 
 from kinsens.model.chain import load_chain
 from kinsens.model.symbolic import Model, derive
+from kinsens.cli import json_text
 
 __all__ = ["model_dict", "model_text", "model_latex", "run"]
 
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.base:
         model = model.in_base()
     if args.json:
-        json.dump(model_dict(model), sys.stdout, indent=2)
+        sys.stdout.write(json_text(model_dict(model)))
         sys.stdout.write("\n")
     elif args.latex:
         sys.stdout.write(model_latex(model))

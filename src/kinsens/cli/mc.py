@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from kinsens.analysis.montecarlo import monte_carlo
 from kinsens.model.chain import load_chain
+from kinsens.cli import json_text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     )
     ok = result.within_bound and result.vertex_within_allowance is not False
     if getattr(args, "json", False):
-        print(json.dumps(result.to_json(scenario), indent=2))
+        print(json_text(result.to_json(scenario)))
         return 0 if ok else 1
     d = result.to_json(scenario)
     label = f"scenario {scenario}" if scenario else "all stages"

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL
 from kinsens.core.errors import UsageError
+from kinsens.core.fileio import check_output
 from kinsens.studies import reproduce as study
+from kinsens.cli import json_text
 
 
 def _text_table(rows: list[dict[str, Any]]) -> str:
@@ -56,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     if plot is not None:
         if not str(plot).lower().endswith(".png"):
             raise UsageError(f"--plot needs a .png file name, got {plot!r}")
+        check_output(plot)
         try:
             from kinsens.plots import reproduce_chart as chart
         except ImportError:
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rows = study.reproduce_rows()
     if getattr(args, "json", False):
-        print(json.dumps({"rows": rows}, indent=2))
+        print(json_text({"rows": rows}))
     elif getattr(args, "markdown", False):
         print(_markdown(rows))
     else:

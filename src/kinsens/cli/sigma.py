@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -12,6 +11,7 @@ from kinsens.analysis.worstcase import RTOL, worst_case
 from kinsens.core.convert import RAD_TO_MDEG
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import Chain, load_chain
+from kinsens.cli import json_text
 
 
 def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
             "q_r": dict(w.q_r),
             "q_p": dict(w.q_p),
         }
-        print(json.dumps(data, indent=2))
+        print(json_text(data))
         return 0
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from kinsens.codegen import render as codegen
+from kinsens.core.arrays import real_array, real_number
 from kinsens.core.errors import UsageError
 from kinsens.core.fileio import file_kind, read_regular, write_atomic
 from kinsens.core.resources import generated_dir
@@ -270,26 +271,38 @@ class Kernel:
     def _params(self, params: Mapping[str, Any] | None) -> dict[str, Any]:
         values: dict[str, Any] = dict(self.chain.parameters)
         if params:
-            values.update(params)
+            if not isinstance(params, Mapping):
+                raise UsageError(f"params must be a mapping parameter name -> metres, got {type(params).__name__}")
+            for key, value in params.items():
+                if key not in values:
+                    known = ", ".join(values) or "none"
+                    raise UsageError(f"unknown parameter {key!r} of chain {self.chain.name} (known: {known})")
+                if np.ndim(value) == 0:
+                    values[key] = real_number(value.item() if isinstance(value, np.generic) else value, f"parameter {key!r} (metres)")
+                else:
+                    values[key] = real_array(value, f"parameter {key!r} (metres)")
         return values
+
+    def _q(self, Q: Any) -> np.ndarray:
+        return real_array(Q, f"configurations Q of chain {self.chain.name}")
 
     def position(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """End-effector position, (N, 3) or (3,), metres, D-H frame 0."""
-        return self.module.position(Q, self._params(params), out)
+        return self.module.position(self._q(Q), self._params(params), out)
 
     def rotation(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """End-effector orientation, (N, 3, 3) or (3, 3), D-H frame 0."""
-        return self.module.rotation(Q, self._params(params), out)
+        return self.module.rotation(self._q(Q), self._params(params), out)
 
     def jacobian(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """Jacobian [J_v; J_w], (N, 6, n) or (6, n), D-H frame 0."""
-        return self.module.jacobian(Q, self._params(params), out)
+        return self.module.jacobian(self._q(Q), self._params(params), out)
 
     def sigma(
         self, Q: Any, rho: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None
     ) -> np.ndarray:
         """Exact (sigma_r [rad], sigma_p [m]), (N, 2) or (2,), for half-widths *rho* (n,)."""
-        return self.module.sigma(Q, rho, self._params(params), out)
+        return self.module.sigma(self._q(Q), real_array(rho, "rho"), self._params(params), out)
 
     def __repr__(self) -> str:
         return f"<kinsens kernel of {self.chain.name} from {getattr(self.module, '__file__', '?')}>"
@@ -368,7 +381,7 @@ def evaluate_chunked(
     ndarray
         The same as ``func(Q, *args, **kwargs)``, written chunk by chunk.
     """
-    q = np.asarray(Q, dtype=float)
+    q = real_array(Q, "Q")
     if q.ndim != 2:
         raise ValueError(f"Q must have shape (N, n), got {q.shape}")
     if chunk < 1:

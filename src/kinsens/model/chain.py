@@ -523,7 +523,7 @@ class _Validator:
                 raise self.fail(f"{where}[{r}]", "must hold 3 numbers")
             for c, x in enumerate(row):
                 self.expect(x, (int, float), f"{where}[{r}][{c}]", "a number")
-                if not math.isfinite(x) or abs(x) > 2:  # an entry of a rotation is in [-1, 1]
+                if abs(x) > 2 or not math.isfinite(x):  # an entry of a rotation is in [-1, 1] (a 4001-digit integer too)
                     raise self.fail(f"{where}[{r}][{c}]", "must be a finite number in [-1, 1]")
             matrix.append(tuple(float(x) for x in row))
         # orthonormal with determinant +1
