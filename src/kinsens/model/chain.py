@@ -713,9 +713,17 @@ def _enclosure_magnitude(expr: sympy.Expr, variable: str, lo: float, hi: float) 
         program = compile_intervals([expr], [variable])
     except ValueError:
         return None
-    (enclosure,) = program(Interval(np.float64(lo), np.float64(hi)))
-    with np.errstate(all="ignore"):
-        top = float(np.max(np.maximum(np.abs(enclosure.lo), np.abs(enclosure.hi))))
+    # the whole travel first; when that enclosure is too wide (the dependency problem
+    # of interval arithmetic), pieces of it: 8, 64, then 512 (bounded work)
+    top = math.inf
+    for pieces in (1, 8, 64, 512):
+        cuts = np.linspace(lo, hi, pieces + 1)
+        cuts[0], cuts[-1] = lo, hi
+        (enclosure,) = program(Interval(cuts[:-1].astype(np.float64), cuts[1:].astype(np.float64)))
+        with np.errstate(all="ignore"):
+            top = float(np.max(np.maximum(np.abs(enclosure.lo), np.abs(enclosure.hi))))
+        if math.isfinite(top) and top <= MAX_DERIVATIVE:
+            return top
     return top if math.isfinite(top) else math.inf
 
 

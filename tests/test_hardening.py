@@ -1,0 +1,544 @@
+"""Hardening (issue 17): hostile expressions, the kernel cache, outputs, progress files,
+schedulers, signals.
+
+Each test is one defect of the red-team pass, kept fixed.  Where the defect was a
+hang, the command runs in a subprocess with a timeout (or under ``signal.alarm``),
+so a regression fails instead of hanging the suite.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import math
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import dumps, valid_chain_data
+
+import kinsens
+from kinsens.core.errors import ChainError, KinsensError, UsageError
+from kinsens.core.resources import package_dir
+from kinsens.model.chain import load_chain, parse_chain
+
+SRC = str(Path(kinsens.__file__).resolve().parents[1])
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    cache = tmp_path / "kcache"
+    cache.mkdir(mode=0o700, exist_ok=True)
+    env = dict(os.environ)
+    env.update(
+        PYTHONPATH=os.pathsep.join([SRC, TESTS]),
+        KINSENS_CACHE=str(cache),
+        MPLBACKEND="Agg",
+        PYTHONDONTWRITEBYTECODE="1",
+    )
+    env.update(extra)
+    return env
+
+
+def _cli(tmp_path: Path, *argv: str, timeout: float = 60, env: dict[str, str] | None = None):
+    """Run ``python -m kinsens ARGV`` in *tmp_path*; returns (status, stdout, stderr)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "kinsens", *argv],
+        cwd=tmp_path,
+        env=env or _env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def _one_line(status, err, *parts):
+    assert status == 2, (status, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+
+
+def _chain(tmp_path: Path, name: str = "c.toml", **stage_changes) -> Path:
+    """The conftest chain with entries of stage 1 (tilt) or 0 (x) changed: key 'x.d' or 'tilt.theta'."""
+    data = copy.deepcopy(valid_chain_data())
+    for key, value in stage_changes.items():
+        stage, entry = key.split("__")
+        index = {"x": 0, "tilt": 1}[stage]
+        data["stages"][index][entry] = value
+    path = tmp_path / name
+    path.write_text(dumps(data), encoding="utf-8")
+    return path
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() or p.is_symlink())
+
+
+@pytest.fixture
+def sandbox(tmp_path, monkeypatch):
+    """Work in *tmp_path*/work with an empty private kernel cache."""
+    work = tmp_path / "work"
+    work.mkdir()
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    return work
+
+
+# ---------------------------------------------------------------------------
+# 2. abs via (x**2)**(1/2): refused at load, on every command
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["derive", "c.toml"],
+        ["sigma", "c.toml"],
+        ["sigma", "c.toml", "--json"],
+        ["mc", "c.toml", "--samples", "10"],
+        ["plot", "c.toml", "--out", "p.png"],
+        ["batch", "b.toml"],
+    ],
+    ids=lambda a: "-".join(a[:2]),
+)
+@pytest.mark.parametrize("theta", ["(theta_t**2)**(1/2)", "(theta_t**2)**(3/2)", "pi/2 + (l1**2)**(1/2)*theta_t"])
+def test_absolute_value_is_refused_at_load(sandbox, run_cli, argv, theta):
+    _chain(sandbox, tilt__theta=theta)
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "c.toml"\n', encoding="utf-8")
+    before = _files(sandbox)
+    status, out, err = run_cli(*argv)
+    _one_line(status, err, "c.toml: stages[1].theta: ", "absolute value")
+    assert _files(sandbox) == before  # no PNG, no batch output, no empty progress file
+
+
+# ---------------------------------------------------------------------------
+# 3. Jacobian entries proven finite over the travel; JSON never holds NaN/Infinity
+
+
+@pytest.mark.parametrize(
+    "low,where",
+    [("0 mm", "d_x = 0.0"), ("1e-300 m", "d_x = 1e-300")],
+)
+def test_a_derivative_that_is_infinite_in_the_travel_is_refused(sandbox, run_cli, low, where):
+    path = _chain(sandbox, x__d="d_x**(1/2)", x__range=[low, "100 mm"])
+    for argv in (["sigma", str(path)], ["sigma", str(path), "--json"], ["mc", str(path), "--samples", "10"]):
+        status, out, err = run_cli(*argv)
+        _one_line(status, err, "stages[0].d: ", "derivative", where)
+        assert out == ""
+
+
+def test_a_pole_of_the_derivative_between_the_sample_points_is_found(sandbox):
+    # |d_x - 0.03| written as the root of a square sympy does not recognise: the entry is
+    # finite everywhere, its slope is +-1 at the three sampled points (1 mm, 50.5 mm,
+    # 100 mm) but undefined at 30 mm; only the interval enclosure of the slope sees it
+    path = _chain(sandbox, x__d="(d_x**2 - 6*d_x/100 + 9/10000)**(1/2)", x__range=["1 mm", "100 mm"])
+    with pytest.raises(ChainError, match=r"stages\[0\]\.d: its derivative .* not provably finite .*over the travel"):
+        load_chain(path)
+    # the same entry over a travel that stays on one side of the kink is accepted
+    load_chain(_chain(sandbox, "ok.toml", x__d="(d_x**2 - 6*d_x/100 + 9/10000)**(1/2)", x__range=["40 mm", "100 mm"]))
+
+
+def _brute_sigma_p(chain, d_values, t_values):
+    """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors, J by complex step."""
+    from conftest import complex_step_jacobian
+
+    rho = np.array(chain.rho())
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+    best = 0.0
+    for d in d_values:
+        for t in t_values:
+            J = complex_step_jacobian(chain, [d, t])
+            best = max(best, float(np.max(np.linalg.norm((J[:3] * rho) @ signs.T, axis=0))))
+    return best
+
+
+def test_a_finite_derivative_gives_valid_json(sandbox, run_cli):
+    path = _chain(sandbox, x__d="d_x**(1/2)", x__range=["1 mm", "100 mm"])
+    status, out, err = run_cli("sigma", str(path), "--json")
+    assert status == 0, err
+
+    def refuse(name):
+        raise AssertionError(f"{name} in JSON")
+
+    doc = json.loads(out, parse_constant=refuse)
+    assert doc["certified"] is True
+    # the slope 1/(2 sqrt(d_x)) is largest at the low end: a grid there and over the tilt
+    chain = load_chain(path)
+    grid = _brute_sigma_p(chain, [1e-3, 1.5e-3, 2e-3], np.radians(np.linspace(-45, 45, 361)))
+    assert grid * (1 - 1e-9) <= doc["sigma_p_um"] * 1e-6 <= grid * (1 + 1e-4)
+
+
+def test_json_writer_refuses_non_finite_numbers():
+    from kinsens.cli import json_text
+
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(KinsensError, match="not finite"):
+            json_text({"sigma_p_um": bad})
+    assert json.loads(json_text({"x": 1.5})) == {"x": 1.5}
+
+
+def test_progress_records_refuse_non_finite_numbers():
+    from kinsens.studies.batch import _partial_line
+
+    with pytest.raises(ValueError):
+        _partial_line("k", {"sigma_r": float("nan"), "sigma_p": 0.0, "bound_r": 0.0, "bound_p": 0.0, "certified": True})
+# ---------------------------------------------------------------------------
+# 4. the kernel cache runs exactly the bytes it checked, from a folder only the user can write
+
+
+def _cached_kernel(cache: Path) -> Path:
+    (kernel,) = [p for p in cache.iterdir() if p.suffix == ".py"]
+    return kernel
+
+
+_LOAD = "import sys; from kinsens.model.chain import load_chain; from kinsens.codegen import kernels; k = kernels.load(load_chain(sys.argv[1])); print(k.module.__file__)"
+
+
+def test_a_planted_bytecode_file_is_never_executed(tmp_path):
+    import py_compile  # noqa: F401 - the pyc layout below is the one py_compile writes
+
+    chain = _chain(tmp_path)
+    env = _env(tmp_path)
+    cache = Path(env["KINSENS_CACHE"])
+    subprocess.run([sys.executable, "-c", _LOAD, str(chain)], env=env, check=True, timeout=60, capture_output=True)
+    kernel = _cached_kernel(cache)
+    marker = tmp_path / "pwned"
+    # a .pyc matching the .py's mtime and size, as the import system would accept it
+    code = compile(f"open({str(marker)!r}, 'w').write('x')\nKERNEL_HASH = 'x'\n", str(kernel), "exec")
+    st = kernel.stat()
+    from importlib._bootstrap_external import _code_to_timestamp_pyc
+
+    data = _code_to_timestamp_pyc(code, int(st.st_mtime), st.st_size)
+    tag = sys.implementation.cache_tag
+    (cache / "__pycache__").mkdir()
+    for name in (f"{kernel.stem}.{tag}.pyc", f"kinsens_kernel_{kernel.stem}.{tag}.pyc"):
+        (cache / "__pycache__" / name).write_bytes(data)
+    out = subprocess.run([sys.executable, "-c", _LOAD, str(chain)], env=env, timeout=60, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(kernel)
+    assert not marker.exists()
+
+
+def test_the_body_kernel_hash_is_checked_before_anything_runs(tmp_path, monkeypatch):
+    from kinsens.codegen import kernels, render
+
+    chain = load_chain(_chain(tmp_path))
+    cache = tmp_path / "kc"
+    cache.mkdir(mode=0o700)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    marker = tmp_path / "ran"
+    text = render.render(chain)
+    lines = text.splitlines(keepends=True)
+    count = next(i for i, line in enumerate(lines) if not line.startswith("# "))
+    head, body = lines[:count], "".join(lines[count:])
+    expected = render.kernel_hash(chain)
+    # a self-consistent file (header kernel-hash as expected, body-hash of the new body)
+    # whose body is not that kernel: it must not run
+    evil = f"\nopen({str(marker)!r}, 'w').write('x')\n" + body.replace(expected, "0" * 64)
+    import hashlib
+
+    head = [
+        (f"# body-hash: {hashlib.sha256(evil.encode()).hexdigest()}\n" if line.startswith("# body-hash: ") else line)
+        for line in head
+    ]
+    forged = "".join(head) + evil
+    header = render.parse_header(forged)
+    assert header is not None and header["kernel-hash"] == expected and header["body-ok"] == "yes"
+    _, cached = kernels.candidates(chain)
+    cached.write_text(forged, encoding="utf-8")
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    committed = Path(kernels.candidates(chain)[0])
+    assert not committed.exists()
+    k = kernels.load(chain)
+    assert not marker.exists()
+    assert k.KERNEL_HASH == expected
+    assert render.parse_header(cached.read_text(encoding="utf-8"))["body-ok"] == "yes"
+    assert str(marker) not in cached.read_text(encoding="utf-8")
+
+
+def test_a_kernel_file_is_read_exactly_once(tmp_path, monkeypatch):
+    from kinsens.codegen import kernels
+
+    chain = load_chain(_chain(tmp_path))
+    cache = tmp_path / "kc"
+    cache.mkdir(mode=0o700)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    kernels.load(chain)  # generates it into the cache
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    reads: list[str] = []
+    real = kernels.read_regular
+
+    def counting(path, limit):
+        reads.append(str(path))
+        return real(path, limit)
+
+    monkeypatch.setattr(kernels, "read_regular", counting)
+    import builtins
+
+    opened: list[str] = []
+    real_open = builtins.open
+
+    def watch_open(file, *a, **k):
+        opened.append(str(file))
+        return real_open(file, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", watch_open)
+    k = kernels.load(chain)
+    path = k.module.__file__
+    assert reads.count(path) == 1
+    assert path not in opened  # no second read through the import system or open()
+
+
+@pytest.mark.parametrize("mode", [0o770, 0o707, 0o777])
+def test_a_cache_folder_others_can_write_is_refused(tmp_path, mode):
+    chain = _chain(tmp_path)
+    env = _env(tmp_path)
+    cache = Path(env["KINSENS_CACHE"])
+    os.chmod(cache, mode)
+    status, out, err = _cli(tmp_path, "sigma", str(chain), env=env)
+    _one_line(status, err, f"kernel cache {cache}", "writable by others", f"chmod go-w {cache}")
+    assert list(cache.iterdir()) == []
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to give a folder away")
+def test_a_cache_folder_of_another_user_is_refused(tmp_path):
+    chain = _chain(tmp_path)
+    env = _env(tmp_path)
+    cache = Path(env["KINSENS_CACHE"])
+    os.chown(cache, 12345, 12345)
+    status, out, err = _cli(tmp_path, "derive", str(chain), env=env)
+    assert status == 0  # derive needs no kernel
+    status, out, err = _cli(tmp_path, "sigma", str(chain), env=env)
+    _one_line(status, err, f"kernel cache {cache}", "owned by user id 12345")
+
+
+def test_a_new_cache_folder_is_private(tmp_path):
+    chain = _chain(tmp_path)
+    cache = tmp_path / "fresh" / "cache"
+    status, out, err = _cli(tmp_path, "sigma", str(chain), env=_env(tmp_path, KINSENS_CACHE=str(cache)))
+    assert status == 0, err
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+
+
+def test_kinsens_cache_naming_a_file_is_an_error_about_the_kernel_cache(tmp_path):
+    chain = _chain(tmp_path)
+    bad = tmp_path / "afile"
+    bad.write_text("x")
+    status, out, err = _cli(tmp_path, "sigma", str(chain), env=_env(tmp_path, KINSENS_CACHE=str(bad)))
+    _one_line(status, err, f"kernel cache {bad} (KINSENS_CACHE)", "not a folder")
+    assert bad.read_text() == "x"
+
+
+def test_a_fifo_in_the_cache_is_refused_without_blocking(tmp_path):
+    from kinsens.codegen import kernels
+
+    chain_path = _chain(tmp_path)
+    env = _env(tmp_path)
+    cache = Path(env["KINSENS_CACHE"])
+    os.environ_backup = None  # noqa: B010 - nothing: candidates() reads KINSENS_CACHE below
+    old = os.environ.get("KINSENS_CACHE")
+    os.environ["KINSENS_CACHE"] = str(cache)
+    try:
+        _, cached = kernels.candidates(load_chain(chain_path))
+    finally:
+        if old is None:
+            del os.environ["KINSENS_CACHE"]
+        else:
+            os.environ["KINSENS_CACHE"] = old
+    os.mkfifo(cached)
+    status, out, err = _cli(tmp_path, "sigma", str(chain_path), env=env, timeout=60)
+    _one_line(status, err, "kernel cache", "FIFO", f"rm {cached}")
+    assert stat.S_ISFIFO(os.lstat(cached).st_mode)
+
+
+# ---------------------------------------------------------------------------
+# 5. outputs that exist and are not regular files, or inside the package, are refused
+
+
+def _specials(folder: Path) -> dict[str, Path]:
+    fifo = folder / "fifo.csv"
+    os.mkfifo(fifo)
+    target = folder / "target.csv"
+    target.write_text("keep", encoding="utf-8")
+    link = folder / "link.csv"
+    link.symlink_to(target)
+    out = {"fifo": fifo, "symlink": link}
+    if os.geteuid() == 0:
+        dev = folder / "null.csv"
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # a /dev/null of our own
+        out["device"] = dev
+    return out
+
+
+def _kind(path: Path) -> int:
+    return stat.S_IFMT(os.lstat(path).st_mode)
+
+
+@pytest.mark.parametrize("kind", ["fifo", "symlink", "device"])
+def test_batch_out_onto_a_special_file_is_refused(sandbox, run_cli, kind, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    specials = _specials(sandbox)
+    if kind not in specials:
+        pytest.skip("making a device node needs root")
+    target = specials[kind]
+    before = _kind(target)
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    calls = []
+    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    status, out, err = run_cli("batch", "b.toml", "--out", target.name)
+    _one_line(status, err, f"output {target.name} exists and is", "not a regular file")
+    assert calls == []
+    assert _kind(target) == before
+    assert (sandbox / "target.csv").read_text(encoding="utf-8") == "keep"
+    assert not (sandbox / (target.name + ".partial.jsonl")).exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "symlink", "device"])
+def test_plot_and_generate_onto_a_special_file_are_refused(sandbox, run_cli, kind):
+    specials = _specials(sandbox)
+    if kind not in specials:
+        pytest.skip("making a device node needs root")
+    png = sandbox / f"{kind}.png"
+    os.rename(specials[kind], png)
+    before = _kind(png)
+    status, out, err = run_cli("plot", "PPPP-Rt-Rz", "--out", png.name)
+    _one_line(status, err, "not a regular file")
+    assert _kind(png) == before
+    # generate: the module path in --out is the special file
+    gen = sandbox / "gen"
+    gen.mkdir()
+    os.rename(png, gen / "pppp_rt_rz.py")
+    status, out, err = run_cli("generate", "PPPP-Rt-Rz", "--out", "gen")
+    _one_line(status, err, "pppp_rt_rz.py exists and is", "not a regular file")
+    assert _kind(gen / "pppp_rt_rz.py") == before
+
+
+def test_reproduce_plot_onto_a_fifo_is_refused_before_computing(sandbox, run_cli):
+    os.mkfifo(sandbox / "r.png")
+    t0 = time.perf_counter()
+    status, out, err = run_cli("reproduce", "--plot", "r.png")
+    _one_line(status, err, "r.png exists and is a FIFO")
+    assert out == ""
+    assert time.perf_counter() - t0 < 5
+
+
+def test_generate_over_a_file_that_is_not_utf8_replaces_it(sandbox, run_cli):
+    gen = sandbox / "gen"
+    gen.mkdir()
+    (gen / "pppp_rt_rz.py").write_bytes(b"\xff\xfe garbage")
+    status, out, err = run_cli("generate", "PPPP-Rt-Rz", "--out", "gen")
+    assert status == 0, err
+    assert (gen / "pppp_rt_rz.py").read_text(encoding="utf-8").startswith("# Generated by kinsens")
+
+
+def test_outputs_inside_the_installed_package_are_refused(sandbox, run_cli, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    chains = package_dir() / "chains"
+    builtin = chains / "pppp_rt_rz.toml"
+    before = builtin.read_bytes()
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    for argv in (
+        ["batch", "b.toml", "--out", str(builtin)],
+        ["batch", "b.toml", "--out", str(chains / "new.csv")],
+        ["plot", "PPPP-Rt-Rz", "--out", str(chains / "x.png")],
+        ["generate", "PPPP-Rt-Rz", "--out", str(chains)],
+        ["reproduce", "--plot", str(chains / "r.png")],
+    ):
+        status, out, err = run_cli(*argv)
+        _one_line(status, err, "inside the installed kinsens package")
+    assert builtin.read_bytes() == before
+    assert sorted(p.name for p in chains.iterdir()) == sorted(
+        ["pppp_rt_rz.toml", "pppp_rz_rt.toml", "ppp_rz_p_rt.toml", *[p.name for p in chains.iterdir() if p.name.startswith("__")]]
+    )
+    assert load_chain("PPPP-Rt-Rz").name == "PPPP-Rt-Rz"
+
+
+# ---------------------------------------------------------------------------
+# 6. CSV injection guard
+
+
+def test_csv_cells_that_a_spreadsheet_would_run_are_neutralised():
+    from kinsens.studies.batch import csv_cell
+
+    for text in ("=HYPERLINK(\"http://x\")", "+1+2", "-2+3", "@SUM(A1)", "\tx", "\rx", "-5 cm"):
+        assert csv_cell(text) == "'" + text
+    for text, shown in (("-1.5", "-1.5"), ("+3", "+3"), ("-1e-3", "-1e-3"), ("6 cm", "6 cm"), ("PPPP-Rt-Rz", "PPPP-Rt-Rz")):
+        assert csv_cell(text) == shown
+    assert csv_cell(-1.5) == "-1.5" and csv_cell(None) == "" and csv_cell(True) == "true"
+
+
+def fake_worst_case(chain, active=None, **kw):
+    """A stand-in for worst_case in batch tests (importable by name)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(sigma_r=1e-5, sigma_p=2e-6, bound_r=1e-5, bound_p=2e-6, certified=True)
+
+
+def test_a_chain_file_named_like_a_formula_gives_a_quoted_cell(sandbox):
+    import csv
+
+    from kinsens.studies.batch import load_batch, run_batch
+
+    name = '=HYPERLINK("example.invalid").toml'
+    _chain(sandbox, name)
+    (sandbox / "b.toml").write_text(f"[[runs]]\nchain = '{name}'\n[runs.parameters]\nl1 = [\"-5 cm\", \"5 cm\"]\n", encoding="utf-8")
+    run_batch(load_batch(sandbox / "b.toml"), sandbox / "o.csv", progress=False, _evaluator="test_hardening:fake_worst_case")
+    rows = list(csv.reader((sandbox / "o.csv").read_text(encoding="utf-8").splitlines()))
+    assert rows[1][0] == "'" + name and rows[2][0] == "'" + name
+    assert rows[1][2] == "'-5 cm" and rows[2][2] == "5 cm"
+    assert all(not cell.startswith(("=", "+", "@")) for row in rows for cell in row)
+    assert float(rows[1][3]) == pytest.approx(math.degrees(1e-5) * 1000, rel=1e-15)
+
+
+# ---------------------------------------------------------------------------
+# 7. messages name the user's files and are cut
+
+
+def test_an_unknown_key_of_half_a_million_characters_gives_a_short_line(sandbox, run_cli):
+    key = "k" * 500_000
+    data = valid_chain_data()
+    text = dumps(data) + f'\n[x]\n{key} = 1\n'
+    (sandbox / "c.toml").write_text(text.replace("[x]\n", ""), encoding="utf-8")
+    status, out, err = run_cli("derive", "c.toml")
+    line = _one_line(status, err, "c.toml: ")
+    assert len(line) < 1100
+    assert "..." in line
+
+
+def test_a_failed_write_names_the_output_not_the_temporary_file(tmp_path, monkeypatch):
+    from kinsens.core import fileio
+
+    def fail(src, dst):
+        raise OSError(28, "No space left on device", src)
+
+    monkeypatch.setattr(fileio.os, "replace", fail)
+    with pytest.raises(OSError) as info:
+        fileio.write_atomic(tmp_path / "r.csv.partial.jsonl", "x")
+    assert info.value.filename == str(tmp_path / "r.csv.partial.jsonl")
+    assert ".tmp" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []
