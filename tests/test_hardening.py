@@ -74,6 +74,25 @@ def _one_line(status, err, *parts):
     return lines[0]
 
 
+class _Deadline:
+    """``with _Deadline(s):`` raises TimeoutError in this (main) thread after *s* seconds: a hang fails."""
+
+    def __init__(self, seconds: int):
+        self.seconds = seconds
+
+    def __enter__(self):
+        def expire(signum, frame):
+            raise TimeoutError(f"still running after {self.seconds} s")
+
+        self.previous = signal.signal(signal.SIGALRM, expire)
+        signal.alarm(self.seconds)
+
+    def __exit__(self, *exc):
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, self.previous)
+        return False
+
+
 def _chain(tmp_path: Path, name: str = "c.toml", **stage_changes) -> Path:
     """The conftest chain with entries of stage 1 (tilt) or 0 (x) changed: key 'x.d' or 'tilt.theta'."""
     data = copy.deepcopy(valid_chain_data())
@@ -157,16 +176,23 @@ def test_a_pole_of_the_derivative_between_the_sample_points_is_found(sandbox):
 
 
 def _brute_sigma_p(chain, d_values, t_values):
-    """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors, J by complex step."""
-    from conftest import complex_step_jacobian
+    """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors; J_v by complex step of the rows."""
+    from conftest import forward, row_functions
 
+    funcs = row_functions(chain)
     rho = np.array(chain.rho())
     signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
     best = 0.0
+    h = 1e-20
     for d in d_values:
         for t in t_values:
-            J = complex_step_jacobian(chain, [d, t])
-            best = max(best, float(np.max(np.linalg.norm((J[:3] * rho) @ signs.T, axis=0))))
+            cols = []
+            for i in range(2):
+                q = np.array([d, t], dtype=complex)
+                q[i] += 1j * h
+                cols.append(forward(chain, q, funcs=funcs)[:3, 3].imag / h)
+            Jv = np.array(cols).T
+            best = max(best, float(np.max(np.linalg.norm((Jv * rho) @ signs.T, axis=0))))
     return best
 
 
@@ -182,7 +208,7 @@ def test_a_finite_derivative_gives_valid_json(sandbox, run_cli):
     assert doc["certified"] is True
     # the slope 1/(2 sqrt(d_x)) is largest at the low end: a grid there and over the tilt
     chain = load_chain(path)
-    grid = _brute_sigma_p(chain, [1e-3, 1.5e-3, 2e-3], np.radians(np.linspace(-45, 45, 361)))
+    grid = _brute_sigma_p(chain, [1e-3, 2e-3, 5e-2], np.radians(np.linspace(-45, 45, 361)))
     assert grid * (1 - 1e-9) <= doc["sigma_p_um"] * 1e-6 <= grid * (1 + 1e-4)
 
 
@@ -311,64 +337,68 @@ def test_a_kernel_file_is_read_exactly_once(tmp_path, monkeypatch):
     assert path not in opened  # no second read through the import system or open()
 
 
+@pytest.fixture
+def fresh_kernels(monkeypatch):
+    """No kernel loaded yet in this process (so the cache is consulted)."""
+    from kinsens.codegen import kernels
+
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    return kernels
+
+
 @pytest.mark.parametrize("mode", [0o770, 0o707, 0o777])
-def test_a_cache_folder_others_can_write_is_refused(tmp_path, mode):
-    chain = _chain(tmp_path)
-    env = _env(tmp_path)
-    cache = Path(env["KINSENS_CACHE"])
+def test_a_cache_folder_others_can_write_is_refused(sandbox, run_cli, fresh_kernels, monkeypatch, mode):
+    chain = _chain(sandbox)
+    cache = sandbox / "loose"
+    cache.mkdir()
     os.chmod(cache, mode)
-    status, out, err = _cli(tmp_path, "sigma", str(chain), env=env)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("sigma", str(chain))
     _one_line(status, err, f"kernel cache {cache}", "writable by others", f"chmod go-w {cache}")
     assert list(cache.iterdir()) == []
 
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to give a folder away")
-def test_a_cache_folder_of_another_user_is_refused(tmp_path):
-    chain = _chain(tmp_path)
-    env = _env(tmp_path)
-    cache = Path(env["KINSENS_CACHE"])
+def test_a_cache_folder_of_another_user_is_refused(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    cache = sandbox / "theirs"
+    cache.mkdir(mode=0o700)
     os.chown(cache, 12345, 12345)
-    status, out, err = _cli(tmp_path, "derive", str(chain), env=env)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("derive", str(chain))
     assert status == 0  # derive needs no kernel
-    status, out, err = _cli(tmp_path, "sigma", str(chain), env=env)
+    status, out, err = run_cli("sigma", str(chain))
     _one_line(status, err, f"kernel cache {cache}", "owned by user id 12345")
+    assert list(cache.iterdir()) == []
 
 
-def test_a_new_cache_folder_is_private(tmp_path):
-    chain = _chain(tmp_path)
-    cache = tmp_path / "fresh" / "cache"
-    status, out, err = _cli(tmp_path, "sigma", str(chain), env=_env(tmp_path, KINSENS_CACHE=str(cache)))
+def test_a_new_cache_folder_is_private(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    cache = sandbox / "fresh" / "cache"
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("sigma", str(chain))
     assert status == 0, err
     assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+    assert len(list(cache.glob("*.py"))) == 1
 
 
-def test_kinsens_cache_naming_a_file_is_an_error_about_the_kernel_cache(tmp_path):
-    chain = _chain(tmp_path)
-    bad = tmp_path / "afile"
+def test_kinsens_cache_naming_a_file_is_an_error_about_the_kernel_cache(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    bad = sandbox / "afile"
     bad.write_text("x")
-    status, out, err = _cli(tmp_path, "sigma", str(chain), env=_env(tmp_path, KINSENS_CACHE=str(bad)))
+    monkeypatch.setenv("KINSENS_CACHE", str(bad))
+    status, out, err = run_cli("sigma", str(chain))
     _one_line(status, err, f"kernel cache {bad} (KINSENS_CACHE)", "not a folder")
     assert bad.read_text() == "x"
 
 
-def test_a_fifo_in_the_cache_is_refused_without_blocking(tmp_path):
-    from kinsens.codegen import kernels
-
-    chain_path = _chain(tmp_path)
-    env = _env(tmp_path)
-    cache = Path(env["KINSENS_CACHE"])
-    os.environ_backup = None  # noqa: B010 - nothing: candidates() reads KINSENS_CACHE below
-    old = os.environ.get("KINSENS_CACHE")
-    os.environ["KINSENS_CACHE"] = str(cache)
-    try:
-        _, cached = kernels.candidates(load_chain(chain_path))
-    finally:
-        if old is None:
-            del os.environ["KINSENS_CACHE"]
-        else:
-            os.environ["KINSENS_CACHE"] = old
+def test_a_fifo_in_the_cache_is_refused_without_blocking(sandbox, run_cli, fresh_kernels):
+    chain_path = _chain(sandbox)
+    _, cached = fresh_kernels.candidates(load_chain(chain_path))
     os.mkfifo(cached)
-    status, out, err = _cli(tmp_path, "sigma", str(chain_path), env=env, timeout=60)
+    with _Deadline(30):  # a blocking open of the FIFO would hang: fail instead
+        status, out, err = run_cli("sigma", str(chain_path))
     _one_line(status, err, "kernel cache", "FIFO", f"rm {cached}")
     assert stat.S_ISFIFO(os.lstat(cached).st_mode)
 
@@ -542,3 +572,264 @@ def test_a_failed_write_names_the_output_not_the_temporary_file(tmp_path, monkey
     assert info.value.filename == str(tmp_path / "r.csv.partial.jsonl")
     assert ".tmp" not in str(info.value)
     assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------
+# 8. progress files are validated, record by record
+
+
+def _good_record(key: str) -> dict:
+    return {"key": key, "result": {"sigma_r": 1e-5, "sigma_p": 2e-6, "bound_r": 1e-5, "bound_p": 2e-6, "certified": True}}
+
+
+BAD_RECORDS = [
+    ("deep nesting", "[" * 900 + "]" * 900, ""),
+    ("very deep nesting", "[" * 200_000 + "]" * 200_000, "too large"),
+    ("a long line", "[" * 1500 + "]" * 1500, "longer than"),
+    ("0xff byte", b"\xff\n", "not UTF-8"),
+    ("400-digit integer", lambda k: json.dumps(_good_record(k)).replace("1e-05", "9" * 400, 1), "not a finite number"),
+    ("NaN", lambda k: json.dumps(_good_record(k)).replace("2e-06", "NaN", 1), "not JSON"),
+    ("Infinity", lambda k: json.dumps(_good_record(k)).replace("2e-06", "Infinity", 1), "not JSON"),
+    ("a string", lambda k: json.dumps(_good_record(k)).replace("2e-06", '"2e-06"', 1), "sigma_p is not a number"),
+    ("true as a number", lambda k: json.dumps(_good_record(k)).replace("2e-06", "true", 1), "sigma_p is not a number"),
+    ("negative", lambda k: json.dumps(_good_record(k)).replace("2e-06", "-2e-06", 1), ">= 0"),
+    ("bound below its value", lambda k: json.dumps(_good_record(k)).replace('"bound_p": 2e-06', '"bound_p": 1e-06'), "bound is below"),
+    ("certified a string", lambda k: json.dumps(_good_record(k)).replace("true", '"yes"'), "certified"),
+    ("unknown case key", lambda k: json.dumps(_good_record("f" * 32)), "not in this batch"),
+    ("missing key", lambda k: json.dumps({"result": _good_record(k)["result"]}), "expected"),
+    ("extra result key", lambda k: json.dumps({"key": k, "result": {**_good_record(k)["result"], "x": 1}}), "exactly"),
+    ("not an object", lambda k: "[1, 2]", "expected"),
+]
+
+
+@pytest.mark.parametrize("resume", [True, False], ids=["resume", "no-resume"])
+@pytest.mark.parametrize("name,line,what", BAD_RECORDS, ids=[b[0] for b in BAD_RECORDS])
+def test_a_bad_progress_file_stops_with_one_line_saying_how_to_recover(sandbox, run_cli, monkeypatch, name, line, what, resume):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n', encoding="utf-8")
+    batch = kb.load_batch(sandbox / "b.toml")
+    key = batch.cases[0].key
+    good = json.dumps(_good_record(batch.cases[1].key))
+    data = line(key) if callable(line) else line
+    raw = (good + "\n").encode() + (data if isinstance(data, bytes) else (data + "\n").encode())
+    partial = sandbox / "b.csv.partial.jsonl"
+    partial.write_bytes(raw)
+    calls = []
+    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    with _Deadline(30):
+        status, out, err = run_cli("batch", "b.toml", *(["--resume"] if resume else []))
+    msg = _one_line(status, err, "progress file b.csv.partial.jsonl", what)
+    assert "delete it" in msg
+    assert calls == []
+    assert partial.read_bytes() == raw  # left as it was, for the user to look at
+    assert not (sandbox / "b.csv").exists()
+
+
+def test_a_progress_file_that_is_a_fifo_or_a_link_to_dev_zero_is_refused(sandbox, run_cli, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    partial = sandbox / "b.csv.partial.jsonl"
+    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    for make, what in ((lambda: os.mkfifo(partial), "FIFO"), (lambda: partial.symlink_to("/dev/zero"), "symbolic link")):
+        make()
+        with _Deadline(30):
+            status, out, err = run_cli("batch", "b.toml", "--resume")
+        _one_line(status, err, "progress file b.csv.partial.jsonl", what)
+        assert not (sandbox / "b.csv").exists()
+        partial.unlink()
+
+
+def test_a_progress_file_too_large_for_its_batch_is_refused(sandbox, run_cli, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    partial = sandbox / "b.csv.partial.jsonl"
+    partial.write_bytes(b"\n" * (kb.PARTIAL_BYTES_PER_CASE + (1 << 16) + 1))
+    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    status, out, err = run_cli("batch", "b.toml", "--resume")
+    _one_line(status, err, "progress file b.csv.partial.jsonl", "too large", "delete it")
+
+
+def test_a_valid_progress_file_resumes_exactly(sandbox):
+    import csv
+
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n', encoding="utf-8")
+    batch = kb.load_batch(sandbox / "b.toml")
+    rec = _good_record(batch.cases[1].key)
+    rec["result"].update(sigma_p=3e-6, bound_p=3.5e-6, certified=False)
+    (sandbox / "b.csv.partial.jsonl").write_text(json.dumps(rec) + "\n" + '{"key": "cut sh', encoding="utf-8")
+    summary = kb.run_batch(batch, resume=True, progress=False, _evaluator="test_hardening:fake_worst_case")
+    assert summary.resumed == 1 and summary.computed == 1
+    rows = list(csv.DictReader((sandbox / "b.csv").read_text(encoding="utf-8").splitlines()))
+    assert float(rows[1]["sigma_p_um"]) == pytest.approx(3.0, rel=1e-15)
+    assert rows[1]["certified"] == "false" and rows[0]["certified"] == "true"
+
+
+# ---------------------------------------------------------------------------
+# 9. workers capped
+
+
+@pytest.mark.parametrize("workers", ["10000", "99999999999999999999", "9" * 5000])
+def test_too_many_workers_are_refused_in_one_short_line(sandbox, run_cli, workers):
+    from kinsens.studies.batch import max_workers
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    status, out, err = run_cli("batch", "b.toml", "--workers", workers)
+    line = _one_line(status, err)
+    assert len(line) < 300
+    if len(workers) < 100:
+        assert f"limit of {max_workers()}" in line
+    assert max_workers() == max(1, min(64, 4 * (os.cpu_count() or 1)))
+    assert sorted(p.name for p in sandbox.iterdir()) == ["b.toml"]
+
+
+# ---------------------------------------------------------------------------
+# 10. two Ctrl-C on a batch with workers: no traceback, every process ends
+
+
+def _group_members(pgid: int) -> set[int]:
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                out.add(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_two_ctrl_c_end_a_batch_with_workers_cleanly(tmp_path):
+    l2 = ", ".join(f'"{30 + i} mm"' for i in range(10))
+    tilt = ", ".join(f'"{50 + 10 * i} urad"' for i in range(8))
+    path = tmp_path / "b.toml"
+    path.write_text(
+        f'[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["all-fine"]\n[runs.parameters]\nl2 = [{l2}]\n[runs.repeatability]\ntilt = [{tilt}]\n',
+        encoding="utf-8",
+    )
+    partial = tmp_path / "b.csv.partial.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinsens", "batch", str(path), "--workers", "2"],
+        env=_env(tmp_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and not (partial.exists() and partial.read_text(encoding="utf-8").count("\n") >= 1):
+            assert time.monotonic() < deadline, "the batch never started"
+            time.sleep(0.02)
+        assert proc.poll() is None, "the batch finished before it could be interrupted"
+        assert len(_group_members(proc.pid)) >= 3  # the batch and its 2 workers
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole group
+        time.sleep(0.05)
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == "error: interrupted"
+    deadline = time.monotonic() + 10
+    while _group_members(proc.pid):
+        assert time.monotonic() < deadline, f"processes left: {_group_members(proc.pid)}"
+        time.sleep(0.05)
+    assert not (tmp_path / "b.csv").exists()
+
+
+# ---------------------------------------------------------------------------
+# 11. a million cases cost nothing before the first runs; mc --samples is capped
+
+
+MILLION = """
+[[runs]]
+chain = "PPPP-Rt-Rz"
+scenarios = ["all-coarse", "all-fine", "linear-coarse", "linear-fine", "rotary"]
+[runs.parameters]
+l1 = [{l1}]
+l2 = [{l2}]
+[runs.repeatability]
+tilt = [{tilt}]
+"""
+
+
+def test_a_million_case_batch_is_expanded_lazily(tmp_path, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    text = MILLION.format(
+        l1=", ".join(f'"{400 + i} mm"' for i in range(40)),
+        l2=", ".join(f'"{30 + i} mm"' for i in range(50)),
+        tilt=", ".join(f'"{50 + i} urad"' for i in range(100)),
+    )
+    path = tmp_path / "big.toml"
+    path.write_text(text, encoding="utf-8")
+    assert len(text) < 30_000
+    tracemalloc.start()
+    try:
+        with _Deadline(120):
+            batch = kb.load_batch(path)
+            loaded = tracemalloc.get_traced_memory()[1]
+            assert len(batch.cases) == 1_000_000
+            # cases are made on demand, with the right values (scenarios outermost, last key fastest)
+            last = batch.cases[-1]
+            assert last.index == 999_999 and last.scenario == "rotary"
+            assert last.written == {"parameters.l1": "439 mm", "parameters.l2": "79 mm", "repeatability.tilt": "149 urad"}
+            k = 3 * 200_000 + 12 * 5_000 + 34 * 100 + 56
+            case = batch.cases[k]
+            assert case.index == k and case.scenario == "linear-fine"
+            assert case.written == {"parameters.l1": "412 mm", "parameters.l2": "64 mm", "repeatability.tilt": "106 urad"}
+            # run it: the first case fails at once; everything allocated before is bounded
+            monkeypatch.setattr(kb, "_evaluate_chunk", lambda tasks, evaluator=None: [(tasks[0][0], "error", "stop")])
+            tracemalloc.reset_peak()
+            with pytest.raises(KinsensError, match="case 0 .*stop"):
+                kb.run_batch(batch, tmp_path / "o.csv", progress=False)
+            running = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert loaded < 20 * 2**20, loaded
+    assert running < 80 * 2**20, running  # flat result arrays: 34 bytes per case
+
+
+def test_the_lazy_cases_equal_a_plain_expansion(tmp_path):
+    import itertools
+
+    import kinsens.studies.batch as kb
+
+    path = tmp_path / "b.toml"
+    path.write_text(
+        '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n[runs.parameters]\nl2 = ["4 cm", "6 cm", "8 cm"]\n'
+        '[runs.repeatability]\ntilt = ["50 urad", "113 urad"]\n[[runs]]\nchain = "PPPP-Rz-Rt"\n',
+        encoding="utf-8",
+    )
+    batch = kb.load_batch(path)
+    expected = [("tilt", a, b) for a, b in itertools.product(["4 cm", "6 cm", "8 cm"], ["50 urad", "113 urad"])]
+    expected += [("rotary", a, b) for a, b in itertools.product(["4 cm", "6 cm", "8 cm"], ["50 urad", "113 urad"])]
+    got = [(c.scenario, c.written.get("parameters.l2"), c.written.get("repeatability.tilt")) for c in batch.cases]
+    assert got[:12] == expected and got[12] == (None, None, None) and len(got) == 13
+    assert [batch.cases[i] for i in range(13)] == list(batch.cases) == batch.cases[:]
+    assert [c.index for c in batch.cases] == list(range(13))
+    assert len({c.key for c in batch.cases}) == 13
+    # every case is sent once
+    sent = [t[0] for chunk in kb._chunks(batch, lambda i: False, 2) for t in chunk]
+    assert sorted(sent) == list(range(13))
+
+
+@pytest.mark.parametrize("samples", ["10000001", "99999999999999999999999"])
+def test_mc_samples_are_capped(sandbox, run_cli, samples):
+    from kinsens.analysis.montecarlo import MAX_SAMPLES
+
+    status, out, err = run_cli("mc", "PPPP-Rt-Rz", "--samples", samples)
+    _one_line(status, err, f"limit of {MAX_SAMPLES}")
+    assert MAX_SAMPLES == 10_000_000

@@ -671,7 +671,7 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
             if depends:
                 # the Jacobian column of the stage is this derivative times bounded
                 # geometry: prove it finite (and not huge) over the travel as well
-                slope = sympy.diff(expr, stage.symbol)
+                slope = _slope(getattr(stage, key), stage.symbol).xreplace(env)
                 for q in points:
                     number = _finite_real(slope.xreplace({stage.symbol: sympy.Float(q)}))
                     if number is None or abs(number) > MAX_DERIVATIVE:
@@ -688,6 +688,12 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
                         f" {stage.variable} in [{lo!r}, {hi!r}]: the Jacobian would not be",
                     )
     return None
+
+
+@lru_cache(maxsize=1024)
+def _slope(expr: sympy.Expr, variable: sympy.Symbol) -> sympy.Expr:
+    """``d expr / d variable`` (cached: a sweep over parameter values differentiates once)."""
+    return sympy.diff(expr, variable)
 
 
 #: Largest magnitude of the derivative of a joint's own D-H entry in its

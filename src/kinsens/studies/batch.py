@@ -1220,9 +1220,9 @@ def run_batch(
     if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
         raise UsageError(f"--out {out_path} is an input of the batch")
     partial = partial_path(out_path)
-    check_output(partial)
     n = len(batch.cases)
-    finished = _read_partial(partial, n)
+    finished = _read_partial(partial, n)  # a regular file or none (else one line saying how to recover)
+    check_output(partial)
     if finished:
         matched = 0
         for case in batch.cases:
