@@ -833,3 +833,156 @@ def test_mc_samples_are_capped(sandbox, run_cli, samples):
     status, out, err = run_cli("mc", "PPPP-Rt-Rz", "--samples", samples)
     _one_line(status, err, f"limit of {MAX_SAMPLES}")
     assert MAX_SAMPLES == 10_000_000
+
+
+# ---------------------------------------------------------------------------
+# 12. the dask scheduler: bounded handshake, one line for every failure, nothing left behind
+
+class _Peer:
+    """A loopback TCP server for the test: silent (accepts, never answers) or sending garbage."""
+
+    def __init__(self, garbage: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(8)
+        self.sock.settimeout(0.2)
+        self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.garbage = garbage
+        self.conns: list[socket.socket] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.serve, daemon=True)
+        self.thread.start()
+
+    def serve(self):
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                continue
+            self.conns.append(conn)
+            if self.garbage is not None:
+                try:
+                    conn.sendall(self.garbage)
+                except OSError:
+                    pass
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(5)
+        for c in self.conns:
+            c.close()
+        self.sock.close()
+
+
+BATCH_TILT = '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n'
+
+
+@pytest.mark.parametrize(
+    "garbage,what",
+    [(None, "no answer within 10 s"), (b"\xff" * 64 + b"not a dask frame" * 64, "cannot connect")],
+    ids=["silent", "bogus-frames"],
+)
+def test_a_peer_that_is_not_a_scheduler_fails_in_bounded_time(tmp_path, garbage, what):
+    pytest.importorskip("distributed")
+    (tmp_path / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    peer = _Peer(garbage)
+    try:
+        t0 = time.monotonic()
+        status, out, err = _cli(tmp_path, "batch", "b.toml", "--scheduler", peer.address, timeout=60)
+        elapsed = time.monotonic() - t0
+    finally:
+        peer.close()
+    _one_line(status, err, f"dask scheduler at {peer.address}", what)
+    assert elapsed < 25, elapsed  # 10 s for the handshake, plus start-up
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml", "kcache"]
+
+
+@pytest.mark.parametrize(
+    "address,what",
+    [
+        ("tls://127.0.0.1:8786", "only tcp://"),
+        ("ucx://127.0.0.1:8786", "only tcp://"),
+        ("tcp://:::", "tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:99999", "not in 1-65535"),
+        ("127.0.0.1", "tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:8786/x", "tcp://HOST:PORT"),
+        ("x" * 5000, "needs an address"),
+    ],
+)
+def test_unsupported_or_malformed_scheduler_addresses_are_one_line(sandbox, run_cli, address, what):
+    (sandbox / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    t0 = time.monotonic()
+    status, out, err = run_cli("batch", "b.toml", "--scheduler", address)
+    _one_line(status, err, what)
+    assert time.monotonic() - t0 < 5
+    assert sorted(p.name for p in sandbox.iterdir()) == ["b.toml"]
+
+
+def test_a_malformed_address_leaves_nothing_behind(tmp_path):
+    pytest.importorskip("distributed")
+    (tmp_path / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    status, out, err = _cli(tmp_path, "batch", "b.toml", "--scheduler", "tls://127.0.0.1:1", timeout=60)
+    _one_line(status, err, "only tcp://")  # exactly one line: no "Exception ignored in Client.__del__"
+
+
+def slow_worst_case(chain, active=None, **kw):
+    """fake_worst_case, a quarter of a second each (for the scheduler that dies mid-run)."""
+    time.sleep(0.25)
+    return fake_worst_case(chain, active)
+
+
+_CLUSTER = """
+import sys, time
+from distributed import LocalCluster
+cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                       host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+print(cluster.scheduler_address, flush=True)
+time.sleep(600)
+"""
+
+_DRIVER = """
+import sys
+from kinsens.cli import _one_line
+from kinsens.core.errors import KinsensError
+from kinsens.studies.batch import load_batch, run_batch
+try:
+    run_batch(load_batch(sys.argv[1]), scheduler=sys.argv[2], progress=False, _evaluator="test_hardening:slow_worst_case")
+except KinsensError as exc:
+    sys.stderr.write(f"error: {_one_line(str(exc))}\\n")
+    sys.exit(2)
+"""
+
+
+def test_a_scheduler_that_dies_mid_run_is_one_line_and_the_finished_cases_are_kept(tmp_path):
+    pytest.importorskip("distributed")
+    l2 = ", ".join(f'"{30 + i} mm"' for i in range(40))
+    (tmp_path / "b.toml").write_text(BATCH_TILT + f"[runs.parameters]\nl2 = [{l2}]\n", encoding="utf-8")
+    env = _env(tmp_path)
+    cluster = subprocess.Popen([sys.executable, "-c", _CLUSTER], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    driver = None
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://127.0.0.1:"), address
+        driver = subprocess.Popen(
+            [sys.executable, "-c", _DRIVER, str(tmp_path / "b.toml"), address],
+            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        partial = tmp_path / "b.csv.partial.jsonl"
+        deadline = time.monotonic() + 60
+        while not (partial.exists() and partial.read_text(encoding="utf-8").count("\n") >= 2):
+            assert driver.poll() is None, driver.communicate()
+            assert time.monotonic() < deadline, "no case finished on the cluster"
+            time.sleep(0.05)
+        cluster.kill()
+        cluster.wait(10)
+        out, err = driver.communicate(timeout=90)
+    finally:
+        for proc in (cluster, driver):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert driver.returncode == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "--resume" in lines[0] and "Traceback" not in err
+    assert not (tmp_path / "b.csv").exists()
+    assert (tmp_path / "b.csv.partial.jsonl").read_text(encoding="utf-8").count("\n") >= 2

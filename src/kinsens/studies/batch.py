@@ -1239,6 +1239,58 @@ def run_batch(
             "pass --resume to continue it, or delete it"
         )
     resumed = finished if resume else {}
+    quiet = _QuietDistributed() if scheduler is not None else None
+    if quiet is not None:
+        quiet.__enter__()
+    ok = False
+    try:
+        summary = _run(batch, out_path, partial, resumed, workers, scheduler, progress, _evaluator, start)
+        ok = True
+        return summary
+    finally:
+        # after a failure the client of a lost scheduler may still be retrying in the
+        # background: its log lines stay silenced (the failure was reported as one error)
+        if quiet is not None and ok:
+            quiet.__exit__(None, None, None)
+
+
+class _QuietDistributed:
+    """Silence dask.distributed's own log lines (reconnect attempts, tracebacks of a lost
+    scheduler) while kinsens runs on it: every failure is reported as one error line instead."""
+
+    _NAMES = ("distributed", "distributed.client", "distributed.comm", "distributed.core", "tornado", "asyncio")
+
+    def __enter__(self) -> None:
+        import logging
+
+        try:  # importing distributed configures its loggers: first, so as not to be undone
+            import distributed  # noqa: F401
+        except ImportError:
+            pass
+        self.levels = {name: logging.getLogger(name).level for name in self._NAMES}
+        for name in self._NAMES:
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+    def __exit__(self, *exc: Any) -> None:
+        import logging
+
+        for name, level in self.levels.items():
+            logging.getLogger(name).setLevel(level)
+
+
+def _run(
+    batch: Batch,
+    out_path: Path,
+    partial: Path,
+    resumed: Mapping[str, Mapping[str, Any]],
+    workers: int,
+    scheduler: str | None,
+    progress: Any,
+    _evaluator: str,
+    start: float,
+) -> BatchSummary:
+    """The rest of :func:`run_batch`, once the arguments and the progress file are checked."""
+    n = len(batch.cases)
     client = _connect(scheduler) if scheduler is not None else None
 
     bar = _Progress(progress, n, len(resumed))
