@@ -986,3 +986,218 @@ def test_a_scheduler_that_dies_mid_run_is_one_line_and_the_finished_cases_are_ke
     assert "--resume" in lines[0] and "Traceback" not in err
     assert not (tmp_path / "b.csv").exists()
     assert (tmp_path / "b.csv.partial.jsonl").read_text(encoding="utf-8").count("\n") >= 2
+
+
+# ---------------------------------------------------------------------------
+# 13. file types checked before reading; odd files are one line, exit 2
+
+
+@pytest.mark.parametrize("command", ["derive", "sigma", "batch"])
+def test_a_fifo_as_the_input_file_is_refused_without_blocking(sandbox, run_cli, command):
+    os.mkfifo(sandbox / "in.toml")
+    with _Deadline(30):
+        status, out, err = run_cli(command, "in.toml")
+    _one_line(status, err, "in.toml: ", "FIFO")
+
+
+@pytest.mark.parametrize("command", ["derive", "batch"])
+def test_dev_zero_and_non_utf8_inputs_are_one_line(sandbox, run_cli, command):
+    (sandbox / "zero.toml").symlink_to("/dev/zero")
+    with _Deadline(30):
+        status, out, err = run_cli(command, "zero.toml")
+    _one_line(status, err, "zero.toml: ", "character device")
+    (sandbox / "latin.toml").write_bytes('name = "caf\u00e9"\n'.encode("latin-1"))
+    status, out, err = run_cli(command, "latin.toml")
+    _one_line(status, err, "latin.toml: ", "not UTF-8")
+
+
+def test_a_4001_digit_integer_in_base_rotation_is_one_line(sandbox, run_cli):
+    data = valid_chain_data()
+    data["base_rotation"] = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    text = dumps(data).replace("[1, 0, 0]", "[" + "9" * 4001 + ", 0, 0]", 1)
+    (sandbox / "c.toml").write_text(text, encoding="utf-8")
+    status, out, err = run_cli("derive", "c.toml")
+    _one_line(status, err, "c.toml: base_rotation[0][0]: ", "[-1, 1]")
+
+
+# ---------------------------------------------------------------------------
+# 14. look-alike names, tiny numbers, a byte-order mark
+
+
+@pytest.mark.parametrize("text", ["\u2113" + "1", "\U0001d425" + "1", "\uff4c" + "1", "\uff50\uff49", "l1 + \u03c0"])
+def test_look_alike_identifiers_are_refused(text):
+    from kinsens.model.expr import parse_expression
+
+    with pytest.raises(ChainError, match="ASCII|unknown name"):
+        parse_expression(text, ["l1"], file="f.toml", where="stages[0].a")
+    if text != "l1 + \u03c0":
+        with pytest.raises(ChainError, match=r"is not plain ASCII \(character .*U\+"):
+            parse_expression(text, ["l1"], file="f.toml", where="stages[0].a")
+
+
+def test_look_alikes_in_a_chain_file_on_the_command_line(sandbox, run_cli):
+    _chain(sandbox, tilt__a="\uff4c" + "1")
+    status, out, err = run_cli("sigma", "c.toml")
+    _one_line(status, err, "c.toml: stages[1].a: ", "not plain ASCII")
+
+
+@pytest.mark.parametrize("text", ["1e-300", "(1/1e12)**4", "l1*1e-41", "1e-300 + l1"])
+def test_tiny_numbers_are_called_too_small(text):
+    from kinsens.model.expr import parse_expression
+
+    with pytest.raises(ChainError, match="too small") as info:
+        parse_expression(text, ["l1"])
+    assert "too large" not in str(info.value)
+
+
+def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
+    text = dumps(valid_chain_data())
+    (sandbox / "plain.toml").write_text(text, encoding="utf-8")
+    (sandbox / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.encode("utf-8"))
+    assert load_chain(sandbox / "bom.toml").content_hash() == load_chain(sandbox / "plain.toml").content_hash()
+    assert parse_chain("\ufeff" + text).content_hash() == load_chain(sandbox / "plain.toml").content_hash()
+    status, out, err = run_cli("derive", "bom.toml")
+    assert status == 0, err
+    (sandbox / "b.toml").write_bytes(b"\xef\xbb\xbf" + b'[[runs]]\nchain = "bom.toml"\n')
+    from kinsens.studies.batch import load_batch
+
+    assert len(load_batch(sandbox / "b.toml").cases) == 1
+
+
+# ---------------------------------------------------------------------------
+# 15. the Python API takes real finite float arrays only
+
+
+BAD_ARRAYS = [
+    ("NaN", lambda q: np.where(np.arange(q.size).reshape(q.shape) == 1, np.nan, q), "finite"),
+    ("inf", lambda q: q + np.inf, "finite"),
+    ("complex", lambda q: q + 1e-3j, "complex"),
+    ("datetime64", lambda q: np.zeros(q.shape, dtype="datetime64[s]"), "dates"),
+    ("timedelta64", lambda q: np.zeros(q.shape, dtype="timedelta64[s]"), "time spans"),
+    ("string", lambda q: q.astype(str), "strings"),
+    ("bool", lambda q: q > 0, "booleans"),
+    ("object", lambda q: q.astype(object), "objects"),
+]
+
+
+@pytest.mark.parametrize("name,make,what", BAD_ARRAYS, ids=[b[0] for b in BAD_ARRAYS])
+def test_the_api_refuses_arrays_that_are_not_real_finite_numbers(name, make, what):
+    chain = load_chain("PPPP-Rt-Rz")
+    q = np.tile(np.array([0.01, 0.02, 0.0, 0.01, 0.1, 0.2]), (4, 1))
+    bad = make(q)
+    for call in (
+        lambda: kinsens.sigma(chain, bad),
+        lambda: kinsens.sigma(chain, bad[0]),
+        lambda: kinsens.sigma(chain, dict(zip(chain.variables, bad.T))),
+        lambda: kinsens.jacobian(chain, bad),
+        lambda: __import__("kinsens.codegen.kernels", fromlist=["load"]).load(chain).position(bad),
+        lambda: __import__("kinsens.analysis.sensitivity", fromlist=["x"]).sigma_from_jacobian(
+            make(np.ones((2, 6, 6))), np.ones(6)
+        ),
+    ):
+        with pytest.raises(ValueError, match=what):
+            call()
+
+
+def test_nan_is_refused_also_beyond_the_fused_kernel():
+    from kinsens.codegen import kernels
+
+    chain = load_chain("PPPP-Rt-Rz")
+    assert kernels.load(chain).SIGMA_ENUMERATED < chain.n  # more moving columns than the fused sigma enumerates
+    q = np.zeros((3, chain.n))
+    q[1, 4] = np.nan  # it gave sigma 0 for that row
+    with pytest.raises(UsageError, match="NaN"):
+        kinsens.sigma(chain, q, "all-fine")
+
+
+@pytest.mark.parametrize("value,what", [("abc", "real number"), (float("inf"), "finite"), (float("nan"), "finite"),
+                                        (1 + 2j, "real number"), (True, "real number"), (None, "real number")])
+def test_bad_parameter_values_are_clear_errors(value, what):
+    chain = load_chain("PPPP-Rt-Rz")
+    q = np.zeros(6)
+    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
+        kinsens.sigma(chain, q, params={"l1": value})
+    from kinsens.codegen import kernels
+
+    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
+        kernels.load(chain).jacobian(q, {"l1": value})
+    with pytest.raises(ValueError, match="unknown parameter 'l9'"):
+        kernels.load(chain).jacobian(q, {"l9": 0.1})
+    # good values still work, as numbers of any real kind
+    assert kinsens.sigma(chain, q, params={"l1": np.float32(0.45)}) == kinsens.sigma(chain, q, params={"l1": 0.45})
+
+
+def test_mc_refuses_bad_counts(sandbox):
+    from kinsens.analysis.montecarlo import monte_carlo
+
+    chain = load_chain("PPPP-Rt-Rz")
+    for kwargs, what in (({"samples": True}, "integer"), ({"samples": 1.5}, "integer"),
+                         ({"vertex_fraction": float("nan")}, "vertex fraction"), ({"seed": -1}, "seed")):
+        with pytest.raises(UsageError, match=what):
+            monte_carlo(chain, "tilt", **kwargs)
+
+
+# ---------------------------------------------------------------------------
+# 16. mc: the rounding allowance grows with the joint values
+
+
+BIG_ROTATION = """
+name = "big-rotation"
+parameters = { l1 = "10 cm" }
+[[stages]]
+name = "x"
+joint = "prismatic"
+variable = "d_x"
+a = "0"
+alpha = "pi/2"
+d = "d_x"
+theta = "0"
+range = ["0 mm", "100 mm"]
+repeatability = "1 um"
+[[stages]]
+name = "tilt"
+joint = "revolute"
+variable = "theta_t"
+a = "l1"
+alpha = "0"
+d = "0"
+theta = "pi/2 + theta_t"
+range = ["99990 rad", "100000 rad"]
+repeatability = "100 urad"
+[[stages]]
+name = "rot"
+joint = "revolute"
+variable = "theta_z"
+a = "l1"
+alpha = "pi/3"
+d = "0"
+theta = "theta_z"
+range = ["-99990 rad", "-99900 rad"]
+repeatability = "100 urad"
+"""
+
+
+def test_mc_has_no_false_alarm_for_a_revolute_range_near_1e5_rad(sandbox, run_cli):
+    from kinsens.analysis.montecarlo import rounding_allowance
+    from kinsens.codegen import kernels
+
+    (sandbox / "big.toml").write_text(BIG_ROTATION, encoding="utf-8")
+    chain = load_chain(sandbox / "big.toml")
+    for seed in ("0", "1", "2"):
+        status, out, err = run_cli("mc", "big.toml", "--samples", "5000", "--workspace", "--seed", seed)
+        assert status == 0, out + err
+        assert "within the linear worst case" in out
+    # the rounding an independent measurement sees: the same error box applied at q and at
+    # q shifted by 2 pi (the same pose) differs by about eps |q| per joint
+    k = kernels.load(chain)
+    rng = np.random.default_rng(0)
+    q = np.array([0.05, 99_995.0, -99_950.0])
+    E = rng.uniform(-1, 1, size=(2000, 3)) * np.array(chain.rho())
+    shift = np.array([0.0, 2 * np.pi, 2 * np.pi])
+    d0 = k.position((q + E))
+    d1 = k.position((q + shift + E))
+    measured = float(np.max(np.linalg.norm(d1 - d0, axis=-1)))
+    r, p = rounding_allowance(k, q[None], np.array(chain.rho()), dict(chain.parameters))
+    assert measured > 64 * np.finfo(float).eps * 1.1  # the old fixed allowance is too small for it
+    assert measured <= 2 * float(p[0])  # both poses are rounded: twice the allowance covers them
+    assert float(r[0]) > 1e5 * np.finfo(float).eps
