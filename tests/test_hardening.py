@@ -9,7 +9,6 @@ so a regression fails instead of hanging the suite.
 from __future__ import annotations
 
 import copy
-import importlib.util
 import json
 import math
 import os
@@ -239,7 +238,6 @@ _LOAD = "import sys; from kinsens.model.chain import load_chain; from kinsens.co
 
 
 def test_a_planted_bytecode_file_is_never_executed(tmp_path):
-    import py_compile  # noqa: F401 - the pyc layout below is the one py_compile writes
 
     chain = _chain(tmp_path)
     env = _env(tmp_path)
@@ -1194,8 +1192,8 @@ def test_mc_has_no_false_alarm_for_a_revolute_range_near_1e5_rad(sandbox, run_cl
     q = np.array([0.05, 99_995.0, -99_950.0])
     E = rng.uniform(-1, 1, size=(2000, 3)) * np.array(chain.rho())
     shift = np.array([0.0, 2 * np.pi, 2 * np.pi])
-    d0 = k.position((q + E))
-    d1 = k.position((q + shift + E))
+    d0 = k.position(q + E)
+    d1 = k.position(q + shift + E)
     measured = float(np.max(np.linalg.norm(d1 - d0, axis=-1)))
     r, p = rounding_allowance(k, q[None], np.array(chain.rho()), dict(chain.parameters))
     assert measured > 64 * np.finfo(float).eps * 1.1  # the old fixed allowance is too small for it

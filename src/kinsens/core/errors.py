@@ -19,7 +19,7 @@ MAX_MESSAGE = 1000
 #: Longest run of characters between separators kept whole (a long name or
 #: value echoed from the input is cut to this, with an ellipsis).
 MAX_ECHO = 100
-_LONG_RUN = re.compile(r"[^\s,;:()\[\]/\\]{%d,}" % (MAX_ECHO + 1))
+_LONG_RUN = re.compile(rf"[^\s,;:()\[\]/\\]{{{MAX_ECHO + 1},}}")
 
 
 def one_line(text: str) -> str:

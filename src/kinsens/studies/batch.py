@@ -1086,7 +1086,7 @@ def _probe(address: str, timeout: float) -> None:
 
     try:
         info = asyncio.run(bounded())
-    except (asyncio.TimeoutError, TimeoutError):
+    except TimeoutError:
         raise UsageError(f"cannot connect to the dask scheduler at {address} (no answer within {timeout:g} s)") from None
     except Exception as exc:  # refused, reset, a bogus frame (struct.error), garbage
         what = " ".join(str(exc).split())[:160] or type(exc).__name__
