@@ -42,8 +42,14 @@ case without it), then ``sigma_r_mdeg``, ``sigma_p_um``, ``bound_r_mdeg``,
 ``bound_p_um`` (floats printed to round-trip) and ``certified``
 (``true``/``false``).
 
+Cases are made lazily (:class:`CaseList`): a million-case file costs nothing
+before the first case runs, work is submitted a few chunks per worker at a
+time, and the output is streamed row by row.  CSV cells that a spreadsheet
+would run as a formula are prefixed with ``'`` (:func:`csv_cell`).
+
 Finished cases are appended to a progress file ``OUT.partial.jsonl`` as they
-arrive; ``--resume`` skips the cases recorded there.  The output file appears
+arrive; ``--resume`` skips the cases recorded there.  Every record of it is
+validated before anything runs (see :func:`_read_partial`).  The output file appears
 only when every case is done (written to a temporary file, then renamed), and
 the progress file is removed then.
 """
