@@ -1199,3 +1199,25 @@ def test_mc_has_no_false_alarm_for_a_revolute_range_near_1e5_rad(sandbox, run_cl
     assert measured > 64 * np.finfo(float).eps * 1.1  # the old fixed allowance is too small for it
     assert measured <= 2 * float(p[0])  # both poses are rounded: twice the allowance covers them
     assert float(r[0]) > 1e5 * np.finfo(float).eps
+
+
+def test_the_scheduler_probe_works_inside_a_running_event_loop():
+    """As in a Jupyter kernel: the probe runs its own loop in a thread of its own."""
+    pytest.importorskip("distributed")
+    import asyncio
+
+    import kinsens.studies.batch as kb
+
+    for garbage, what in ((None, "no answer within 1 s"), (b"\xff" * 64, "cannot connect")):
+        peer = _Peer(garbage)
+        try:
+            async def inside():
+                kb._probe(peer.address, 1.0)
+
+            t0 = time.monotonic()
+            with pytest.raises(UsageError, match=what) as info:
+                asyncio.run(inside())
+            assert "RuntimeError" not in str(info.value)
+            assert time.monotonic() - t0 < 8
+        finally:
+            peer.close()

@@ -68,6 +68,7 @@ import os
 import re
 import stat
 import textwrap
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -1090,8 +1091,24 @@ def _probe(address: str, timeout: float) -> None:
     async def bounded() -> Any:
         return await asyncio.wait_for(ask(), timeout)
 
+    # in a thread of its own: asyncio.run cannot run inside a caller's event loop (Jupyter)
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            outcome["info"] = asyncio.run(bounded())
+        except BaseException as exc:  # handed to the calling thread below
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="kinsens-dask-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 5.0)
     try:
-        info = asyncio.run(bounded())
+        if thread.is_alive():
+            raise TimeoutError
+        if "error" in outcome:
+            raise outcome["error"]
+        info = outcome.get("info")
     except TimeoutError:
         raise UsageError(f"cannot connect to the dask scheduler at {address} (no answer within {timeout:g} s)") from None
     except Exception as exc:  # refused, reset, a bogus frame (struct.error), garbage
