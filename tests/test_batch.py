@@ -190,7 +190,7 @@ def test_sweep_rows_equal_single_worst_case_calls(tmp_path, capsys):
     assert cli.main(["batch", str(path)]) == 0
     captured = capsys.readouterr()
     out = tmp_path / "batch.csv"
-    assert f"9 cases in" in captured.out and str(out) in captured.out
+    assert "9 cases in" in captured.out and str(out) in captured.out
     assert "kinsens batch" in captured.err  # the progress bar
     assert not partial_path(out).exists()
     with open(out, encoding="utf-8") as fh:

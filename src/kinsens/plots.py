@@ -41,7 +41,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
 
@@ -1114,7 +1114,9 @@ def check_figure_path(path: str | os.PathLike[str]) -> Path:
     ------
     UsageError
         When the name does not end in ``.png``, ``.svg`` or ``.pdf``, names a
-        folder, or its folder does not exist or is not writable.
+        folder, or its folder does not exist or is not writable, or the path
+        exists and is not a regular file, or lies inside the installed package
+        (:func:`kinsens.core.fileio.check_output`).
     """
     p = Path(os.fspath(path))
     if p.suffix.lower() not in FIGURE_SUFFIXES:
@@ -1126,7 +1128,7 @@ def check_figure_path(path: str | os.PathLike[str]) -> Path:
         raise UsageError(f"output folder {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"output folder {str(parent)!r} is not writable")
-    return p
+    return check_output(p)
 
 
 #: Kept for callers of earlier versions: the same check, for every figure format.

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from typing import Any
@@ -12,6 +11,7 @@ import sympy
 
 from kinsens.model.chain import load_chain
 from kinsens.model.symbolic import Model, derive
+from kinsens.cli import json_text
 
 __all__ = ["model_dict", "model_text", "model_latex", "collect_trig", "run"]
 
@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     if args.base:
         model = model.in_base()
     if args.json:
-        json.dump(model_dict(model), sys.stdout, indent=2)
+        sys.stdout.write(json_text(model_dict(model)))
         sys.stdout.write("\n")
     elif args.latex:
         sys.stdout.write(model_latex(model))

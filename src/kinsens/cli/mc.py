@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from kinsens.analysis.montecarlo import MonteCarlo, monte_carlo
@@ -73,6 +72,8 @@ def document(result: MonteCarlo, chain: Chain, scenario: str | None, units: Unit
     data["units"] = units_table
     return data
 
+from kinsens.cli import json_text
+
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens mc CHAIN [--scenario NAME] [--samples N] [--seed K] [--workspace] [--set ...] [--repeatability ...] [--units ...] [--json]``.
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     ok = result.within_bound and result.vertex_within_allowance is not False
     d = document(result, chain, scenario, units)
     if getattr(args, "json", False):
-        print(json.dumps(d, indent=2))
+        print(json_text(d))
         return 0 if ok else 1
     label = f"scenario {scenario}" if scenario else "all stages"
     what = (

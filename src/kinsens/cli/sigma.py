@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
 from kinsens.cli._options import apply_overrides, chosen_units, fmt_where, q_units
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import load_chain
+from kinsens.cli import json_text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
             "searched": {"sigma_r": list(w.r.searched), "sigma_p": list(w.p.searched)},
             "units": {"q_r": q_units(chain), "q_p": q_units(chain)},
         }
-        print(json.dumps(data, indent=2))
+        print(json_text(data))
         return 0
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [

@@ -36,20 +36,26 @@ what order.
 Output (default: the batch file's stem + ``.csv``, beside it; JSON when the
 path ends in ``.json``; any other ending is refused): one row per case, in the
 order of the file (runs in order; within a run the scenarios outermost, then
-the swept keys in the order written, the last varying fastest).  Columns: ``chain`` (as written),
-``scenario`` (``all`` when the run lists none: every stage moves), one
-column per override key of any run, ``parameters.<name>`` or
-``repeatability.<stage>``, holding the value as written (empty / null for a
-case without it), then ``sigma_r_mdeg``, ``sigma_p_um``, ``bound_r_mdeg``,
-``bound_p_um`` (floats printed to round-trip; other display units change the
-names, e.g. ``sigma_p_nm``) and ``certified`` (``true``/``false``).  When any
-case has an active stage with error components (``errors`` tables of the chain
-file or ``[runs.errors]``, columns ``errors.<stage>.<component>``), the output
-adds :data:`BUDGET_COLUMNS`: the certified error budget of
+the swept keys in the order written, the last varying fastest).  Columns:
+``chain`` (as written), ``scenario`` (``all`` when the run lists none: every
+stage moves), one column per override key of any run, ``parameters.<name>``,
+``repeatability.<stage>`` or ``errors.<stage>.<component>``, holding the value
+as written (empty / null for a case without it), then ``sigma_r_mdeg``,
+``sigma_p_um``, ``bound_r_mdeg``, ``bound_p_um`` (floats printed to
+round-trip; other display units change the names, e.g. ``sigma_p_nm``) and
+``certified`` (``true``/``false``).  When any case has an active stage with
+error components (``errors`` tables of the chain file or ``[runs.errors]``),
+the output adds :data:`BUDGET_COLUMNS`: the certified error budget of
 :func:`kinsens.analysis.budget.budget` (empty / null for the cases without).
 
+Cases are made lazily (:class:`CaseList`): a million-case file costs nothing
+before the first case runs, work is submitted a few chunks per worker at a
+time, and the output is streamed row by row.  CSV cells that a spreadsheet
+would run as a formula are prefixed with ``'`` (:func:`csv_cell`).
+
 Finished cases are appended to a progress file ``OUT.partial.jsonl`` as they
-arrive; ``--resume`` skips the cases recorded there.  The output file appears
+arrive; ``--resume`` skips the cases recorded there.  Every record of it is
+validated before anything runs (see :func:`_read_partial`).  The output file appears
 only when every case is done (written to a temporary file, then renamed), and
 the progress file is removed then.
 """
@@ -65,16 +71,20 @@ import json
 import math
 import multiprocessing
 import os
+import re
+import stat
+import textwrap
+import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS, to_mdeg, to_um
 from kinsens.core.errors import ChainError, KinsensError, UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output, file_kind, read_regular, write_atomic
 from kinsens.model.chain import (
     Chain,
     builtin_name,
@@ -89,20 +99,25 @@ from kinsens.model.units import parse_quantity
 __all__ = [
     "Case",
     "Batch",
+    "CaseList",
     "BatchSummary",
     "RESULT_COLUMNS",
     "BUDGET_COLUMNS",
+    "result_columns",
+    "budget_columns",
     "load_batch",
     "parse_batch",
     "default_output",
     "partial_path",
     "run_batch",
+    "max_workers",
+    "csv_cell",
 ]
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns
 #: (in the default units; see :func:`result_columns`).
 RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
-#: Columns added when any case has error components (the error budget).
+#: Columns added when any case has error components (the error budget), in the default units.
 BUDGET_COLUMNS: tuple[str, ...] = (
     "budget_p_um",
     "budget_r_mdeg",
@@ -130,6 +145,7 @@ def budget_columns(length_unit: str = "um", angle_unit: str = "mdeg") -> tuple[s
     """The error-budget columns with the display units in their names (:data:`BUDGET_COLUMNS` by default)."""
     L, A = length_unit, angle_unit
     return (f"budget_p_{L}", f"budget_r_{A}", f"budget_bound_p_{L}", f"budget_bound_r_{A}", "budget_certified", f"rss_p_{L}", f"rss_r_{A}")
+
 
 #: Upper limit on the number of cases one batch file may expand to.
 MAX_CASES = 1_000_000
@@ -166,6 +182,10 @@ class Case:
     key : str
         Identity of the computation (base chain content, scenario, SI
         overrides) used to recognise finished cases on ``--resume``.
+    errors : tuple of (str, float)
+        Error-component overrides, ``"stage.component"`` -> SI half-width.
+    has_errors : bool
+        Whether an active stage has error components (the case gets a budget).
     """
 
     index: int
@@ -191,6 +211,125 @@ class _ChainSource:
 
 
 @dataclass(frozen=True)
+class _Run:
+    """One run of a batch file, expanded lazily (see :class:`CaseList`)."""
+
+    index: int
+    chain: str
+    content_hash: str
+    scenarios: tuple[str | None, ...]
+    sweeps: tuple[tuple[str, tuple[tuple[str, float], ...]], ...]
+    start: int
+    count: int
+    #: The run's chain (for the error components of a case), and per scenario: the
+    #: active stages and whether any of them has error components in the chain file.
+    base: Chain | None = field(default=None, compare=False, repr=False)
+    actives: tuple[frozenset[str], ...] = ()
+    base_errors: tuple[bool, ...] = ()
+
+    @property
+    def budgets(self) -> bool:
+        """Whether some case of the run may have error components (so the budget columns are added)."""
+        if any(self.base_errors):
+            return True
+        for col, values in self.sweeps:
+            if col.startswith("errors.") and not col.endswith(".repeatability"):
+                stage = col.split(".")[1]
+                if any(stage in active for active in self.actives) and any(si > 0 for _, si in values):
+                    return True
+        return False
+
+    @property
+    def inner(self) -> int:
+        """Number of override combinations (cases per scenario)."""
+        return self.count // len(self.scenarios)
+
+    def case(self, scenario_pos: int, combo: Sequence[tuple[str, float]], combo_pos: int) -> Case:
+        params = tuple(
+            (col.split(".", 1)[1], si) for (col, _), (_, si) in zip(self.sweeps, combo) if col.startswith("parameters.")
+        )
+        reps = tuple(
+            (col.split(".", 1)[1], si) for (col, _), (_, si) in zip(self.sweeps, combo) if col.startswith("repeatability.")
+        )
+        errs = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(self.sweeps, combo) if col.startswith("errors."))
+        written = {col: w for (col, _), (w, _) in zip(self.sweeps, combo)}
+        scenario = self.scenarios[scenario_pos]
+        key = _case_key(self.content_hash, scenario, params, reps, errs)
+        index = self.start + scenario_pos * self.inner + combo_pos
+        has = bool(self.base_errors[scenario_pos]) if self.base_errors else False
+        if errs and self.base is not None:
+            active = self.actives[scenario_pos]
+            has = any(st.errors for st in self.base.with_errors(dict(errs)).stages if st.name in active)
+        return Case(index, self.index, self.chain, scenario, params, reps, written, key, errs, has)
+
+
+class CaseList(Sequence[Case]):
+    """The cases of a batch, made one by one when asked for (a million cases cost nothing up front).
+
+    Supports ``len``, indexing (``cases[i]``, slices give a list) and
+    iteration in output order: runs in order, within a run the scenarios
+    outermost, then the swept keys in the order written, the last varying
+    fastest.
+    """
+
+    def __init__(self, runs: Sequence[_Run]):
+        self.runs: tuple[_Run, ...] = tuple(runs)
+        self._len = sum(r.count for r in self.runs)
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(self._len))]
+        if isinstance(i, bool) or not isinstance(i, int):
+            raise TypeError(f"case indices must be integers, got {type(i).__name__}")
+        if i < 0:
+            i += self._len
+        if not 0 <= i < self._len:
+            raise IndexError("case index out of range")
+        for run in self.runs:
+            if i < run.start + run.count:
+                local = i - run.start
+                scenario_pos, combo_pos = divmod(local, run.inner)
+                combo = []
+                rest = combo_pos
+                for _, values in reversed(run.sweeps):
+                    rest, k = divmod(rest, len(values))
+                    combo.append(values[k])
+                return run.case(scenario_pos, combo[::-1], combo_pos)
+        raise IndexError("case index out of range")  # pragma: no cover
+
+    def __iter__(self) -> Iterator[Case]:
+        for run in self.runs:
+            value_lists = [values for _, values in run.sweeps]
+            for s in range(len(run.scenarios)):
+                for combo_pos, combo in enumerate(itertools.product(*value_lists)):
+                    yield run.case(s, combo, combo_pos)
+
+    def grouped(self) -> Iterator[Case]:
+        """Every case, the scenarios of one set of overrides together (the order work is sent in)."""
+        for run in self.runs:
+            value_lists = [values for _, values in run.sweeps]
+            for combo_pos, combo in enumerate(itertools.product(*value_lists)):
+                for s in range(len(run.scenarios)):
+                    yield run.case(s, combo, combo_pos)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, CaseList):
+            return self.runs == other.runs
+        if isinstance(other, Sequence):
+            return len(self) == len(other) and all(a == b for a, b in zip(self, other))
+        return NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self.runs)
+
+    def __repr__(self) -> str:
+        return f"<{self._len} cases in {len(self.runs)} runs>"
+
+
+@dataclass(frozen=True)
 class Batch:
     """A validated batch file, expanded into cases.
 
@@ -199,26 +338,33 @@ class Batch:
     file : str
         The batch file, as given.
     columns : tuple of str
-        Sweep columns (``parameters.<name>``, ``repeatability.<stage>``,
-        ``errors.<stage>.<component>``), the union over the runs in first-seen order.
-    cases : tuple of Case
-        Every case, in output order.
+        Sweep columns (``parameters.<name>``, ``repeatability.<stage>``), the
+        union over the runs in first-seen order.
+    cases : sequence of Case
+        Every case, in output order (a :class:`CaseList`, expanded lazily).
     """
 
     file: str
     columns: tuple[str, ...]
-    cases: tuple[Case, ...]
+    cases: Sequence[Case]
     sources: Mapping[str, _ChainSource] = field(repr=False, default_factory=dict)
 
     @property
     def budgets(self) -> bool:
         """Whether any case has an active stage with error components (the budget columns are added)."""
+        if isinstance(self.cases, CaseList):
+            return any(run.budgets for run in self.cases.runs)
         return any(c.has_errors for c in self.cases)
+
+    def output_header(self, units: tuple[str, str] = ("um", "mdeg")) -> tuple[str, ...]:
+        """Every output column in the display *units* (length, angle)."""
+        budget = budget_columns(*units) if self.budgets else ()
+        return ("chain", "scenario", *self.columns, *result_columns(*units), *budget)
 
     @property
     def header(self) -> tuple[str, ...]:
-        """Every output column: ``chain``, ``scenario``, sweep columns, results (and the budget's)."""
-        return ("chain", "scenario", *self.columns, *RESULT_COLUMNS, *(BUDGET_COLUMNS if self.budgets else ()))
+        """Every output column: ``chain``, ``scenario``, sweep columns, results (and the budget's), default units."""
+        return self.output_header()
 
 
 @dataclass(frozen=True)
@@ -326,24 +472,20 @@ class _BatchValidator:
             for col, _ in plan[2]:
                 if col not in columns:
                     columns.append(col)
-        cases: list[Case] = []
+        runs_out: list[_Run] = []
         sources: dict[str, _ChainSource] = {}
-        for i, (chain_ref, scenarios, sweeps, _count) in enumerate(expanded):
-            chain, source = self.chains[chain_ref]
+        start = 0
+        for i, (chain_ref, scenarios, sweeps, count) in enumerate(expanded):
+            _chain, source = self.chains[chain_ref]
             sources[chain_ref] = source
-            value_lists = [values for _, values in sweeps]
-            for scenario in scenarios:
-                for combo in itertools.product(*value_lists):
-                    params = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("parameters."))
-                    reps = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("repeatability."))
-                    errs = tuple((col.split(".", 1)[1], si) for (col, _), (_, si) in zip(sweeps, combo) if col.startswith("errors."))
-                    written = {col: w for (col, _), (w, _) in zip(sweeps, combo)}
-                    key = _case_key(source.content_hash, scenario, params, reps, errs)
-                    active = set(chain.resolve_active(scenario))
-                    budgeted = chain.with_errors(dict(errs)) if errs else chain
-                    has = any(st.errors for st in budgeted.stages if st.name in active)
-                    cases.append(Case(len(cases), i, chain_ref, scenario, params, reps, written, key, errs, has))
-        return Batch(self.file, tuple(columns), tuple(cases), sources)
+            frozen = tuple((col, tuple(values)) for col, values in sweeps)
+            actives = tuple(frozenset(_chain.resolve_active(sc)) for sc in scenarios)
+            base_errors = tuple(any(st.errors for st in _chain.stages if st.name in a) for a in actives)
+            runs_out.append(
+                _Run(i, chain_ref, source.content_hash, tuple(scenarios), frozen, start, count, _chain, actives, base_errors)
+            )
+            start += count
+        return Batch(self.file, tuple(columns), CaseList(runs_out), sources)
 
     def chain(self, value: Any, where: str) -> tuple[str, Chain]:
         if not isinstance(value, str):
@@ -360,14 +502,15 @@ class _BatchValidator:
                 target = self.base_dir / value
                 label = str(target)
             try:
-                chain = load_chain(target)
+                if builtin is not None:
+                    chain = load_chain(target)
+                    text = None
+                else:  # read once: the text validated is the text the workers get
+                    text = read_text_file(Path(target), label, "chain file")
+                    chain = parse_chain(text, file=label)
             except ChainError as exc:
                 raise self.fail(where, str(exc)) from None
-            if builtin is not None:
-                source = _ChainSource(builtin, None, label, chain.content_hash())
-            else:
-                text = Path(target).read_text(encoding="utf-8")
-                source = _ChainSource(None, text, label, chain.content_hash())
+            source = _ChainSource(builtin if text is None else None, text, label, chain.content_hash())
             self.chains[value] = (chain, source)
         return value, self.chains[value][0]
 
@@ -599,6 +742,19 @@ def _budget_result(chain: Chain, scenario: str | None) -> dict[str, Any]:
 # ---------------------------------------------------------------------------
 # progress file, output
 
+#: Longest line of a progress file (characters); a record is about 200.
+MAX_PARTIAL_LINE = 2000
+#: Largest progress file read: this many bytes per case of the batch (plus 64 KiB).
+PARTIAL_BYTES_PER_CASE = 1024
+_RESULT_KEYS = ("sigma_r", "sigma_p", "bound_r", "bound_p", "certified")
+#: Characters that make a spreadsheet read a cell as a formula (the CSV-injection guard).
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def max_workers() -> int:
+    """Most local worker processes a batch may use: 4 per CPU, at most 64."""
+    return max(1, min(64, 4 * (os.cpu_count() or 1)))
+
 
 def default_output(batch_file: str | Path) -> Path:
     """Default output path: the batch file's stem + ``.csv``, in its folder."""
@@ -612,38 +768,104 @@ def partial_path(out: str | Path) -> Path:
     return p.with_name(p.name + _PARTIAL_SUFFIX)
 
 
-def _read_partial(path: Path, keys: set[str]) -> dict[str, dict[str, Any]]:
-    """Finished results in a progress file, by case key (unreadable lines are skipped)."""
-    done: dict[str, dict[str, Any]] = {}
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
+
+
+def _record(line: str) -> tuple[str, dict[str, Any]]:
+    """``(key, result)`` of one progress-file line; ValueError saying what is wrong."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            for line in fh:
-                try:
-                    entry = json.loads(line)
-                    key = entry["key"]
-                    res = entry["result"]
-                    row = {
-                        "sigma_r": float(res["sigma_r"]),
-                        "sigma_p": float(res["sigma_p"]),
-                        "bound_r": float(res["bound_r"]),
-                        "bound_p": float(res["bound_p"]),
-                        "certified": res["certified"],
-                    }
-                    if "budget_p" in res:
-                        row.update({k: (bool(res[k]) if k == "budget_certified" else float(res[k])) for k in _BUDGET_KEYS})
-                except (ValueError, KeyError, TypeError):
-                    continue  # a line cut short by the interruption
-                if isinstance(key, str) and key in keys and isinstance(row["certified"], bool):
-                    done[key] = row
+        entry = json.loads(line, parse_constant=_no_constant)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    except ValueError as exc:
+        raise ValueError(f"not JSON ({' '.join(str(exc).split())[:80]})") from None
+    if not isinstance(entry, dict) or set(entry) != {"key", "result"}:
+        raise ValueError('expected {"key": ..., "result": {...}}')
+    key, res = entry["key"], entry["result"]
+    if not isinstance(key, str) or not key:
+        raise ValueError("the key is not a string")
+    if not isinstance(res, dict) or set(res) not in (set(_RESULT_KEYS), set(_RESULT_KEYS) | set(_BUDGET_KEYS)):
+        raise ValueError(f"the result must hold exactly {', '.join(_RESULT_KEYS)} (and, with a budget, {', '.join(_BUDGET_KEYS)})")
+    row: dict[str, Any] = {}
+    numbers = [*_RESULT_KEYS[:4], *(k for k in _BUDGET_KEYS if k in res and k != "budget_certified")]
+    for name in numbers:
+        value = res[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{name} is not a number")
+        try:
+            number = float(value)
+        except OverflowError:
+            raise ValueError(f"{name} is not a finite number") from None
+        if not math.isfinite(number) or number < 0:
+            raise ValueError(f"{name} is not a finite number >= 0")
+        row[name] = number
+    if not isinstance(res["certified"], bool):
+        raise ValueError("certified is not true or false")
+    row["certified"] = res["certified"]
+    if row["bound_r"] < row["sigma_r"] or row["bound_p"] < row["sigma_p"]:
+        raise ValueError("a bound is below its value")
+    if "budget_p" in res:
+        if not isinstance(res["budget_certified"], bool):
+            raise ValueError("budget_certified is not true or false")
+        row["budget_certified"] = res["budget_certified"]
+        if row["budget_bound_r"] < row["budget_r"] or row["budget_bound_p"] < row["budget_p"]:
+            raise ValueError("a budget bound is below its value")
+    return key, row
+
+
+def _read_partial(path: Path, n_cases: int) -> dict[str, dict[str, Any]]:
+    """Finished results in a progress file, by case key; every record validated.
+
+    The last line may be cut short (the run was killed while writing it) and
+    is then ignored; any other problem stops with a one-line
+    :class:`UsageError` that says how to recover.
+
+    Raises
+    ------
+    UsageError
+        For a progress file that is not a regular file, too large, not UTF-8,
+        or holding a record that is not a finished case.
+    """
+    recover = f"delete it (rm {path}) to start over, or fix it"
+    try:
+        st = os.lstat(path)
     except FileNotFoundError:
-        pass
+        return {}
     except OSError as exc:
         raise UsageError(f"cannot read the progress file {path} ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(f"progress file {path} is {file_kind(st.st_mode)}, not a regular file: {recover}")
+    limit = PARTIAL_BYTES_PER_CASE * n_cases + (1 << 16)
+    if st.st_size > limit:
+        raise UsageError(f"progress file {path} is larger than {limit} bytes, too large for this batch: {recover}")
+    try:
+        raw = read_regular(path, limit)
+    except OSError as exc:
+        raise UsageError(f"cannot read the progress file {path} ({exc.strerror or exc})") from None
+    if len(raw) > limit:
+        raise UsageError(f"progress file {path} is larger than {limit} bytes, too large for this batch: {recover}")
+    done: dict[str, dict[str, Any]] = {}
+    lines = raw.split(b"\n")
+    for number, line in enumerate(lines[:-1], 1):  # lines[-1]: after the last newline, maybe cut short
+        if not line.strip():
+            continue
+        try:
+            if len(line) > MAX_PARTIAL_LINE:
+                raise ValueError(f"line longer than {MAX_PARTIAL_LINE} characters")
+            try:
+                text = line.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ValueError("not UTF-8 text") from None
+            key, row = _record(text)
+        except ValueError as exc:
+            raise UsageError(f"progress file {path}: line {number}: {exc}: {recover}") from None
+        done[key] = row
     return done
 
 
 def _partial_line(key: str, result: Mapping[str, Any]) -> str:
-    return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":")) + "\n"
+    return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":"), allow_nan=False) + "\n"
 
 
 def _row_values(case: Case, res: Mapping[str, Any], units: tuple[str, str] = ("um", "mdeg")) -> dict[str, Any]:
@@ -654,7 +876,7 @@ def _row_values(case: Case, res: Mapping[str, Any], units: tuple[str, str] = ("u
         lf, af = LENGTH_UNITS[length], ANGLE_UNITS[angle]
         p, r = (lambda x: x * lf), (lambda x: x * af)
     cols = result_columns(length, angle)
-    row = {
+    row: dict[str, Any] = {
         cols[0]: r(res["sigma_r"]),
         cols[1]: p(res["sigma_p"]),
         cols[2]: r(res["bound_r"]),
@@ -662,84 +884,177 @@ def _row_values(case: Case, res: Mapping[str, Any], units: tuple[str, str] = ("u
         "certified": bool(res["certified"]),
     }
     has = "budget_p" in res
-    bcols = budget_columns(length, angle)
+    b = budget_columns(length, angle)
     row.update(
         {
-            bcols[0]: p(res["budget_p"]) if has else None,
-            bcols[1]: r(res["budget_r"]) if has else None,
-            bcols[2]: p(res["budget_bound_p"]) if has else None,
-            bcols[3]: r(res["budget_bound_r"]) if has else None,
-            bcols[4]: bool(res["budget_certified"]) if has else None,
-            bcols[5]: p(res["rss_p"]) if has else None,
-            bcols[6]: r(res["rss_r"]) if has else None,
+            b[0]: p(res["budget_p"]) if has else None,
+            b[1]: r(res["budget_r"]) if has else None,
+            b[2]: p(res["budget_bound_p"]) if has else None,
+            b[3]: r(res["budget_bound_r"]) if has else None,
+            b[4]: bool(res["budget_certified"]) if has else None,
+            b[5]: p(res["rss_p"]) if has else None,
+            b[6]: r(res["rss_r"]) if has else None,
         }
     )
     return row
 
 
-def _render(batch: Batch, results: Mapping[int, Mapping[str, Any]], json_out: bool, units: tuple[str, str] = ("um", "mdeg")) -> str:
-    rows = []
-    header = ("chain", "scenario", *batch.columns, *result_columns(*units), *(budget_columns(*units) if batch.budgets else ()))
+def csv_cell(value: Any) -> str:
+    """A value as a CSV cell, text that a spreadsheet would run as a formula neutralised.
+
+    ``None`` is empty, booleans are ``true``/``false``, floats print to
+    round-trip; a string starting with ``= + - @`` (or a tab or carriage
+    return) is prefixed with a single quote unless it is a number (``-1.5``).
+    """
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    text = str(value)
+    if text.startswith(_FORMULA_START):
+        try:
+            float(text)
+        except ValueError:
+            return "'" + text
+    return text
+
+
+class _Results:
+    """Results of every case, by index, in flat arrays (bounded memory for a million cases)."""
+
+    def __init__(self, n: int):
+        import numpy as np
+
+        self.values = np.zeros((n, 4))
+        self.certified = np.zeros(n, dtype=bool)
+        self.done = np.zeros(n, dtype=bool)
+        #: the error budgets of the (few) cases that have one, by index
+        self.budgets: dict[int, dict[str, Any]] = {}
+
+    def __contains__(self, index: int) -> bool:
+        return bool(self.done[index])
+
+    def __len__(self) -> int:
+        return int(self.done.sum())
+
+    def __setitem__(self, index: int, res: Mapping[str, Any]) -> None:
+        self.values[index] = [res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"]]
+        self.certified[index] = bool(res["certified"])
+        self.done[index] = True
+        if "budget_p" in res:
+            self.budgets[index] = {k: res[k] for k in _BUDGET_KEYS}
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        r = self.values[index]
+        return {
+            "sigma_r": float(r[0]),
+            "sigma_p": float(r[1]),
+            "bound_r": float(r[2]),
+            "bound_p": float(r[3]),
+            "certified": bool(self.certified[index]),
+            **self.budgets.get(index, {}),
+        }
+
+
+def _rows(batch: Batch, results: Any, units: tuple[str, str] = ("um", "mdeg")) -> Iterator[dict[str, Any]]:
+    header = batch.output_header(units)
     for case in batch.cases:
         values = _row_values(case, results[case.index], units)
         row: dict[str, Any] = {"chain": case.chain, "scenario": case.scenario if case.scenario is not None else ALL_STAGES}
         for col in batch.columns:
             row[col] = case.written.get(col)
         row.update(values)
-        rows.append({k: row[k] for k in header})
-    if json_out:
+        yield {k: row[k] for k in header}
+
+
+def _writer(batch: Batch, results: Any, json_out: bool, units: tuple[str, str] = ("um", "mdeg")) -> Callable[[IO[bytes]], None]:
+    """A function writing the output, row by row, into a binary file (see ``write_atomic``)."""
+    header = batch.output_header(units)
+
+    def write_json(fh: IO[bytes]) -> None:
         def clean(v: Any) -> Any:
             return None if isinstance(v, float) and not math.isfinite(v) else v
 
-        doc = {
-            "file": batch.file,
-            "columns": list(header),
-            # the result columns carry their unit in their names; the sweep columns hold
-            # the values as written in the batch file, each with its own unit
-            "units": {col: "as written" for col in batch.columns},
-            "rows": [{k: clean(v) for k, v in r.items()} for r in rows],
-        }
-        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    for r in rows:
-        out = []
-        for k in header:
-            v = r[k]
-            if v is None:
-                out.append("")
-            elif isinstance(v, bool):
-                out.append("true" if v else "false")
-            elif isinstance(v, float):
-                out.append(repr(v))
-            else:
-                out.append(v)
-        writer.writerow(out)
-    return buf.getvalue()
+        # the layout of json.dumps(doc, indent=2), one row at a time; the result columns
+        # carry their unit in their names, the sweep columns hold the values as written
+        head = json.dumps(
+            {"file": batch.file, "columns": list(header), "units": {col: "as written" for col in batch.columns}, "rows": []},
+            indent=2,
+        )
+        assert head.endswith("[]\n}")
+        fh.write(head[: -len("[]\n}")].encode("utf-8") + b"[\n")
+        for k, row in enumerate(_rows(batch, results, units)):
+            text = json.dumps({key: clean(v) for key, v in row.items()}, indent=2, allow_nan=False)
+            fh.write((",\n" if k else "").encode("utf-8") + textwrap.indent(text, "    ").encode("utf-8"))
+        fh.write(b"\n  ]\n}\n")
+
+    def write_csv(fh: IO[bytes]) -> None:
+        text = io.TextIOWrapper(fh, encoding="utf-8", newline="", write_through=False)
+        try:
+            writer = csv.writer(text, lineterminator="\n")
+            writer.writerow([csv_cell(h) for h in header])
+            for row in _rows(batch, results, units):
+                writer.writerow([csv_cell(row[k]) for k in header])
+            text.flush()
+        finally:
+            text.detach()
+
+    return write_json if json_out else write_csv
+
+
+def _render(batch: Batch, results: Any, json_out: bool, units: tuple[str, str] = ("um", "mdeg")) -> str:
+    """The whole output as text (see :func:`_writer`, which streams it)."""
+    buf = io.BytesIO()
+    _writer(batch, results, json_out, units)(buf)
+    return buf.getvalue().decode("utf-8")
 
 
 # ---------------------------------------------------------------------------
 # execution
 
 
-def _chunks(batch: Batch, todo: Sequence[Case], parallel: int) -> list[list[_TASK]]:
-    """Tasks grouped by chain, in chunks small enough to balance *parallel* workers."""
+def _task(ref: str, source: _ChainSource, case: Case) -> _TASK:
+    return (case.index, ref, source, case.scenario, case.parameters, case.repeatability, case.errors)
+
+
+def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterator[list[_TASK]]:
+    """Tasks in chunks of one chain, made as they are needed (never all at once).
+
+    The cases of one set of overrides run together (whatever their scenario),
+    so a worker's caches keyed on the chain serve them all.
+    """
+    cases = batch.cases
+    if isinstance(cases, CaseList):
+        for run in cases.runs:
+            source = batch.sources[run.chain]
+            size = max(1, min(8, math.ceil(run.count / (4 * max(1, parallel)))))
+            chunk: list[_TASK] = []
+            sub = CaseList([run])
+            for case in sub.grouped():
+                if done(case.index):
+                    continue
+                chunk.append(_task(run.chain, source, case))
+                if len(chunk) >= size:
+                    yield chunk
+                    chunk = []
+            if chunk:
+                yield chunk
+        return
+    # a hand-made Batch (a plain sequence of cases): group by chain, then by overrides
     by_chain: dict[str, list[Case]] = {}
-    for case in todo:
-        by_chain.setdefault(case.chain, []).append(case)
-    chunks: list[list[_TASK]] = []
-    for ref, cases in by_chain.items():
+    for case in cases:
+        if not done(case.index):
+            by_chain.setdefault(case.chain, []).append(case)
+    for ref, group in by_chain.items():
         source = batch.sources[ref]
-        # the cases of one set of overrides run together (whatever their
-        # scenario), so a worker's caches keyed on the chain serve them all
-        cases = sorted(cases, key=lambda c: (c.parameters, c.repeatability, c.errors, c.index))
-        size = max(1, min(8, math.ceil(len(cases) / (4 * max(1, parallel)))))
-        for start in range(0, len(cases), size):
-            chunks.append(
-                [(c.index, ref, source, c.scenario, c.parameters, c.repeatability, c.errors) for c in cases[start : start + size]]
-            )
-    return chunks
+        group = sorted(group, key=lambda c: (c.parameters, c.repeatability, c.errors, c.index))
+        size = max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
+        for start in range(0, len(group), size):
+            yield [_task(ref, source, c) for c in group[start : start + size]]
 
 
 class _Progress:
@@ -765,26 +1080,38 @@ class _Recorder:
 
     def __init__(self, batch: Batch, partial: Path, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
         self.batch = batch
-        self.by_index = {case.index: case for case in batch.cases}
         self.bar = bar
-        self.results: dict[int, Mapping[str, Any]] = {}
-        for case in batch.cases:
-            if case.key in resumed:
-                self.results[case.index] = resumed[case.key]
+        self.results = _Results(len(batch.cases))
+        self.partial = partial
+        kept: dict[str, Mapping[str, Any]] = {}
+        if resumed:
+            for case in batch.cases:
+                if case.key in resumed:
+                    self.results[case.index] = resumed[case.key]
+                    kept[case.key] = resumed[case.key]
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
-        text = "".join(_partial_line(k, v) for k, v in resumed.items())
-        write_atomic(partial, text)
-        self.fh = open(partial, "a", encoding="utf-8")
+        write_atomic(partial, "".join(_partial_line(k, v) for k, v in kept.items()))
+        try:
+            self.fh = open(partial, "a", encoding="utf-8")
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(partial)) from None
 
     def add(self, items: Iterable[tuple[int, str, Any]]) -> None:
         for index, status, payload in items:
-            case = self.by_index[index]
+            case = self.batch.cases[index]
             if status != "ok":
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
-            self.fh.write(_partial_line(case.key, payload))
-            self.fh.flush()
+            try:
+                self.fh.write(_partial_line(case.key, payload))
+                self.fh.flush()
+            except ValueError:
+                raise KinsensError(
+                    f"{self.batch.file}: case {index} ({_describe(case)}): the result is not finite"
+                ) from None
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, str(self.partial)) from None
             self.bar.update(1)
 
     def close(self) -> None:
@@ -796,20 +1123,26 @@ def _describe(case: Case) -> str:
     return ", ".join(parts)
 
 
-def _run_local(chunks: list[list[_TASK]], rec: _Recorder, evaluator: str) -> None:
+def _run_local(chunks: Iterable[list[_TASK]], rec: _Recorder, evaluator: str) -> None:
     for chunk in chunks:
         for task in chunk:  # one case at a time: each is recorded as soon as it is done
             rec.add(_evaluate_chunk([task], evaluator))
 
 
-def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker processes
-    """Worker initializer: exit when the batch process is gone.
+def _worker_init(parent: int) -> None:  # pragma: no cover - runs in worker processes
+    """Worker initializer: ignore Ctrl-C (the batch process ends its workers) and exit when the batch process is gone.
 
     A pool worker blocked on its task queue never sees the parent die (it
     holds both ends of the queue's pipe), so a killed batch would leave its
     workers running forever; a daemon thread checks the parent every second.
+    A Ctrl-C at the terminal reaches every process of the group: the workers
+    leave it to the batch process, which terminates them, so no worker
+    prints a traceback.
     """
+    import signal
     import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch() -> None:
         while True:
@@ -820,7 +1153,10 @@ def _watch_parent(parent: int) -> None:  # pragma: no cover - runs in worker pro
     threading.Thread(target=watch, name="kinsens-batch-watch-parent", daemon=True).start()
 
 
-def _prepare(chunks: list[list[_TASK]]) -> None:
+_watch_parent = _worker_init  # the former name
+
+
+def _prepare(batch: Batch, done: Callable[[int], bool]) -> None:
     """Generate each chain's kernel and its symbolic search data once, here, before the workers start.
 
     Forked workers inherit both; spawned workers import the kernel from the
@@ -831,52 +1167,158 @@ def _prepare(chunks: list[list[_TASK]]) -> None:
     from kinsens.codegen import kernels
 
     seen: set[tuple[str, str | None]] = set()
-    for chunk in chunks:
-        for _, ref, source, scenario, _, _, _ in chunk:
-            if (ref, scenario) in seen:
-                continue
-            seen.add((ref, scenario))
-            chain = _worker_chain(ref, source)
-            kernels.load(chain)
-            prepare(chain, scenario)
+    if isinstance(batch.cases, CaseList):
+        pairs = [(run.chain, scenario) for run in batch.cases.runs for scenario in run.scenarios]
+    else:
+        pairs = [(c.chain, c.scenario) for c in batch.cases if not done(c.index)]
+    for ref, scenario in pairs:
+        if (ref, scenario) in seen:
+            continue
+        seen.add((ref, scenario))
+        chain = _worker_chain(ref, batch.sources[ref])
+        kernels.load(chain)
+        prepare(chain, scenario)
 
 
-def _run_pool(chunks: list[list[_TASK]], rec: _Recorder, workers: int, evaluator: str) -> None:
-    _prepare(chunks)
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's processes now (after an interruption), then kill what is left."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in processes:
+        try:
+            proc.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    deadline = time.monotonic() + 5.0
+    for proc in processes:
+        try:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        except (OSError, ValueError, AssertionError, AttributeError):
+            pass
+
+
+def _run_pool(batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool]) -> None:
+    _prepare(batch, done)
     # fork where the platform has it: the workers start with the kernels and the symbolic
     # preparation in memory (no imports, no derivation); spawn elsewhere
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     ctx = multiprocessing.get_context(method)
     pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(chunks)),
+        max_workers=workers,
         mp_context=ctx,
-        initializer=_watch_parent,
+        initializer=_worker_init,
         initargs=(os.getpid(),),
     )
     ok = False
+    window = 4 * workers  # chunks in flight: the rest are made when these finish
     try:
-        pending: set[Future[Any]] = {pool.submit(_evaluate_chunk, chunk, evaluator) for chunk in chunks}
+        pending: set[Future[Any]] = set()
+        for chunk in itertools.islice(chunks, window):
+            pending.add(pool.submit(_evaluate_chunk, chunk, evaluator))
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
                 rec.add(fut.result())
+            for chunk in itertools.islice(chunks, window - len(pending)):
+                pending.add(pool.submit(_evaluate_chunk, chunk, evaluator))
         ok = True
+    except BaseException:
+        _end_workers(pool)
+        raise
     finally:
         pool.shutdown(wait=ok, cancel_futures=not ok)
 
 
+#: Seconds the whole connection to a dask scheduler may take (connect and handshake).
+SCHEDULER_TIMEOUT = 10.0
+_ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})\Z")
+
+
+def _check_address(address: str) -> str:
+    """A ``tcp://host:port`` address from *address* (or an in-process ``inproc://`` one); :class:`UsageError` for anything else."""
+    if not isinstance(address, str) or len(address) > 300:
+        raise UsageError("--scheduler needs an address tcp://HOST:PORT")
+    if address.startswith("inproc://"):  # a cluster in this very process (LocalCluster(processes=False))
+        return address
+    m = _ADDRESS.match(address.strip())
+    if m is None:
+        raise UsageError(f"--scheduler {address!r} is not an address of the form tcp://HOST:PORT")
+    scheme = (m["scheme"] or "tcp").lower()
+    if scheme != "tcp":
+        raise UsageError(f"--scheduler {address!r}: only tcp:// scheduler addresses are supported, not {scheme}://")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise UsageError(f"--scheduler {address!r}: port {port} is not in 1-65535")
+    return f"tcp://{m['host']}:{port}"
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Connect to *address* and ask its identity, all within *timeout* seconds.
+
+    ``distributed.Client`` bounds only the TCP connect: a peer that accepts
+    and never answers the handshake would hang it.  This probe bounds the
+    whole exchange and checks that the peer is a dask scheduler.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(ask(), timeout)
+
+    # in a thread of its own: asyncio.run cannot run inside a caller's event loop (Jupyter)
+    outcome: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            outcome["info"] = asyncio.run(bounded())
+        except BaseException as exc:  # handed to the calling thread below
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="kinsens-dask-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 5.0)
+    try:
+        if thread.is_alive():
+            raise TimeoutError
+        if "error" in outcome:
+            raise outcome["error"]
+        info = outcome.get("info")
+    except TimeoutError:
+        raise UsageError(f"cannot connect to the dask scheduler at {address} (no answer within {timeout:g} s)") from None
+    except Exception as exc:  # refused, reset, a bogus frame (struct.error), garbage
+        what = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise UsageError(f"cannot connect to the dask scheduler at {address} ({type(exc).__name__}: {what})") from None
+    if not isinstance(info, dict) or info.get("type") != "Scheduler":
+        raise UsageError(f"cannot connect to the dask scheduler at {address} (the peer is not a dask scheduler)")
+
+
 def _connect(address: str) -> Any:
     """A dask.distributed client of the scheduler at *address* (:class:`UsageError` if impossible)."""
+    address = _check_address(address)
     try:
         import distributed
     except ImportError:
         raise UsageError(
             "--scheduler needs dask.distributed, which is not installed (pip install 'kinsens[dask]')"
         ) from None
+    if not address.startswith("inproc://"):
+        _probe(address, SCHEDULER_TIMEOUT)
     try:
-        return distributed.Client(address, timeout="10s", set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise UsageError(f"cannot connect to the dask scheduler at {address} ({exc})") from None
+        return distributed.Client(address, timeout=f"{SCHEDULER_TIMEOUT:g}s", set_as_default=False)
+    except Exception as exc:
+        what = " ".join(str(exc).split())[:160] or type(exc).__name__
+        raise UsageError(f"cannot connect to the dask scheduler at {address} ({type(exc).__name__}: {what})") from None
 
 
 def _cluster_threads(client: Any) -> int:
@@ -887,18 +1329,36 @@ def _cluster_threads(client: Any) -> int:
         return 1
 
 
-def _run_dask(chunks: list[list[_TASK]], rec: _Recorder, client: Any, evaluator: str) -> None:
+def _run_dask(chunks: Iterator[list[_TASK]], rec: _Recorder, client: Any, evaluator: str, window: int) -> None:
     import distributed
 
     futures: list[Any] = []
     try:
-        futures = [client.submit(_evaluate_chunk, chunk, evaluator, pure=False) for chunk in chunks]
-        for fut in distributed.as_completed(futures, loop=client.loop):
-            rec.add(fut.result())
+        futures = [client.submit(_evaluate_chunk, chunk, evaluator, pure=False) for chunk in itertools.islice(chunks, window)]
+        pending = distributed.as_completed(futures, loop=client.loop)
+        for fut in pending:
+            try:
+                items = fut.result()
+            except (KinsensError, KeyboardInterrupt):
+                raise
+            except Exception as exc:  # the scheduler closed, a worker died, the connection broke
+                what = " ".join(str(exc).split())[:160] or type(exc).__name__
+                raise UsageError(
+                    f"the dask scheduler at {client.scheduler.address if client.scheduler else '?'} failed during the run "
+                    f"({type(exc).__name__}: {what}); the finished cases are kept: rerun with --resume"
+                ) from None
+            rec.add(items)
+            for chunk in itertools.islice(chunks, 1):
+                nxt = client.submit(_evaluate_chunk, chunk, evaluator, pure=False)
+                futures.append(nxt)
+                pending.add(nxt)
     finally:
         unfinished = [f for f in futures if not f.done()]
         if unfinished:
-            client.cancel(unfinished)
+            try:
+                client.cancel(unfinished)
+            except Exception:
+                pass
 
 
 def run_batch(
@@ -922,10 +1382,12 @@ def run_batch(
         Output file: JSON when it ends in ``.json``, CSV otherwise.  Default
         :func:`default_output` of the batch file.
     workers : int, default 1
-        Number of local processes; 1 runs the cases in this process.
+        Number of local processes, at most :func:`max_workers`; 1 runs the
+        cases in this process.
     scheduler : str, optional
-        Address of a running dask.distributed scheduler (then *workers* is
-        not used: the cluster's workers run the cases).
+        Address ``tcp://HOST:PORT`` of a running dask.distributed scheduler
+        (then *workers* is not used: the cluster's workers run the cases).
+        Connecting, handshake included, is bounded by :data:`SCHEDULER_TIMEOUT`.
     resume : bool, default False
         Skip the cases recorded in the progress file ``OUT.partial.jsonl`` of
         an interrupted run.  Without it, a progress file holding finished
@@ -944,15 +1406,22 @@ def run_batch(
     Raises
     ------
     UsageError
-        For bad arguments (workers < 1, no such output folder, a progress file
-        present without *resume*), before any case runs.
+        For bad arguments (workers < 1 or above :func:`max_workers`, no such
+        output folder, an output that is not a regular file, a progress file
+        present without *resume* or invalid), before any case runs.
     KinsensError
         If the search rejects a case; the cases finished so far stay in the
         progress file.
     """
     start = time.perf_counter()
-    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise UsageError(f"--workers must be a positive integer, got {workers!r}")
+    if scheduler is None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise UsageError(f"--workers must be a positive integer, got {workers!r}")
+        if workers > max_workers():
+            raise UsageError(
+                f"--workers {workers if workers < 10**6 else 'above 1000000'} is more than the limit of {max_workers()} "
+                f"(4 per CPU, at most 64)"
+            )
     out_path = Path(out) if out is not None else default_output(batch.file)
     if units[0] not in LENGTH_UNITS or units[1] not in ANGLE_UNITS:
         raise UsageError(f"units {units!r}: lengths {', '.join(LENGTH_UNITS)}; angles {', '.join(ANGLE_UNITS)}")
@@ -960,24 +1429,91 @@ def run_batch(
         raise UsageError(f"--out {out_path} is a directory")
     if not out_path.parent.is_dir():
         raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
+    check_output(out_path)
     inputs = [Path(batch.file), *(Path(s.label) for s in batch.sources.values() if s.builtin is None)]
     if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
         raise UsageError(f"--out {out_path} is an input of the batch")
     if out_path.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(f"--out {out_path}: unknown output format {out_path.suffix or '(no extension)'!r} "
-                         f"(supported: {', '.join(OUTPUT_SUFFIXES)})")
+        raise UsageError(
+            f"--out {out_path}: unknown output format {out_path.suffix or '(no extension)'!r} "
+            f"(supported: {', '.join(OUTPUT_SUFFIXES)})"
+        )
     partial = partial_path(out_path)
-    finished = _read_partial(partial, {c.key for c in batch.cases}) if partial.exists() else {}
+    n = len(batch.cases)
+    finished = _read_partial(partial, n)  # a regular file or none (else one line saying how to recover)
+    check_output(partial)
+    if finished:
+        matched = 0
+        for case in batch.cases:
+            if case.key in finished:
+                matched += 1
+        if matched != len(finished):
+            raise UsageError(
+                f"progress file {partial} holds {len(finished) - matched} records of cases that are not in this batch "
+                f"(was the batch file changed?): delete it (rm {partial}) to start over"
+            )
     if finished and not resume:
         raise UsageError(
             f"{partial} holds {len(finished)} finished cases of an interrupted run: "
             "pass --resume to continue it, or delete it"
         )
     resumed = finished if resume else {}
+    quiet = _QuietDistributed() if scheduler is not None else None
+    if quiet is not None:
+        quiet.__enter__()
+    ok = False
+    try:
+        summary = _run(batch, out_path, partial, resumed, workers, scheduler, progress, _evaluator, start, units)
+        ok = True
+        return summary
+    finally:
+        # after a failure the client of a lost scheduler may still be retrying in the
+        # background: its log lines stay silenced (the failure was reported as one error)
+        if quiet is not None and ok:
+            quiet.__exit__(None, None, None)
+
+
+class _QuietDistributed:
+    """Silence dask.distributed's own log lines (reconnect attempts, tracebacks of a lost
+    scheduler) while kinsens runs on it: every failure is reported as one error line instead."""
+
+    _NAMES = ("distributed", "distributed.client", "distributed.comm", "distributed.core", "tornado", "asyncio")
+
+    def __enter__(self) -> None:
+        import logging
+
+        try:  # importing distributed configures its loggers: first, so as not to be undone
+            import distributed  # noqa: F401
+        except ImportError:
+            pass
+        self.levels = {name: logging.getLogger(name).level for name in self._NAMES}
+        for name in self._NAMES:
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+    def __exit__(self, *exc: Any) -> None:
+        import logging
+
+        for name, level in self.levels.items():
+            logging.getLogger(name).setLevel(level)
+
+
+def _run(
+    batch: Batch,
+    out_path: Path,
+    partial: Path,
+    resumed: Mapping[str, Mapping[str, Any]],
+    workers: int,
+    scheduler: str | None,
+    progress: Any,
+    _evaluator: str,
+    start: float,
+    units: tuple[str, str] = ("um", "mdeg"),
+) -> BatchSummary:
+    """The rest of :func:`run_batch`, once the arguments and the progress file are checked."""
+    n = len(batch.cases)
     client = _connect(scheduler) if scheduler is not None else None
 
-    todo_count = sum(1 for c in batch.cases if c.key not in resumed)
-    bar = _Progress(progress, len(batch.cases), len(batch.cases) - todo_count)
+    bar = _Progress(progress, n, len(resumed))
     if scheduler is not None:
         where = f"dask scheduler {scheduler}"
     elif workers == 1:
@@ -987,30 +1523,36 @@ def run_batch(
     try:
         rec = _Recorder(batch, partial, resumed, bar)
         resumed_count = len(rec.results)
-        todo = [c for c in batch.cases if c.index not in rec.results]
+        todo = n - resumed_count
+        done = rec.results.__contains__
         try:
             if todo:
                 if client is not None:
-                    _run_dask(_chunks(batch, todo, _cluster_threads(client)), rec, client, _evaluator)
+                    threads = _cluster_threads(client)
+                    _run_dask(_chunks(batch, done, threads), rec, client, _evaluator, 4 * threads)
                 elif workers == 1:
-                    _run_local(_chunks(batch, todo, 1), rec, _evaluator)
+                    _run_local(_chunks(batch, done, 1), rec, _evaluator)
                 else:
-                    _run_pool(_chunks(batch, todo, workers), rec, workers, _evaluator)
+                    count = min(workers, todo)
+                    _run_pool(batch, _chunks(batch, done, count), rec, count, _evaluator, done)
         finally:
             rec.close()
     finally:
         bar.close()
         if client is not None:
-            client.close()
-    missing = [c.index for c in batch.cases if c.index not in rec.results]
+            try:
+                client.close(timeout=SCHEDULER_TIMEOUT)
+            except Exception:  # a scheduler already gone: nothing to close
+                pass
+    missing = n - len(rec.results)
     if missing:  # pragma: no cover - every path above either fills all or raises
-        raise KinsensError(f"{len(missing)} cases did not finish")
-    write_atomic(out_path, _render(batch, rec.results, out_path.suffix.lower() == ".json", units))
+        raise KinsensError(f"{missing} cases did not finish")
+    write_atomic(out_path, _writer(batch, rec.results, out_path.suffix.lower() == ".json", units))
     partial.unlink(missing_ok=True)
     return BatchSummary(
         out=out_path,
-        cases=len(batch.cases),
-        computed=len(batch.cases) - resumed_count,
+        cases=n,
+        computed=n - resumed_count,
         resumed=resumed_count,
         seconds=time.perf_counter() - start,
         where=where,
