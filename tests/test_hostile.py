@@ -324,12 +324,18 @@ def test_chain_file_path_with_code_in_its_name(run_cli, sandbox):
 
 
 
-def test_long_general_chain_is_refused_in_bounded_time(run_cli, sandbox):
-    """64 stages with general twists: the closed form would explode; refused with one line."""
+def test_long_general_chain_is_composed_in_bounded_time(run_cli, sandbox):
+    """64 stages with general twists: the closed form would explode; it is kept composed, in bounded time."""
+    import time
+
     rows = [dict(name=f"s{i}", joint="revolute", variable=f"q{i}", a="1/10", alpha="pi/3", d="1/10",
                  theta=f"q{i} + 1", range=["0 rad", "1 rad"], repeatability="1 urad") for i in range(64)]
     Path("long.toml").write_text(dumps({"name": "long", "stages": rows}))
-    for argv in (["derive", "long.toml"], ["generate", "long.toml", "--out", "out"]):
-        status, out, err = run_cli(*argv)
-        expect_one_error_line(status, out, err, "long.toml", None, "closed-form kinematics exceed")
-    assert sandbox("long.toml") == []
+    t0 = time.perf_counter()
+    status, out, err = run_cli("derive", "long.toml")
+    assert status == 0 and err == "" and "structured (composed) form" in out
+    status, out, err = run_cli("generate", "long.toml", "--out", "out")
+    assert status == 0, err
+    assert time.perf_counter() - t0 < 60
+    assert sandbox("long.toml") == ["work/out/long.py"]
+    assert "# kernel-form: composed" in Path("out/long.py").read_text()

@@ -1,5 +1,5 @@
 """Long chains: right-angle twists derive and evaluate at any allowed length; general twists are
-refused with a clear error before the closed form grows without bound."""
+kept in composed form (a product of stage transforms) before the closed form grows without bound."""
 
 from __future__ import annotations
 
@@ -68,8 +68,10 @@ def test_sixteen_stage_jacobian_against_central_differences(long_chain):
         np.testing.assert_allclose(J[:3, i], fd, atol=1e-8)
 
 
-def test_general_twists_refused_before_blowing_up():
+def test_general_twists_kept_composed_before_blowing_up():
     rows = _rows(14, lambda i, rng: f"{int(rng.integers(1, 9))}/10")
     chain = chain_from_rows("general14", rows)
-    with pytest.raises(ChainError, match=rf"stages\[\d+\]: the closed-form kinematics exceed {MAX_TRANSFORM_OPS}"):
-        derive(chain, simplify=False)
+    model = derive(chain, simplify=False)
+    assert model.form == "composed" and model.position is None
+    with pytest.raises(ChainError, match=f"would exceed {MAX_TRANSFORM_OPS} operations"):
+        model.in_base()

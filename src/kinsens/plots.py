@@ -174,6 +174,8 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     names = set(chain.resolve_active(active))
     # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
     model = derive(chain, simplify=False)
+    if not model.is_closed:  # composed form: nothing to read off, every variable may matter
+        return model.dependencies()
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
     free: set[sympy.Symbol] = set()
     for j, stage in enumerate(chain.stages):

@@ -10,7 +10,7 @@ from typing import Any
 import sympy
 
 from kinsens.model.chain import load_chain
-from kinsens.model.symbolic import Model, derive
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive
 
 __all__ = ["model_dict", "model_text", "model_latex", "run"]
 
@@ -68,9 +68,30 @@ def model_latex(model: Model) -> str:
     return "\n".join(out) + "\n"
 
 
+def composed_text(model: Model) -> str:
+    """Report of a model kept in composed form: why, and each stage's transform terms."""
+    chain = model.chain
+    out = [
+        f"{chain.name}: {chain.n} stages, D-H frame 0, structured (composed) form: the closed-form",
+        f"kinematics would exceed {MAX_TRANSFORM_OPS} operations per frame, so the chain is kept as the",
+        "product of its stage transforms A_i = pre_i Rz(theta_i) Tz(d_i) post_i (the kernels evaluate it).",
+    ]
+    for stage, terms in zip(chain.stages, model.stages):
+        out.append(
+            f"  {stage.name} ({stage.joint}, {stage.variable}): theta = {sympy.sstr(terms.theta)}, "
+            f"d = {sympy.sstr(terms.d)}, a = {sympy.sstr(stage.a)}, alpha = {sympy.sstr(stage.alpha)}"
+        )
+    return "\n".join(out) + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
     """``kinsens derive CHAIN [--latex | --json] [--base]``."""
     model = derive(load_chain(args.chain))
+    if not model.is_closed:
+        if args.json or args.latex or args.base:
+            model.require_closed("--json, --latex and --base output")
+        sys.stdout.write(composed_text(model))
+        return 0
     if args.base:
         model = model.in_base()
     if args.json:

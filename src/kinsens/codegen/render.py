@@ -60,7 +60,7 @@ from kinsens.core.fileio import write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
 from kinsens.model.expr import is_identifier
-from kinsens.model.symbolic import derive
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -79,9 +79,9 @@ __all__ = [
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
-CODEGEN_VERSION = 1
+CODEGEN_VERSION = 2
 #: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
-TEMPLATES = ("header.py.j2", "kernel.py.j2")
+TEMPLATES = ("header.py.j2", "kernel.py.j2", "kernel_composed.py.j2", "_helpers.py.j2")
 #: Names a chain may not use because the generated code needs them.
 RESERVED_NAMES = frozenset({"numpy"})
 _HEADER_KEYS = ("source-hash", "kernel-hash", "body-hash")
@@ -331,6 +331,7 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
         elif e != 0:  # the fixed part starts at zero
             fixed_entries.append((index, printer.doprint(e)))
     return {
+        "ops": sum(sympy.count_ops(v) for _, v in temps) + sum(sympy.count_ops(e) for e in reduced),
         "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
         "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
         "fixed_temps": fixed_temps,
@@ -342,11 +343,65 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
     }
 
 
-def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
+def _context(chain: Chain, simplify: bool, form: str = "auto") -> dict[str, Any]:
+    """Template context and template name of *chain*'s module (closed or composed form).
+
+    With ``form="auto"`` the closed form is used when it exists and its Jacobian
+    costs no more operations (after cse) than the composed recursion's; the
+    choice is a deterministic operation count, so the text is the same on any
+    machine.  ``"closed"`` or ``"composed"`` force a form (tests, benchmarks).
+    """
+    if form not in ("auto", "closed", "composed"):
+        raise ValueError(f"form must be 'auto', 'closed' or 'composed', got {form!r}")
     _check_names(chain)
     model = derive(chain, simplify=simplify)
+    composed = _composed_context(chain, model)
+    if form == "closed":
+        model.require_closed("a closed-form kernel")
+        closed = _closed_context(chain, model)
+        closed["form_reason"] = f"closed (forced; cost {closed['cost']} operations, composed {composed['cost']})"
+        return {**closed, **_common(chain, simplify), "template": "kernel.py.j2"}
+    if form == "composed":
+        composed["form_reason"] = f"composed (forced; cost {composed['cost']} operations)"
+        return {**composed, **_common(chain, simplify), "template": "kernel_composed.py.j2"}
+    if model.is_closed:
+        closed = _closed_context(chain, model)
+        closed_ops, composed_ops = closed["cost"], composed["cost"]
+        if closed_ops <= composed_ops:
+            closed["form_reason"] = f"closed (cost {closed_ops} operations; composed {composed_ops})"
+            return {**closed, **_common(chain, simplify), "template": "kernel.py.j2"}
+        reason = f"composed (cost {composed_ops} operations; closed {closed_ops})"
+    else:
+        reason = f"composed (closed form over {MAX_TRANSFORM_OPS} operations per frame)"
+    composed["form_reason"] = reason
+    return {**composed, **_common(chain, simplify), "template": "kernel_composed.py.j2"}
+
+
+def _common(chain: Chain, simplify: bool) -> dict[str, Any]:
+    return {
+        "chain_name": chain.name,
+        "chain_file": _display_file(chain),
+        "n": chain.n,
+        "variables": list(chain.variables),
+        "stages": list(chain.stage_names),
+        "parameters": [(name, repr(float(value))) for name, value in chain.parameters.items()],
+        "structure_hash": chain.structure_hash(),
+        "kernel_hash": kernel_hash(chain, simplify),
+        "source_hash": source_hash(chain, simplify),
+        "kinsens_version": __version__,
+        "sympy_version": sympy.__version__,
+    }
+
+
+def _cost(fn: dict[str, Any]) -> int:
+    return int(fn["ops"])
+
+
+def _closed_context(chain: Chain, model: Model) -> dict[str, Any]:
+    """Context of the closed-form module: one cse pass per function over its closed-form entries."""
     printer = KernelPrinter()
     n = chain.n
+    assert model.position is not None and model.rotation is not None
     position = [(f"{i}", model.position[i, 0]) for i in range(3)]
     rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
     jac = model.jacobian
@@ -381,25 +436,148 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
             }
         )
     sigma_fn["blocks"] = sigma_blocks
+    jacobian_fn = _function(chain, printer, jacobian)
     return {
-        "chain_name": chain.name,
-        "chain_file": _display_file(chain),
-        "n": n,
-        "variables": list(chain.variables),
-        "stages": list(chain.stage_names),
-        "parameters": [(name, repr(float(value))) for name, value in chain.parameters.items()],
-        "structure_hash": chain.structure_hash(),
-        "kernel_hash": kernel_hash(chain, simplify),
-        "source_hash": source_hash(chain, simplify),
         "sigma_enumerated": max(len(block.generators) for block in blocks),
         "rho_names": [s.name for s in rho_symbols(chain)],
         "position": _function(chain, printer, position),
         "rotation": _function(chain, printer, rotation),
-        "jacobian": _function(chain, printer, jacobian),
+        "jacobian": jacobian_fn,
         "sigma": sigma_fn,
-        "kinsens_version": __version__,
-        "sympy_version": sympy.__version__,
+        "cost": _cost(jacobian_fn),
     }
+
+
+#: Names of the 12 entries of the running frame in composed kernels (R row-major, then p).
+FRAME_NAMES = tuple(f"_f{k}" for k in range(12))
+
+
+def _frame_matrix(symbols: Sequence[sympy.Expr]) -> sympy.Matrix:
+    r = symbols
+    return sympy.Matrix([[r[0], r[1], r[2], r[9]], [r[3], r[4], r[5], r[10]], [r[6], r[7], r[8], r[11]], [0, 0, 0, 1]])
+
+
+def _frame_entries(t: sympy.Matrix) -> list[sympy.Expr]:
+    return [t[i, j] for i in range(3) for j in range(3)] + [t[i, 3] for i in range(3)]
+
+
+def _recursion(chain: Chain, model: Model, printer: KernelPrinter, names: Any, with_axes: bool) -> dict[str, Any]:
+    """Printed forward recursion over the stages (one cse pass per stage).
+
+    Each stage maps the running frame ``F`` (12 symbols) to ``F pre Rz(theta) Tz(d) post``
+    and, *with_axes*, records the axis ``z_i`` and origin ``o_i`` of its joint frame
+    ``F pre``.  The first stage starts from the identity, so its entries simplify.
+    Temporaries that depend on neither the joint variables nor the frame are hoisted
+    out of the block loop.
+    """
+    frame_syms = [sympy.Symbol(n) for n in FRAME_NAMES]
+    varying: set[sympy.Basic] = set(chain.symbols) | set(frame_syms)
+    fixed_temps: list[tuple[str, str]] = []
+    stages: list[dict[str, Any]] = []
+    free: set[sympy.Basic] = set()
+    ops = 0
+    axes: list[tuple[sympy.Symbol, ...]] = []
+    for i, (stage, terms) in enumerate(zip(chain.stages, model.stages)):
+        prev = sympy.eye(4) if i == 0 else _frame_matrix(frame_syms)
+        joint_frame = prev * sympy.Matrix(terms.pre)
+        motion = sympy.Matrix(
+            [
+                [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
+                [sympy.sin(terms.theta), sympy.cos(terms.theta), 0, 0],
+                [0, 0, 1, terms.d],
+                [0, 0, 0, 1],
+            ]
+        )
+        new = joint_frame * motion * sympy.Matrix(terms.post)
+        outputs = [sympy.expand(e) if i == 0 else e for e in _frame_entries(new)]
+        axis_names: list[str] = []
+        if with_axes:
+            axis_exprs = [joint_frame[c, 2] for c in range(3)] + [joint_frame[c, 3] for c in range(3)]
+            axis_names = [f"_z{i}_{c}" for c in range(3)] + [f"_o{i}_{c}" for c in range(3)]
+            outputs = axis_exprs + outputs
+            axes.append(tuple(sympy.Symbol(n) for n in axis_names))
+        temps, reduced = sympy.cse(outputs, symbols=names, order="canonical")
+        stage_temps = []
+        for sym, value in temps:
+            free |= value.free_symbols
+            ops += sympy.count_ops(value)
+            printed = (printer.doprint(sym), printer.doprint(value))
+            if value.free_symbols & varying:
+                varying.add(sym)
+                stage_temps.append(printed)
+            else:
+                fixed_temps.append(printed)
+        for e in reduced:
+            free |= e.free_symbols
+            ops += sympy.count_ops(e)
+        k = len(axis_names)
+        stages.append(
+            {
+                "index": i,
+                "name": stage.name,
+                "joint": stage.joint,
+                "temps": stage_temps,
+                "axis": [(n, printer.doprint(e)) for n, e in zip(axis_names, reduced[:k])],
+                "frame": [printer.doprint(e) for e in reduced[k:]],
+            }
+        )
+    return {
+        "stages": stages,
+        "fixed_temps": fixed_temps,
+        "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
+        "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
+        "ops": ops,
+        "axes": axes,
+        "frame_symbols": frame_syms,
+    }
+
+
+def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
+    """Context of the composed module: the recursion, and J from the joint axes and origins."""
+    printer = KernelPrinter()
+    names = sympy.numbered_symbols("_x")
+    frames = _recursion(chain, model, printer, names, with_axes=False)
+    names = sympy.numbered_symbols("_x")
+    jac = _recursion(chain, model, printer, names, with_axes=True)
+    f = jac["frame_symbols"]
+    p = sympy.Matrix([f[9], f[10], f[11]])
+    entries: list[tuple[str, sympy.Expr]] = []
+    for i, (terms, axis) in enumerate(zip(model.stages, jac["axes"])):
+        z = sympy.Matrix(axis[:3])
+        o = sympy.Matrix(axis[3:])
+        if terms.joint == "revolute":
+            v = z.cross(p - o) * terms.rate
+            w = z * terms.rate
+        else:
+            v = z * terms.rate
+            w = sympy.zeros(3, 1)
+        for r in range(3):
+            entries.append((f"{r}, {i}", v[r]))
+            entries.append((f"{r + 3}, {i}", w[r]))
+    entries.sort(key=lambda item: tuple(int(x) for x in item[0].split(", ")))
+    exprs = [e for _, e in entries]
+    temps, reduced = sympy.cse(exprs, symbols=names, order="canonical")
+    column_temps = [(printer.doprint(s_), printer.doprint(v_)) for s_, v_ in temps]
+    varying: set[sympy.Basic] = set(chain.symbols) | set(f) | {s for axis in jac["axes"] for s in axis} | {s_ for s_, _ in temps}
+    fixed_entries, block_entries = [], []
+    for (index, _), e in zip(entries, reduced):
+        if e.free_symbols & varying:
+            block_entries.append((index, printer.doprint(e)))
+        else:
+            fixed_entries.append((index, printer.doprint(e)))
+    extra = set()
+    for e in [*reduced, *(v_ for _, v_ in temps)]:
+        extra |= e.free_symbols
+    params = set(jac["parameters"]) | {n for n, s_ in zip(chain.parameters, chain.parameter_symbols) if s_ in extra}
+    jac["parameters"] = [n for n in chain.parameters if n in params]
+    jac["column_temps"] = column_temps
+    jac["entries"] = block_entries
+    jac["fixed_entries"] = fixed_entries
+    jac["ops"] += sum(sympy.count_ops(v_) for _, v_ in temps) + sum(sympy.count_ops(e) for e in reduced)
+    for key in ("axes", "frame_symbols"):
+        jac.pop(key)
+        frames.pop(key)
+    return {"frames": frames, "jacobian": jac, "frame_names": list(FRAME_NAMES), "cost": int(jac["ops"])}
 
 
 def _environment() -> jinja2.Environment:
@@ -413,7 +591,7 @@ def _environment() -> jinja2.Environment:
     )
 
 
-def render(chain: Chain, simplify: bool | None = None) -> str:
+def render(chain: Chain, simplify: bool | None = None, *, form: str = "auto") -> str:
     """The full text of *chain*'s kernel module (header + body).
 
     Parameters
@@ -422,6 +600,10 @@ def render(chain: Chain, simplify: bool | None = None) -> str:
         A validated chain.
     simplify : bool, optional
         Generate from simplified expressions (default: :func:`default_simplify`).
+    form : {"auto", "closed", "composed"}, default "auto"
+        Kernel form: closed-form entries, or a forward recursion over the
+        stages; ``"auto"`` picks by operation count (see :func:`_context`) and
+        records the choice in the header (``kernel-form``).
 
     Returns
     -------
@@ -429,9 +611,9 @@ def render(chain: Chain, simplify: bool | None = None) -> str:
         Python source importing numpy only.
     """
     simplify = default_simplify(chain) if simplify is None else simplify
-    ctx = _context(chain, simplify)
+    ctx = _context(chain, simplify, form)
     env = _environment()
-    body = env.get_template("kernel.py.j2").render(**ctx)
+    body = env.get_template(ctx["template"]).render(**ctx)
     if not body.endswith("\n"):
         body += "\n"
     header = env.get_template("header.py.j2").render(**ctx, body_hash=_sha256(body))

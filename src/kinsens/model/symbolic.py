@@ -23,7 +23,7 @@ import sympy
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import Chain
 
-__all__ = ["Model", "derive", "dh_transform", "vee", "jacobian_dependencies"]
+__all__ = ["Model", "StageTerms", "derive", "stage_terms", "operation_count", "dh_transform", "vee", "jacobian_dependencies"]
 
 
 def _rot_z(t: sympy.Expr) -> sympy.Matrix:
@@ -86,19 +86,45 @@ class Model:
         3 x n rotational Jacobian (rows wx wy wz; rad per joint unit).
     frame : {"dh0", "base"}
         The frame the matrices are expressed in.
+    form : {"closed", "composed"}
+        ``"closed"``: the four matrices hold closed forms.  ``"composed"``: the
+        closed form would exceed :data:`MAX_TRANSFORM_OPS` operations (long
+        chains with general twists), so only the structured form
+        :attr:`stages` is kept and the four matrices are None; the generated
+        kernels evaluate it as a forward recursion.
+    stages : tuple of StageTerms
+        The structured form, always present: per stage, the small exact
+        expressions of its transform (``A_i = pre_i Rz(theta_i) Tz(d_i) post_i``).
     """
 
     chain: Chain
-    position: sympy.ImmutableMatrix
-    rotation: sympy.ImmutableMatrix
-    jacobian_v: sympy.ImmutableMatrix
-    jacobian_w: sympy.ImmutableMatrix
+    position: sympy.ImmutableMatrix | None
+    rotation: sympy.ImmutableMatrix | None
+    jacobian_v: sympy.ImmutableMatrix | None
+    jacobian_w: sympy.ImmutableMatrix | None
     frame: str = "dh0"
+    form: str = "closed"
+    stages: tuple[StageTerms, ...] = ()
 
     @property
     def jacobian(self) -> sympy.ImmutableMatrix:
-        """6 x n Jacobian ``[J_v; J_w]``."""
+        """6 x n Jacobian ``[J_v; J_w]`` (closed form only)."""
+        self.require_closed("the Jacobian")
         return sympy.ImmutableMatrix.vstack(self.jacobian_v, self.jacobian_w)
+
+    @property
+    def is_closed(self) -> bool:
+        """Whether the closed forms are available (``form == "closed"``)."""
+        return self.form == "closed"
+
+    def require_closed(self, what: str) -> None:
+        """Raise :class:`ChainError` naming *what* when the model has no closed form."""
+        if self.form != "closed":
+            raise ChainError(
+                f"{what} has no closed form here: it would exceed {MAX_TRANSFORM_OPS} operations, so the chain "
+                f"is kept as a product of its {self.chain.n} stage transforms (the generated kernels evaluate it)",
+                self.chain.source,
+            )
 
     @property
     def symbols(self) -> tuple[sympy.Symbol, ...]:
@@ -109,6 +135,7 @@ class Model:
         """The same model rotated by the chain's ``base_rotation`` into the user's base frame."""
         if self.frame == "base":
             return self
+        self.require_closed("the model in the base frame")
         b = sympy.ImmutableMatrix([[_exact(x) for x in row] for row in self.chain.base_rotation])
         return Model(
             chain=self.chain,
@@ -117,11 +144,65 @@ class Model:
             jacobian_v=sympy.ImmutableMatrix(b * self.jacobian_v),
             jacobian_w=sympy.ImmutableMatrix(b * self.jacobian_w),
             frame="base",
+            stages=self.stages,
         )
 
     def dependencies(self) -> tuple[str, ...]:
-        """Joint variables the Jacobian depends on, in stage order."""
+        """Joint variables the Jacobian depends on, in stage order.
+
+        For a composed model (no closed form to read) every variable:
+        conservative, never too few.
+        """
         return jacobian_dependencies(self)
+
+
+@dataclass(frozen=True)
+class StageTerms:
+    """One stage's transform in structured form: ``A = pre Rz(theta) Tz(d) post``.
+
+    Attributes
+    ----------
+    pre : sympy.ImmutableMatrix
+        4 x 4 fixed transform from the frame below to the joint frame before
+        the motion (identity for standard D-H; ``Rx(alpha) Tx(a)`` for modified).
+    theta, d : sympy.Expr
+        The motion about and along the joint frame's z (rad, m).
+    post : sympy.ImmutableMatrix
+        4 x 4 fixed transform after the motion (``Tx(a) Rx(alpha)`` for
+        standard D-H; identity for modified).
+    rate : sympy.Expr
+        ``d theta / dq`` (revolute) or ``d d / dq`` (prismatic).
+    joint : {"revolute", "prismatic"}
+    """
+
+    pre: sympy.ImmutableMatrix
+    theta: sympy.Expr
+    d: sympy.Expr
+    post: sympy.ImmutableMatrix
+    rate: sympy.Expr
+    joint: str
+
+
+def stage_terms(chain: Chain) -> tuple[StageTerms, ...]:
+    """The structured form of *chain*: one :class:`StageTerms` per stage (exact, small)."""
+    out = []
+    for stage in chain.stages:
+        if chain.convention == "standard":
+            pre, post = sympy.eye(4), _trans(x=stage.a) * _rot_x(stage.alpha)
+        else:
+            pre, post = _rot_x(stage.alpha) * _trans(x=stage.a), sympy.eye(4)
+        moving = stage.theta if stage.joint == "revolute" else stage.d
+        out.append(
+            StageTerms(
+                pre=sympy.ImmutableMatrix(pre),
+                theta=stage.theta,
+                d=stage.d,
+                post=sympy.ImmutableMatrix(post),
+                rate=sympy.diff(moving, stage.symbol),
+                joint=stage.joint,
+            )
+        )
+    return tuple(out)
 
 
 def _exact(x: float) -> sympy.Expr:
@@ -219,6 +300,18 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
 
 @lru_cache(maxsize=64)
 def _derive_cached(chain: Chain, simplify: bool) -> Model:
+    stages = stage_terms(chain)
+    try:
+        return _closed_form(chain, simplify, stages)
+    except _TooLarge:
+        return Model(chain=chain, position=None, rotation=None, jacobian_v=None, jacobian_w=None, form="composed", stages=stages)
+
+
+class _TooLarge(Exception):
+    """The closed form grows past :data:`MAX_TRANSFORM_OPS`."""
+
+
+def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -> Model:
     t = sympy.eye(4)
     w_columns: list[sympy.Matrix] = []
     prefixes: list[sympy.Matrix] = []  # transform from frame 0 to the frame before stage i
@@ -261,30 +354,49 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
         rotation=sympy.ImmutableMatrix(rotation),
         jacobian_v=sympy.ImmutableMatrix(jacobian_v),
         jacobian_w=sympy.ImmutableMatrix(jacobian_w),
+        stages=stages,
     )
 
 
 #: Largest total operation count of the 12 entries of a frame transform that
-#: :func:`derive` accepts.  With general (non right-angle) twists the closed
-#: form grows about 2.4x per stage; 40,000 is reached after about 9 such
-#: stages, while chains whose twists are multiples of pi/2 stay small for any
-#: length allowed by the chain format.
+#: :func:`derive` keeps in closed form.  With general (non right-angle) twists
+#: the closed form grows about 2.4x per stage; this is reached after about 9
+#: such stages, while chains whose twists are multiples of pi/2 stay small for
+#: any length allowed by the chain format.  Larger chains are kept composed.
 MAX_TRANSFORM_OPS = 40_000
 
 
 def _check_size(chain: Chain, index: int, transform: sympy.Matrix) -> None:
-    """Refuse a chain whose closed form would grow too large to derive and compile in bounded time."""
+    """Stop building a closed form that would grow too large to derive and compile in bounded time."""
     ops = 0
     for entry in transform[:3, :]:
-        ops += sympy.count_ops(entry)
+        ops += operation_count(entry, MAX_TRANSFORM_OPS - ops)
         if ops > MAX_TRANSFORM_OPS:
-            raise ChainError(
-                f"the closed-form kinematics exceed {MAX_TRANSFORM_OPS} operations after this stage "
-                "(general twists multiply the expression size by about 2.4 per stage); "
-                "use twists that are multiples of pi/2 where the hardware allows, or fewer stages",
-                chain.source,
-                f"stages[{index}]",
-            )
+            raise _TooLarge(index)
+
+
+def operation_count(e: sympy.Basic, cap: int | None = None) -> int:
+    """Arithmetic operations of *e* as a tree, like ``sympy.count_ops`` but fast.
+
+    A sum or product of k terms counts k - 1, a power or function 1; subexpressions
+    are counted every time they occur (the size of the printed expression).  Stops
+    early, returning a value above *cap*, once the count exceeds it.
+    """
+    total = 0
+    stack = [e]
+    while stack:
+        x = stack.pop()
+        args = x.args
+        if not args:
+            continue
+        if x.is_Add or x.is_Mul:
+            total += len(args) - 1
+        else:
+            total += 1
+        if cap is not None and total > cap:
+            return total
+        stack.extend(args)
+    return total
 
 
 def jacobian_dependencies(model: Model) -> tuple[str, ...]:
@@ -292,5 +404,7 @@ def jacobian_dependencies(model: Model) -> tuple[str, ...]:
 
     The sensitivity indices depend on these only: the others need no search.
     """
+    if model.form != "closed":  # no closed form to read: every variable (conservative, never too few)
+        return tuple(model.chain.variables)
     free = model.jacobian.free_symbols
     return tuple(s.variable for s in model.chain.stages if s.symbol in free)

@@ -96,6 +96,7 @@ def _prepare_cached(key: Any, chain: Chain) -> _Prep:
     _, which, moving = key
     # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
     model = derive(chain, simplify=False)
+    model.require_closed("the certified worst case (it reads the closed-form Jacobian)")
     block = model.jacobian_w if which == "r" else model.jacobian_v
     cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
     columns = [sympy.Matrix(block[:, i]) for i in cols]
