@@ -212,3 +212,20 @@ def test_composed_worst_case_and_derive_say_why(tmp_path, monkeypatch, capsys):
     assert main(["derive", str(path)]) == 0
     out = capsys.readouterr().out
     assert "structured (composed) form" in out and out.count("theta =") == 12
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["-x*l2", "-2*x*l2", "-x*y", "-x*l2*y", "-sin(x)*l2", "a - x*l2", "-x/l2", "-(x + y)*l2", "-l2"],
+)
+def test_printer_moves_a_sign_onto_a_scalar_factor_without_changing_the_value(text):
+    import sympy
+
+    from kinsens.codegen.printer import KernelPrinter
+
+    x, y, a, l2 = sympy.symbols("x y a l2", real=True)
+    expr = sympy.sympify(text, locals={"x": x, "y": y, "a": a, "l2": l2})
+    code = KernelPrinter(scalars=frozenset({"l2"})).doprint(expr)
+    env = {"numpy": np, "x": np.array([0.3, -1.2]), "y": np.array([2.0, 0.5]), "a": np.array([1.0, 4.0]), "l2": 0.06}
+    expected = sympy.lambdify((x, y, a, l2), expr, "numpy")(env["x"], env["y"], env["a"], env["l2"])
+    np.testing.assert_allclose(eval(code, env), expected, rtol=1e-15)  # noqa: S307 - our own printed code

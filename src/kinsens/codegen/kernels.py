@@ -27,6 +27,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import threading
+import weakref
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import MappingProxyType, ModuleType
@@ -44,6 +45,8 @@ __all__ = ["Kernel", "load", "load_module", "jacobian", "cache_dir", "candidates
 _MODULES: dict[str, ModuleType] = {}
 _KERNELS: dict[Chain, Kernel] = {}  # per chain (frozen, hashable): no hashing of templates per call
 _LOCK = threading.RLock()
+#: id(chain) -> (weak reference to the chain, its kernel): hashing a chain costs microseconds
+_BY_ID: dict[int, tuple[weakref.ref[Chain], Kernel, dict[Chain, Kernel]]] = {}
 
 
 def cache_dir() -> Path:
@@ -145,11 +148,15 @@ class Kernel:
         self.STRUCTURE_HASH: str = module.STRUCTURE_HASH
         self.KERNEL_HASH: str = module.KERNEL_HASH
         self.SIGMA_ENUMERATED: int = module.SIGMA_ENUMERATED
+        defaults = dict(chain.parameters)
+        self._defaults: dict[str, Any] | None = None if defaults == dict(module.PARAMETERS) else defaults
 
-    def _params(self, params: Mapping[str, Any] | None) -> dict[str, Any]:
+    def _params(self, params: Mapping[str, Any] | None) -> dict[str, Any] | None:
+        if not params:
+            # None lets the module use its own defaults when they are the chain's values
+            return self._defaults
         values: dict[str, Any] = dict(self.chain.parameters)
-        if params:
-            values.update(params)
+        values.update(params)
         return values
 
     def position(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
@@ -190,11 +197,16 @@ def load(chain: Chain) -> Kernel:
         the chain's parameter values as defaults.  Chains differing only in
         parameter values, travels or repeatabilities share one module.
     """
+    hit = _BY_ID.get(id(chain))
+    if hit is not None and hit[0]() is chain and hit[2] is _KERNELS:  # the same object again: no hashing
+        return hit[1]
     with _LOCK:
         kernel = _KERNELS.get(chain)
         if kernel is None:
             kernel = Kernel(chain, load_module(chain))
             _KERNELS[chain] = kernel
+        key = id(chain)
+        _BY_ID[key] = (weakref.ref(chain, lambda _, key=key, table=_BY_ID: table.pop(key, None)), kernel, _KERNELS)
         return kernel
 
 

@@ -31,7 +31,7 @@ from sympy.printing.numpy import NumPyPrinter
 __all__ = ["KernelPrinter", "CopySign1", "PRINTER_SETTINGS", "PRINTER_VERSION", "print_expr"]
 
 #: Bump when the printing rules below change (part of the source hash).
-PRINTER_VERSION = 1
+PRINTER_VERSION = 2
 
 #: Settings the kernel printer runs with (part of the source hash).
 PRINTER_SETTINGS: dict[str, Any] = {
@@ -63,11 +63,28 @@ class KernelPrinter(NumPyPrinter):
 
     printmethod = "_kinsens_kernel"
 
-    def __init__(self, settings: dict[str, Any] | None = None):
+    def __init__(self, settings: dict[str, Any] | None = None, scalars: frozenset[str] = frozenset()):
         merged = dict(PRINTER_SETTINGS)
         if settings:
             merged.update(settings)
         super().__init__(settings=merged)
+        #: Names bound to scalars in the generated code (geometry parameters), not arrays.
+        self.scalars = frozenset(scalars)
+
+    def _print_Mul(self, expr: sympy.Mul) -> str:
+        # -x*l2 would negate the array x, then multiply: x*(-l2) negates the scalar instead,
+        # one pass over the array less (only for plain products with a scalar factor)
+        coeff, rest = expr.as_coeff_Mul()
+        if coeff.is_negative and self.scalars:
+            factors = list(sympy.Mul.make_args(rest))
+            plain = all(f.is_Symbol or (f.is_Function and not f.is_Pow) for f in factors)
+            for k, f in enumerate(factors):
+                if plain and f.is_Symbol and f.name in self.scalars:
+                    others = [self.parenthesize(g, sympy.printing.precedence.PRECEDENCE["Mul"]) for j, g in enumerate(factors) if j != k]
+                    name = self._print(f)
+                    scalar = f"-{name}" if coeff == -1 else f"{self._print(coeff)}*{name}"
+                    return "*".join([*others, f"({scalar})"])
+        return super()._print_Mul(expr)
 
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
         name = expr.name

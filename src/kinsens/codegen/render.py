@@ -399,7 +399,7 @@ def _cost(fn: dict[str, Any]) -> int:
 
 def _closed_context(chain: Chain, model: Model) -> dict[str, Any]:
     """Context of the closed-form module: one cse pass per function over its closed-form entries."""
-    printer = KernelPrinter()
+    printer = KernelPrinter(scalars=frozenset(chain.parameters))
     n = chain.n
     assert model.position is not None and model.rotation is not None
     position = [(f"{i}", model.position[i, 0]) for i in range(3)]
@@ -448,136 +448,143 @@ def _closed_context(chain: Chain, model: Model) -> dict[str, Any]:
     }
 
 
-#: Names of the 12 entries of the running frame in composed kernels (R row-major, then p).
-FRAME_NAMES = tuple(f"_f{k}" for k in range(12))
+#: Names of the running frame's columns in composed kernels: x, y, z axes and origin, each (3, B).
+COLUMN_NAMES = ("_X", "_Y", "_Z", "_P")
 
 
-def _frame_matrix(symbols: Sequence[sympy.Expr]) -> sympy.Matrix:
-    r = symbols
-    return sympy.Matrix([[r[0], r[1], r[2], r[9]], [r[3], r[4], r[5], r[10]], [r[6], r[7], r[8], r[11]], [0, 0, 0, 1]])
+def _stage_code(
+    chain: Chain, i: int, terms: Any, printer: KernelPrinter, names: Any
+) -> tuple[dict[str, Any], set[sympy.Basic], int]:
+    """Printed update of the running frame by stage *i*, and its joint axis and origin.
 
-
-def _frame_entries(t: sympy.Matrix) -> list[sympy.Expr]:
-    return [t[i, j] for i in range(3) for j in range(3)] + [t[i, 3] for i in range(3)]
-
-
-def _recursion(chain: Chain, model: Model, printer: KernelPrinter, names: Any, with_axes: bool) -> dict[str, Any]:
-    """Printed forward recursion over the stages (one cse pass per stage).
-
-    Each stage maps the running frame ``F`` (12 symbols) to ``F pre Rz(theta) Tz(d) post``
-    and, *with_axes*, records the axis ``z_i`` and origin ``o_i`` of its joint frame
-    ``F pre``.  The first stage starts from the identity, so its entries simplify.
-    Temporaries that depend on neither the joint variables nor the frame are hoisted
-    out of the block loop.
+    The frame is held as four column vectors ``_X, _Y, _Z, _P`` (each a (3, B)
+    array, or (3, 1) while constant: x, y, z axes and origin in frame 0).  A
+    stage multiplies it by ``A = pre Rz(theta) Tz(d) post``; each new column is
+    a linear combination of the old ones with coefficients read off ``A`` (zero
+    coefficients dropped symbolically), so the printed code is small and works
+    on the three rows at once.  The joint frame is ``F pre``: its z axis and
+    origin are what the Jacobian uses.  The first stage starts from the
+    identity, so its columns are columns of ``A`` itself.
     """
-    frame_syms = [sympy.Symbol(n) for n in FRAME_NAMES]
-    varying: set[sympy.Basic] = set(chain.symbols) | set(frame_syms)
-    fixed_temps: list[tuple[str, str]] = []
-    stages: list[dict[str, Any]] = []
+    cols = [sympy.Symbol(n) for n in COLUMN_NAMES]
+    motion = sympy.Matrix(
+        [
+            [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
+            [sympy.sin(terms.theta), sympy.cos(terms.theta), 0, 0],
+            [0, 0, 1, terms.d],
+            [0, 0, 0, 1],
+        ]
+    )
+    pre = sympy.Matrix(terms.pre)
+    post = sympy.Matrix(terms.post)
+    first = i == 0
+    if first:
+        a = pre * motion * post
+        targets = [(a, 0), (a, 1), (a, 2), (a, 3), (pre, 2), (pre, 3)]
+        outputs = [m[r, k] for m, k in targets for r in range(3)]
+    else:
+        steps, joint = [], None
+        frame = list(cols)
+        for m, is_pre in ((pre, True), (motion, False), (post, False)):
+            if m == sympy.eye(4):
+                if is_pre:
+                    joint = (frame[2], frame[3])
+                continue
+            # columns of [frame] * m: linear combinations of the frame's columns; each factor is
+            # its own step (assigned before the next), so sympy cannot distribute a coefficient
+            # over a sum that the next factor reuses
+            new = [sum((frame[j] * m[j, k] for j in range(3)), sympy.Integer(0)) for k in range(4)]
+            new[3] = new[3] + frame[3]
+            steps.append(new)
+            if is_pre:
+                joint = (new[2], new[3])
+            frame = list(cols)
+        return _stage_steps(chain, i, steps, joint, printer, names)
+    temps, reduced = sympy.cse(outputs, symbols=names, order="canonical")
     free: set[sympy.Basic] = set()
     ops = 0
-    axes: list[tuple[sympy.Symbol, ...]] = []
-    for i, (stage, terms) in enumerate(zip(chain.stages, model.stages)):
-        prev = sympy.eye(4) if i == 0 else _frame_matrix(frame_syms)
-        joint_frame = prev * sympy.Matrix(terms.pre)
-        motion = sympy.Matrix(
-            [
-                [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
-                [sympy.sin(terms.theta), sympy.cos(terms.theta), 0, 0],
-                [0, 0, 1, terms.d],
-                [0, 0, 0, 1],
-            ]
-        )
-        new = joint_frame * motion * sympy.Matrix(terms.post)
-        outputs = [sympy.expand(e) if i == 0 else e for e in _frame_entries(new)]
-        axis_names: list[str] = []
-        if with_axes:
-            axis_exprs = [joint_frame[c, 2] for c in range(3)] + [joint_frame[c, 3] for c in range(3)]
-            axis_names = [f"_z{i}_{c}" for c in range(3)] + [f"_o{i}_{c}" for c in range(3)]
-            outputs = axis_exprs + outputs
-            axes.append(tuple(sympy.Symbol(n) for n in axis_names))
-        temps, reduced = sympy.cse(outputs, symbols=names, order="canonical")
-        stage_temps = []
+    printed_temps = []
+    for sym, value in temps:
+        free |= value.free_symbols
+        ops += sympy.count_ops(value)
+        printed_temps.append((printer.doprint(sym), printer.doprint(value)))
+    for e in reduced:
+        free |= e.free_symbols
+        ops += sympy.count_ops(e)
+    vectors = ["_vec(" + ", ".join(printer.doprint(e) for e in reduced[3 * t : 3 * t + 3]) + ", _count)" for t in range(6)]
+    stage = chain.stages[i]
+    code = {"index": i, "name": stage.name, "joint": stage.joint, "axis": vectors[4], "origin": vectors[5]}
+    code["steps"] = [{"temps": printed_temps, "frame": vectors[:4]}]
+    code["axis_after"] = 1
+    return code, free, ops
+
+
+def _stage_steps(
+    chain: Chain,
+    i: int,
+    steps: list[list[sympy.Expr]],
+    joint: tuple[sympy.Expr, sympy.Expr] | None,
+    printer: KernelPrinter,
+    names: Any,
+) -> tuple[dict[str, Any], set[sympy.Basic], int]:
+    """Print the factor steps of one stage (each a cse pass), and where its joint axis is read."""
+    cols = [sympy.Symbol(n) for n in COLUMN_NAMES]
+    free: set[sympy.Basic] = set()
+    ops = 0
+    printed_steps = []
+    pre_step = joint is not None and joint != (cols[2], cols[3])
+    for new in steps:
+        temps, reduced = sympy.cse(new, symbols=names, order="canonical")
+        printed_temps = []
         for sym, value in temps:
             free |= value.free_symbols
-            ops += sympy.count_ops(value)
-            printed = (printer.doprint(sym), printer.doprint(value))
-            if value.free_symbols & varying:
-                varying.add(sym)
-                stage_temps.append(printed)
-            else:
-                fixed_temps.append(printed)
+            ops += sympy.count_ops(value) * (3 if value.free_symbols & set(cols) else 1)
+            printed_temps.append((printer.doprint(sym), printer.doprint(value)))
         for e in reduced:
             free |= e.free_symbols
-            ops += sympy.count_ops(e)
-        k = len(axis_names)
-        stages.append(
-            {
-                "index": i,
-                "name": stage.name,
-                "joint": stage.joint,
-                "temps": stage_temps,
-                "axis": [(n, printer.doprint(e)) for n, e in zip(axis_names, reduced[:k])],
-                "frame": [printer.doprint(e) for e in reduced[k:]],
-            }
-        )
-    return {
-        "stages": stages,
-        "fixed_temps": fixed_temps,
-        "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
-        "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
-        "ops": ops,
-        "axes": axes,
-        "frame_symbols": frame_syms,
+            ops += 3 * sympy.count_ops(e)
+        printed_steps.append({"temps": printed_temps, "frame": [printer.doprint(e) for e in reduced]})
+    stage = chain.stages[i]
+    code = {
+        "index": i,
+        "name": stage.name,
+        "joint": stage.joint,
+        # the joint frame is the frame after the `pre` step (or before any step when pre is the identity)
+        "axis": "_Z",
+        "origin": "_P",
+        "steps": printed_steps,
+        "axis_after": 1 if pre_step else 0,
     }
+    return code, free, ops
 
 
 def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
-    """Context of the composed module: the recursion, and J from the joint axes and origins."""
+    """Context of the composed module: the recursion over column vectors, and J from the joint axes."""
     printer = KernelPrinter()
     names = sympy.numbered_symbols("_x")
-    frames = _recursion(chain, model, printer, names, with_axes=False)
-    names = sympy.numbered_symbols("_x")
-    jac = _recursion(chain, model, printer, names, with_axes=True)
-    f = jac["frame_symbols"]
-    p = sympy.Matrix([f[9], f[10], f[11]])
-    entries: list[tuple[str, sympy.Expr]] = []
-    for i, (terms, axis) in enumerate(zip(model.stages, jac["axes"])):
-        z = sympy.Matrix(axis[:3])
-        o = sympy.Matrix(axis[3:])
-        if terms.joint == "revolute":
-            v = z.cross(p - o) * terms.rate
-            w = z * terms.rate
-        else:
-            v = z * terms.rate
-            w = sympy.zeros(3, 1)
-        for r in range(3):
-            entries.append((f"{r}, {i}", v[r]))
-            entries.append((f"{r + 3}, {i}", w[r]))
-    entries.sort(key=lambda item: tuple(int(x) for x in item[0].split(", ")))
-    exprs = [e for _, e in entries]
-    temps, reduced = sympy.cse(exprs, symbols=names, order="canonical")
-    column_temps = [(printer.doprint(s_), printer.doprint(v_)) for s_, v_ in temps]
-    varying: set[sympy.Basic] = set(chain.symbols) | set(f) | {s for axis in jac["axes"] for s in axis} | {s_ for s_, _ in temps}
-    fixed_entries, block_entries = [], []
-    for (index, _), e in zip(entries, reduced):
-        if e.free_symbols & varying:
-            block_entries.append((index, printer.doprint(e)))
-        else:
-            fixed_entries.append((index, printer.doprint(e)))
-    extra = set()
-    for e in [*reduced, *(v_ for _, v_ in temps)]:
-        extra |= e.free_symbols
-    params = set(jac["parameters"]) | {n for n, s_ in zip(chain.parameters, chain.parameter_symbols) if s_ in extra}
-    jac["parameters"] = [n for n in chain.parameters if n in params]
-    jac["column_temps"] = column_temps
-    jac["entries"] = block_entries
-    jac["fixed_entries"] = fixed_entries
-    jac["ops"] += sum(sympy.count_ops(v_) for _, v_ in temps) + sum(sympy.count_ops(e) for e in reduced)
-    for key in ("axes", "frame_symbols"):
-        jac.pop(key)
-        frames.pop(key)
-    return {"frames": frames, "jacobian": jac, "frame_names": list(FRAME_NAMES), "cost": int(jac["ops"])}
+    stages = []
+    free: set[sympy.Basic] = set()
+    ops = 0
+    for i, terms in enumerate(model.stages):
+        code, f, o = _stage_code(chain, i, terms, printer, names)
+        stages.append(code)
+        free |= f
+        ops += o
+    rates = []
+    for i, terms in enumerate(model.stages):
+        free |= terms.rate.free_symbols
+        rates.append(printer.doprint(terms.rate))
+    ops += 12 * chain.n
+    jac = {
+        "stages": stages,
+        "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
+        "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
+        "rates": rates,
+        "unit_rates": all(r == sympy.Integer(1) for r in (t.rate for t in model.stages)),
+        "revolute": [i for i, s in enumerate(chain.stages) if s.joint == "revolute"],
+        "prismatic": [i for i, s in enumerate(chain.stages) if s.joint == "prismatic"],
+    }
+    return {"jacobian": jac, "cost": int(ops)}
 
 
 def _environment() -> jinja2.Environment:
