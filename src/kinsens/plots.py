@@ -265,6 +265,8 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
         return tuple(s.variable for s in chain.stages if s.symbol in free_b)
     # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
     model = derive(chain, simplify=False)
+    if not model.is_closed:  # composed form: nothing to read off, every variable may matter
+        return model.dependencies()
     half = model.jacobian_v if info.half == "v" else model.jacobian_w
     free: set[sympy.Symbol] = set()
     for j, stage in enumerate(chain.stages):

@@ -60,7 +60,7 @@ from kinsens.core.fileio import check_output, read_regular, write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, error_slots, load_chain
 from kinsens.model.expr import is_identifier
-from kinsens.model.symbolic import derive, error_jacobian
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -80,9 +80,9 @@ __all__ = [
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
-CODEGEN_VERSION = 1
+CODEGEN_VERSION = 2
 #: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
-TEMPLATES = ("header.py.j2", "kernel.py.j2")
+TEMPLATES = ("header.py.j2", "kernel.py.j2", "kernel_composed.py.j2", "_helpers.py.j2", "_macros.py.j2")
 #: Names a chain may not use because the generated code needs them.
 RESERVED_NAMES = frozenset({"numpy"})
 _HEADER_KEYS = ("source-hash", "kernel-hash", "body-hash")
@@ -332,6 +332,7 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
         elif e != 0:  # the fixed part starts at zero
             fixed_entries.append((index, printer.doprint(e)))
     return {
+        "ops": sum(sympy.count_ops(v) for _, v in temps) + sum(sympy.count_ops(e) for e in reduced),
         "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
         "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
         "fixed_temps": fixed_temps,
@@ -343,16 +344,70 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
     }
 
 
-def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
+def _context(chain: Chain, simplify: bool, form: str = "auto") -> dict[str, Any]:
+    """Template context and template name of *chain*'s module (closed or composed form).
+
+    With ``form="auto"`` the closed form is used when it exists and its Jacobian
+    costs no more operations (after cse) than the composed recursion's; the
+    choice is a deterministic operation count, so the text is the same on any
+    machine.  ``"closed"`` or ``"composed"`` force a form (tests, benchmarks).
+    """
+    if form not in ("auto", "closed", "composed"):
+        raise ValueError(f"form must be 'auto', 'closed' or 'composed', got {form!r}")
     _check_names(chain)
     model = derive(chain, simplify=simplify)
-    printer = KernelPrinter()
+    composed = _composed_context(chain, model)
+    if form == "closed":
+        model.require_closed("a closed-form kernel")
+        closed = _closed_context(chain, model, simplify)
+        closed["form_reason"] = f"closed (forced; cost {closed['cost']} operations, composed {composed['cost']})"
+        return {**closed, **_common(chain, simplify), "template": "kernel.py.j2"}
+    if form == "composed":
+        composed["form_reason"] = f"composed (forced; cost {composed['cost']} operations)"
+        return {**composed, **_common(chain, simplify), "template": "kernel_composed.py.j2"}
+    if model.is_closed:
+        closed = _closed_context(chain, model, simplify)
+        closed_ops, composed_ops = closed["cost"], composed["cost"]
+        if closed_ops <= composed_ops:
+            closed["form_reason"] = f"closed (cost {closed_ops} operations; composed {composed_ops})"
+            return {**closed, **_common(chain, simplify), "template": "kernel.py.j2"}
+        reason = f"composed (cost {composed_ops} operations; closed {closed_ops})"
+    else:
+        reason = f"composed (closed form over {MAX_TRANSFORM_OPS} operations per frame)"
+    composed["form_reason"] = reason
+    return {**composed, **_common(chain, simplify), "template": "kernel_composed.py.j2"}
+
+
+def _common(chain: Chain, simplify: bool) -> dict[str, Any]:
+    return {
+        "chain_name": chain.name,
+        "chain_file": _display_file(chain),
+        "n": chain.n,
+        "variables": list(chain.variables),
+        "stages": list(chain.stage_names),
+        "parameters": [(name, repr(float(value))) for name, value in chain.parameters.items()],
+        "structure_hash": chain.structure_hash(),
+        "kernel_hash": kernel_hash(chain, simplify),
+        "source_hash": source_hash(chain, simplify),
+        "kinsens_version": __version__,
+        "sympy_version": sympy.__version__,
+    }
+
+
+def _cost(fn: dict[str, Any]) -> int:
+    return int(fn["ops"])
+
+
+def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any]:
+    """Context of the closed-form module: one cse pass per function over its closed-form entries."""
+    printer = KernelPrinter(scalars=frozenset(chain.parameters))
     n = chain.n
+    assert model.position is not None and model.rotation is not None
     position = [(f"{i}", model.position[i, 0]) for i in range(3)]
     rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
     jac = model.jacobian
     jacobian = [(f"{i}, {j}", jac[i, j]) for i in range(6) for j in range(n)]
-    dh_rows = [(f"{i}, {k}", getattr(st, key)) for i, st in enumerate(chain.stages) for k, key in enumerate(("a", "alpha", "d", "theta"))]
+    dh_rows = _dh_row_outputs(chain)
     ejac = error_jacobian(model, simplify=simplify)
     error_jac = [(f"{i}, {j}", ejac[i, j]) for i in range(6) for j in range(6 * n)]
     blocks = [
@@ -385,28 +440,113 @@ def _context(chain: Chain, simplify: bool) -> dict[str, Any]:
             }
         )
     sigma_fn["blocks"] = sigma_blocks
+    jacobian_fn = _function(chain, printer, jacobian)
     return {
-        "chain_name": chain.name,
-        "chain_file": _display_file(chain),
-        "n": n,
-        "variables": list(chain.variables),
-        "stages": list(chain.stage_names),
-        "parameters": [(name, repr(float(value))) for name, value in chain.parameters.items()],
-        "structure_hash": chain.structure_hash(),
-        "kernel_hash": kernel_hash(chain, simplify),
-        "source_hash": source_hash(chain, simplify),
         "sigma_enumerated": max(len(block.generators) for block in blocks),
         "rho_names": [s.name for s in rho_symbols(chain)],
         "position": _function(chain, printer, position),
         "rotation": _function(chain, printer, rotation),
-        "jacobian": _function(chain, printer, jacobian),
+        "jacobian": jacobian_fn,
         "error_jacobian": _function(chain, printer, error_jac),
         "dh_rows": _function(chain, printer, dh_rows),
         "convention": chain.convention,
         "error_slots": [list(error_slots(s.joint)) for s in chain.stages],
         "sigma": sigma_fn,
-        "kinsens_version": __version__,
-        "sympy_version": sympy.__version__,
+        "cost": _cost(jacobian_fn),
+    }
+
+
+#: Names of the running frame's columns in composed kernels: x, y, z axes and origin, each (3, B).
+COLUMN_NAMES = ("_X", "_Y", "_Z", "_P")
+
+
+def _stage_code(
+    chain: Chain, i: int, terms: Any, printer: KernelPrinter, names: Any
+) -> tuple[dict[str, Any], set[sympy.Basic], int]:
+    """Printed update of the running frame by stage *i*, in factor steps.
+
+    The frame is held as four column vectors ``_X, _Y, _Z, _P`` (each a (3, B)
+    array, or (3, 1) while constant: x, y, z axes and origin in frame 0; the
+    recursion starts from the identity).  A stage multiplies it by
+    ``A = pre Rz(theta) Tz(d) post``; each factor is its own step whose new
+    columns are linear combinations of the old ones with coefficients read off
+    the factor (zero coefficients dropped symbolically), so the printed code is
+    small and works on the three rows at once, and sympy cannot distribute a
+    coefficient over a sum the next factor reuses.  The frame after the motion
+    step is the stage's joint frame (standard D-H: ``F_{i-1} Rz Tz``; modified:
+    frame i): its z is the joint axis, and the stage's error twist acts there.
+    """
+    cols = [sympy.Symbol(n) for n in COLUMN_NAMES]
+    motion = sympy.Matrix(
+        [
+            [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
+            [sympy.sin(terms.theta), sympy.cos(terms.theta), 0, 0],
+            [0, 0, 1, terms.d],
+            [0, 0, 0, 1],
+        ]
+    )
+    factors = [(sympy.Matrix(terms.pre), False), (motion, True), (sympy.Matrix(terms.post), False)]
+    free: set[sympy.Basic] = set()
+    ops = 0
+    steps = []
+    for m, is_motion in factors:
+        if m == sympy.eye(4):
+            continue
+        new = [sum((cols[j] * m[j, k] for j in range(3)), sympy.Integer(0)) for k in range(4)]
+        new[3] = new[3] + cols[3]
+        temps, reduced = sympy.cse(new, symbols=names, order="canonical")
+        printed_temps = []
+        for sym, value in temps:
+            free |= value.free_symbols
+            ops += sympy.count_ops(value) * (3 if value.free_symbols & set(cols) else 1)
+            printed_temps.append((printer.doprint(sym), printer.doprint(value)))
+        for e in reduced:
+            free |= e.free_symbols
+            ops += 3 * sympy.count_ops(e)
+        steps.append({"temps": printed_temps, "frame": [printer.doprint(e) for e in reduced], "joint": is_motion})
+    stage = chain.stages[i]
+    return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps}, free, ops
+
+
+def _dh_row_outputs(chain: Chain) -> list[tuple[str, sympy.Expr]]:
+    """The D-H entries (a, alpha, d, theta) of every stage, as outputs of a generated function."""
+    return [(f"{i}, {k}", getattr(st, key)) for i, st in enumerate(chain.stages) for k, key in enumerate(("a", "alpha", "d", "theta"))]
+
+
+def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
+    """Context of the composed module: the recursion over column vectors, J and the error Jacobian
+    from the joint frames, and the D-H rows."""
+    printer = KernelPrinter(scalars=frozenset(chain.parameters))
+    names = sympy.numbered_symbols("_x")
+    stages = []
+    free: set[sympy.Basic] = set()
+    ops = 0
+    for i, terms in enumerate(model.stages):
+        code, f, o = _stage_code(chain, i, terms, printer, names)
+        stages.append(code)
+        free |= f
+        ops += o
+    rates = []
+    for i, terms in enumerate(model.stages):
+        free |= terms.rate.free_symbols
+        rates.append(printer.doprint(terms.rate))
+    ops += 12 * chain.n
+    jac = {
+        "slots": [list(error_slots(s.joint)) for s in chain.stages],
+        "stages": stages,
+        "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
+        "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
+        "rates": rates,
+        "unit_rates": all(r == sympy.Integer(1) for r in (t.rate for t in model.stages)),
+        "revolute": [i for i, s in enumerate(chain.stages) if s.joint == "revolute"],
+        "prismatic": [i for i, s in enumerate(chain.stages) if s.joint == "prismatic"],
+    }
+    return {
+        "jacobian": jac,
+        "dh_rows": _function(chain, printer, _dh_row_outputs(chain)),
+        "convention": chain.convention,
+        "error_slots": jac["slots"],
+        "cost": int(ops),
     }
 
 
@@ -421,7 +561,7 @@ def _environment() -> jinja2.Environment:
     )
 
 
-def render(chain: Chain, simplify: bool | None = None) -> str:
+def render(chain: Chain, simplify: bool | None = None, *, form: str = "auto") -> str:
     """The full text of *chain*'s kernel module (header + body).
 
     Parameters
@@ -430,6 +570,10 @@ def render(chain: Chain, simplify: bool | None = None) -> str:
         A validated chain.
     simplify : bool, optional
         Generate from simplified expressions (default: :func:`default_simplify`).
+    form : {"auto", "closed", "composed"}, default "auto"
+        Kernel form: closed-form entries, or a forward recursion over the
+        stages; ``"auto"`` picks by operation count (see :func:`_context`) and
+        records the choice in the header (``kernel-form``).
 
     Returns
     -------
@@ -437,9 +581,9 @@ def render(chain: Chain, simplify: bool | None = None) -> str:
         Python source importing numpy only.
     """
     simplify = default_simplify(chain) if simplify is None else simplify
-    ctx = _context(chain, simplify)
+    ctx = _context(chain, simplify, form)
     env = _environment()
-    body = env.get_template("kernel.py.j2").render(**ctx)
+    body = env.get_template(ctx["template"]).render(**ctx)
     if not body.endswith("\n"):
         body += "\n"
     header = env.get_template("header.py.j2").render(**ctx, body_hash=_sha256(body))
