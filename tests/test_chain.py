@@ -179,8 +179,8 @@ def test_messages_escape_control_characters():
     with pytest.raises(ChainError) as info:
         parse_chain('"\\u001b[2Jx\\ty\\nz" = 1\nname = "a"\n', "f.toml")
     message = str(info.value)
-    assert message == "f.toml: \\x1b[2Jx\\ty z: unknown key (allowed: base_rotation, convention, description, " \
-                      "name, parameters, scenarios, stages)"
+    assert message == "f.toml: \\x1b[2Jx\\ty z: unknown key (allowed: base, base_rotation, convention, description, " \
+                      "name, parameters, scenarios, stages, tool)"
     assert message.isprintable()
 
 
@@ -193,7 +193,7 @@ def test_pole_between_the_sampled_points_is_refused():
             "variable": "q",
             "a": "0",
             "alpha": "0",
-            "d": "1/(q - 3/100)",
+            "d": "1 mm * 1 mm/(q - 3/100)",
             "theta": "0",
             "range": ["0 m", "0.1 m"],
             "repeatability": "1 um",

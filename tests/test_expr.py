@@ -55,7 +55,7 @@ def test_decimals_are_exact():
     [
         ("__import__('os').system('echo hi')", "call"),
         ("print(1)", "call"),
-        ("sin(theta_t)", "call"),
+        ("exp(theta_t)", "call"),
         ("l1.real", "attribute"),
         ("().__class__.__bases__[0]", "subscripting"),
         ("().__class__", "attribute"),

@@ -79,7 +79,7 @@ def check_parse(text):
         assert not result.has(sympy.I, sympy.zoo, sympy.nan, sympy.oo)
 
 
-watched_parse("pi/2 + q")  # warm up sympy's lazy imports outside the watched calls
+watched_parse("pi/2 + q + 1 mm")  # warm up sympy's lazy imports and the unit registry outside the watched calls
 
 
 def test_the_audit_hook_sees_execution():

@@ -1,4 +1,4 @@
-"""Chain specifications: a stack of stages declared as a D-H table in TOML.
+"""Chain specifications: a stack of stages declared as a D-H table or as a stack in TOML.
 
 :func:`load_chain` reads and validates a whole chain file into a frozen
 :class:`Chain` of :class:`Stage` records.  Nothing downstream re-validates:
@@ -28,8 +28,8 @@ from typing import Any, Literal
 import sympy
 
 from kinsens.core.errors import ChainError, UsageError
-from kinsens.model.expr import is_identifier, parse_expression, symbol
-from kinsens.model.units import parse_quantity
+from kinsens.model.expr import ANGLE, LENGTH, is_identifier, parse_expression, symbol
+from kinsens.model.units import parse_any_quantity, parse_quantity
 
 __all__ = [
     "Stage",
@@ -48,6 +48,8 @@ __all__ = [
 
 Joint = Literal["prismatic", "revolute"]
 Convention = Literal["standard", "modified"]
+#: The 4 x 4 identity: the default base and tool transforms.
+IDENTITY4 = sympy.ImmutableMatrix(sympy.eye(4))
 
 #: Built-in chain name -> file name in ``kinsens/chains``.
 BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
@@ -66,8 +68,11 @@ MAX_FILE_BYTES = 1 << 20
 MAX_MAGNITUDE = 1e6
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
-_TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios"}
+_TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios", "tool", "base"}
 _STAGE_KEYS = ("name", "joint", "variable", "a", "alpha", "d", "theta", "range", "repeatability")
+_STACK_KEYS = ("name", "joint", "variable", "origin", "rpy", "axis", "range", "repeatability")
+_STACK_OPTIONAL = ("origin", "rpy")
+_PLACEMENT_KEYS = ("origin", "rpy")
 _DH_KEYS = ("a", "alpha", "d", "theta")
 
 
@@ -135,6 +140,23 @@ class Chain:
         Free text.
     source : str or None
         The file the chain was read from (``None`` when built in memory).
+    base_transform : sympy.ImmutableMatrix
+        4 x 4 exact pose of D-H frame 0 in the model frame (``[base]`` of a
+        D-H chain; for a stack chain, D-H frame 0 in the stack's base frame).
+        Identity by default.  :func:`~kinsens.model.symbolic.derive` multiplies it in.
+    tool_transform : sympy.ImmutableMatrix
+        4 x 4 exact pose of the tool frame relative to the last D-H frame
+        (``[tool]``); identity by default.
+    stage_frames : tuple of sympy.ImmutableMatrix
+        For a stack chain, per stage the constant 4 x 4 pose of the stage's
+        own frame relative to the D-H frame that moves with it; empty for a
+        D-H chain (its stage frames are the D-H frames).
+    parameter_exact : Mapping[str, sympy.Expr]
+        Exact SI values of the parameters (``"25 mm"`` -> 1/40).
+    parameter_dimensions : Mapping[str, str]
+        ``"length"``, ``"angle"`` or ``"number"`` per parameter.
+    layout : {"dh", "stack"}
+        How the file described the chain.
     """
 
     name: str
@@ -145,6 +167,12 @@ class Chain:
     base_rotation: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
     description: str = ""
     source: str | None = None
+    base_transform: sympy.ImmutableMatrix = IDENTITY4
+    tool_transform: sympy.ImmutableMatrix = IDENTITY4
+    stage_frames: tuple[sympy.ImmutableMatrix, ...] = ()
+    parameter_exact: Mapping[str, sympy.Expr] = field(default_factory=lambda: MappingProxyType({}))
+    parameter_dimensions: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    layout: Literal["dh", "stack"] = "dh"
 
     def __hash__(self) -> int:
         return hash(
@@ -157,8 +185,18 @@ class Chain:
                 self.base_rotation,
                 self.description,
                 self.source,
+                self.base_transform,
+                self.tool_transform,
+                self.stage_frames,
+                self.layout,
             )
         )
+
+    def exact_parameter(self, name: str) -> sympy.Expr:
+        """Exact SI value of parameter *name* (the decimal of its double when none was recorded)."""
+        if name in self.parameter_exact:
+            return self.parameter_exact[name]
+        return sympy.Rational(repr(float(self.parameters[name])))
 
     # ---- lookups -------------------------------------------------------
     @property
@@ -260,7 +298,9 @@ class Chain:
         problem = numeric_problem(self.stages, params)
         if problem:
             raise UsageError(f"chain {self.name} with {key_values(values)}: {problem[0]}: {problem[1]}")
-        return dataclasses.replace(self, parameters=MappingProxyType(params))
+        exact = dict(self.parameter_exact)
+        exact.update({k: sympy.Rational(repr(float(v))) for k, v in values.items()})
+        return dataclasses.replace(self, parameters=MappingProxyType(params), parameter_exact=MappingProxyType(exact))
 
     def with_repeatabilities(self, values: Mapping[str, float]) -> Chain:
         """A copy with the repeatabilities (SI) of some stages replaced."""
@@ -286,7 +326,13 @@ class Chain:
             tuple(self.parameters),
             tuple((st.name, st.joint, st.variable, st.a, st.alpha, st.d, st.theta) for st in self.stages),
         )
-        return json.loads(_structure_text(key))
+        data = json.loads(_structure_text(key))
+        # recorded only when present, so D-H chains without them keep their hash
+        if self.base_transform != IDENTITY4:
+            data["base_transform"] = sympy.srepr(self.base_transform)
+        if self.tool_transform != IDENTITY4:
+            data["tool_transform"] = sympy.srepr(self.tool_transform)
+        return data
 
     def canonical(self) -> dict[str, Any]:
         """Canonical content of the whole chain (structure plus values)."""
@@ -467,10 +513,16 @@ class _Validator:
             raise self.fail("name", "must be 1-64 characters of letters, digits and _ . + - starting with a letter or digit")
         description = self.expect(data.get("description", ""), str, "description", "a string")
         convention = self.expect(data.get("convention", "standard"), str, "convention", "a string")
-        if convention not in ("standard", "modified"):
-            raise self.fail("convention", f'must be "standard" or "modified", got {convention!r}')
+        if convention not in ("standard", "modified", "stack"):
+            raise self.fail("convention", f'must be "standard", "modified" or "stack", got {convention!r}')
+        if convention == "stack" and "base_rotation" in data:
+            raise self.fail("base_rotation", "a stack chain's frame 0 is its base frame: place the first stage with its origin and rpy")
+        if convention == "stack" and "base" in data:
+            raise self.fail("base", "a stack chain's frame 0 is its base frame: place the first stage with its origin and rpy")
+        if "base_rotation" in data and "base" in data:
+            raise self.fail("base", "give either [base] or base_rotation, not both")
         base_rotation = self.rotation(data.get("base_rotation"))
-        parameters = self.parameters(data.get("parameters", {}))
+        parameters, exact, pdims = self.parameters(data.get("parameters", {}))
         if "stages" not in data:
             raise self.fail("stages", "missing required key")
         raw_stages = self.expect(data["stages"], list, "stages", "an array of tables ([[stages]])")
@@ -478,11 +530,16 @@ class _Validator:
             raise self.fail("stages", "a chain needs at least one stage")
         if len(raw_stages) > MAX_STAGES:
             raise self.fail("stages", f"more than {MAX_STAGES} stages")
-        stages: list[Stage] = []
         names: set[str] = set()
         variables: set[str] = set()
+        placed: list[tuple[Any, ...]] = []
+        stages: list[Stage] = []
         for i, raw in enumerate(raw_stages):
-            stage = self.stage(raw, i, parameters)
+            if convention == "stack":
+                stage, placement = self.stack_stage(raw, i, parameters, pdims, exact)
+                placed.append(placement)
+            else:
+                stage = self.stage(raw, i, parameters, pdims)
             if stage.name in names:
                 raise self.fail(f"stages[{i}].name", f"duplicate stage name {stage.name!r}")
             if stage.variable in variables:
@@ -490,10 +547,20 @@ class _Validator:
             names.add(stage.name)
             variables.add(stage.variable)
             stages.append(stage)
+        tool = self.placement(data.get("tool"), "tool", parameters, pdims, exact) if "tool" in data else IDENTITY4
+        base = self.placement(data.get("base"), "base", parameters, pdims, exact) if "base" in data else IDENTITY4
+        stage_frames: tuple[sympy.ImmutableMatrix, ...] = ()
+        if convention == "stack":
+            stages, base, tool, stage_frames = self.convert_stack(stages, placed, tool)
+            convention = "standard"
         scenarios = self.scenarios(data.get("scenarios", {}), names)
         problem = numeric_problem(stages, parameters)
         if problem:
             raise self.fail(*problem)
+        for where, matrix in (("base", base), ("tool", tool)):
+            problem = _transform_problem(matrix, exact)
+            if problem:
+                raise self.fail(where, problem)
         return Chain(
             name=name,
             stages=tuple(stages),
@@ -503,7 +570,162 @@ class _Validator:
             base_rotation=base_rotation,
             description=description,
             source=self.file,
+            base_transform=base,
+            tool_transform=tool,
+            stage_frames=stage_frames,
+            parameter_exact=MappingProxyType(exact),
+            parameter_dimensions=MappingProxyType(pdims),
+            layout="stack" if placed else "dh",
         )
+
+    # ---- stacks, tool and base ---------------------------------------------
+    def vector(
+        self, value: Any, where: str, dimension: str, allowed: set[str], pdims: Mapping[str, str]
+    ) -> tuple[sympy.Expr, ...]:
+        """Three expressions of one dimension (origin: lengths, rpy: angles)."""
+        items = self.expect(value, list, where, f"an array of 3 {dimension}s")
+        if len(items) != 3:
+            raise self.fail(where, f"must hold 3 {dimension}s, got {len(items)}")
+        dims = _name_dims(pdims)
+        return tuple(
+            parse_expression(x, allowed, file=self.file, where=f"{where}[{k}]", dimension=dimension, dimensions=dims)
+            for k, x in enumerate(items)
+        )
+
+    def placement(
+        self,
+        value: Any,
+        where: str,
+        parameters: Mapping[str, float],
+        pdims: Mapping[str, str],
+        exact: Mapping[str, sympy.Expr],
+    ) -> sympy.ImmutableMatrix:
+        """``[tool]`` or ``[base]``: ``Trans(origin) * RPY(rpy)`` as an exact 4 x 4 matrix."""
+        from kinsens.model.stack import rpy_matrix, simp, translation
+
+        table = self.expect(value, dict, where, "a table with origin and rpy")
+        for key in table:
+            if key not in _PLACEMENT_KEYS:
+                raise self.fail(f"{where}.{key}", f"unknown key (allowed: {', '.join(_PLACEMENT_KEYS)})")
+        allowed = set(parameters)
+        origin = self.vector(table.get("origin", [0, 0, 0]), f"{where}.origin", "length", allowed, pdims)
+        rpy = self.vector(table.get("rpy", [0, 0, 0]), f"{where}.rpy", "angle", allowed, pdims)
+        for key, values in (("origin", origin), ("rpy", rpy)):
+            for k, e in enumerate(values):
+                problem = _value_problem(e, exact)
+                if problem:
+                    raise self.fail(f"{where}.{key}[{k}]", problem)
+        return sympy.ImmutableMatrix((translation(origin) * rpy_matrix(rpy)).applyfunc(simp))
+
+    def stack_stage(
+        self,
+        raw: Any,
+        i: int,
+        parameters: Mapping[str, float],
+        pdims: Mapping[str, str],
+        exact: Mapping[str, sympy.Expr],
+    ) -> tuple[Stage, tuple[Any, ...]]:
+        """One stage of a stack chain: a placeholder Stage (D-H rows filled in later) and its placement."""
+        at = f"stages[{i}]"
+        raw = self.expect(raw, dict, at, "a table")
+        for key in raw:
+            if key not in _STACK_KEYS:
+                raise self.fail(f"{at}.{key}", f"unknown key (allowed in a stack stage: {', '.join(_STACK_KEYS)})")
+        for key in _STACK_KEYS:
+            if key not in raw and key not in _STACK_OPTIONAL:
+                raise self.fail(f"{at}.{key}", "missing required key")
+        name, joint, variable = self.identity(raw, at, parameters)
+        origin = self.vector(raw.get("origin", [0, 0, 0]), f"{at}.origin", "length", set(parameters), pdims)
+        # the rotations must be constant: which axes are parallel or intersect decides the D-H table
+        rpy = self.vector(raw.get("rpy", [0, 0, 0]), f"{at}.rpy", "angle", set(), {})
+        for key, values in (("origin", origin), ("rpy", rpy)):
+            for k, e in enumerate(values):
+                problem = _value_problem(e, exact)
+                if problem:
+                    raise self.fail(f"{at}.{key}[{k}]", problem)
+        axis = self.axis(raw["axis"], f"{at}.axis")
+        lo, hi, rep = self.travel(raw, at, joint)
+        var = symbol(variable)
+        zero = sympy.Integer(0)
+        stage = Stage(
+            name=name, joint=joint, variable=variable, range=(lo, hi), repeatability=rep,  # type: ignore[arg-type]
+            a=zero, alpha=zero, d=var if joint == "prismatic" else zero, theta=var if joint == "revolute" else zero,
+        )
+        return stage, (joint, var, origin, rpy, axis)
+
+    def axis(self, value: Any, where: str) -> tuple[sympy.Expr, ...]:
+        """A joint axis: 3 numbers (or pure-number expressions), not all zero; normalized exactly."""
+        items = self.expect(value, list, where, "an array of 3 numbers")
+        if len(items) != 3:
+            raise self.fail(where, f"must hold 3 numbers, got {len(items)}")
+        comps = []
+        for k, x in enumerate(items):
+            if isinstance(x, str):
+                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
+            else:
+                self.expect(x, (int, float), f"{where}[{k}]", "a number")
+                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
+            if abs(float(e)) > MAX_MAGNITUDE:
+                raise self.fail(f"{where}[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g}")
+            comps.append(e)
+        norm2 = sympy.expand(sum(c * c for c in comps))
+        if norm2 == 0 or float(norm2) < 1e-24:
+            raise self.fail(where, "the axis is the zero vector")
+        norm = sympy.sqrt(norm2)
+        return tuple(sympy.radsimp(c / norm) for c in comps)
+
+    def convert_stack(
+        self, stages: list[Stage], placed: list[tuple[Any, ...]], tool: sympy.ImmutableMatrix
+    ) -> tuple[list[Stage], sympy.ImmutableMatrix, sympy.ImmutableMatrix, tuple[sympy.ImmutableMatrix, ...]]:
+        """The equivalent standard D-H rows, base and tool transforms of a stack."""
+        from kinsens.model.stack import StackError, equivalent_dh, stack_lines
+
+        lines, tool_frame = stack_lines(placed, sympy.Matrix(tool))
+        try:
+            table = equivalent_dh(lines, tool_frame, "standard", [s.name for s in stages])
+        except StackError as exc:
+            raise self.fail("stages", str(exc)) from None
+        rows = [
+            dataclasses.replace(st, a=a, alpha=alpha, d=d, theta=theta)
+            for st, (a, alpha, d, theta) in zip(stages, table.rows)
+        ]
+        return rows, table.base, table.tool, table.stage_frames
+
+    def identity(self, raw: Mapping[str, Any], at: str, parameters: Mapping[str, float]) -> tuple[str, str, str]:
+        """Name, joint kind and variable of a stage, checked."""
+        name = self.expect(raw["name"], str, f"{at}.name", "a string")
+        if not is_identifier(name):
+            raise self.fail(f"{at}.name", f"stage name {name!r} is not an identifier (letters, digits, _)")
+        joint = self.expect(raw["joint"], str, f"{at}.joint", "a string")
+        if joint not in ("prismatic", "revolute"):
+            raise self.fail(f"{at}.joint", f'must be "prismatic" or "revolute", got {joint!r}')
+        variable = self.expect(raw["variable"], str, f"{at}.variable", "a string")
+        if not is_identifier(variable):
+            raise self.fail(f"{at}.variable", f"variable name {variable!r} is not an identifier (letters, digits, _; not pi)")
+        if variable in parameters:
+            raise self.fail(f"{at}.variable", f"variable {variable!r} has the name of a parameter")
+        return name, joint, variable
+
+    def travel(self, raw: Mapping[str, Any], at: str, joint: str) -> tuple[float, float, float]:
+        """Range ends and repeatability of a stage, SI."""
+        dimension: Literal["length", "angle"] = "length" if joint == "prismatic" else "angle"
+        rng = self.expect(raw["range"], list, f"{at}.range", "an array [low, high] of two quantities")
+        if len(rng) != 2:
+            raise self.fail(f"{at}.range", "must be [low, high]")
+        lo = parse_quantity(rng[0], dimension, file=self.file, where=f"{at}.range[0]")
+        hi = parse_quantity(rng[1], dimension, file=self.file, where=f"{at}.range[1]")
+        if not lo < hi:
+            raise self.fail(f"{at}.range", "low must be less than high")
+        unit = "m" if dimension == "length" else "rad"
+        for k, end in enumerate((lo, hi)):
+            if abs(end) > MAX_MAGNITUDE:
+                raise self.fail(f"{at}.range[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g} {unit}")
+        rep = parse_quantity(raw["repeatability"], dimension, file=self.file, where=f"{at}.repeatability")
+        if not rep > 0:
+            raise self.fail(f"{at}.repeatability", "must be positive")
+        if rep > MAX_MAGNITUDE:
+            raise self.fail(f"{at}.repeatability", f"larger than {MAX_MAGNITUDE:g} {unit}")
+        return lo, hi, rep
 
     def rotation(self, value: Any) -> tuple[tuple[float, ...], ...]:
         where = "base_rotation"
@@ -538,19 +760,22 @@ class _Validator:
             raise self.fail(where, "is a reflection (determinant -1), not a rotation")
         return tuple(matrix)
 
-    def parameters(self, value: Any) -> dict[str, float]:
-        table = self.expect(value, dict, "parameters", "a table of lengths")
+    def parameters(self, value: Any) -> tuple[dict[str, float], dict[str, sympy.Expr], dict[str, str]]:
+        table = self.expect(value, dict, "parameters", "a table of lengths, angles or numbers")
         params: dict[str, float] = {}
+        exact: dict[str, sympy.Expr] = {}
+        dims: dict[str, str] = {}
         for key, text in table.items():
             where = f"parameters.{key}"
             if not is_identifier(key):
                 raise self.fail(where, "parameter name must be an identifier (letters, digits, _; not a keyword or pi)")
-            params[key] = parse_quantity(text, "length", file=self.file, where=where)
-            if abs(params[key]) > MAX_MAGNITUDE:
-                raise self.fail(where, f"magnitude larger than {MAX_MAGNITUDE:g} m")
-        return params
+            exact[key], dims[key] = parse_any_quantity(text, file=self.file, where=where)
+            params[key] = float(exact[key])
+            if not math.isfinite(params[key]) or abs(params[key]) > MAX_MAGNITUDE:
+                raise self.fail(where, f"magnitude larger than {MAX_MAGNITUDE:g} (SI)")
+        return params, exact, dims
 
-    def stage(self, raw: Any, i: int, parameters: Mapping[str, float]) -> Stage:
+    def stage(self, raw: Any, i: int, parameters: Mapping[str, float], pdims: Mapping[str, str] | None = None) -> Stage:
         at = f"stages[{i}]"
         raw = self.expect(raw, dict, at, "a table")
         for key in raw:
@@ -559,20 +784,16 @@ class _Validator:
         for key in _STAGE_KEYS:
             if key not in raw:
                 raise self.fail(f"{at}.{key}", "missing required key")
-        name = self.expect(raw["name"], str, f"{at}.name", "a string")
-        if not is_identifier(name):
-            raise self.fail(f"{at}.name", f"stage name {name!r} is not an identifier (letters, digits, _)")
-        joint = self.expect(raw["joint"], str, f"{at}.joint", "a string")
-        if joint not in ("prismatic", "revolute"):
-            raise self.fail(f"{at}.joint", f'must be "prismatic" or "revolute", got {joint!r}')
-        variable = self.expect(raw["variable"], str, f"{at}.variable", "a string")
-        if not is_identifier(variable):
-            raise self.fail(f"{at}.variable", f"variable name {variable!r} is not an identifier (letters, digits, _; not pi)")
-        if variable in parameters:
-            raise self.fail(f"{at}.variable", f"variable {variable!r} has the name of a parameter")
+        name, joint, variable = self.identity(raw, at, parameters)
         allowed = set(parameters) | {variable}
+        dims = _name_dims(pdims or {})
+        dims[variable] = LENGTH if joint == "prismatic" else ANGLE
         exprs = {
-            key: parse_expression(raw[key], allowed, file=self.file, where=f"{at}.{key}") for key in _DH_KEYS
+            key: parse_expression(
+                raw[key], allowed, file=self.file, where=f"{at}.{key}",
+                dimension="length" if key in ("a", "d") else "angle", dimensions=dims,
+            )
+            for key in _DH_KEYS
         }
         own = "d" if joint == "prismatic" else "theta"
         var = symbol(variable)
@@ -583,23 +804,7 @@ class _Validator:
                 raise self.fail(f"{at}.{key}", f"variable {variable!r} may appear only in {own} (a {joint} joint)")
         if sympy.diff(exprs[own], var) == 0:
             raise self.fail(f"{at}.{own}", f"{own} does not depend on {variable!r}")
-        dimension: Literal["length", "angle"] = "length" if joint == "prismatic" else "angle"
-        rng = self.expect(raw["range"], list, f"{at}.range", "an array [low, high] of two quantities")
-        if len(rng) != 2:
-            raise self.fail(f"{at}.range", "must be [low, high]")
-        lo = parse_quantity(rng[0], dimension, file=self.file, where=f"{at}.range[0]")
-        hi = parse_quantity(rng[1], dimension, file=self.file, where=f"{at}.range[1]")
-        if not lo < hi:
-            raise self.fail(f"{at}.range", "low must be less than high")
-        unit = "m" if dimension == "length" else "rad"
-        for k, end in enumerate((lo, hi)):
-            if abs(end) > MAX_MAGNITUDE:
-                raise self.fail(f"{at}.range[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g} {unit}")
-        rep = parse_quantity(raw["repeatability"], dimension, file=self.file, where=f"{at}.repeatability")
-        if not rep > 0:
-            raise self.fail(f"{at}.repeatability", "must be positive")
-        if rep > MAX_MAGNITUDE:
-            raise self.fail(f"{at}.repeatability", f"larger than {MAX_MAGNITUDE:g} {unit}")
+        lo, hi, rep = self.travel(raw, at, joint)
         return Stage(
             name=name,
             joint=joint,  # type: ignore[arg-type]
@@ -629,6 +834,29 @@ class _Validator:
                 seen.append(member)
             result[key] = tuple(seen)
         return result
+
+
+def _name_dims(pdims: Mapping[str, str]) -> dict[str, Any]:
+    """Expression dimensions of the parameters (a number is a pure number)."""
+    return {k: LENGTH if v == "length" else ANGLE if v == "angle" else None for k, v in pdims.items()}
+
+
+def _value_problem(expr: sympy.Expr, exact: Mapping[str, sympy.Expr]) -> str | None:
+    """What is wrong with a placement entry at the parameter values (None if fine)."""
+    value = _finite_real(expr.xreplace({symbol(k): v for k, v in exact.items()}))
+    if value is None:
+        return "not a finite real number with the parameter values"
+    if abs(value) > MAX_MAGNITUDE:
+        return f"magnitude larger than {MAX_MAGNITUDE:g} (SI)"
+    return None
+
+
+def _transform_problem(matrix: sympy.Matrix, exact: Mapping[str, sympy.Expr]) -> str | None:
+    for e in matrix:
+        problem = _value_problem(e, exact)
+        if problem:
+            return problem
+    return None
 
 
 def key_values(values: Mapping[str, float]) -> str:
@@ -714,13 +942,17 @@ def chain_from_rows(
     rows: Sequence[Mapping[str, Any]],
     *,
     parameters: Mapping[str, str] | None = None,
-    convention: Convention = "standard",
+    convention: Convention | Literal["stack"] = "standard",
     base_rotation: Sequence[Sequence[float]] | None = None,
     scenarios: Mapping[str, Sequence[str]] | None = None,
+    tool: Mapping[str, Any] | None = None,
+    base: Mapping[str, Any] | None = None,
 ) -> Chain:
     """Build a chain from Python data in the chain-file layout (validated the same way).
 
-    Useful in tests and notebooks: ``rows`` are the ``[[stages]]`` tables.
+    Useful in tests and notebooks: ``rows`` are the ``[[stages]]`` tables
+    (``convention="stack"`` for stack stages); ``tool`` and ``base`` the
+    ``[tool]`` and ``[base]`` tables.
     """
     data: dict[str, Any] = {"name": name, "convention": convention, "stages": [dict(r) for r in rows]}
     if parameters:
@@ -729,4 +961,8 @@ def chain_from_rows(
         data["base_rotation"] = [list(r) for r in base_rotation]
     if scenarios:
         data["scenarios"] = {k: list(v) for k, v in scenarios.items()}
+    if tool is not None:
+        data["tool"] = dict(tool)
+    if base is not None:
+        data["base"] = dict(base)
     return _Validator(f"<{name}>").chain(data)

@@ -6,9 +6,17 @@ whitelist straight into sympy objects.  Text from a file never reaches
 ``eval``, ``exec``, ``sympify`` or ``parse_expr``.
 
 Grammar accepted: numbers (int or decimal literals, kept exact as rationals),
-``pi``, the names the caller allows, ``+ - * / **``, parentheses and unary
-signs.  Everything else (calls, attributes, subscripts, strings, lambdas,
-comparisons, ...) is rejected with a :class:`~kinsens.core.errors.ChainError`.
+quantities (a number followed by one unit name, ``35 mm``, ``-90 deg``,
+``0.5 in``: exact SI values), ``pi``, the names the caller allows,
+``+ - * / **``, parentheses, unary signs and the functions ``sin``, ``cos``
+and ``sqrt`` of one argument.  Everything else (other calls, attributes,
+subscripts, strings, lambdas, comparisons, ...) is rejected with a
+:class:`~kinsens.core.errors.ChainError`.
+
+Dimensions: given the dimension of the field (``"length"`` or ``"angle"``)
+and of the names, every term is checked: a quantity or name of another
+dimension is an error naming the term; a bare number (or a pure number such
+as ``l1/l2`` or ``sin(t)``) keeps meaning SI and fits any field.
 """
 
 from __future__ import annotations
@@ -18,14 +26,15 @@ import keyword
 import math
 import re
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from fractions import Fraction
 
 import sympy
 
 from kinsens.core.errors import ChainError
+from kinsens.model.units import unit_factor
 
-__all__ = ["parse_expression", "symbol", "is_identifier", "MAX_LENGTH", "MAX_DEPTH"]
+__all__ = ["parse_expression", "symbol", "is_identifier", "MAX_LENGTH", "MAX_DEPTH", "FUNCTIONS", "Dim", "LENGTH", "ANGLE"]
 
 #: Longest expression text accepted (characters).
 MAX_LENGTH = 200
@@ -37,7 +46,24 @@ MAX_EXPONENT = 16
 MAX_LITERAL = 1e12
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}\Z")
-_RESERVED = {"pi", "e", "E", "I", "oo", "nan", "zoo", "inf"}
+_RESERVED = {"pi", "e", "E", "I", "oo", "nan", "zoo", "inf", "sin", "cos", "sqrt"}
+
+#: The functions an expression may call (one argument each).
+FUNCTIONS = {"sin": sympy.sin, "cos": sympy.cos, "sqrt": sympy.sqrt}
+
+#: A dimension as exponents ``(metre, radian)``; ``None`` for a pure number
+#: (a bare literal keeps meaning SI, so it fits any field).
+Dim = tuple[Fraction, Fraction] | None
+LENGTH: Dim = (Fraction(1), Fraction(0))
+ANGLE: Dim = (Fraction(0), Fraction(1))
+_FIELD_DIMS: dict[str, Dim] = {"length": LENGTH, "angle": ANGLE}
+
+# a quantity inside an expression: a number (not part of a name) and one unit name
+_QUANTITY_IN_EXPR = re.compile(
+    r"(?<![\w.])(?P<number>(?:\d[\d_]*(?:\.[\d_]*)?|\.\d[\d_]*)(?:[eE][+-]?\d+)?)"
+    r"\s*(?P<unit>[A-Za-zµμ°][A-Za-z0-9_µμ]{0,30})(?![\w(])"
+)
+_PLACEHOLDER = "__kq"
 
 
 def is_identifier(name: object) -> bool:
@@ -78,6 +104,8 @@ def parse_expression(
     *,
     file: str | None = None,
     where: str | None = None,
+    dimension: str | None = None,
+    dimensions: Mapping[str, Dim] | None = None,
 ) -> sympy.Expr:
     """Parse a D-H expression into a sympy expression.
 
@@ -91,12 +119,18 @@ def parse_expression(
         ``pi`` is always allowed.
     file, where : str, optional
         Used in error messages.
+    dimension : {"length", "angle"}, optional
+        The field's dimension: every term must have it (or be a pure number).
+        Without it, quantities are read but terms are not checked.
+    dimensions : mapping str -> Dim, optional
+        Dimension of each allowed name (absent or ``None``: a pure number).
 
     Returns
     -------
     sympy.Expr
         The expression in real symbols (see :func:`symbol`); decimal literals
-        become exact rationals.
+        and quantities become exact SI values (rationals, rational multiples
+        of pi).
 
     Raises
     ------
@@ -125,17 +159,36 @@ def parse_expression(
     if "\x00" in text:
         raise fail("expression contains a NUL character")
     allowed = set(allowed)
+    dims: dict[str, Dim] = {k: _norm(v) for k, v in (dimensions or {}).items()}
+    source, quantities = _substitute_quantities(text.strip(), allowed, fail)
+    source = source.strip()
     try:
         with warnings.catch_warnings():
             # e.g. "1if x else y" warns "invalid decimal literal" on stderr: the
             # command line must print one error line and nothing else
             warnings.simplefilter("ignore")
-            tree = ast.parse(text.strip(), mode="eval")
+            tree = ast.parse(source, mode="eval")
     except (SyntaxError, ValueError, MemoryError, RecursionError) as exc:
         msg = exc.msg if isinstance(exc, SyntaxError) and exc.msg else type(exc).__name__
         raise fail(f"not a valid expression ({msg})") from None
 
+    node_dims: dict[ast.AST, Dim] = {}
+
+    def segment(node: ast.AST) -> str:
+        piece = ast.get_source_segment(source, node) or "?"
+        for name, (_, _, written) in quantities.items():
+            piece = piece.replace(name, written)
+        return piece
+
     def walk(node: ast.AST, depth: int) -> sympy.Expr:
+        result = _walk(node, depth)
+        node_dims.setdefault(node, None)
+        return result
+
+    def dim_of(node: ast.AST) -> Dim:
+        return node_dims.get(node)
+
+    def _walk(node: ast.AST, depth: int) -> sympy.Expr:
         if depth > MAX_DEPTH:
             raise fail(f"expression nested deeper than {MAX_DEPTH} levels")
         if isinstance(node, ast.Constant):
@@ -146,22 +199,43 @@ def parse_expression(
                 raise fail("number is not finite")
             if abs(value) > MAX_LITERAL:
                 raise fail(f"number larger than {MAX_LITERAL:g}")
-            frac = Fraction(value) if isinstance(value, int) else _decimal_fraction(node, text, value)
+            frac = Fraction(value) if isinstance(value, int) else _decimal_fraction(node, source, value)
             return sympy.Rational(frac.numerator, frac.denominator)
         if isinstance(node, ast.Name):
+            if node.id in quantities:
+                value, qdim, _ = quantities[node.id]
+                node_dims[node] = qdim
+                return value
             if node.id == "pi":
                 return sympy.pi
             if node.id in allowed:
+                node_dims[node] = dims.get(node.id)
                 return symbol(node.id)
             known = ", ".join(sorted(allowed | {"pi"}))
             raise fail(f"unknown name {node.id!r} (allowed here: {known})")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
             operand = walk(node.operand, depth + 1)
+            node_dims[node] = dim_of(node.operand)
             return -operand if isinstance(node.op, ast.USub) else operand
+        if isinstance(node, ast.Call):
+            return call(node, depth)
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
             left = walk(node.left, depth + 1)
             right = walk(node.right, depth + 1)
             op = type(node.op)
+            dl, dr = dim_of(node.left), dim_of(node.right)
+            if op in (ast.Add, ast.Sub):
+                if dl is not None and dr is not None and dl != dr:
+                    raise fail(
+                        f"term {segment(node.left)!r} is {_describe_dim(dl)} but "
+                        f"term {segment(node.right)!r} is {_describe_dim(dr)}"
+                    )
+                node_dims[node] = dl if dl is not None else dr
+            elif op in (ast.Mult, ast.Div):
+                sign = 1 if op is ast.Mult else -1
+                zero = (Fraction(0), Fraction(0))
+                a, b = dl or zero, dr or zero
+                node_dims[node] = _norm((a[0] + sign * b[0], a[1] + sign * b[1]))
             if op is ast.Add:
                 return left + right
             if op is ast.Sub:
@@ -172,6 +246,8 @@ def parse_expression(
                 if right == 0:
                     raise fail("division by zero")
                 return left / right
+            if dr is not None:
+                raise fail(f"exponent {segment(node.right)!r} must be a pure number, not {_describe_dim(dr)}")
             # power: a small constant exponent only, so nothing can blow up
             if not right.is_Rational or abs(right) > MAX_EXPONENT:
                 raise fail(f"exponent must be a number of magnitude at most {MAX_EXPONENT}")
@@ -179,10 +255,41 @@ def parse_expression(
                 raise fail("zero to a non-positive power")
             result = left**right
             _check_size(result, fail)
+            if dl is not None:
+                k = Fraction(int(right.p), int(right.q))
+                node_dims[node] = _norm((dl[0] * k, dl[1] * k))
             return result
         raise fail(f"{_describe(node)} not allowed in an expression")
 
+    def call(node: ast.Call, depth: int) -> sympy.Expr:
+        # the whitelist: sin, cos, sqrt of one positional argument, nothing else
+        if not (isinstance(node.func, ast.Name) and node.func.id in FUNCTIONS):
+            raise fail(f"a function call not allowed in an expression (only {', '.join(sorted(FUNCTIONS))})")
+        name = node.func.id
+        if node.keywords or len(node.args) != 1 or isinstance(node.args[0], ast.Starred):
+            raise fail(f"{name} takes exactly one argument")
+        arg = walk(node.args[0], depth + 1)
+        darg = dim_of(node.args[0])
+        if name in ("sin", "cos"):
+            if darg is not None and darg != ANGLE:
+                raise fail(f"{name} needs an angle, but {segment(node.args[0])!r} is {_describe_dim(darg)}")
+            return FUNCTIONS[name](arg)
+        if arg.is_number and arg.is_negative:
+            raise fail(f"sqrt of a negative number: {segment(node.args[0])!r}")
+        if darg is not None:
+            node_dims[node] = _norm((darg[0] / 2, darg[1] / 2))
+        return FUNCTIONS[name](arg)
+
     result = walk(tree.body, 0)
+    if dimension is not None:
+        want = _FIELD_DIMS[dimension]
+        for term in _terms(tree.body):
+            got = dim_of(term)
+            if got is not None and got != want:
+                raise fail(f"term {segment(term)!r} is {_describe_dim(got)}, but this field needs {_describe_dim(want)}")
+        got = dim_of(tree.body)
+        if got is not None and got != want:  # pragma: no cover - the terms were checked
+            raise fail(f"expression is {_describe_dim(got)}, but this field needs {_describe_dim(want)}")
     if result.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
         raise fail("expression is not finite")
     # sympy combines factors (l1**16 * l1**16 -> l1**32, 1e12*1e12*... -> one
@@ -193,6 +300,76 @@ def parse_expression(
     ):
         raise fail("expression is not real (a root of a negative number)")
     return result
+
+
+def _norm(dim: Dim) -> Dim:
+    """A dimension with a pure number written ``None`` (exponents as fractions)."""
+    if dim is None:
+        return None
+    dim = (Fraction(dim[0]), Fraction(dim[1]))
+    return None if dim == (0, 0) else dim
+
+
+def _describe_dim(dim: Dim) -> str:
+    if dim is None:
+        return "a pure number"
+    if dim == LENGTH:
+        return "a length"
+    if dim == ANGLE:
+        return "an angle"
+    parts = [f"{unit}^{exp}" for unit, exp in zip(("m", "rad"), dim) if exp != 0]
+    return "of dimension " + " ".join(parts)
+
+
+def _terms(node: ast.AST) -> list[ast.AST]:
+    """The top-level terms of a sum (``a + b - c`` -> a, b, c; a unary sign kept)."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub)):
+        return _terms(node.left) + _terms(node.right)
+    return [node]
+
+
+def _substitute_quantities(text: str, allowed: set[str], fail) -> tuple[str, dict[str, tuple[sympy.Expr, Dim, str]]]:
+    """Replace every ``number unit`` in *text* by a placeholder name.
+
+    Returns the new text and ``placeholder -> (exact SI value, dimension,
+    text as written)``.  A number followed by a name that is allowed or
+    reserved (``2 pi``) is left alone (the parser then reports the syntax).
+    """
+    if _PLACEHOLDER in text:
+        raise fail(f"names starting with {_PLACEHOLDER!r} are not allowed")
+    found: dict[str, tuple[sympy.Expr, Dim, str]] = {}
+    pieces: list[str] = []
+    last = 0
+    for match in _QUANTITY_IN_EXPR.finditer(text):
+        unit = match["unit"]
+        if unit in allowed or unit in _RESERVED or unit in ("j", "J"):
+            continue
+        if re.fullmatch(r"[eE][+-]?\d*", unit):  # "1e" of a malformed exponent: not a unit
+            continue
+        try:
+            factor, kind = unit_factor(unit)
+        except ValueError:
+            raise fail(f"unknown unit {unit!r} in {match.group(0).strip()!r}") from None
+        if kind == "other":
+            raise fail(f"unit {unit!r} is neither a length nor an angle")
+        number = match["number"].replace("_", "")
+        try:
+            value = Fraction(number)
+        except (ValueError, ZeroDivisionError):
+            raise fail(f"not a number: {number!r}") from None
+        if abs(value) > MAX_LITERAL:
+            raise fail(f"number larger than {MAX_LITERAL:g}")
+        name = f"{_PLACEHOLDER}{len(found)}"
+        found[name] = (
+            sympy.Rational(value.numerator, value.denominator) * factor,
+            LENGTH if kind == "length" else ANGLE,
+            match.group(0).strip(),
+        )
+        pieces.append(text[last : match.start()])
+        pieces.append(f" {name} ")
+        last = match.end()
+    pieces.append(text[last:])
+    return "".join(pieces), found
 
 
 def _check_size(value: sympy.Expr, fail) -> None:

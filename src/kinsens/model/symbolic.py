@@ -219,7 +219,7 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
 
 @lru_cache(maxsize=64)
 def _derive_cached(chain: Chain, simplify: bool) -> Model:
-    t = sympy.eye(4)
+    t = sympy.Matrix(chain.base_transform)  # [base] (identity unless given)
     w_columns: list[sympy.Matrix] = []
     prefixes: list[sympy.Matrix] = []  # transform from frame 0 to the frame before stage i
     transforms: list[sympy.Matrix] = []
@@ -245,7 +245,8 @@ def _derive_cached(chain: Chain, simplify: bool) -> Model:
     # the position, without differentiating the (exponentially large when
     # expanded) product expression.
     v_columns: list[sympy.Matrix] = [sympy.zeros(3, 1)] * chain.n
-    tail = sympy.Matrix([0, 0, 0, 1])  # tool origin in the frame after stage i
+    tail = sympy.Matrix(chain.tool_transform)[:, 3]  # tool origin in the frame after stage i ([tool])
+    t = t * sympy.Matrix(chain.tool_transform)
     for i in range(chain.n - 1, -1, -1):
         stage = chain.stages[i]
         d_a = transforms[i].diff(stage.symbol)
