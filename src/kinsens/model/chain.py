@@ -678,11 +678,11 @@ class _Validator:
         self, stages: list[Stage], placed: list[tuple[Any, ...]], tool: sympy.ImmutableMatrix
     ) -> tuple[list[Stage], sympy.ImmutableMatrix, sympy.ImmutableMatrix, tuple[sympy.ImmutableMatrix, ...]]:
         """The equivalent standard D-H rows, base and tool transforms of a stack."""
-        from kinsens.model.stack import StackError, equivalent_dh, stack_lines
+        from kinsens.model.stack import StackError, equivalent_dh, stack_links
 
-        lines, tool_frame = stack_lines(placed, sympy.Matrix(tool))
+        links = stack_links(placed)
         try:
-            table = equivalent_dh(lines, tool_frame, "standard", [s.name for s in stages])
+            table = equivalent_dh(links, sympy.Matrix(tool), "standard", [s.name for s in stages])
         except StackError as exc:
             raise self.fail("stages", str(exc)) from None
         rows = [

@@ -173,6 +173,15 @@ def parse_expression(
         raise fail(f"not a valid expression ({msg})") from None
 
     node_dims: dict[ast.AST, Dim] = {}
+    # the additions of the top-level sum: their terms are checked against the field itself
+    top_sum: set[ast.AST] = set()
+    if dimension is not None:
+        stack_nodes = [tree.body]
+        while stack_nodes:
+            item = stack_nodes.pop()
+            if isinstance(item, ast.BinOp) and isinstance(item.op, (ast.Add, ast.Sub)):
+                top_sum.add(item)
+                stack_nodes.extend((item.left, item.right))
 
     def segment(node: ast.AST) -> str:
         piece = ast.get_source_segment(source, node) or "?"
@@ -225,7 +234,7 @@ def parse_expression(
             op = type(node.op)
             dl, dr = dim_of(node.left), dim_of(node.right)
             if op in (ast.Add, ast.Sub):
-                if dl is not None and dr is not None and dl != dr:
+                if dl is not None and dr is not None and dl != dr and node not in top_sum:
                     raise fail(
                         f"term {segment(node.left)!r} is {_describe_dim(dl)} but "
                         f"term {segment(node.right)!r} is {_describe_dim(dr)}"

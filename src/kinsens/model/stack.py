@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import sympy
 
 __all__ = [
-    "JointLine",
+    "Link",
     "DHTable",
     "rot_x",
     "rot_y",
@@ -38,8 +38,9 @@ __all__ = [
     "axis_rotation",
     "homogeneous",
     "inverse",
-    "stack_lines",
-    "dh_lines",
+    "stack_links",
+    "dh_links",
+    "convert",
     "equivalent_dh",
     "dh_transform",
 ]
@@ -122,25 +123,51 @@ def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.E
 
 #: Digits of the numeric zero test of a constant.
 _DIGITS = 60
+#: Largest operation count of a constant kept in closed form (see :func:`simp`).
+MAX_CONSTANT_OPS = 40
+#: Magnitude below which a constant counts as zero (constants carry 40 digits).
+ZERO = sympy.Float(10) ** -30
+#: Significant digits of a constant beyond :data:`MAX_CONSTANT_OPS` (an exact decimal rational).
+CONSTANT_DIGITS = 40
 
 
 def _const_zero(c: sympy.Expr) -> bool:
     if c == 0:
         return True
     value = sympy.N(c, _DIGITS)
-    return bool(abs(value) < sympy.Float(10) ** (-(_DIGITS - 15)))
+    return bool(abs(value) < ZERO)
+
+
+def _nice(c: sympy.Expr) -> bool:
+    """Whether a constant stays in closed form: small, only rationals, pi and square roots."""
+    if sympy.count_ops(c) > MAX_CONSTANT_OPS:
+        return False
+    for atom in c.atoms(sympy.Rational):
+        if max(abs(atom.p), atom.q) > 10**15:
+            return False
+    for sub in sympy.preorder_traversal(c):
+        if isinstance(sub, sympy.Function) or (sub.is_Pow and not (sub.exp.is_Rational and sub.exp.q in (1, 2))):
+            return False
+    return True
 
 
 def simp(e: sympy.Expr) -> sympy.Expr:
-    """Expand *e* and drop the coefficients that are exactly zero (a constant geometry)."""
+    """Expand *e*, drop coefficients that are zero, keep constants compact.
+
+    A constant coefficient that is not small closed form (see :func:`_nice`:
+    e.g. the cosine of 0.4 rad about an oblique axis, whose exact form would
+    grow through every later product) becomes the exact decimal rational of
+    its first :data:`CONSTANT_DIGITS` significant digits.  Rationals, pi and
+    square roots (the geometry of multiples of 15 degrees and integer axes)
+    stay exact.
+    """
     e = sympy.expand(sympy.sympify(e))
     if e.is_number:
         if _const_zero(e):
             return sympy.Integer(0)
-        if sympy.count_ops(e) <= 40:
-            s = sympy.simplify(e)
-            return s if sympy.count_ops(s) <= sympy.count_ops(e) else e
-        return e
+        if e.is_Rational or e == sympy.pi or _nice(e):
+            return e
+        return sympy.Rational(str(sympy.N(e, CONSTANT_DIGITS)))
     syms = sorted(e.free_symbols, key=lambda s: s.name)
     parts = sympy.collect(e, syms, evaluate=False)
     out = sympy.Integer(0)
@@ -174,70 +201,55 @@ def _unit(v: sympy.Matrix) -> sympy.Matrix:
 
 
 # ---------------------------------------------------------------------------
-# joint lines
+# joints, each described in its own local frame
 
 
 @dataclass(frozen=True)
-class JointLine:
-    """A joint axis of a chain at zero travel, in the chain's base (model) frame.
+class Link:
+    """One joint of a serial chain, described locally.
+
+    Frame ``P_k`` is fixed to the body below joint ``k`` and has the joint's
+    axis through its origin.
 
     Attributes
     ----------
     kind : {"prismatic", "revolute"}
-        Joint kind.
-    point : sympy.Matrix
-        3 x 1 point on the axis, m (may depend on parameters).
-    direction : sympy.Matrix
-        3 x 1 unit direction of positive motion (constant).
+    place : sympy.Matrix
+        4 x 4 pose of ``P_k`` in ``P_{k-1}`` at zero travel of joint ``k-1``
+        (``P_0``: the chain's base frame).
+    axis : sympy.Matrix
+        3 x 1 unit direction of positive motion in ``P_k`` (constant).
     motion : sympy.Expr
-        Travel along / angle about *direction* as a function of the joint
-        variable, zero at zero travel (``q`` for a stack stage).
-    frame : sympy.Matrix
-        4 x 4 pose of the stage's own frame at zero travel (moves with the joint).
+        Travel along / angle about *axis* as a function of the joint
+        variable, zero at zero travel.
+    stage : sympy.Matrix
+        4 x 4 pose of the stage's own frame in ``P_k`` at zero travel.
     """
 
     kind: str
-    point: sympy.Matrix
-    direction: sympy.Matrix
+    place: sympy.Matrix
+    axis: sympy.Matrix
     motion: sympy.Expr
-    frame: sympy.Matrix
+    stage: sympy.Matrix
 
 
-def stack_lines(
+def stack_links(
     stages: Sequence[tuple[str, sympy.Symbol, Sequence[sympy.Expr], Sequence[sympy.Expr], Sequence[sympy.Expr]]],
-    tool: sympy.Matrix,
-) -> tuple[list[JointLine], sympy.Matrix]:
-    """Joint lines of a stack and its tool frame at zero travel (base frame).
-
-    Parameters
-    ----------
-    stages : sequence of (kind, variable symbol, origin, rpy, unit axis)
-        One tuple per stage, base to top; origin in m, rpy in rad.
-    tool : sympy.Matrix
-        4 x 4 tool transform relative to the last stage's frame.
-
-    Returns
-    -------
-    lines : list of JointLine
-    tool_frame : sympy.Matrix
-        4 x 4 pose of the tool frame at zero travel.
-    """
-    frame = sympy.eye(4)
-    lines = []
-    for kind, q, origin, rpy, axis in stages:
-        frame = (frame * translation(origin) * rpy_matrix(rpy)).applyfunc(simp)
-        direction = _vec(list(frame[:3, :3] * sympy.Matrix(list(axis))))
-        lines.append(JointLine(kind, _vec(list(frame[:3, 3])), direction, q, frame))
-    return lines, (frame * tool).applyfunc(simp)
+) -> list[Link]:
+    """Links of a stack: per stage (kind, variable, origin, rpy, unit axis), base to top."""
+    return [
+        Link(kind, (translation(origin) * rpy_matrix(rpy)).applyfunc(simp), _vec(list(axis)), q, sympy.eye(4))
+        for kind, q, origin, rpy, axis in stages
+    ]
 
 
-def dh_lines(
+def dh_links(
     rows: Sequence[tuple[str, sympy.Symbol, sympy.Expr, sympy.Expr, sympy.Expr, sympy.Expr]],
     convention: str,
     base: sympy.Matrix,
     tool: sympy.Matrix,
-) -> tuple[list[JointLine], sympy.Matrix]:
-    """Joint lines of a D-H table at zero travel (in the frame *base* maps to).
+) -> tuple[list[Link], sympy.Matrix]:
+    """Links of a D-H table and the tool pose in the last link's frame.
 
     Parameters
     ----------
@@ -246,21 +258,24 @@ def dh_lines(
     base, tool : sympy.Matrix
         4 x 4 base and tool transforms of the chain.
     """
-    t = sympy.Matrix(base)
-    lines = []
+    links: list[Link] = []
+    carry = sympy.Matrix(base)  # from P_{k-1} to the frame where row k starts
+    z = sympy.Matrix([0, 0, 1])
     for kind, q, a, alpha, d, theta in rows:
         own = d if kind == "prismatic" else theta
         at0 = {q: 0}
         motion = simp(own - own.xreplace(at0))
-        a0, al0, d0, th0 = (x.xreplace(at0) for x in (a, alpha, d, theta))
+        a0, al0, d0, th0 = (simp(x.xreplace(at0)) for x in (a, alpha, d, theta))
         if convention == "standard":
-            before = t  # the joint moves about / along z of the frame before the row
-            t = (t * dh_transform(a0, al0, d0, th0, convention)).applyfunc(simp)
+            # the joint moves about / along z of the frame before the row
+            links.append(Link(kind, carry.applyfunc(simp), z, motion, dh_transform(a0, al0, d0, th0, "standard").applyfunc(simp)))
+            carry = dh_transform(a0, al0, d0, th0, "standard")
         else:
-            before = (t * rot_x(al0) * translation((a0, 0, 0))).applyfunc(simp)
-            t = (t * dh_transform(a0, al0, d0, th0, convention)).applyfunc(simp)
-        lines.append(JointLine(kind, _vec(list(before[:3, 3])), _vec(list(before[:3, 2])), motion, t))
-    return lines, (t * tool).applyfunc(simp)
+            place = (carry * rot_x(al0) * translation((a0, 0, 0))).applyfunc(simp)
+            after = (rot_z(th0) * translation((0, 0, d0))).applyfunc(simp)
+            links.append(Link(kind, place, z, motion, after))
+            carry = after
+    return links, (carry * sympy.Matrix(tool)).applyfunc(simp)
 
 
 # ---------------------------------------------------------------------------
@@ -299,7 +314,7 @@ def _frame(origin: sympy.Matrix, z: sympy.Matrix, x: sympy.Matrix) -> sympy.Matr
 
 
 def _perpendicular(z: sympy.Matrix) -> sympy.Matrix:
-    """A constant unit vector perpendicular to *z* (the base x, y or z axis, projected)."""
+    """A constant unit vector perpendicular to *z* (a coordinate axis, projected)."""
     best = None
     for e in (sympy.Matrix([1, 0, 0]), sympy.Matrix([0, 1, 0]), sympy.Matrix([0, 0, 1])):
         p = _vec(list(e - _dot(e, z) * z))
@@ -309,75 +324,78 @@ def _perpendicular(z: sympy.Matrix) -> sympy.Matrix:
     return _unit(best[1])
 
 
-def _normals(lines: Sequence[JointLine], names: Sequence[str]) -> list[tuple[sympy.Matrix, sympy.Matrix, sympy.Matrix]]:
-    """Per pair of successive axes ``(i, i+1)``: (x, foot on axis i, foot on axis i+1).
+def _along_one_direction(v: sympy.Matrix) -> sympy.Matrix | None:
+    """A constant unit vector u with ``v = s u`` for a scalar expression s, if there is one."""
+    syms = sorted(set().union(*(x.free_symbols for x in v)), key=lambda s: s.name)
+    if not syms:
+        return None if all(_is_zero(x) for x in v) else _unit(v)
+    parts = [sympy.collect(sympy.expand(x), syms, evaluate=False) for x in v]
+    monomials = set().union(*(p.keys() for p in parts))
+    direction = None
+    for mono in sorted(monomials, key=sympy.default_sort_key):
+        w = _vec([p.get(mono, 0) for p in parts])
+        if any(x.free_symbols for x in w) or all(_is_zero(x) for x in w):
+            if any(x.free_symbols for x in w):
+                return None
+            continue
+        w = _unit(w)
+        if direction is None:
+            direction = w
+        elif not all(_is_zero(x) for x in _cross(direction, w)):
+            return None
+    return direction
 
-    The x direction of the last pair (after the last axis) continues the one
-    before (a free choice); the first axis' x is chosen by the pair it forms
-    with the second.
+
+def _normal(
+    p: sympy.Matrix, z: sympy.Matrix, p2: sympy.Matrix, z2: sympy.Matrix,
+    prev_x: sympy.Matrix, prev_origin: sympy.Matrix, names: tuple[str, str],
+) -> tuple[sympy.Matrix, sympy.Matrix, sympy.Matrix]:
+    """The common normal from line (p, z) to line (p2, z2): (unit x, foot on the first, foot on the second).
+
+    Where the normal is free (parallel axes: along the axis; coincident axes:
+    also its direction) it goes through *prev_origin* and along *prev_x*.
     """
-    out: list[tuple[sympy.Matrix, sympy.Matrix, sympy.Matrix]] = []
-    n = len(lines)
-    prev_x: sympy.Matrix | None = None
-    prev_foot: sympy.Matrix | None = None
-    pending: list[int] = []  # pairs whose x is free (coincident axes) until a later one fixes it
-    for i in range(n - 1):
-        p, z = lines[i].point, lines[i].direction
-        p2, z2 = lines[i + 1].point, lines[i + 1].direction
-        w = _vec(list(p2 - p))
-        c = _cross(z, z2)
-        if not all(_is_zero(x) for x in c):
-            if any(x.free_symbols for x in c):  # pragma: no cover - directions are constant by validation
-                raise StackError(f"the axes of {names[i]} and {names[i + 1]} depend on parameters")
-            x = _unit(c)
-            # feet: p + s z and p2 + t z2 with p2 + t z2 - (p + s z) = a x
-            zz = _dot(z, z2)
-            wz, wz2 = _dot(w, z), _dot(w, z2)
-            det = simp(1 - zz * zz)
-            s = simp((wz - zz * wz2) / det)
-            t = simp((zz * wz - wz2) / det)
-            foot1 = _vec(list(p + s * z))
-            foot2 = _vec(list(p2 + t * z2))
-        else:
-            # parallel axes: the perpendicular from axis i to axis i+1; keep the previous x where it is free
-            base_foot = prev_foot if prev_foot is not None else p
-            base_foot = _vec(list(base_foot))
-            perp = _vec(list(w - _dot(w, z) * z))
-            ref_x = prev_x
-            if ref_x is None:
-                ref_x = _perpendicular(z)
-            ref_y = _cross(z, ref_x)
-            px, py = _dot(perp, ref_x), _dot(perp, ref_y)
-            if _is_zero(py):
-                x = ref_x
-            elif _is_zero(px):
-                x = ref_y
-            elif not (px.free_symbols or py.free_symbols):
-                x = _unit(perp)
-            else:
-                raise StackError(
-                    f"the parallel axes of {names[i]} and {names[i + 1]} are offset in two directions that "
-                    "depend on parameters: write the offset as numbers, or along one axis of the stage below"
-                )
-            # the common normal through the previous foot (d = 0 where the choice is free)
-            foot1 = base_foot
-            foot2 = _vec(list(foot1 + perp))
-            if ref_x is not prev_x and _is_zero(px) and _is_zero(py):
-                pending.append(i)
-        out.append((x, foot1, foot2))
-        prev_x, prev_foot = x, foot2
-    return out
+    w = _vec(list(p2 - p))
+    c = _cross(z, z2)
+    if not all(_is_zero(x) for x in c):
+        x = _unit(c)
+        zz = _dot(z, z2)
+        wz, wz2 = _dot(w, z), _dot(w, z2)
+        det = simp(1 - zz * zz)
+        s = simp((wz - zz * wz2) / det)
+        t = simp((zz * wz - wz2) / det)
+        return x, _vec(list(p + s * z)), _vec(list(p2 + t * z2))
+    # parallel axes
+    foot1 = prev_origin
+    wq = _vec(list(p2 - foot1))
+    perp = _vec(list(wq - _dot(wq, z) * z))
+    if all(_is_zero(v) for v in perp):
+        return prev_x, foot1, foot1
+    ref_y = _cross(z, prev_x)
+    px, py = _dot(perp, prev_x), _dot(perp, ref_y)
+    if _is_zero(py):
+        x = prev_x
+    elif _is_zero(px):
+        x = ref_y
+    else:
+        x = _along_one_direction(perp)
+        if x is None:
+            raise StackError(
+                f"the parallel axes of {names[0]} and {names[1]} are offset in two directions that "
+                "depend on parameters: write the offset as numbers, or along one direction"
+            )
+    return x, foot1, _vec(list(foot1 + perp))
 
 
-def equivalent_dh(lines: Sequence[JointLine], tool_frame: sympy.Matrix, convention: str, names: Sequence[str]) -> DHTable:
-    """The D-H table (standard or modified) of a chain given by its joint lines.
+def equivalent_dh(links: Sequence[Link], tool: sympy.Matrix, convention: str, names: Sequence[str]) -> DHTable:
+    """The D-H table (standard or modified) of a chain given by its links.
 
     Parameters
     ----------
-    lines : sequence of JointLine
-        The joints at zero travel, in the chain's base frame.
-    tool_frame : sympy.Matrix
-        4 x 4 pose of the tool frame at zero travel.
+    links : sequence of Link
+        The joints, each in its own frame ``P_k``.
+    tool : sympy.Matrix
+        4 x 4 tool pose in ``P_n`` at zero travel.
     convention : {"standard", "modified"}
     names : sequence of str
         Stage names (for messages).
@@ -385,107 +403,114 @@ def equivalent_dh(lines: Sequence[JointLine], tool_frame: sympy.Matrix, conventi
     Returns
     -------
     DHTable
-        Rows, base and tool transforms whose product equals the chain at every
-        configuration.
+        Rows, base and tool transforms whose product equals the chain at
+        every configuration.
 
     Raises
     ------
     StackError
         When the offset between parallel axes depends on parameters in two
-        directions (no single D-H row with constant x exists).
+        independent directions (no D-H row with a constant x exists).
     """
-    n = len(lines)
-    normals = _normals(lines, names)
-    last = lines[-1]
-    if normals:
-        x_last = normals[-1][0]
-        x_last = _vec(list(x_last - _dot(x_last, last.direction) * last.direction))
-        if all(_is_zero(v) for v in x_last):
-            x_last = _perpendicular(last.direction)
-        else:
-            x_last = _unit(x_last)
-        foot_last = normals[-1][2]
-    else:
-        x_last = _perpendicular(last.direction)
-        foot_last = last.point
+    n = len(links)
+    origin3 = sympy.zeros(3, 1)
+    # D-H frames in the local frames: before[k] = the frame before row k (in P_k), after[k] = after it (in P_k)
+    first = links[0]
+    prev_x = _perpendicular(first.axis)
+    prev_origin = origin3
+    normals = []  # per k < n-1: (x, foot on axis k, foot on axis k+1), in P_k
+    for k in range(n - 1):
+        nxt = links[k + 1]
+        p2 = _vec(list(nxt.place[:3, 3]))
+        z2 = _vec(list(nxt.place[:3, :3] * nxt.axis))
+        x, f1, f2 = _normal(origin3, links[k].axis, p2, z2, prev_x, prev_origin, (names[k], names[k + 1]))
+        normals.append((x, f1, f2))
+        back = inverse(nxt.place).applyfunc(simp)
+        prev_x = _vec(list(back[:3, :3] * x))
+        prev_origin = _vec(list((back * sympy.Matrix([*f2, 1]))[:3, 0]))
+    # the last axis: x continues the previous normal, the origin stays where it ended (offsets 0)
+    last_x, last_origin = prev_x, prev_origin
+    if n == 1:
+        last_x, last_origin = _perpendicular(first.axis), origin3
     rows: list[tuple[sympy.Expr, sympy.Expr, sympy.Expr, sympy.Expr]] = []
-    stage_frames: list[sympy.ImmutableMatrix] = []
+    moving: list[sympy.Matrix] = []  # the D-H frame moving with joint k, in P_k
     if convention == "standard":
-        # frame k (k = 0..n-1): z on axis k+1, x along normal (k, k+1) ... frame 0 takes the first normal
-        frames = []
-        first = lines[0]
-        x0 = normals[0][0] if normals else x_last
-        foot0 = normals[0][1] if normals else foot_last
-        frames.append(_frame(foot0, first.direction, x0))
-        for k in range(1, n):
-            x, _, foot2 = normals[k - 1]
-            frames.append(_frame(foot2, lines[k].direction, x))
-        # frame n: z along the last axis, origin on it, x continuing (theta offset 0, d offset 0)
-        frames.append(_frame(foot_last, last.direction, x_last))
+        # frame k-1 (z on axis k) in P_k; frame 0 takes the first normal's x and foot
+        if normals:
+            start = _frame(normals[0][1], first.axis, normals[0][0])
+        else:
+            start = _frame(last_origin, first.axis, last_x)
+        base = (sympy.Matrix(first.place) * start).applyfunc(simp)
+        before = start
         for k in range(n):
-            rel = (inverse(frames[k]) * frames[k + 1]).applyfunc(simp)
-            rows.append(_standard_row(rel, lines[k]))
-        moving = frames[1:]
+            if k < n - 1:
+                x, _, f2 = normals[k]
+                z2 = _vec(list(links[k + 1].place[:3, :3] * links[k + 1].axis))
+                after = _frame(f2, z2, x)  # frame k: z on axis k+1, in P_k
+            else:
+                after = _frame(_vec(list(before[:3, 3])), links[k].axis, _vec(list(before[:3, 0])))
+            rel = (inverse(before) * after).applyfunc(simp)
+            rows.append(_standard_row(rel, links[k]))
+            moving.append(after)
+            if k < n - 1:
+                before = (inverse(links[k + 1].place) * after).applyfunc(simp)
     else:
-        # modified: frame k (k = 1..n) on axis k, x along normal (k, k+1); frame 0 = frame 1 at zero travel
+        # frame k (z on axis k, x along normal (k, k+1), origin its foot) in P_k; frame 0 = frame 1 at zero
         frames = []
         for k in range(n):
             if k < n - 1:
-                x, foot1, _ = normals[k]
+                x, f1, _ = normals[k]
             else:
-                x, foot1 = x_last, foot_last
-            frames.append(_frame(foot1, lines[k].direction, x))
-        frames.insert(0, frames[0])
+                x, f1 = last_x, last_origin
+            frames.append(_frame(f1, links[k].axis, x))
+        base = (sympy.Matrix(first.place) * frames[0]).applyfunc(simp)
+        before = frames[0]
         for k in range(n):
-            rel = (inverse(frames[k]) * frames[k + 1]).applyfunc(simp)
-            rows.append(_modified_row(rel, lines[k]))
-        moving = frames[1:]
-    for k in range(n):
-        stage_frames.append(sympy.ImmutableMatrix((inverse(moving[k]) * lines[k].frame).applyfunc(simp)))
-    base = sympy.ImmutableMatrix(frames[0])
-    tool = sympy.ImmutableMatrix((inverse(frames[-1]) * tool_frame).applyfunc(simp))
-    return DHTable(convention, tuple(rows), base, tool, tuple(stage_frames))
+            rel = (inverse(before) * frames[k]).applyfunc(simp)
+            rows.append(_modified_row(rel, links[k]))
+            moving.append(frames[k])
+            if k < n - 1:
+                before = (inverse(links[k + 1].place) * frames[k]).applyfunc(simp)
+    stage_frames = tuple(
+        sympy.ImmutableMatrix((inverse(m) * link.stage).applyfunc(simp)) for m, link in zip(moving, links)
+    )
+    tool_t = sympy.ImmutableMatrix((inverse(moving[-1]) * sympy.Matrix(tool)).applyfunc(simp))
+    return DHTable(convention, tuple(rows), sympy.ImmutableMatrix(base), tool_t, stage_frames)
 
 
 def _angle(s: sympy.Expr, c: sympy.Expr) -> sympy.Expr:
     s, c = simp(s), simp(c)
-    if s == 0 and c == 0:  # pragma: no cover - a rotation matrix column is a unit vector
-        return sympy.Integer(0)
     if s == 0:
         return sympy.Integer(0) if float(sympy.N(c)) > 0 else sympy.pi
+    if c == 0:
+        return sympy.pi / 2 if float(sympy.N(s)) > 0 else -sympy.pi / 2
     return simp(sympy.atan2(s, c))
 
 
-def _standard_row(rel: sympy.Matrix, line: JointLine) -> tuple[sympy.Expr, ...]:
+def _standard_row(rel: sympy.Matrix, link: Link) -> tuple[sympy.Expr, ...]:
     # rel = Rz(theta) Tz(d) Tx(a) Rx(alpha)
     theta0 = _angle(rel[1, 0], rel[0, 0])
     alpha = _angle(rel[2, 1], rel[2, 2])
     d0 = simp(rel[2, 3])
     a = simp(rel[0, 3] * rel[0, 0] + rel[1, 3] * rel[1, 0])
-    if line.kind == "revolute":
-        return (a, alpha, d0, simp(theta0 + line.motion))
-    return (a, alpha, simp(d0 + line.motion), theta0)
+    if link.kind == "revolute":
+        return (a, alpha, d0, simp(theta0 + link.motion))
+    return (a, alpha, simp(d0 + link.motion), theta0)
 
 
-def _modified_row(rel: sympy.Matrix, line: JointLine) -> tuple[sympy.Expr, ...]:
+def _modified_row(rel: sympy.Matrix, link: Link) -> tuple[sympy.Expr, ...]:
     # rel = Rx(alpha) Tx(a) Rz(theta) Tz(d)
     alpha = _angle(-rel[1, 2], rel[2, 2])
     theta0 = _angle(-rel[0, 1], rel[0, 0])
     a = simp(rel[0, 3])
     d0 = simp(rel[1, 3] * rel[1, 2] + rel[2, 3] * rel[2, 2])
-    if line.kind == "revolute":
-        return (a, alpha, d0, simp(theta0 + line.motion))
-    return (a, alpha, simp(d0 + line.motion), theta0)
+    if link.kind == "revolute":
+        return (a, alpha, d0, simp(theta0 + link.motion))
+    return (a, alpha, simp(d0 + link.motion), theta0)
 
 
 # ---------------------------------------------------------------------------
 # whole chains
-
-
-def chain_lines(chain) -> tuple[list[JointLine], sympy.Matrix]:
-    """Joint lines and tool frame of a validated chain at zero travel (model frame)."""
-    rows = [(s.joint, s.symbol, s.a, s.alpha, s.d, s.theta) for s in chain.stages]
-    return dh_lines(rows, chain.convention, sympy.Matrix(chain.base_transform), sympy.Matrix(chain.tool_transform))
 
 
 def convert(chain, convention: str = "standard"):
@@ -508,8 +533,9 @@ def convert(chain, convention: str = "standard"):
 
     if convention not in ("standard", "modified"):
         raise ValueError(f"unknown convention {convention!r}")
-    lines, tool_frame = chain_lines(chain)
-    table = equivalent_dh(lines, tool_frame, convention, chain.stage_names)
+    rows = [(s.joint, s.symbol, s.a, s.alpha, s.d, s.theta) for s in chain.stages]
+    links, tool = dh_links(rows, chain.convention, sympy.Matrix(chain.base_transform), sympy.Matrix(chain.tool_transform))
+    table = equivalent_dh(links, tool, convention, chain.stage_names)
     stages = tuple(
         dataclasses.replace(st, a=a, alpha=alpha, d=d, theta=theta) for st, (a, alpha, d, theta) in zip(chain.stages, table.rows)
     )
