@@ -31,6 +31,9 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "mc": ("kinsens.cli.mc", "run"),
     "plot": ("kinsens.cli.plot", "run"),
     "batch": ("kinsens.cli.batch", "run"),
+    "dh": ("kinsens.cli.dh", "run"),
+    "draw": ("kinsens.cli.draw", "run"),
+    "import-urdf": ("kinsens.cli.import_urdf", "run"),
 }
 
 
@@ -97,7 +100,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask')")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl)")
+    _stack_commands(sub)
     return parser
+
+
+def _stack_commands(sub: argparse._SubParsersAction) -> None:
+    """``dh``, ``draw`` and ``import-urdf``: describing chains as they are built."""
+    p = sub.add_parser("dh", help="the equivalent D-H table of a chain (Markdown, or a chain file with --out)")
+    p.add_argument("chain", metavar="CHAIN")
+    p.add_argument("--convention", choices=("standard", "modified"), default="standard")
+    p.add_argument("--out", metavar="FILE.toml", default=None, help="write the D-H chain file here")
+
+    p = sub.add_parser("draw", help="3-D drawing of a chain: frames, joint axes, links, tool")
+    p.add_argument("chain", metavar="CHAIN")
+    p.add_argument("--at", metavar="var=VALUE,...", default=None, help="joint values (quantities, e.g. theta_t=10deg); default mid-travel")
+    p.add_argument("--out", metavar="FILE.png|svg|pdf", required=True)
+
+    p = sub.add_parser("import-urdf", help="a serial chain of a URDF file as a stack chain file")
+    p.add_argument("file", metavar="FILE.urdf")
+    p.add_argument("--tip", metavar="LINK", required=True)
+    p.add_argument("--base", metavar="LINK", default=None, help="default: the root link")
+    p.add_argument("--out", metavar="FILE.toml", default=None, help="default: print the chain file")
+    p.add_argument("--repeatability-prismatic", metavar="Q", default="1 um")
+    p.add_argument("--repeatability-revolute", metavar="Q", default="10 urad")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,6 +41,7 @@ __all__ = [
     "stack_links",
     "dh_links",
     "convert",
+    "rpy_of",
     "equivalent_dh",
     "dh_transform",
 ]
@@ -551,3 +552,17 @@ def convert(chain, convention: str = "standard"):
         stage_frames=frames,
         layout="dh",
     )
+
+
+def rpy_of(rotation: sympy.Matrix) -> tuple[sympy.Expr, sympy.Expr, sympy.Expr]:
+    """``(roll, pitch, yaw)`` with ``Rz(yaw) Ry(pitch) Rx(roll) = rotation`` (URDF order), exact.
+
+    At pitch = +-pi/2 (gimbal lock) the roll is set to 0.
+    """
+    r = sympy.Matrix(rotation).applyfunc(simp)
+    cp2 = simp(r[0, 0] ** 2 + r[1, 0] ** 2)
+    if _const_zero(cp2):
+        pitch = sympy.pi / 2 if float(sympy.N(-r[2, 0])) > 0 else -sympy.pi / 2
+        return sympy.Integer(0), pitch, _angle(-r[0, 1], r[1, 1])
+    pitch = simp(sympy.atan2(-r[2, 0], sympy.sqrt(cp2)))
+    return _angle(r[2, 1], r[2, 2]), pitch, _angle(r[1, 0], r[0, 0])

@@ -1,0 +1,186 @@
+"""Writing chain files (TOML text) for ``kinsens dh`` and ``kinsens import-urdf``.
+
+Expressions are written with sympy's string printer and read back through the
+whitelist parser: a constant the whitelist cannot express (``atan2(...)``) is
+written as a 20-digit decimal.  Every written expression is re-parsed here, so
+a file this module writes always loads.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from fractions import Fraction
+from typing import Any
+
+import sympy
+
+from kinsens.model.chain import IDENTITY4, Chain
+from kinsens.model.expr import parse_expression
+from kinsens.model.stack import rpy_of, simp
+
+__all__ = ["expr_text", "number_text", "dh_chain_toml", "stack_chain_toml", "placement"]
+
+
+def number_text(value: sympy.Expr) -> str:
+    """An exact decimal when the rational has one, else 20 significant digits."""
+    value = sympy.nsimplify(value) if isinstance(value, (int, float)) else value
+    if value.is_Rational:
+        frac = Fraction(int(value.p), int(value.q))
+        q = frac.denominator
+        while q % 2 == 0:
+            q //= 2
+        while q % 5 == 0:
+            q //= 5
+        if q == 1:
+            k = 0
+            while (frac * 10**k).denominator != 1:
+                k += 1
+            n = abs(frac.numerator * 10**k // frac.denominator)
+            digits = str(n).rjust(k + 1, "0")
+            text = digits if k == 0 else f"{digits[:-k]}.{digits[-k:]}"
+            return ("-" if frac < 0 else "") + text
+    return sympy.sstr(sympy.Float(sympy.N(value, 20), 20))
+
+
+def expr_text(expr: sympy.Expr, allowed: set[str]) -> str:
+    """Text of an exact SI expression that the chain parser reads back to (nearly) the same value."""
+    expr = sympy.sympify(expr)
+    if expr.is_Rational:
+        return number_text(expr)
+    text = sympy.sstr(expr)
+    try:
+        parse_expression(text, allowed)
+        if len(text) <= 200:
+            return text
+    except Exception:  # noqa: BLE001 - any refusal: fall back to decimals
+        pass
+    # constants outside the whitelist or long rationals: 20-digit decimals
+    def decimal(e: sympy.Expr) -> sympy.Expr:
+        return sympy.Float(sympy.N(e, 20), 20)
+
+    numeric = expr.replace(lambda e: e.is_number and not e.is_Integer and not e.is_Symbol, decimal)
+    text = sympy.sstr(numeric)
+    parse_expression(text, allowed)
+    return text
+
+
+def _s(text: str) -> str:
+    return json.dumps(text, ensure_ascii=False)
+
+
+def _array(items: Sequence[str]) -> str:
+    return "[" + ", ".join(_s(x) for x in items) + "]"
+
+
+def placement(matrix: sympy.Matrix, allowed: set[str]) -> tuple[list[str], list[str]]:
+    """``origin`` and ``rpy`` texts of a 4 x 4 transform."""
+    m = sympy.Matrix(matrix)
+    origin = [expr_text(simp(m[i, 3]), allowed) for i in range(3)]
+    rpy = [expr_text(a, set()) for a in rpy_of(m[:3, :3])]
+    return origin, rpy
+
+
+def _head(chain: Chain, convention: str, description: str) -> list[str]:
+    lines = [f"name = {_s(chain.name)}"]
+    if description:
+        lines.append(f"description = {_s(description)}")
+    lines.append(f"convention = {_s(convention)}")
+    return lines
+
+
+def _parameters(chain: Chain) -> list[str]:
+    if not chain.parameters:
+        return []
+    out = ["", "[parameters]"]
+    for name in chain.parameters:
+        value = chain.exact_parameter(name)
+        dim = chain.parameter_dimensions.get(name, "length")
+        unit = {"length": " m", "angle": " rad"}.get(dim, "")
+        out.append(f"{name} = {_s(number_text(value) + unit)}")
+    return out
+
+
+def _travel(stage) -> list[str]:
+    unit = "m" if stage.joint == "prismatic" else "rad"
+    lo, hi = stage.range
+    return [
+        f"range = {_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
+        f"repeatability = {_s(f'{stage.repeatability!r} {unit}')}",
+    ]
+
+
+def _scenarios(chain: Chain) -> list[str]:
+    if not chain.scenarios:
+        return []
+    out = ["", "[scenarios]"]
+    for name, members in chain.scenarios.items():
+        out.append(f"{_s(name)} = {_array(list(members))}")
+    return out
+
+
+def _table(title: str, matrix: sympy.Matrix, allowed: set[str]) -> list[str]:
+    origin, rpy = placement(matrix, allowed)
+    return ["", f"[{title}]", f"origin = {_array(origin)}", f"rpy = {_array(rpy)}"]
+
+
+def dh_chain_toml(chain: Chain, description: str = "") -> str:
+    """A D-H chain file of *chain* (its rows, with ``[base]`` and ``[tool]`` as needed).
+
+    A ``base_rotation`` is folded into ``[base]`` (the file may hold only one of them).
+    """
+    params = set(chain.parameters)
+    lines = _head(chain, chain.convention, description or chain.description)
+    base = sympy.Matrix(chain.base_transform)
+    rot = sympy.eye(4)
+    rot[:3, :3] = sympy.Matrix([[sympy.nsimplify(x) for x in row] for row in chain.base_rotation])
+    base = (rot * base).applyfunc(simp)
+    lines += _parameters(chain)
+    for st in chain.stages:
+        allowed = params | {st.variable}
+        lines += ["", "[[stages]]", f"name = {_s(st.name)}", f"joint = {_s(st.joint)}", f"variable = {_s(st.variable)}"]
+        for key in ("a", "alpha", "d", "theta"):
+            lines.append(f"{key} = {_s(expr_text(getattr(st, key), allowed))}")
+        lines += _travel(st)
+    if base != sympy.eye(4):
+        lines += _table("base", base, params)
+    if chain.tool_transform != IDENTITY4:
+        lines += _table("tool", chain.tool_transform, params)
+    lines += _scenarios(chain)
+    return "\n".join(lines) + "\n"
+
+
+def stack_chain_toml(
+    name: str,
+    description: str,
+    stages: Sequence[Mapping[str, Any]],
+    tool: sympy.Matrix | None,
+) -> str:
+    """A stack chain file.
+
+    Parameters
+    ----------
+    stages : sequence of mapping
+        ``name, joint, variable, origin (4x4 placement), axis (3 exact numbers), range (lo, hi SI),
+        repeatability (SI)``.
+    tool : sympy.Matrix or None
+        4 x 4 tool transform, or None for none.
+    """
+    lines = [f"name = {_s(name)}"]
+    if description:
+        lines.append(f"description = {_s(description)}")
+    lines.append('convention = "stack"')
+    for st in stages:
+        origin, rpy = placement(st["placement"], set())
+        unit = "m" if st["joint"] == "prismatic" else "rad"
+        lo, hi = st["range"]
+        lines += [
+            "", "[[stages]]", f"name = {_s(st['name'])}", f"joint = {_s(st['joint'])}", f"variable = {_s(st['variable'])}",
+            f"origin = {_array(origin)}", f"rpy = {_array(rpy)}",
+            f"axis = {_array([expr_text(x, set()) for x in st['axis']])}",
+            f"range = {_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
+            f"repeatability = {_s(repr(st['repeatability']) + ' ' + unit)}",
+        ]
+    if tool is not None and sympy.Matrix(tool) != sympy.eye(4):
+        lines += _table("tool", tool, set())
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,60 @@
+"""``kinsens dh``: the Markdown table, and chain files that reload to the same d, R, J."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import sympy
+
+from kinsens.cli import main
+from kinsens.model.chain import load_chain
+from kinsens.model.symbolic import derive
+
+DATA = Path(__file__).parent / "data"
+EXAMPLE = Path(__file__).parent.parent / "examples" / "xyz_tilt_rot.toml"
+CHAINS = ["PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt", str(EXAMPLE), str(DATA / "pppp_rz_rt_stack.toml")]
+
+
+def numeric(chain):
+    """d, R, J in the base frame as one numpy function of q (the chain's parameter values)."""
+    model = derive(chain, simplify=False).in_base()
+    env = {sympy.Symbol(k, real=True): sympy.Float(v) for k, v in chain.parameters.items()}
+    parts = [model.position.xreplace(env), model.rotation.xreplace(env), model.jacobian.xreplace(env)]
+    f = sympy.lambdify(list(chain.symbols), parts, "numpy")
+    return lambda q: [np.asarray(x, dtype=float) for x in f(*q)]
+
+
+@pytest.mark.parametrize("convention", ["standard", "modified"])
+@pytest.mark.parametrize("chain", CHAINS)
+def test_written_file_reloads_to_the_same_kinematics(tmp_path, capsys, chain, convention):
+    out = tmp_path / "dh.toml"
+    assert main(["dh", chain, "--convention", convention, "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {out}"
+    original, reloaded = load_chain(chain), load_chain(out)
+    assert reloaded.convention == convention and reloaded.layout == "dh"
+    assert reloaded.stage_names == original.stage_names and reloaded.variables == original.variables
+    assert reloaded.ranges == original.ranges  # written as repr of the doubles: exact round trip
+    assert reloaded.repeatabilities == original.repeatabilities
+    assert dict(reloaded.scenarios) == dict(original.scenarios)
+    f, g = numeric(original), numeric(reloaded)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = [rng.uniform(lo, hi) for lo, hi in original.ranges]
+        for a, b in zip(f(q), g(q)):
+            np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
+
+
+def test_markdown_table(capsys):
+    assert main(["dh", str(EXAMPLE)]) == 0
+    out = capsys.readouterr().out
+    assert "| stage | joint | variable | a | alpha | d | theta |" in out
+    assert "| tilt | revolute | theta_t | `0` | `pi/2` | `0` | `theta_t + pi` |" in out
+    assert "tool (after the last D-H frame): origin = [0, 0, h_r + 1/20]" in out
+
+
+def test_bad_out_suffix_is_a_usage_error(tmp_path, capsys):
+    assert main(["dh", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.txt")]) == 2
+    assert "must name a .toml file" in capsys.readouterr().err
+    assert not (tmp_path / "x.txt").exists()
