@@ -32,7 +32,7 @@ def number_text(value: sympy.Expr) -> str:
             q //= 2
         while q % 5 == 0:
             q //= 5
-        if q == 1:
+        if q == 1 and max(abs(frac.numerator), frac.denominator) < 10**20:
             k = 0
             while (frac * 10**k).denominator != 1:
                 k += 1

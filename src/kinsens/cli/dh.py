@@ -15,12 +15,19 @@ from kinsens.model.stack import convert
 __all__ = ["run", "markdown"]
 
 
+def _display(e: sympy.Expr) -> str:
+    """An entry for reading: long rationals (compacted constants) as 12 significant digits."""
+    e = sympy.sympify(e)
+    e = e.replace(lambda x: x.is_Rational and max(abs(x.p), x.q) > 10**6, lambda x: sympy.Float(x, 12))
+    return sympy.sstr(e)
+
+
 def markdown(chain) -> str:
     """The D-H rows of *chain* (and its base and tool transforms) as a Markdown table."""
     head = f"D-H table of {chain.name} ({chain.convention} convention; m, rad)"
     lines = [head, "", "| stage | joint | variable | a | alpha | d | theta |", "|---|---|---|---|---|---|---|"]
     for st in chain.stages:
-        cells = [st.name, st.joint, st.variable] + [sympy.sstr(getattr(st, k)) for k in ("a", "alpha", "d", "theta")]
+        cells = [st.name, st.joint, st.variable] + [_display(getattr(st, k)) for k in ("a", "alpha", "d", "theta")]
         lines.append("| " + " | ".join(f"`{c}`" if i >= 3 else c for i, c in enumerate(cells)) + " |")
     params = set(chain.parameters)
     rot = sympy.eye(4)

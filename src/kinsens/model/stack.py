@@ -166,7 +166,9 @@ def simp(e: sympy.Expr) -> sympy.Expr:
     if e.is_number:
         if _const_zero(e):
             return sympy.Integer(0)
-        if e.is_Rational or e == sympy.pi or _nice(e):
+        if e.is_Rational and max(abs(e.p), e.q) < 10 ** (CONSTANT_DIGITS + 5):
+            return e
+        if e == sympy.pi or _nice(e):
             return e
         return sympy.Rational(str(sympy.N(e, CONSTANT_DIGITS)))
     syms = sorted(e.free_symbols, key=lambda s: s.name)

@@ -1,0 +1,71 @@
+"""``kinsens import-urdf``: the serial chain of a URDF between two links, as a stack chain file."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from kinsens.cli.chainfile import stack_chain_toml
+from kinsens.core.errors import ChainError, UsageError
+from kinsens.core.fileio import write_atomic
+from kinsens.model.chain import parse_chain
+from kinsens.model.units import parse_quantity
+from kinsens.model.urdf import MAX_URDF_BYTES, parse_urdf
+
+__all__ = ["run", "urdf_to_toml"]
+
+
+def urdf_to_toml(data: bytes, tip: str, base: str | None, rep_prismatic: float, rep_revolute: float, file: str) -> str:
+    """The stack chain file text of a URDF's chain base..tip (validated by loading it)."""
+    urdf = parse_urdf(data, tip, base, file=file)
+    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", f"{urdf.robot}-{urdf.tip}")[:64].lstrip("_.+-") or "urdf"
+    stages = [
+        {
+            "name": st.name,
+            "joint": st.joint,
+            "variable": st.variable,
+            "placement": st.placement,
+            "axis": st.axis,
+            "range": st.range,
+            "repeatability": rep_prismatic if st.joint == "prismatic" else rep_revolute,
+        }
+        for st in urdf.stages
+    ]
+    renamed = [f"{s.joint_name} -> {s.name}" for s in urdf.stages if s.name != s.joint_name]
+    description = (
+        f"Imported from {Path(file).name}: robot {urdf.robot}, links {urdf.base} .. {urdf.tip}; "
+        f"repeatabilities are defaults ({rep_prismatic!r} m, {rep_revolute!r} rad)."
+        + (f" Renamed joints: {', '.join(renamed)}." if renamed else "")
+    )
+    text = stack_chain_toml(name, description, stages, urdf.tool)
+    parse_chain(text, file=f"{file} (imported)")  # what is written must load
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    """``kinsens import-urdf FILE.urdf --tip LINK [--base LINK] [--out FILE.toml] [--repeatability-* Q]``."""
+    if args.out is not None and not str(args.out).endswith(".toml"):
+        raise UsageError(f"--out must name a .toml file, got {args.out!r}")
+    rep_p = parse_quantity(args.repeatability_prismatic, "length", where="--repeatability-prismatic")
+    rep_r = parse_quantity(args.repeatability_revolute, "angle", where="--repeatability-revolute")
+    for flag, value in (("--repeatability-prismatic", rep_p), ("--repeatability-revolute", rep_r)):
+        if not value > 0:
+            raise UsageError(f"{flag} must be positive")
+    path = Path(args.file)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_URDF_BYTES + 1)
+    except FileNotFoundError:
+        raise ChainError("no such URDF file", args.file) from None
+    except IsADirectoryError:
+        raise ChainError("is a directory, not a URDF file", args.file) from None
+    except OSError as exc:
+        raise ChainError(f"cannot read file ({exc.strerror or exc})", args.file) from None
+    text = urdf_to_toml(data, args.tip, args.base, rep_p, rep_r, args.file)
+    if args.out is None:
+        print(text, end="")
+        return 0
+    written = write_atomic(args.out, text)
+    print(f"wrote {written}")
+    return 0
