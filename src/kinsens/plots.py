@@ -48,6 +48,12 @@ if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.worstcase.search import WorstCase
 
 __all__ = [
+    "ChainPose",
+    "chain_pose",
+    "draw_chain",
+    "save_figure",
+    "check_figure_path",
+    "FIGURE_FORMATS",
     "INDICES",
     "IndexInfo",
     "index_dependencies",
@@ -866,6 +872,209 @@ def save_png(fig: Figure, path: str | os.PathLike[str]) -> Path:
         FigureCanvasAgg(fig)
     try:
         write_atomic(p, lambda fh: fig.savefig(fh, format="png", dpi=fig.dpi))
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
+    return p
+
+
+# ---------------------------------------------------------------------------
+# drawing a chain: frames, joint axes, links, tool (kinsens draw)
+
+#: Output formats of :func:`save_figure`.
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+@dataclass(frozen=True)
+class ChainPose:
+    """Frames of a chain at one configuration, in the base frame (numbers, SI).
+
+    Attributes
+    ----------
+    q : tuple of float
+        Joint values, stage order (m, rad).
+    frames : tuple of ndarray
+        4 x 4 pose of each stage's own frame (stack stage frames; D-H frames of a D-H chain).
+    axes : tuple of (ndarray, ndarray)
+        Per stage, a point on the joint axis and the unit direction of positive motion.
+    tool : ndarray
+        4 x 4 pose of the tool frame.
+    """
+
+    q: tuple[float, ...]
+    frames: tuple[np.ndarray, ...]
+    axes: tuple[tuple[np.ndarray, np.ndarray], ...]
+    tool: np.ndarray
+
+
+def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
+    """Numeric frames of *chain* at *q* (default: mid-travel), in the user's base frame."""
+    from kinsens.model.stack import dh_transform, rot_x, translation
+
+    if q is None:
+        q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
+    q = [float(v) for v in q]
+    env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
+    env.update({s.symbol: sympy.Float(v, 30) for s, v in zip(chain.stages, q)})
+
+    def num(m: sympy.Matrix) -> np.ndarray:
+        return np.array(sympy.Matrix(m).xreplace(env).evalf(20), dtype=float)
+
+    rot = np.eye(4)
+    rot[:3, :3] = np.array(chain.base_rotation, dtype=float)
+    t = rot @ num(chain.base_transform)
+    frames, axes = [], []
+    for k, st in enumerate(chain.stages):
+        if chain.convention == "standard":
+            before = t
+        else:
+            before = t @ num(rot_x(st.alpha) * translation((st.a, 0, 0)))
+        own = st.d if st.joint == "prismatic" else st.theta
+        rate = float(sympy.diff(own, st.symbol).xreplace(env).evalf())
+        axes.append((before[:3, 3].copy(), np.sign(rate) * before[:3, 2]))
+        t = t @ num(dh_transform(st.a, st.alpha, st.d, st.theta, chain.convention))
+        frames.append(t @ num(chain.stage_frames[k]) if chain.stage_frames else t.copy())
+    return ChainPose(tuple(q), tuple(frames), tuple(axes), t @ num(chain.tool_transform))
+
+
+def _triad(ax: Any, pose: np.ndarray, size: float, label: str, *, width: float = 1.6, fontsize: float = 8) -> None:
+    o = pose[:3, 3]
+    for i, color in enumerate(("#d62728", "#2ca02c", "#1f77b4")):
+        e = pose[:3, i] * size
+        ax.plot(*zip(o, o + e), color=color, lw=width, solid_capstyle="round")
+    if label:
+        ax.text(*(o + 0.18 * size * (pose[:3, 0] + pose[:3, 1] + pose[:3, 2])), label, fontsize=fontsize, color="black")
+
+
+def _perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(d, u)
+
+
+def _joint_symbol(ax: Any, point: np.ndarray, d: np.ndarray, kind: str, size: float, color: str) -> np.ndarray:
+    """An arrow (prismatic) or a circular arrow about the axis (revolute); returns where to put the label."""
+    if kind == "prismatic":
+        start = point - 0.6 * size * d
+        end = point + 0.9 * size * d
+        ax.plot(*zip(start, end), color=color, lw=2.6)
+        u, _ = _perpendiculars(d)
+        for side in (1, -1):
+            barb = end - 0.22 * size * d + side * 0.1 * size * u
+            ax.plot(*zip(end, barb), color=color, lw=2.6)
+        return end + 0.1 * size * d
+    # revolute: the axis as a dash-dotted line, a 300-degree arc about it with an arrowhead
+    ax.plot(*zip(point - 1.1 * size * d, point + 1.1 * size * d), color=color, lw=1.2, ls="-.")
+    u, v = _perpendiculars(d)
+    r = 0.35 * size
+    centre = point + 0.55 * size * d
+    phi = np.linspace(0.0, np.radians(300), 60)
+    arc = centre + r * (np.outer(np.cos(phi), u) + np.outer(np.sin(phi), v))
+    ax.plot(arc[:, 0], arc[:, 1], arc[:, 2], color=color, lw=2.4)
+    tip = arc[-1]
+    tangent = -np.sin(phi[-1]) * u + np.cos(phi[-1]) * v
+    radial = np.cos(phi[-1]) * u + np.sin(phi[-1]) * v
+    for side in (1, -1):
+        barb = tip - 0.18 * size * tangent + side * 0.09 * size * radial
+        ax.plot(*zip(tip, barb), color=color, lw=2.4)
+    return centre + 1.25 * r * u
+
+
+def draw_chain(chain: Chain, q: Sequence[float] | None = None) -> Figure:
+    """A 3-D drawing of *chain*: base frame, stage frames, joint axes, links and the tool frame.
+
+    Two panels with equal scale on all axes: an oblique view and an orthographic
+    view along the base y axis (the x-z plane, where stacked stages are best seen).
+    Triads: x red, y green, z blue.  Prismatic joints are drawn as arrows along
+    their axis, revolute joints as circular arrows about it (right-hand rule),
+    each labelled with the stage name and variable.
+
+    Parameters
+    ----------
+    chain : Chain
+    q : sequence of float, optional
+        Joint values, stage order (m, rad); default mid-travel.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    pose = chain_pose(chain, q)
+    origins = [np.zeros(3)] + [f[:3, 3] for f in pose.frames] + [pose.tool[:3, 3]]
+    points = np.array(origins + [p for p, _ in pose.axes])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    span = float(max(np.max(hi - lo), 1e-3))
+    size = 0.13 * span
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * span + 1.6 * size
+    fig = _new_figure((13.0, 6.6))
+    colors = ("#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2", "#bcbd22", "#7f7f7f")
+    views = (("oblique view", 22, -58, "persp"), ("seen along the base y axis (x-z plane)", 0, -90, "ortho"))
+    for col, (title, elev, azim, proj) in enumerate(views):
+        ax = fig.add_subplot(1, 2, col + 1, projection="3d", proj_type=proj)
+        # links between successive frame origins
+        link = np.array(origins)
+        ax.plot(link[:, 0], link[:, 1], link[:, 2], color="#555555", lw=3.0, alpha=0.55, solid_capstyle="round")
+        _triad(ax, np.eye(4), 1.3 * size, "base", width=2.4, fontsize=9)
+        for k, (st, frame, (point, d)) in enumerate(zip(chain.stages, pose.frames, pose.axes)):
+            color = colors[k % len(colors)]
+            # drawn where the stage is: at its frame's origin, moved onto the axis for a revolute joint
+            o = frame[:3, 3]
+            at = o if st.joint == "prismatic" else point + np.dot(o - point, d) * d
+            where = _joint_symbol(ax, at, d, st.joint, size, color)
+            side = 1.0 if k % 2 == 0 else -1.0
+            label = where + side * 0.9 * size * np.array([1.0, 0.0, 0.0]) + 0.25 * size * np.array([0.0, 0.0, 1.0])
+            ax.plot(*zip(where, label), color=color, lw=0.6, alpha=0.7)
+            ax.text(*label, f"{st.name} ({st.variable})", color=color, fontsize=9, fontweight="bold",
+                    ha="left" if side > 0 else "right", va="bottom")
+            _triad(ax, frame, 0.75 * size, "", width=1.4)
+        _triad(ax, pose.tool, 1.0 * size, "tool", width=2.4, fontsize=9)
+        ax.scatter(*pose.tool[:3, 3], color="black", s=18)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("x (m)")
+        ax.set_zlabel("z (m)")
+        if col == 1:  # seen along y: the y ticks would pile up on one point
+            ax.set_yticks([])
+        else:
+            ax.set_ylabel("y (m)")
+        ax.tick_params(labelsize=7)
+        ax.set_title(title, fontsize=10)
+    values = ", ".join(_fmt_var(st, v) for st, v in zip(chain.stages, pose.q))
+    fig.suptitle(
+        f"{chain.name}: {values}\nframes x red, y green, z blue; arrows: prismatic axes; circular arrows: revolute axes (right hand)",
+        fontsize=10,
+    )
+    return fig
+
+
+def check_figure_path(path: str | os.PathLike[str]) -> Path:
+    """Validate an output path for :func:`save_figure` (``.png``, ``.svg`` or ``.pdf``; writable folder)."""
+    p = Path(os.fspath(path))
+    if p.suffix.lower().lstrip(".") not in FIGURE_FORMATS:
+        raise UsageError(f"output {str(p)!r} must be a .png, .svg or .pdf file")
+    if p.is_dir():
+        raise UsageError(f"output {str(p)!r} is a folder, not a file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"output folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"output folder {str(parent)!r} is not writable")
+    return p
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    """Write *fig* atomically as PNG, SVG or PDF, chosen by the suffix."""
+    p = check_figure_path(path)
+    if not isinstance(fig.canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
+    fmt = p.suffix.lower().lstrip(".")
+    metadata = {"Date": None} if fmt == "svg" else ({"CreationDate": None} if fmt == "pdf" else None)
+    try:
+        write_atomic(p, lambda fh: fig.savefig(fh, format=fmt, dpi=fig.dpi, metadata=metadata))
     except OSError as exc:
         raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
     return p
