@@ -411,3 +411,98 @@ def test_angle_and_number_parameters_in_expressions():
     assert s.a == l1 * sympy.cos(t0) + sympy.Rational(127, 10000)
     assert chain.exact_parameter("t0") == sympy.pi / 6 and chain.parameter_dimensions["k"] == "number"
     assert chain.parameters["t0"] == pytest.approx(np.pi / 6, rel=1e-16)
+
+
+# ---------------------------------------------------------------------------
+# hostile input on the new keys: one line naming the file and key
+
+def _stack_data():
+    return {
+        "name": "s",
+        "convention": "stack",
+        "parameters": {"h": "35 mm"},
+        "stages": [
+            {"name": "x", "joint": "prismatic", "variable": "d_x", "origin": ["0", "0", "20 mm"], "axis": [1, 0, 0],
+             "range": ["0 mm", "100 mm"], "repeatability": "1 um"},
+            {"name": "t", "joint": "revolute", "variable": "q", "origin": ["0", "0", "h"], "rpy": ["0", "0", "0"],
+             "axis": [0, 1, 0], "range": ["-20 deg", "20 deg"], "repeatability": "20 urad"},
+        ],
+        "tool": {"origin": ["0", "0", "50 mm"]},
+    }
+
+
+def _mutate(path, value):
+    def apply(data):
+        target = data
+        for key in path[:-1]:
+            target = target[key]
+        if value is ...:
+            del target[path[-1]]
+        else:
+            target[path[-1]] = value
+    return apply
+
+
+HOSTILE_STACK = [
+    ("huge-origin", _mutate(("stages", 0, "origin"), ["2000 km", "0", "0"]), "stages[0].origin[0]", "magnitude larger"),
+    ("huge-literal", _mutate(("stages", 0, "origin"), ["1e300", "0", "0"]), "stages[0].origin[0]", "larger than"),
+    ("nan-rpy", _mutate(("stages", 1, "rpy"), [float("nan"), 0, 0]), "stages[1].rpy[0]", "not finite"),
+    ("inf-origin", _mutate(("stages", 1, "origin"), [0, float("inf"), 0]), "stages[1].origin[1]", "not finite"),
+    ("zero-axis", _mutate(("stages", 1, "axis"), [0, 0, 0]), "stages[1].axis", "zero vector"),
+    ("axis-length", _mutate(("stages", 1, "axis"), [0, 1]), "stages[1].axis", "must hold 3 numbers"),
+    ("axis-type", _mutate(("stages", 1, "axis"), "y"), "stages[1].axis", "expected an array"),
+    ("axis-bool", _mutate(("stages", 1, "axis"), [0, True, 0]), "stages[1].axis[1]", "boolean"),
+    ("axis-huge", _mutate(("stages", 1, "axis"), [0, 1e300, 0]), "stages[1].axis[1]", "larger than"),
+    ("axis-name", _mutate(("stages", 1, "axis"), [0, "h", 0]), "stages[1].axis[1]", "unknown name 'h'"),
+    ("rpy-parameter", _mutate(("stages", 1, "rpy"), ["0", "h", "0"]), "stages[1].rpy[1]", "unknown name 'h'"),
+    ("rpy-length", _mutate(("stages", 1, "rpy"), ["0", "0", "5 mm"]), "stages[1].rpy[2]", "is a length"),
+    ("origin-angle", _mutate(("stages", 1, "origin"), ["0", "0", "5 deg"]), "stages[1].origin[2]", "is an angle"),
+    ("origin-variable", _mutate(("stages", 1, "origin"), ["0", "0", "q"]), "stages[1].origin[2]", "unknown name 'q'"),
+    ("origin-short", _mutate(("stages", 1, "origin"), ["0", "0"]), "stages[1].origin", "must hold 3 lengths"),
+    ("dh-key-in-stack", _mutate(("stages", 1, "alpha"), "0"), "stages[1].alpha", "unknown key"),
+    ("missing-axis", _mutate(("stages", 1, "axis"), ...), "stages[1].axis", "missing required key"),
+    ("tool-unknown-key", _mutate(("tool", "colour"), "red"), "tool.colour", "unknown key"),
+    ("tool-type", _mutate(("tool",), "up"), "tool", "expected a table"),
+    ("tool-nan", _mutate(("tool", "rpy"), [0, float("nan"), 0]), "tool.rpy[1]", "not finite"),
+    ("tool-huge", _mutate(("tool", "origin"), ["0", "0", "5000 km"]), "tool.origin[2]", "magnitude larger"),
+    ("base-in-stack", _mutate(("base",), {"origin": ["0", "0", "0"]}), "base", "frame 0 is its base frame"),
+    ("base-rotation-in-stack", _mutate(("base_rotation",), [[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "base_rotation",
+     "frame 0 is its base frame"),
+]
+
+
+@pytest.mark.parametrize("case, mutate, where, words", HOSTILE_STACK, ids=[c[0] for c in HOSTILE_STACK])
+def test_hostile_stack_input(tmp_path, case, mutate, where, words):
+    from kinsens.cli import main
+
+    data = _stack_data()
+    mutate(data)
+    import json
+
+    def toml_value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "nan" if v != v else ("inf" if v > 0 else "-inf") if abs(v) == float("inf") else repr(v)
+        if isinstance(v, (int,)):
+            return str(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(toml_value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
+        raise TypeError(v)
+
+    lines = [f"{json.dumps(k)} = {toml_value(v)}" for k, v in data.items() if k != "stages"]
+    for st_ in data["stages"]:
+        lines.append("[[stages]]")
+        lines += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in st_.items()]
+    path = tmp_path / "bad.toml"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ChainError) as info:
+        load_chain(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: {where}: "), message
+    assert words in message and "\n" not in message, message
+    assert main(["dh", str(path)]) == 2
