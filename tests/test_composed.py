@@ -278,3 +278,22 @@ def test_budget_at_a_configuration_of_a_composed_chain(tmp_path, monkeypatch):
     V = signs @ G.T
     np.testing.assert_allclose(b.position.worst_case, np.linalg.norm(V[:, :3], axis=1).max(), rtol=1e-12)
     np.testing.assert_allclose(b.rotation.worst_case, np.linalg.norm(V[:, 3:], axis=1).max(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["pppp_rt_rz_stack.toml", "ppp_rz_p_rt_stack.toml"])
+def test_composed_kernels_carry_the_base_and_tool_transforms(name):
+    from pathlib import Path
+
+    chain = load_chain(Path(__file__).parent / "data" / name)
+    assert chain.tool_transform != sympy_eye4() or chain.base_transform != sympy_eye4()
+    closed = _module(codegen.render(chain, form="closed"))
+    composed = _module(codegen.render(chain, form="composed"))
+    Q = np.random.default_rng(4).uniform(-0.5, 0.5, (16, chain.n))
+    for fn in ("position", "rotation", "jacobian", "error_jacobian", "dh_rows"):
+        np.testing.assert_allclose(composed[fn](Q), closed[fn](Q), atol=1e-14)
+
+
+def sympy_eye4():
+    import sympy
+
+    return sympy.ImmutableMatrix(sympy.eye(4))

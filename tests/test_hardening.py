@@ -137,7 +137,8 @@ def sandbox(tmp_path, monkeypatch):
     ],
     ids=lambda a: "-".join(a[:2]),
 )
-@pytest.mark.parametrize("theta", ["(theta_t**2)**(1/2)", "(theta_t**2)**(3/2)", "pi/2 + (l1**2)**(1/2)*theta_t"])
+# (dimensionally consistent, so that the absolute value is what is refused)
+@pytest.mark.parametrize("theta", ["(theta_t**2)**(1/2)", "(theta_t**2)**(3/2)/(1 rad)**2", "pi/2 + (l1**2)**(1/2)*theta_t/(1 m)"])
 def test_absolute_value_is_refused_at_load(sandbox, run_cli, argv, theta):
     _chain(sandbox, tilt__theta=theta)
     (sandbox / "b.toml").write_text('[[runs]]\nchain = "c.toml"\n', encoding="utf-8")
@@ -156,7 +157,7 @@ def test_absolute_value_is_refused_at_load(sandbox, run_cli, argv, theta):
     [("0 mm", "d_x = 0.0"), ("1e-300 m", "d_x = 1e-300")],
 )
 def test_a_derivative_that_is_infinite_in_the_travel_is_refused(sandbox, run_cli, low, where):
-    path = _chain(sandbox, x__d="d_x**(1/2)", x__range=[low, "100 mm"])
+    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=[low, "100 mm"])
     for argv in (["sigma", str(path)], ["sigma", str(path), "--json"], ["mc", str(path), "--samples", "10"]):
         status, out, err = run_cli(*argv)
         _one_line(status, err, "stages[0] (x).d: ", "derivative", where)
@@ -167,11 +168,11 @@ def test_a_pole_of_the_derivative_between_the_sample_points_is_found(sandbox):
     # |d_x - 0.03| written as the root of a square sympy does not recognise: the entry is
     # finite everywhere, its slope is +-1 at the three sampled points (1 mm, 50.5 mm,
     # 100 mm) but undefined at 30 mm; only the interval enclosure of the slope sees it
-    path = _chain(sandbox, x__d="(d_x**2 - 6*d_x/100 + 9/10000)**(1/2)", x__range=["1 mm", "100 mm"])
+    path = _chain(sandbox, x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["1 mm", "100 mm"])
     with pytest.raises(ChainError, match=r"stages\[0\] \(x\)\.d: its derivative .* not provably finite .*over the travel"):
         load_chain(path)
     # the same entry over a travel that stays on one side of the kink is accepted
-    load_chain(_chain(sandbox, "ok.toml", x__d="(d_x**2 - 6*d_x/100 + 9/10000)**(1/2)", x__range=["40 mm", "100 mm"]))
+    load_chain(_chain(sandbox, "ok.toml", x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["40 mm", "100 mm"]))
 
 
 def _brute_sigma_p(chain, d_values, t_values):
@@ -196,7 +197,7 @@ def _brute_sigma_p(chain, d_values, t_values):
 
 
 def test_a_finite_derivative_gives_valid_json(sandbox, run_cli):
-    path = _chain(sandbox, x__d="d_x**(1/2)", x__range=["1 mm", "100 mm"])
+    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=["1 mm", "100 mm"])
     status, out, err = run_cli("sigma", str(path), "--json")
     assert status == 0, err
 

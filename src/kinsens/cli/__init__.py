@@ -36,6 +36,9 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "batch": ("kinsens.cli.batch", "run"),
     "compare": ("kinsens.cli.compare", "run"),
     "budget": ("kinsens.cli.budget", "run"),
+    "dh": ("kinsens.cli.dh", "run"),
+    "draw": ("kinsens.cli.draw", "run"),
+    "import-urdf": ("kinsens.cli.import_urdf", "run"),
 }
 
 
@@ -142,7 +145,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     opt.add_units(p, "the result columns (their names carry the unit)", json_keys=False)
+    _stack_commands(sub)
     return parser
+
+
+def _stack_commands(sub: argparse._SubParsersAction) -> None:
+    """``dh``, ``draw`` and ``import-urdf``: describing chains as they are built."""
+    chain_help = "built-in chain name (any letter case) or path to a .toml chain file (D-H or stack)"
+    p = sub.add_parser("dh", help="the equivalent D-H table of a chain (Markdown, or a chain file with --out)")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
+    p.add_argument("--convention", choices=("standard", "modified"), default="standard",
+                   help="D-H convention of the table (default standard)")
+    p.add_argument("--out", metavar="FILE.toml", default=None,
+                   help="write the equivalent D-H chain file here (default: print the table as Markdown)")
+
+    p = sub.add_parser("draw", help="3-D drawing of a chain: frames, joint axes, links, tool")
+    p.add_argument("chain", metavar="CHAIN", help=chain_help)
+    p.add_argument("--at", metavar="var=VALUE,...", default=None,
+                   help="joint values with units, e.g. theta_t=10deg,d_x=50mm (default: mid-travel)")
+    p.add_argument("--out", metavar="FILE", required=True, help="the drawing to write: .png, .svg or .pdf (required)")
+
+    p = sub.add_parser("import-urdf", help="a serial chain of a URDF file as a stack chain file")
+    p.add_argument("file", metavar="FILE.urdf", help="the URDF file")
+    p.add_argument("--tip", metavar="LINK", required=True, help="the last link of the chain (required)")
+    p.add_argument("--base", metavar="LINK", default=None, help="the first link of the chain (default: the root link)")
+    p.add_argument("--out", metavar="FILE.toml", default=None, help="write the chain file here (default: print it)")
+    p.add_argument("--repeatability-prismatic", metavar="Q", default="1 um",
+                   help="repeatability given to every prismatic stage (default 1 um)")
+    p.add_argument("--repeatability-revolute", metavar="Q", default="10 urad",
+                   help="repeatability given to every revolute and continuous stage (default 10 urad)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -460,6 +460,25 @@ def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any
 COLUMN_NAMES = ("_X", "_Y", "_Z", "_P")
 
 
+def _factor_step(m: sympy.Matrix, printer: KernelPrinter, names: Any) -> tuple[dict[str, Any], set[sympy.Basic], int]:
+    """The running frame's columns times the 4 x 4 factor *m*, printed (one cse pass)."""
+    cols = [sympy.Symbol(n) for n in COLUMN_NAMES]
+    new = [sum((cols[j] * m[j, k] for j in range(3)), sympy.Integer(0)) for k in range(4)]
+    new[3] = new[3] + cols[3]
+    temps, reduced = sympy.cse(new, symbols=names, order="canonical")
+    free: set[sympy.Basic] = set()
+    ops = 0
+    printed_temps = []
+    for sym, value in temps:
+        free |= value.free_symbols
+        ops += sympy.count_ops(value) * (3 if value.free_symbols & set(cols) else 1)
+        printed_temps.append((printer.doprint(sym), printer.doprint(value)))
+    for e in reduced:
+        free |= e.free_symbols
+        ops += 3 * sympy.count_ops(e)
+    return {"temps": printed_temps, "frame": [printer.doprint(e) for e in reduced], "joint": False}, free, ops
+
+
 def _stage_code(
     chain: Chain, i: int, terms: Any, printer: KernelPrinter, names: Any
 ) -> tuple[dict[str, Any], set[sympy.Basic], int]:
@@ -476,7 +495,6 @@ def _stage_code(
     step is the stage's joint frame (standard D-H: ``F_{i-1} Rz Tz``; modified:
     frame i): its z is the joint axis, and the stage's error twist acts there.
     """
-    cols = [sympy.Symbol(n) for n in COLUMN_NAMES]
     motion = sympy.Matrix(
         [
             [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
@@ -492,18 +510,11 @@ def _stage_code(
     for m, is_motion in factors:
         if m == sympy.eye(4):
             continue
-        new = [sum((cols[j] * m[j, k] for j in range(3)), sympy.Integer(0)) for k in range(4)]
-        new[3] = new[3] + cols[3]
-        temps, reduced = sympy.cse(new, symbols=names, order="canonical")
-        printed_temps = []
-        for sym, value in temps:
-            free |= value.free_symbols
-            ops += sympy.count_ops(value) * (3 if value.free_symbols & set(cols) else 1)
-            printed_temps.append((printer.doprint(sym), printer.doprint(value)))
-        for e in reduced:
-            free |= e.free_symbols
-            ops += 3 * sympy.count_ops(e)
-        steps.append({"temps": printed_temps, "frame": [printer.doprint(e) for e in reduced], "joint": is_motion})
+        step, f, o = _factor_step(m, printer, names)
+        step["joint"] = is_motion
+        steps.append(step)
+        free |= f
+        ops += o
     stage = chain.stages[i]
     return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps}, free, ops
 
@@ -526,6 +537,15 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
         stages.append(code)
         free |= f
         ops += o
+    # the base and tool transforms ([base], [tool]; identity unless given) are factors too
+    ends = {}
+    for key, m in (("base", chain.base_transform), ("tool", chain.tool_transform)):
+        ends[key] = []
+        if sympy.Matrix(m) != sympy.eye(4):
+            step, f, o = _factor_step(sympy.Matrix(m), printer, names)
+            ends[key].append(step)
+            free |= f
+            ops += o
     rates = []
     for i, terms in enumerate(model.stages):
         free |= terms.rate.free_symbols
@@ -534,6 +554,8 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
     jac = {
         "slots": [list(error_slots(s.joint)) for s in chain.stages],
         "stages": stages,
+        "base_steps": ends["base"],
+        "tool_steps": ends["tool"],
         "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
         "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
         "rates": rates,
