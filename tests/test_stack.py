@@ -506,3 +506,15 @@ def test_hostile_stack_input(tmp_path, case, mutate, where, words):
     assert message.startswith(f"{path}: {where}: "), message
     assert words in message and "\n" not in message, message
     assert main(["dh", str(path)]) == 2
+
+
+def test_worst_case_sees_the_tool():
+    """Same name and rows, different [tool]: different sigma_p (no cache shared between them)."""
+    from kinsens.analysis.worstcase.search import worst_case
+
+    rows = [dict(name="t", joint="revolute", variable="q", a="0", alpha="0", d="0", theta="q",
+                 range=["-1 rad", "1 rad"], repeatability="10 urad")]
+    bare = chain_from_rows("same", rows)
+    tooled = chain_from_rows("same", rows, tool={"origin": ["100 mm", "0", "0"]})
+    assert worst_case(bare).sigma_p == 0.0
+    assert worst_case(tooled).sigma_p == pytest.approx(0.1 * 1e-5, rel=1e-9)

@@ -210,9 +210,11 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
     Returns
     -------
     Model
-        Matrices in D-H frame 0, in real symbols named after the chain's
-        variables and parameters.  Use :meth:`Model.in_base` for the user's
-        base frame.
+        Matrices in D-H frame 0 moved by the chain's ``base_transform`` (the
+        base frame of a stack chain or of a D-H chain with ``[base]``), of the
+        tool frame (``tool_transform`` after the last D-H frame), in real
+        symbols named after the chain's variables and parameters.  Use
+        :meth:`Model.in_base` to apply a ``base_rotation``.
     """
     return _derive_cached(chain, simplify)
 

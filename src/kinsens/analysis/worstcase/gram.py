@@ -86,7 +86,8 @@ _PREP_CACHE: dict[Any, _Prep] = {}
 def _structure_hash(chain: Chain) -> Any:
     """Key of the kinematic form (what :meth:`Chain.structure` holds), without printing expressions."""
     stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
-    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages)
+    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages,
+            chain.base_transform, chain.tool_transform)
 
 
 def _prepare_cached(key: Any, chain: Chain) -> _Prep:
