@@ -9,7 +9,7 @@ from typing import Any
 
 import sympy
 
-from kinsens.model.chain import load_chain
+from kinsens.model.chain import IDENTITY4, load_chain
 from kinsens.model.symbolic import Model, derive
 
 __all__ = ["model_dict", "model_text", "model_latex", "run"]
@@ -51,6 +51,10 @@ def model_text(model: Model) -> str:
     """A readable text report (sympy's pretty printer, ASCII)."""
     chain = model.chain
     frame = "base frame (base_rotation applied)" if model.frame == "base" else "D-H frame 0"
+    if chain.layout == "stack":
+        frame = "base frame (stack chain)"
+    elif model.frame != "base" and chain.base_transform != IDENTITY4:
+        frame = "D-H frame 0 moved by [base]"
     out = [
         f"{chain.name}: {chain.n} stages ({', '.join(f'{s.name}:{s.variable}' for s in chain.stages)}), {frame}",
         f"Jacobian depends on: {', '.join(model.dependencies()) or 'nothing (constant)'}",

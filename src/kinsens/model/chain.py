@@ -872,7 +872,7 @@ def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) ->
     travel.  Catches what the grammar cannot: ``1/l1`` with ``l1 = 0``,
     ``l1**(1/2)`` with ``l1 < 0``, ``theta_t**16`` over a huge travel.
     """
-    env = {symbol(k): sympy.Float(v) for k, v in parameters.items()}
+    env = {symbol(k): sympy.Rational(repr(float(v))) for k, v in parameters.items()}  # exact decimals
     for i, stage in enumerate(stages):
         lo, hi = stage.range
         points = (lo, 0.5 * (lo + hi), hi)
