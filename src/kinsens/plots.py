@@ -1001,7 +1001,12 @@ def draw_chain(chain: Chain, q: Sequence[float] | None = None) -> Figure:
     """
     pose = chain_pose(chain, q)
     origins = [np.zeros(3)] + [f[:3, 3] for f in pose.frames] + [pose.tool[:3, 3]]
-    points = np.array(origins + [p for p, _ in pose.axes])
+    # each joint is drawn where its stage is: at its frame's origin, moved onto the axis for a revolute joint
+    spots = [
+        f[:3, 3] if st.joint == "prismatic" else p + np.dot(f[:3, 3] - p, d) * d
+        for st, f, (p, d) in zip(chain.stages, pose.frames, pose.axes)
+    ]
+    points = np.array(origins + spots)
     lo, hi = points.min(axis=0), points.max(axis=0)
     span = float(max(np.max(hi - lo), 1e-3))
     size = 0.13 * span
@@ -1016,14 +1021,12 @@ def draw_chain(chain: Chain, q: Sequence[float] | None = None) -> Figure:
         link = np.array(origins)
         ax.plot(link[:, 0], link[:, 1], link[:, 2], color="#555555", lw=3.0, alpha=0.55, solid_capstyle="round")
         _triad(ax, np.eye(4), 1.3 * size, "base", width=2.4, fontsize=9)
-        for k, (st, frame, (point, d)) in enumerate(zip(chain.stages, pose.frames, pose.axes)):
+        for k, (st, frame, (_, d), at) in enumerate(zip(chain.stages, pose.frames, pose.axes, spots)):
             color = colors[k % len(colors)]
-            # drawn where the stage is: at its frame's origin, moved onto the axis for a revolute joint
-            o = frame[:3, 3]
-            at = o if st.joint == "prismatic" else point + np.dot(o - point, d) * d
             where = _joint_symbol(ax, at, d, st.joint, size, color)
             side = 1.0 if k % 2 == 0 else -1.0
-            label = where + side * 0.9 * size * np.array([1.0, 0.0, 0.0]) + 0.25 * size * np.array([0.0, 0.0, 1.0])
+            lift = (0.25 + 0.45 * ((k // 2) % 2)) * size  # staggered, so neighbouring joints' names do not overlap
+            label = where + side * 0.9 * size * np.array([1.0, 0.0, 0.0]) + lift * np.array([0.0, 0.0, 1.0])
             ax.plot(*zip(where, label), color=color, lw=0.6, alpha=0.7)
             ax.text(*label, f"{st.name} ({st.variable})", color=color, fontsize=9, fontweight="bold",
                     ha="left" if side > 0 else "right", va="bottom")
