@@ -375,7 +375,7 @@ def _substitute_quantities(text: str, allowed: set[str], fail) -> tuple[str, dic
             match.group(0).strip(),
         )
         pieces.append(text[last : match.start()])
-        pieces.append(f" {name} ")
+        pieces.append(name)
         last = match.end()
     pieces.append(text[last:])
     return "".join(pieces), found
