@@ -60,7 +60,7 @@ from kinsens.core.fileio import check_output, read_regular, write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, error_slots, load_chain
 from kinsens.model.expr import is_identifier
-from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian, error_offset
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -450,7 +450,7 @@ def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any
         "error_jacobian": _function(chain, printer, error_jac),
         "dh_rows": _function(chain, printer, dh_rows),
         "convention": chain.convention,
-        "error_slots": [list(error_slots(s.joint)) for s in chain.stages],
+        "error_slots": [list(error_slots(s.joint, s.error_axis)) for s in chain.stages],
         "sigma": sigma_fn,
         "cost": _cost(jacobian_fn),
     }
@@ -515,8 +515,15 @@ def _stage_code(
         steps.append(step)
         free |= f
         ops += o
+    # the frame the stage's error twist acts in, relative to its joint frame (identity for D-H stages)
+    offset = error_offset(chain, i)
+    eframe = None
+    if offset != sympy.eye(4):
+        eframe, f, o = _factor_step(offset, printer, names)
+        free |= f
+        ops += o
     stage = chain.stages[i]
-    return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps}, free, ops
+    return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps, "eframe": eframe}, free, ops
 
 
 def _dh_row_outputs(chain: Chain) -> list[tuple[str, sympy.Expr]]:
@@ -552,7 +559,7 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
         rates.append(printer.doprint(terms.rate))
     ops += 12 * chain.n
     jac = {
-        "slots": [list(error_slots(s.joint)) for s in chain.stages],
+        "slots": [list(error_slots(s.joint, s.error_axis)) for s in chain.stages],
         "stages": stages,
         "base_steps": ends["base"],
         "tool_steps": ends["tool"],

@@ -81,17 +81,18 @@ _OPTIONAL_STAGE_KEYS = ("errors",)
 ERROR_KEYS = ("dx", "dy", "dz", "rx", "ry", "rz")
 
 
-def error_slots(joint: str) -> tuple[str, ...]:
+def error_slots(joint: str, axis: str = "z") -> tuple[str, ...]:
     """The six error components of a stage of kind *joint*, in column order.
 
-    ``"repeatability"`` (the error along or about the joint's own axis: ``dz``
-    of a prismatic stage, ``rz`` of a revolute one) first, then the other five
-    of :data:`ERROR_KEYS` in their order.
+    ``"repeatability"`` (the error along or about the joint's own axis *axis*
+    of its error frame: ``dz`` of a prismatic D-H stage, ``rz`` of a revolute
+    one; ``dx``/``rx`` of a stack stage moving along or about its frame's x)
+    first, then the other five of :data:`ERROR_KEYS` in their order.
     """
-    own = "dz" if joint == "prismatic" else "rz"
+    own = ("d" if joint == "prismatic" else "r") + axis
     return ("repeatability", *(k for k in ERROR_KEYS if k != own))
-_STACK_KEYS = ("name", "joint", "variable", "origin", "rpy", "axis", "range", "repeatability")
-_STACK_OPTIONAL = ("origin", "rpy")
+_STACK_KEYS = ("name", "joint", "variable", "origin", "rpy", "axis", "range", "repeatability", "errors")
+_STACK_OPTIONAL = ("origin", "rpy", "errors")
 _PLACEMENT_KEYS = ("origin", "rpy")
 _DH_KEYS = ("a", "alpha", "d", "theta")
 
@@ -120,6 +121,11 @@ class Stage:
         ``(key, half-width)`` pairs in the order of :data:`ERROR_KEYS` (SI:
         metres for ``dx dy dz``, radians for ``rx ry rz``), in the stage's
         joint frame.  Empty when the table is absent.
+    error_axis : {"x", "y", "z"}
+        The axis of the error frame the joint moves along or about: ``"z"`` for
+        D-H stages (their joint frame's z is the joint axis); for a stack stage,
+        the coordinate axis of its own frame that its ``axis`` points along.
+        The error component along it is the repeatability (:func:`error_slots`).
     """
 
     name: str
@@ -132,6 +138,7 @@ class Stage:
     range: tuple[float, float]
     repeatability: float
     errors: tuple[tuple[str, float], ...] = ()
+    error_axis: str = "z"
 
     @property
     def error_components(self) -> tuple[tuple[str, float], ...]:
@@ -339,7 +346,7 @@ class Chain:
         """
         out = []
         for i, s in enumerate(self.stages):
-            slots = error_slots(s.joint)
+            slots = error_slots(s.joint, s.error_axis)
             out.extend(6 * i + slots.index(comp) for comp, _ in s.error_components)
         return tuple(out)
 
@@ -389,7 +396,7 @@ class Chain:
                 raise UsageError(f"error key {key!r} must be \"stage.component\" (e.g. \"tilt.rx\")")
             i = self.stage_index(stage_name)
             st = stages[i]
-            slots = error_slots(st.joint)
+            slots = error_slots(st.joint, st.error_axis)
             if comp not in slots:
                 raise UsageError(
                     f"error key {key!r}: unknown component {comp!r} of the {st.joint} stage {stage_name!r} "
@@ -431,6 +438,11 @@ class Chain:
             data["base_transform"] = sympy.srepr(self.base_transform)
         if self.tool_transform != IDENTITY4:
             data["tool_transform"] = sympy.srepr(self.tool_transform)
+        # the frames the error twists act in (stack stages): part of the error Jacobian's form
+        if any(f != IDENTITY4 for f in self.stage_frames):
+            data["stage_frames"] = [sympy.srepr(f) for f in self.stage_frames]
+        if any(st.error_axis != "z" for st in self.stages):
+            data["error_axes"] = [st.error_axis for st in self.stages]
         return data
 
     def canonical(self) -> dict[str, Any]:
@@ -761,11 +773,26 @@ class _Validator:
                     raise self.fail(f"{at}.{key}[{k}]", problem)
         axis = self.axis(raw["axis"], f"{at}.axis")
         lo, hi, rep = self.travel(raw, at, joint)
+        error_axis = "z"
+        errors: tuple[tuple[str, float], ...] = ()
+        if raw.get("errors") is not None:
+            # the error components are given in the stage's own frame after its motion; the one
+            # along (prismatic) or about (revolute) the joint axis is the repeatability
+            along = [k for k, c in zip("xyz", axis) if c != 0]
+            if len(along) != 1:
+                raise self.fail(
+                    f"{at}.errors",
+                    f"errors of stage {name} need its axis along x, y or z of its own frame (turn the frame "
+                    "with rpy so that it is): the component along an oblique axis would be the repeatability in part",
+                )
+            error_axis = along[0]
+            errors = self.errors(raw["errors"], at, name, joint, error_axis)
         var = symbol(variable)
         zero = sympy.Integer(0)
         stage = Stage(
             name=name, joint=joint, variable=variable, range=(lo, hi), repeatability=rep,  # type: ignore[arg-type]
             a=zero, alpha=zero, d=var if joint == "prismatic" else zero, theta=var if joint == "revolute" else zero,
+            errors=errors, error_axis=error_axis,
         )
         return stage, (joint, var, origin, rpy, axis)
 
@@ -935,13 +962,13 @@ class _Validator:
             **exprs,
         )
 
-    def errors(self, value: Any, at: str, name: str, joint: str) -> tuple[tuple[str, float], ...]:
+    def errors(self, value: Any, at: str, name: str, joint: str, axis: str = "z") -> tuple[tuple[str, float], ...]:
         """The stage's ``errors`` table: half-widths (SI) of the components other than the repeatability."""
         if value is None:
             return ()
         where = f"{at}.errors"
         table = self.expect(value, dict, f"{where} (stage {name})", "a table of half-widths ([stages.errors])")
-        own = "dz" if joint == "prismatic" else "rz"
+        own = ("d" if joint == "prismatic" else "r") + axis
         given: dict[str, float] = {}
         for key, text in table.items():
             w = f"{where}.{key} (stage {name})"

@@ -34,6 +34,7 @@ __all__ = [
     "vee",
     "jacobian_dependencies",
     "joint_frame",
+    "error_offset",
     "error_jacobian",
 ]
 
@@ -344,7 +345,7 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
     for stage in chain.stages:
         frame_before = t
         a_i = dh_transform(stage.a, stage.alpha, stage.d, stage.theta, chain.convention)
-        frames.append(sympy.ImmutableMatrix(frame_before * joint_frame(stage, chain.convention)))
+        frames.append(sympy.ImmutableMatrix(frame_before * joint_frame(stage, chain.convention) * error_offset(chain, len(frames))))
         prefixes.append(frame_before)
         transforms.append(a_i)
         t = t * a_i
@@ -384,6 +385,21 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
         joint_frames=tuple(frames),
         stages=stages,
     )
+
+
+def error_offset(chain: Chain, index: int) -> sympy.Matrix:
+    """Constant transform from stage *index*'s joint frame to the frame its errors act in (4 x 4, exact).
+
+    The identity for D-H stages.  A stack stage's errors are given in its own
+    frame after its motion, which is its D-H frame ``i`` times
+    ``chain.stage_frames[i]``: the joint frame times the rest of the row
+    (``Tx(a) Rx(alpha)`` in standard D-H) times that.
+    """
+    if not chain.stage_frames or chain.stage_frames[index] == sympy.eye(4):
+        return sympy.eye(4)
+    stage = chain.stages[index]
+    rest = _trans(x=stage.a) * _rot_x(stage.alpha) if chain.convention == "standard" else sympy.eye(4)
+    return rest * sympy.Matrix(chain.stage_frames[index])
 
 
 def joint_frame(stage: Any, convention: str) -> sympy.Matrix:
@@ -454,7 +470,7 @@ def _error_jacobian_cached(model: Model, simplify: bool) -> sympy.ImmutableMatri
         frame = sympy.Matrix(model.joint_frames[j])
         axis_cols = _axis_columns(frame, position - frame[:3, 3])
         by_key = dict(zip(("dx", "dy", "dz", "rx", "ry", "rz"), axis_cols))
-        for slot in error_slots(stage.joint):
+        for slot in error_slots(stage.joint, stage.error_axis):
             columns.append(sympy.Matrix(jac[:, j]) if slot == "repeatability" else by_key[slot])
     matrix = sympy.Matrix.hstack(*columns).applyfunc(lambda e: _tidy(e, simplify))
     return sympy.ImmutableMatrix(matrix)

@@ -593,7 +593,7 @@ class _BatchValidator:
         if stage_name not in chain.stage_names:
             raise self.fail(where, f"unknown stage of chain {chain.name} (known: {', '.join(chain.stage_names)})")
         st = chain.stages[chain.stage_index(stage_name)]
-        slots = error_slots(st.joint)
+        slots = error_slots(st.joint, st.error_axis)
         if comp not in slots:
             raise self.fail(where, f"unknown component {comp!r} of the {st.joint} stage {stage_name} (allowed: {', '.join(slots)})")
         if comp == "repeatability":
