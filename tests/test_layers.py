@@ -19,6 +19,13 @@ import kinsens
 LAYERS = ("core", "model", "codegen", "analysis", "studies", "plots", "cli")
 FACADE = len(LAYERS)
 PACKAGE_DIR = Path(kinsens.__file__).resolve().parent
+#: Package data, not code of a layer: the generated kernels (numpy only) and the templates,
+#: which an installed wheel carries inside the package.
+DATA_FOLDERS = ("generated", "templates", "chains")
+
+
+def _modules(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*.py") if not set(p.relative_to(root).parts[:-1]) & set(DATA_FOLDERS))
 
 
 def layer_of(module: str, package: str = "kinsens") -> int | None:
@@ -82,7 +89,7 @@ def _terminal_calls(tree: ast.AST) -> list[tuple[int, str]]:
 def violations(root: Path, package: str = "kinsens") -> list[str]:
     """Every layering and terminal-use violation of the package whose folder is *root*."""
     problems = []
-    for path in sorted(root.rglob("*.py")):
+    for path in _modules(root):
         name = module_name(path, root, package)
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
         own = layer_of(name, package)
@@ -101,7 +108,7 @@ def violations(root: Path, package: str = "kinsens") -> list[str]:
 
 
 def test_every_module_is_in_a_layer():
-    for path in PACKAGE_DIR.rglob("*.py"):
+    for path in _modules(PACKAGE_DIR):
         layer_of(module_name(path, PACKAGE_DIR, "kinsens"))
 
 
@@ -157,3 +164,9 @@ def test_a_module_outside_every_layer_is_refused(tmp_path):
     root = _fake(tmp_path, {"stray.py": "x = 1\n"})
     with pytest.raises(AssertionError, match="outside every layer"):
         violations(root)
+
+
+def test_package_data_is_not_a_layer(tmp_path):
+    # an installed wheel carries the generated kernels and templates inside the package
+    root = _fake(tmp_path, {"generated/pppp_rt_rz.py": "import numpy\n", "core/errors.py": "import os\n"})
+    assert violations(root) == []
