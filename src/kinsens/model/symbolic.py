@@ -156,6 +156,24 @@ def _tidy(e: sympy.Expr, simplify: bool) -> sympy.Expr:
         return e
 
 
+#: Largest integer (or rational numerator/denominator) multiple of a symbol inside a sin/cos that
+#: :func:`_tidy` still simplifies: trigsimp expands ``sin(300 t)`` into a Chebyshev polynomial.
+MAX_TRIG_MULTIPLE = 4
+
+
+def _small_multiples(arg: sympy.Expr) -> bool:
+    """Whether every symbolic term of a trig argument is a small multiple of its symbols (gear ratios are not)."""
+    for t in sympy.Add.make_args(arg):
+        if t.is_number:
+            continue
+        c, _ = t.as_coeff_Mul()
+        if not c.is_Rational:
+            return False
+        if abs(c.p) > MAX_TRIG_MULTIPLE or c.q > MAX_TRIG_MULTIPLE:
+            return False
+    return True
+
+
 def _simplifiable(e: sympy.Expr) -> bool:
     """Whether *e* is small enough to expand and trigsimp (cheap: a capped walk of its DAG)."""
     cap = MAX_SIMPLIFY_TERMS
@@ -185,7 +203,7 @@ def _simplifiable(e: sympy.Expr) -> bool:
             n = base ** int(abs(k)) if (k.is_Integer and base > 1) else base
         elif isinstance(x, (sympy.sin, sympy.cos)):
             arg = x.args[0]
-            n = 1 if len(sympy.Add.make_args(arg)) <= MAX_TRIG_TERMS and terms(arg) <= cap else cap + 1
+            n = 1 if len(sympy.Add.make_args(arg)) <= MAX_TRIG_TERMS and terms(arg) <= cap and _small_multiples(arg) else cap + 1
         else:
             n = max((terms(a) for a in x.args), default=1)
         n = min(n, cap + 1)

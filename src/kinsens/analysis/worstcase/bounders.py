@@ -115,6 +115,8 @@ class _NumericGramBounder(_GramBounder):
         self.I = np.array([i for i, _ in prep.pairs])
         self.J = np.array([j for _, j in prep.pairs])
         self.diag = self.I == self.J
+        #: work units per evaluation: the sign vectors plus the interval products forming M and dM/dq
+        self.unit = self.ns + self.P * (self.k + 1) // 2
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,), broadcast=False)
@@ -155,6 +157,8 @@ class _FirstOrderBounder:
         self.m = len(prep.cols)
         self.rho = rho
         self.ns = 1
+        #: work units per evaluation (columns handled)
+        self.unit = self.m
 
     def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,))
@@ -186,6 +190,10 @@ class _FirstOrderBounder:
         h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
         Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
         blocks = self._J(self.prep.box_program, Xb, n, 1 + self.k)
+        # triangle inequality over the box: sum_i rho_i max |J_i[B]| (interval enclosure of each norm)
+        jlo, jhi = blocks[0]
+        mag = np.maximum(np.abs(jlo), np.abs(jhi))  # (n, 3, m)
+        tri = (np.sqrt((mag**2).sum(axis=1)) * self.rho[None, :]).sum(axis=1) * (1 + 1e-14)
         per = np.zeros((n, self.k, 3, self.m))
         for j in range(self.k):
             dlo, dhi = blocks[1 + j]
@@ -193,7 +201,7 @@ class _FirstOrderBounder:
         dev = per.sum(axis=1)  # (n, 3, m) bound of |J(q) - J(c)| entrywise
         e = np.sqrt((dev**2).sum(axis=1)) * (1 + 1e-14)  # (n, m)
         s_lo, s_hi = self._sigma_centre(c)
-        ub = s_hi + (e * self.rho[None, :]).sum(axis=1) * (1 + 1e-14)
+        ub = np.minimum(s_hi + (e * self.rho[None, :]).sum(axis=1) * (1 + 1e-14), tri)
         # score: contribution of each variable
         score = (np.sqrt((per**2).sum(axis=2)) * self.rho[None, None, :]).sum(axis=2)
         return ub[:, None], s_lo, c, score[:, None, :]

@@ -14,6 +14,7 @@ The result is a :class:`Prep`, cached per kinematic form.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,23 +48,94 @@ class _Prep:
     parameters: tuple[str, ...] = ()
     #: per searched variable: (sigma(v + pi) == sigma(v), sigma(-v) == sigma(v)), proven symbolically
     symmetries: tuple[tuple[bool, bool], ...] = ()
+    #: the active columns' entries (3 per column, exact, non-searched variables fixed), numeric paths only
+    column_exprs: tuple[tuple[sympy.Expr, ...], ...] = ()
 
 
-def trig_canonical(e: sympy.Expr) -> sympy.Expr:
-    """Canonical form of a polynomial in sines and cosines.
+#: Largest integer multiple of a variable inside a sin/cos that is expanded by angle
+#: formulas (``sin(300 t)`` would become a Chebyshev polynomial of degree 300).
+MAX_TRIG_MULTIPLE = 4
+#: Most terms a sum inside a sin/cos may have to be expanded (``sin(a+b+...)`` has 2**(n-1) terms).
+MAX_TRIG_SUM = 3
+#: Most terms an entry may have once expanded for :func:`trig_canonical` to reduce it.
+MAX_CANONICAL_TERMS = 3000
+#: Most distinct angles of one entry for the reduction modulo ``sin^2 + cos^2 = 1``.
+MAX_ANGLES = 12
 
-    Expands (``expand_trig`` splits sums of angles) and reduces modulo
-    ``cos(a)^2 + sin(a)^2 - 1`` for every angle ``a`` (lex order, cosines
-    first: a Groebner basis, so the remainder is canonical and identities such
-    as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
-    the value is mathematically unchanged.
+
+class _TooLarge(Exception):
+    """A symbolic step would exceed its size cap (the numeric path is used instead)."""
+
+
+def _expandable(arg: sympy.Expr) -> bool:
+    """Whether ``expand_trig`` of ``sin(arg)`` stays small: few terms, small integer multiples."""
+    terms = sympy.Add.make_args(arg)
+    if len(terms) > MAX_TRIG_SUM:
+        return False
+    for t in terms:
+        c, _ = t.as_coeff_Mul()
+        if c.is_Integer and abs(int(c)) > MAX_TRIG_MULTIPLE:
+            return False
+        if c.is_Rational and not c.is_Integer and (abs(c.p) > MAX_TRIG_MULTIPLE or c.q > MAX_TRIG_MULTIPLE):
+            return False
+    return True
+
+
+def _expanded_terms(e: sympy.Basic, cap: int) -> int:
+    """Upper bound of the number of terms of ``expand(e)``, capped at ``cap + 1`` (a walk of the DAG)."""
+    memo: dict[sympy.Basic, int] = {}
+
+    def terms(x: sympy.Basic) -> int:
+        if x in memo:
+            return memo[x]
+        if x.is_Atom or isinstance(x, (sympy.sin, sympy.cos)):
+            n = 1
+        elif x.is_Add:
+            n = 0
+            for a in x.args:
+                n += terms(a)
+                if n > cap:
+                    break
+        elif x.is_Mul:
+            n = 1
+            for a in x.args:
+                n *= terms(a)
+                if n > cap:
+                    break
+        elif x.is_Pow and x.exp.is_Integer and x.exp > 0:
+            b = terms(x.base)
+            n = cap + 1 if b > 1 and int(x.exp) * math.log(b) > math.log(cap + 1) else b ** int(x.exp)
+        else:
+            n = 1
+        n = min(n, cap + 1)
+        memo[x] = n
+        return n
+
+    return terms(e)
+
+
+def _canonical(e: sympy.Expr) -> sympy.Expr:
+    """Canonical form of *e* modulo ``sin^2 + cos^2 = 1``, or :class:`_TooLarge` when a size cap is hit.
+
+    Every step is bounded before it runs: angle formulas are applied only to
+    sines and cosines of short sums with small multiples (others stay atoms,
+    with their own relation), the number of terms of the expansion is
+    estimated first, and the number of angles is capped.
     """
-    if sympy.count_ops(e) > _SIMPLIFY_MAX_OPS:
-        return e  # too large to expand cheaply; bounds stay valid, only less tight
-    e = sympy.expand(sympy.expand_trig(e))
+    atoms = e.atoms(sympy.sin, sympy.cos)
+    small = {a: sympy.expand_trig(a) for a in atoms if _expandable(a.args[0])}
+    for a, x in small.items():
+        if _expanded_terms(x, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
+            raise _TooLarge
+    e = e.xreplace(small)
+    if _expanded_terms(e, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
+        raise _TooLarge
+    e = sympy.expand(e)
     angles = sorted({a.args[0] for a in e.atoms(sympy.sin, sympy.cos)}, key=sympy.default_sort_key)
     if not angles:
         return e
+    if len(angles) > MAX_ANGLES:
+        raise _TooLarge
     sines = [sympy.sin(a) for a in angles]
     cosines = [sympy.cos(a) for a in angles]
     relations = [c**2 + s**2 - 1 for c, s in zip(cosines, sines)]
@@ -74,10 +146,72 @@ def trig_canonical(e: sympy.Expr) -> sympy.Expr:
     return sympy.expand(rem)
 
 
-def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
-    """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form)."""
-    key = (_structure_hash(chain), which, moving)
-    return _prepare_cached(key, chain)
+def trig_canonical(e: sympy.Expr) -> sympy.Expr:
+    """Canonical form of a polynomial in sines and cosines.
+
+    Expands (``expand_trig`` splits sums of angles) and reduces modulo
+    ``cos(a)^2 + sin(a)^2 - 1`` for every angle ``a`` (lex order, cosines
+    first: a Groebner basis, so the remainder is canonical and identities such
+    as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
+    the value is mathematically unchanged.  Bounded: an expression whose
+    expansion would exceed the size caps (:data:`MAX_CANONICAL_TERMS`, angle
+    formulas only for multiples up to :data:`MAX_TRIG_MULTIPLE` and sums of up
+    to :data:`MAX_TRIG_SUM` terms) is returned unchanged.
+    """
+    if sympy.count_ops(e) > _SIMPLIFY_MAX_OPS:
+        return e  # too large to expand cheaply; bounds stay valid, only less tight
+    try:
+        return _canonical(e)
+    except _TooLarge:
+        return e
+
+
+def _exact_number(value: Any) -> sympy.Rational:
+    """An exact rational of a parsed number (a float, a Fraction, a sympy number): its shortest decimal."""
+    if isinstance(value, sympy.Rational):
+        return value
+    if isinstance(value, sympy.Float):
+        return sympy.Rational(str(value))
+    return sympy.Rational(str(value))
+
+
+def _rationalized(e: sympy.Expr, subs: dict[sympy.Symbol, sympy.Expr]) -> sympy.Expr:
+    """*e* with parameters replaced by exact values and every sympy Float by the rational of its decimal.
+
+    Terms that cancel on paper then cancel exactly (``25 mm - 35 mm + 10 mm``
+    is 0, not -1.7e-18), so a column on a rotation axis is recognised as zero.
+    """
+    e = e.xreplace(subs)
+    floats = e.atoms(sympy.Float)
+    if floats:
+        e = e.xreplace({f: _exact_number(f) for f in floats})
+    return e
+
+
+def _is_zero(e: sympy.Expr) -> bool:
+    if e == 0:
+        return True
+    if e.is_number:
+        return bool(e.is_zero)
+    if _expanded_terms(e, 200) <= 200:
+        return sympy.expand(e) == 0
+    return False
+
+
+def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf) -> _Prep:
+    """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form and values).
+
+    The symbolic steps are capped by size; past *deadline* (``time.perf_counter``)
+    the remaining symbolic work is skipped for the numeric path (not cached then).
+    """
+    key = (_structure_hash(chain), tuple(sorted((k, repr(v)) for k, v in chain.parameters.items())), which, moving)
+    hit = _PREP_CACHE.get(key)
+    if hit is not None:
+        return hit
+    prep, complete = _prepare_uncached(chain, which, moving, deadline)
+    if complete:
+        _PREP_CACHE[key] = prep
+    return prep
 
 
 _PREP_CACHE: dict[Any, _Prep] = {}
@@ -89,78 +223,128 @@ def _structure_hash(chain: Chain) -> Any:
     return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages)
 
 
-def _prepare_cached(key: Any, chain: Chain) -> _Prep:
-    hit = _PREP_CACHE.get(key)
-    if hit is not None:
-        return hit
-    _, which, moving = key
+def _fixed_value(lo: float, hi: float) -> sympy.Rational:
+    """An exact value inside ``[lo, hi]``: 0 if in range, else the rational of the midpoint's decimal."""
+    if lo <= 0.0 <= hi:
+        return sympy.Integer(0)
+    return _exact_number(0.5 * (lo + hi))
+
+
+def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float) -> tuple[_Prep, bool]:
     # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
     model = derive(chain, simplify=False)
     block = model.jacobian_w if which == "r" else model.jacobian_v
-    cols = tuple(i for i in range(chain.n) if moving[i] and not all(e == 0 for e in block[:, i]))
-    columns = [sympy.Matrix(block[:, i]) for i in cols]
+    subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(chain.n)]
+    cols = tuple(i for i in range(chain.n) if moving[i] and not all(_is_zero(e) for e in raw[i]))
     joint = {s.symbol: s.variable for s in chain.stages}
+    syms = {v: s for s, v in joint.items()}
     col_free: set[sympy.Symbol] = set()
-    for c in columns:
-        col_free |= c.free_symbols
+    for i in cols:
+        for e in raw[i]:
+            col_free |= e.free_symbols
     column_deps = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in col_free)
-    pnames = tuple(chain.parameters)
     if not cols:
-        prep = _Prep(which, cols, column_deps, (), (), "zero")
-    elif len(cols) > MAX_ENUMERATED:
-        searched = column_deps
+        return _Prep(which, cols, column_deps, (), (), "zero"), True
+    # rigid-motion invariance: the variable of a stage at or below the lowest active column moves
+    # every frame the active columns depend on (and the point) rigidly, about or along that stage's
+    # own axis (its entries hold its variable only), so the Gram matrix does not depend on it
+    low = min(cols)
+    dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in range(low + 1)}
+    columns = [sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in cols]
+    m = len(cols)
+    entries = [e for c in columns for e in c]
+    free: set[sympy.Symbol] = set()
+    for e in entries:
+        free |= e.free_symbols
+    numeric_searched = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in free)
+    pairs = tuple((i, j) for i in range(m) for j in range(i, m))
+
+    def numeric(method: str) -> _Prep:
+        searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
-        entries = [e for c in columns for e in c]
-        syms = {v: s for s, v in joint.items()}
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched + pnames)
-        point = compile_intervals(entries, searched + pnames)
-        prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point, pnames)
-    elif sum(sympy.count_ops(e) for c in columns for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+        box = compile_intervals(entries + derivs, searched)
+        point = compile_intervals(entries, searched)
+        return _Prep(which, cols, column_deps, searched, idx, method, pairs if method == "gram-numeric" else (), box, point, (),
+                     (), tuple(tuple(c) for c in columns))
+
+    if m > MAX_ENUMERATED:
+        return numeric("first-order"), True
+    if sum(sympy.count_ops(e) for e in entries) > _SYMBOLIC_GRAM_MAX_OPS:
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
-        m = len(cols)
-        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
-        searched = column_deps
-        # the first revolute stage turns everything above it rigidly about a fixed axis: when no active
-        # column lies below it, the Gram matrix (hence sigma) does not depend on its variable
-        first_rev = next((i for i, st in enumerate(chain.stages) if st.joint == "revolute"), None)
-        entries = [e for c in columns for e in c]
-        if first_rev is not None and min(cols) >= first_rev and chain.variables[first_rev] in searched:
-            st = chain.stages[first_rev]
-            searched = tuple(v for v in searched if v != st.variable)
-            fixed = sympy.Float(0.5 * (st.range[0] + st.range[1]))  # any value: it is set at mid-travel
-            entries = [e.xreplace({st.symbol: fixed}) for e in entries]
-        idx = tuple(chain.variables.index(v) for v in searched)
-        syms = {v: s for s, v in joint.items()}
-        derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched + pnames)
-        point = compile_intervals(entries, searched + pnames)
-        prep = _Prep(which, cols, column_deps, searched, idx, "gram-numeric", pairs, box, point, pnames)
-    else:
-        m = len(cols)
-        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
-        gram = [trig_canonical((columns[i].T * columns[j])[0, 0]) for i, j in pairs]
-        free: set[sympy.Symbol] = set()
-        for g in gram:
-            free |= g.free_symbols
-        searched = tuple(v for s, v in joint.items() if s in free)
-        idx = tuple(chain.variables.index(v) for v in searched)
-        syms = {v: s for s, v in joint.items()}
-        derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
-        point = compile_intervals(gram, searched + pnames)
-        box = compile_intervals(gram + derivs, searched + pnames) if searched else None
-        symmetries = tuple(
+        return numeric("gram-numeric"), True
+    gram = []
+    for i, j in pairs:
+        if time.perf_counter() > deadline:
+            return numeric("gram-numeric"), False
+        g = (columns[i].T * columns[j])[0, 0]
+        if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS:
+            return numeric("gram-numeric"), True
+        try:
+            gram.append(_canonical(g))
+        except _TooLarge:
+            return numeric("gram-numeric"), True
+    gfree: set[sympy.Symbol] = set()
+    for g in gram:
+        gfree |= g.free_symbols
+    searched = tuple(v for s, v in joint.items() if s in gfree)
+    idx = tuple(chain.variables.index(v) for v in searched)
+    derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
+    point = compile_intervals(gram, searched)
+    box = compile_intervals(gram + derivs, searched) if searched else None
+    symmetries = []
+    for v in searched:
+        if chain.stages[chain.variables.index(v)].joint != "revolute":
+            symmetries.append((False, False))
+            continue
+        if time.perf_counter() > deadline:
+            return numeric("gram-numeric"), False
+        symmetries.append(
             (_gram_symmetry(gram, pairs, m, syms[v], syms[v] + sympy.pi), _gram_symmetry(gram, pairs, m, syms[v], -syms[v]))
-            if chain.stages[chain.variables.index(v)].joint == "revolute"
-            else (False, False)
-            for v in searched
         )
-        prep = _Prep(
-            which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, pnames, symmetries
-        )
-    _PREP_CACHE[key] = prep
-    return prep
+    prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (), tuple(symmetries))
+    return prep, True
+
+
+_COLUMN_CACHE: dict[Any, _Prep] = {}
+
+
+def _column_norm_prep(prep: _Prep, chain: Chain, c: int) -> _Prep:
+    """Numeric preparation of ``|J_i|^2`` for the active column number *c* of *prep* (one-column Gram matrix).
+
+    The norm of column i is invariant under the motion of stages 0..i (rigid
+    motions of everything it depends on), so those variables are fixed and
+    only the stages above are searched.
+    """
+    key = (id(prep), c)
+    hit = _COLUMN_CACHE.get(key)
+    if hit is not None and hit.cols == (prep.cols[c],):
+        return hit
+    i = prep.cols[c]
+    fixed = {chain.stages[j].symbol: _fixed_value(*chain.stages[j].range) for j in range(i + 1)}
+    entries = [e.xreplace(fixed) for e in prep.column_exprs[c]]
+    free: set[sympy.Symbol] = set()
+    for e in entries:
+        free |= e.free_symbols
+    searched = tuple(s.variable for s in chain.stages if s.symbol in free)
+    idx = tuple(chain.variables.index(v) for v in searched)
+    syms = {s.variable: s.symbol for s in chain.stages}
+    derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
+    box = compile_intervals(entries + derivs, searched)
+    point = compile_intervals(entries, searched)
+    out = _Prep(prep.which, (i,), prep.column_dependencies, searched, idx, "gram-numeric", ((0, 0),), box, point, ())
+    _COLUMN_CACHE[key] = out
+    return out
+
+
+def _canonical_or_none(e: sympy.Expr) -> sympy.Expr | None:
+    """:func:`_canonical` of *e*, or None when a size cap is hit (the symmetry is then not claimed)."""
+    try:
+        return _canonical(e)
+    except _TooLarge:
+        return None
 
 
 def _gram_symmetry(
@@ -178,9 +362,9 @@ def _gram_symmetry(
         if g == 0:
             continue
         moved = g.xreplace({v: image})
-        if trig_canonical(moved - g) == 0:
+        if _canonical_or_none(moved - g) == 0:
             parity[(i, j)] = 1
-        elif i != j and trig_canonical(moved + g) == 0:
+        elif i != j and _canonical_or_none(moved + g) == 0:
             parity[(i, j)] = -1
         else:
             return False

@@ -70,7 +70,7 @@ from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, _prepare, _reduce_ra
 from kinsens.core.interval import Interval
 from kinsens.model.chain import Chain
 
-__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "MAX_ENUMERATED", "RTOL"]
+__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "MAX_ENUMERATED", "RTOL", "DEFAULT_WORK", "DEFAULT_TIME_LIMIT"]
 
 #: A zero maximum counts as certified when its bound is at most this (SI: metres or radians),
 #: far below any physical error; outward rounding of F = sigma^2 leaves bounds of ~1e-150.
@@ -81,6 +81,11 @@ RTOL = 1e-6
 _WAYS = 4
 #: Box-times-sign-vector evaluations per branch-and-bound round.
 _ROUND_WORK = 1 << 17
+#: Default work budget of :func:`worst_case` (both indices): box and point evaluations times
+#: the sign vectors enumerated; about 10 s on the reference machine (2 cores) when nothing certifies.
+DEFAULT_WORK = 8_000_000
+#: Default wall-clock safety cap of :func:`worst_case`, seconds (the work budget normally ends first).
+DEFAULT_TIME_LIMIT: float | None = 120.0
 
 
 # ---------------------------------------------------------------------------
@@ -115,6 +120,13 @@ class IndexMax:
         from large column expressions) or ``"first-order"`` (many columns).
     seconds : float
         Wall time.
+    work : int
+        Work units spent (evaluations times sign vectors), the budget's unit.
+    stopped_by : {"work", "time"} or None
+        What ended an uncertified search: the work budget, the wall-clock cap;
+        None when the search converged.
+    columns : tuple of str
+        Stages whose columns are active and non-zero.
     """
 
     value: float
@@ -127,6 +139,9 @@ class IndexMax:
     boxes: int
     method: str
     seconds: float
+    work: int = 0
+    stopped_by: str | None = None
+    columns: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -192,9 +207,66 @@ class WorstCase:
     def boxes(self) -> int:
         return self.r.boxes + self.p.boxes
 
+    @property
+    def work(self) -> int:
+        """Work units spent by both searches."""
+        return self.r.work + self.p.work
+
+    @property
+    def stopped_by(self) -> str | None:
+        """``"time"`` if the wall-clock cap cut either search, else ``"work"`` if the budget did, else None."""
+        reasons = {self.r.stopped_by, self.p.stopped_by}
+        return "time" if "time" in reasons else "work" if "work" in reasons else None
+
 
 # ---------------------------------------------------------------------------
 # branch and bound
+
+
+class _Counter:
+    """Work spent (box or point evaluations times sign vectors): the deterministic budget unit."""
+
+    def __init__(self, bounder: Any, budget: float, deadline: float):
+        # per evaluation: the sign vectors combined plus the interval operations run (an eighth)
+        ops = len(bounder.prep.box_program._ops) if getattr(bounder.prep, "box_program", None) is not None else 0
+        self.unit = max(int(getattr(bounder, "unit", bounder.ns)), 1) + ops // 8
+        self.work = 0
+        self.budget = budget
+        self.deadline = deadline
+        self.timed_out = False
+
+    def add(self, points: int) -> None:
+        self.work += points * self.unit
+
+    def out_of_time(self) -> bool:
+        if time.perf_counter() > self.deadline:
+            self.timed_out = True
+        return self.timed_out
+
+
+def _lattice(lo: np.ndarray, hi: np.ndarray, revolute: np.ndarray, total: int = 4096) -> np.ndarray:
+    """Configurations where maxima usually sit: travel ends, mid-travel and multiples of 45 degrees.
+
+    The full product of the per-variable values when it has at most *total*
+    points, else a reproducible sample of it (seeded: the same points on every run).
+    """
+    k = lo.size
+    axes = []
+    for j in range(k):
+        vals = {float(lo[j]), float(hi[j]), float(0.5 * (lo[j] + hi[j]))}
+        if revolute[j]:
+            first = math.ceil(lo[j] / (0.25 * math.pi) - 1e-12)
+            last = math.floor(hi[j] / (0.25 * math.pi) + 1e-12)
+            if last - first < 64:
+                vals |= {min(max(0.25 * math.pi * t, float(lo[j])), float(hi[j])) for t in range(first, last + 1)}
+        axes.append(np.array(sorted(vals)))
+    count = 1
+    for a in axes:
+        count *= a.size
+    if count <= total:
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
+    rng = np.random.default_rng(1)
+    return np.stack([a[rng.integers(0, a.size, total)] for a in axes], axis=-1)
 
 
 def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 512) -> np.ndarray:
@@ -209,34 +281,54 @@ def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 512) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
 
 
-def _local_search(
-    bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, rounds: int = 15, deadline: float = math.inf
-) -> np.ndarray:
-    """Bounded multi-scale compass search for a local maximum from *x0*.
+def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
+                  iterations: int = 120, share: float = math.inf) -> tuple[np.ndarray, float]:
+    """Bounded multi-start pattern search for local maxima from the rows of *x0* (deterministic).
 
-    Each round evaluates, in one batch, steps of 2**-j (j = 0..44) of the
-    travel along every coordinate direction and its opposite, and moves to
-    the best point; it stops when no step improves.
+    Each iteration evaluates, in one batch for all starts, steps of each start's
+    current size along every coordinate direction, its opposite and a fixed set
+    of oblique directions (maxima of a maximum over sign vectors often sit on
+    ridges that coordinate steps cannot climb); a start moves to its best point
+    and doubles its step, or halves it when nothing improves, down to 1e-10 of
+    the travel.  Stops after *iterations* or when *share* work units are spent.
+    Returns the best point and the rigorous lower end of the objective there.
     """
-    k = lo.size
-    scale = hi - lo
-    steps = 2.0 ** -np.arange(45)
-    dirs = np.vstack([np.eye(k), -np.eye(k)]) * scale[None, :]
-    offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
-    x = x0.copy()
-    flo, fhi = bounder.point_lower(x[None, :])
-    fx = 0.5 * (flo[0] + fhi[0])
-    for _ in range(rounds):
-        if time.perf_counter() > deadline:
+    x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+    S, k = x0.shape
+    scale = np.maximum(hi - lo, 1e-300)
+    rng = np.random.default_rng(2)
+    oblique = rng.standard_normal((2 * k, k))
+    oblique /= np.linalg.norm(oblique, axis=1, keepdims=True)
+    dirs = np.vstack([np.eye(k), -np.eye(k), oblique, -oblique]) * scale[None, :]
+    D = dirs.shape[0]
+    x = np.minimum(np.maximum(x0, lo), hi)
+    flo, fhi = bounder.point_lower(x)
+    counter.add(S)
+    fx, fx_lo = 0.5 * (flo + fhi), flo.copy()
+    step = np.full(S, 0.125)
+    start = counter.work
+    for _ in range(iterations):
+        live = step >= 1e-10
+        if not live.any() or counter.work - start >= share or counter.out_of_time():
             break
-        cand = np.clip(x[None, :] + offsets, lo, hi)
+        rows = np.flatnonzero(live)
+        cand = np.clip(x[rows, None, :] + step[rows, None, None] * dirs[None, :, :], lo, hi).reshape(-1, k)
         clo, chi = bounder.point_lower(cand)
-        vals = 0.5 * (clo + chi)
-        j = int(np.argmax(vals))
-        if not vals[j] > fx:
-            break
-        x, fx = cand[j], vals[j]
-    return x
+        counter.add(cand.shape[0])
+        vals = (0.5 * (clo + chi)).reshape(rows.size, D)
+        j = np.argmax(vals, axis=1)
+        best = vals[np.arange(rows.size), j]
+        up = best > fx[rows]
+        for r, jj, b, u in zip(rows, j, best, up):
+            if u:
+                x[r] = cand[(np.searchsorted(rows, r)) * D + jj]
+                fx[r] = b
+                fx_lo[r] = clo[(np.searchsorted(rows, r)) * D + jj]
+                step[r] = min(2.0 * step[r], 0.5)
+            else:
+                step[r] *= 0.5
+    i = int(np.argmax(fx_lo))
+    return x[i], float(fx_lo[i])
 
 
 @dataclass
@@ -246,9 +338,36 @@ class _BBResult:
     bound: float
     boxes: int
     finished: bool
+    work: int = 0
+    stopped_by: str | None = None
 
 
-def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: float, rtol: float) -> _BBResult:
+def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: _Counter,
+               starts: int = 6) -> tuple[float, np.ndarray]:
+    """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
+    multi-start local search from the best distinct seeds."""
+    # seed points take at most a tenth of the budget
+    room = int(max(64, min(4608, 0.1 * counter.budget / counter.unit)))
+    seeds = np.vstack([_seed_grid(lo0, hi0, total=max(room // 9, 27)), _lattice(lo0, hi0, revolute, total=room - room // 9)])
+    s_lo, s_hi = bounder.point_lower(seeds)
+    counter.add(seeds.shape[0])
+    order = np.argsort(-(0.5 * (s_lo + s_hi)), kind="stable")
+    inc, inc_q = float(s_lo[order[0]]), seeds[order[0]].copy()
+    chosen: list[np.ndarray] = []
+    for i in order:
+        if len(chosen) >= starts:
+            break
+        x = seeds[i]
+        if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
+            chosen.append(x)
+    x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * counter.budget)
+    if f > inc:
+        inc, inc_q = f, x
+    return inc, inc_q
+
+
+def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _Counter, rtol: float,
+                      revolute: np.ndarray | None = None) -> _BBResult:
     """Maximize the bounder's objective over the box ``[lo0, hi0]`` (vectorized best-first).
 
     The queue holds boxes with, per box, the sign vectors still alive and the
@@ -257,17 +376,14 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     children, raises the incumbent with their centres, and drops sign vectors
     (and boxes) whose bound is within ``rtol`` of the incumbent; the largest
     dropped bound is kept (``settled``) so the final bound covers everything.
+    The search stops when the queue is empty (converged), when the work
+    counter reaches its budget (``"work"``: deterministic), or at the
+    wall-clock deadline (``"time"``, a safety cap).
     """
     k = lo0.size
-    seeds = _seed_grid(lo0, hi0)
-    s_lo, _ = bounder.point_lower(seeds)
-    best = int(np.argmax(s_lo))
-    inc, inc_q = float(s_lo[best]), seeds[best].copy()
-    start = time.perf_counter()
-    x = _local_search(bounder, inc_q, lo0, hi0, deadline=start + 0.1 * max(deadline - start, 0.0))
-    x_lo, _ = bounder.point_lower(x[None, :])
-    if x_lo[0] > inc:
-        inc, inc_q = float(x_lo[0]), x
+    if revolute is None:
+        revolute = np.zeros(k, dtype=bool)
+    inc, inc_q = _incumbent(bounder, lo0, hi0, revolute, counter)
     settled = -np.inf
     Qlo, Qhi = lo0[None, :].copy(), hi0[None, :].copy()
     Qmask = np.ones((1, bounder.ns), dtype=bool)
@@ -278,20 +394,27 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
     # boxes split per round: a fixed amount of work (boxes x sign vectors), never a timing, so the
     # search visits the same boxes in the same order on any machine and under any load
     batch = int(min(1024, max(8, _ROUND_WORK // (ways * max(bounder.ns, 1)))))
-    finished = True
+    stopped_by: str | None = None
     first = True
     while Qub.size:
-        if not first and (time.perf_counter() > deadline or Qub.size * max(bounder.ns, 8) > 40_000_000):
-            finished = False
-            break
+        if not first:
+            if counter.work >= counter.budget or Qub.size * max(bounder.ns, 8) > 40_000_000:
+                stopped_by = "work"
+                break
+            if counter.out_of_time():
+                stopped_by = "time"
+                break
         if first:
             lo, hi, masks = Qlo, Qhi, Qmask
             Qlo, Qhi = np.empty((0, k)), np.empty((0, k))
             Qmask, Qub, Qdim = np.empty((0, bounder.ns), dtype=bool), np.empty(0), np.empty(0, dtype=int)
             first = False
         else:
-            if Qub.size > batch:
-                sel = np.argpartition(-Qub, batch)[:batch]
+            # never more than the budget left (at least 8 boxes): a bounded overshoot
+            take = int(min(batch, max(8, (counter.budget - counter.work) // (2 * ways * counter.unit))))
+            if Qub.size > take:
+                # deterministic for equal inputs (no timing enters the queue)
+                sel = np.argpartition(-Qub, take)[:take]
                 rest = np.ones(Qub.size, dtype=bool)
                 rest[sel] = False
             else:
@@ -313,6 +436,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
             masks = np.repeat(pm, ways, axis=0)
         ub, c_lo, cen, score = bounder.boxes(lo, hi)
         boxes += lo.shape[0]
+        counter.add(2 * lo.shape[0])
         j = int(np.argmax(c_lo))
         if c_lo[j] > inc:
             inc, inc_q = float(c_lo[j]), cen[j].copy()
@@ -339,13 +463,13 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, deadline: 
             settled = max(settled, float(Qub[low].max()))
             Qlo, Qhi, Qmask, Qub, Qdim = Qlo[~low], Qhi[~low], Qmask[~low], Qub[~low], Qdim[~low]
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
-    # polish the incumbent (a little past the deadline at most)
-    x = _local_search(bounder, inc_q, lo0, hi0, deadline=max(deadline, time.perf_counter()) + 0.05 * max(deadline - start, 0.0))
-    x_lo, _ = bounder.point_lower(x[None, :])
-    if x_lo[0] > inc:
-        inc, inc_q = float(x_lo[0]), x
+    if stopped_by is not None and not counter.timed_out:
+        # polish the incumbent (a bounded amount of work past the budget)
+        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * counter.budget)
+        if f > inc:
+            inc, inc_q = f, x
     bound = max(inc, settled, rest_ub)
-    return _BBResult(inc_q, inc, bound, boxes, finished and Qub.size == 0)
+    return _BBResult(inc_q, inc, bound, boxes, stopped_by is None, counter.work, stopped_by)
 
 
 # ---------------------------------------------------------------------------
@@ -360,12 +484,23 @@ def _sigma_values(chain: Chain, q: np.ndarray, active: tuple[str, ...]) -> tuple
     return float(sr), float(sp)
 
 
+def _check_limits(budget: float | None, time_budget: float | None) -> tuple[float, float]:
+    work = DEFAULT_WORK / 2 if budget is None else budget
+    cap = math.inf if time_budget is None else time_budget
+    if isinstance(work, bool) or not isinstance(work, (int, float)) or not (work >= 0 and math.isfinite(work)):
+        raise ValueError(f"budget must be a finite number >= 0 of work units, got {budget!r}")
+    if isinstance(cap, bool) or not isinstance(cap, (int, float)) or math.isnan(cap) or cap < 0:
+        raise ValueError(f"time_budget must be a number of seconds >= 0 or None, got {time_budget!r}")
+    return float(work), float(cap)
+
+
 def maximize_index(
     chain: Chain,
     which: str,
     active: str | Iterable[str] | None = None,
     *,
-    time_budget: float = 5.0,
+    budget: float | None = None,
+    time_budget: float | None = DEFAULT_TIME_LIMIT,
     evaluate: bool = True,
     ranges: Mapping[str, tuple[float, float]] | None = None,
     rtol: float = RTOL,
@@ -378,8 +513,14 @@ def maximize_index(
     which : {"r", "p"}
         ``"r"``: sigma_r from J_w (rad); ``"p"``: sigma_p from J_v (m).
     active : None, scenario name or stage names
-    time_budget : float
-        Seconds for the branch and bound.
+    budget : float, optional
+        Work units for the search (evaluations of a box or point times the
+        sign vectors enumerated; default half of :data:`DEFAULT_WORK`).  The
+        result depends on the inputs and this budget only, not on timing.
+    time_budget : float or None, default DEFAULT_TIME_LIMIT
+        Wall-clock safety cap in seconds (symbolic preparation included;
+        None: no cap).  When it stops the search the result says
+        ``stopped_by="time"``.
     evaluate : bool, default True
         Compute the value with :func:`kinsens.analysis.sensitivity.sigma` at the
         returned configuration (else the rigorous lower bound from the Gram
@@ -396,11 +537,14 @@ def maximize_index(
     """
     if which not in ("r", "p"):
         raise ValueError("which must be 'r' or 'p'")
+    work_budget, cap = _check_limits(budget, time_budget)
     t0 = time.perf_counter()
+    deadline = t0 + cap
     names = chain.resolve_active(active)
     rho_all = np.asarray(chain.rho(names), dtype=float)
-    prep = _prepare(chain, which, tuple(bool(r > 0) for r in rho_all))
-    pvals = [Interval.point(float(chain.parameters[p])) for p in prep.parameters]
+    moving = tuple(bool(r > 0) for r in rho_all)
+    # the symbolic steps are capped by size; past 60 % of the time cap the rest goes numeric
+    prep = _prepare(chain, which, moving, deadline=t0 + 0.6 * cap)
     rho = rho_all[list(prep.cols)]
     box = np.asarray(chain.ranges, dtype=float)
     for var, (lo, hi) in (ranges or {}).items():
@@ -410,39 +554,48 @@ def maximize_index(
         box[i] = (lo, hi)
     q = 0.5 * (box[:, 0] + box[:, 1])
     boxes = 0
+    work = 0
+    stopped_by: str | None = None
+    floor = math.inf
     if prep.method == "zero":
         lower = bound = 0.0
         sq = False
     else:
         bounder: Any = (
-            _GramBounder(prep, rho, pvals)
+            _GramBounder(prep, rho, [])
             if prep.method in ("gram", "constant")
-            else _NumericGramBounder(prep, rho, pvals)
+            else _NumericGramBounder(prep, rho, [])
             if prep.method == "gram-numeric"
-            else _FirstOrderBounder(prep, rho, pvals)
+            else _FirstOrderBounder(prep, rho, [])
         )
         sq = prep.method != "first-order"
         if prep.method == "constant" or not prep.searched:
             lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
-            lower, bound, _finished, boxes = float(lo_[0]), float(hi_[0]), True, 1
+            lower, bound, boxes, work = float(lo_[0]), float(hi_[0]), 1, bounder.ns
         else:
             idx = list(prep.searched_idx)
             lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
             # symmetries of the Gram matrix shrink the box without changing the maximum
             for k, (shift_pi, even) in enumerate(prep.symmetries):
                 lo0[k], hi0[k] = _reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even)
+            revolute = np.array([chain.stages[i].joint == "revolute" for i in idx])
             # stop tolerance on the objective: F = sigma^2 (gram) or sigma (first order)
             tol = 1.6 * rtol if sq else 0.8 * rtol
-            # the symbolic preparation cannot be interrupted: leave the search at least a fifth of the budget
-            deadline = max(t0 + time_budget, time.perf_counter() + 0.2 * time_budget)
-            res = _branch_and_bound(bounder, lo0, hi0, deadline, tol)
+            # the search gets the rest of the cap, at least a fifth of it
+            counter = _Counter(bounder, work_budget, max(deadline, time.perf_counter() + 0.2 * cap))
+            if prep.method == "first-order":
+                # the triangle inequality sum_i rho_i max |J_i| (each maximum certified) is a floor
+                # the bound never exceeds; it gets a tenth of the budget
+                floor = _triangle_floor(prep, rho, box, chain, counter, 0.1 * work_budget)
+            res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute)
             q[idx] = res.q
-            lower, bound, _finished, boxes = res.lower, res.bound, res.finished, res.boxes
+            lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, res.work, res.stopped_by
     if sq:
         lower_s = math.sqrt(max(lower, 0.0))
         bound_s = float(np.nextafter(math.sqrt(max(bound, 0.0)), np.inf)) if bound > 0 else 0.0
     else:
         lower_s, bound_s = max(lower, 0.0), max(bound, 0.0)
+    bound_s = min(bound_s, floor)
     if evaluate:
         sr, sp = _sigma_values(chain, q, names)
         value = sr if which == "r" else sp
@@ -455,6 +608,8 @@ def maximize_index(
         # a zero maximum: the bound is rounding dust (padding of ~1e-300 in F = sigma^2) or not
         gap = 0.0 if bound_s <= ZERO_BOUND else math.inf
     certified = gap <= RTOL
+    if certified:
+        stopped_by = None
     return IndexMax(
         value=value,
         bound=bound_s,
@@ -466,7 +621,39 @@ def maximize_index(
         boxes=boxes,
         method=prep.method,
         seconds=time.perf_counter() - t0,
+        work=int(work),
+        stopped_by=stopped_by,
+        columns=tuple(chain.stages[i].name for i in prep.cols),
     )
+
+
+def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, counter: _Counter, share: float) -> float:
+    """Certified ``sum_i rho_i max_B |J_i|`` (the triangle inequality), each column maximized by branch and bound.
+
+    A column's norm is invariant under the motion of the stages at or below
+    it, so only the variables of the stages above it are searched.
+    """
+    from kinsens.analysis.worstcase.gram import _column_norm_prep
+
+    total = 0.0
+    start = counter.work
+    m = len(prep.cols)
+    for c in range(m):
+        cp = _column_norm_prep(prep, chain, c)
+        b = _NumericGramBounder(cp, np.array([rho[c]]), [])
+        if not cp.searched:
+            _, hi = b.point_lower(np.zeros((1, 0)))
+            f = float(hi[0])
+        else:
+            idx = list(cp.searched_idx)
+            sub = _Counter(b, start + share * (c + 1) / m, counter.deadline)
+            sub.work = counter.work
+            res = _branch_and_bound(b, box[idx, 0].copy(), box[idx, 1].copy(), sub, 1e-8)
+            counter.work = sub.work
+            counter.timed_out = sub.timed_out
+            f = res.bound
+        total += float(np.nextafter(math.sqrt(max(f, 0.0)), np.inf))
+    return float(np.nextafter(total * (1.0 + 4 * m * 2.0**-53), np.inf))
 
 
 def prepare(chain: Chain, active: str | Iterable[str] | None = None) -> None:
@@ -481,7 +668,13 @@ def prepare(chain: Chain, active: str | Iterable[str] | None = None) -> None:
         _prepare(chain, which, moving)
 
 
-def worst_case(chain: Chain, active: str | Iterable[str] | None = None, *, time_budget: float = 10.0) -> WorstCase:
+def worst_case(
+    chain: Chain,
+    active: str | Iterable[str] | None = None,
+    *,
+    budget: float | None = None,
+    time_budget: float | None = DEFAULT_TIME_LIMIT,
+) -> WorstCase:
     """Certified worst case of sigma_r and sigma_p over the workspace.
 
     Parameters
@@ -491,10 +684,15 @@ def worst_case(chain: Chain, active: str | Iterable[str] | None = None, *, time_
     active : None, str or iterable of str
         None (every stage), a scenario name, or stage names; locked stages
         contribute no error.
-    time_budget : float, default 10.0
-        Seconds for both searches together (half for sigma_r first, the rest
-        for sigma_p).  Chains whose Jacobian depends on up to 3 variables
-        certify in well under a second.
+    budget : float, optional
+        Work units for both searches (default :data:`DEFAULT_WORK`, about 10 s
+        on a 2-core laptop for a chain that does not certify earlier): half
+        for sigma_r, what it leaves for sigma_p.  Equal inputs and budget give
+        equal results on any machine and under any load.
+    time_budget : float or None, default DEFAULT_TIME_LIMIT
+        Wall-clock safety cap in seconds for both (half for sigma_r first);
+        returns within about ``1.2 * time_budget + 0.5`` s.  A result it cut
+        short says ``stopped_by == "time"``.
 
     Returns
     -------
@@ -506,12 +704,15 @@ def worst_case(chain: Chain, active: str | Iterable[str] | None = None, *, time_
     ------
     UsageError
         For an unknown scenario or stage name.
+    ValueError
+        For a budget or time limit that is not a finite non-negative number.
     """
+    work, cap = _check_limits(DEFAULT_WORK if budget is None else budget, time_budget)
     t0 = time.perf_counter()
     names = chain.resolve_active(active)
-    r = maximize_index(chain, "r", names, time_budget=0.5 * time_budget)
-    remaining = max(time_budget - (time.perf_counter() - t0), 0.05 * time_budget)
-    p = maximize_index(chain, "p", names, time_budget=remaining)
+    r = maximize_index(chain, "r", names, budget=0.5 * work, time_budget=0.5 * cap)
+    remaining = max(cap - (time.perf_counter() - t0), 0.05 * cap)
+    p = maximize_index(chain, "p", names, budget=max(work - r.work, 0.5 * work), time_budget=remaining)
     return WorstCase(
         chain=chain.name,
         active=names,
