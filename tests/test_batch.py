@@ -197,7 +197,7 @@ def test_sweep_rows_equal_single_worst_case_calls(tmp_path, capsys):
         header = fh.readline().strip().split(",")
     assert header == [
         "chain", "scenario", "parameters.l2", "repeatability.tilt", "repeatability.rot",
-        "sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified",
+        "sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "stopped_by",
     ]  # fmt: skip
     rows = _read_csv(out)
     base = load_chain("PPPP-Rt-Rz")
@@ -472,6 +472,6 @@ def test_killed_batch_with_workers_leaves_finished_cases_and_no_workers(tmp_path
         w = _expected(base, case.scenario, dict(case.parameters), dict(case.repeatability))
         assert entry["result"] == {
             "sigma_r": w.sigma_r, "sigma_p": w.sigma_p, "bound_r": w.bound_r, "bound_p": w.bound_p,
-            "certified": w.certified,
+            "certified": w.certified, "stopped_by": w.stopped_by,
         }  # fmt: skip
         assert float(rows[case.index]["sigma_p_um"]) == w.sigma_p * 1e6

@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     act.add_argument("--scenario", metavar="NAME")
     act.add_argument("--active", metavar="a,b,...", help="comma-separated stage names")
     p.add_argument("--json", action="store_true")
+    _search_limits(p)
+    p.epilog = "exit status: 0 both maxima certified, 1 computed but not certified, 2 bad input"
 
     p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
     p.add_argument("--json", action="store_true")
@@ -97,7 +99,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask')")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl)")
+    _search_limits(p)
     return parser
+
+
+def _search_limits(p: argparse.ArgumentParser) -> None:
+    """--budget and --time-limit of the worst-case search (sigma, batch)."""
+    p.add_argument("--budget", metavar="WORK", type=_non_negative_number, default=None,
+                   help="work units per worst-case search (evaluations x sign vectors; default 8,000,000, "
+                        "about 10 s on 2 cores); results depend on it, never on timing")
+    p.add_argument("--time-limit", metavar="SECONDS", type=_non_negative_number, default=None,
+                   help="wall-clock safety cap per worst-case search (default 120 s); a search it cuts short "
+                        "says 'time limit reached'")
+
+
+def _non_negative_number(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def main(argv: Sequence[str] | None = None) -> int:

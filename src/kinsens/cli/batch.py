@@ -37,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
             scheduler=args.scheduler,
             resume=args.resume,
             progress=progress,
+            budget=getattr(args, "budget", None),
+            time_limit=getattr(args, "time_limit", None),
         )
     finally:
         if bar is not None:

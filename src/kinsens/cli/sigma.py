@@ -33,7 +33,13 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
     else:
         active = scenario
-    w = worst_case(chain, active)
+    kw: dict[str, Any] = {}
+    if getattr(args, "budget", None) is not None:
+        kw["budget"] = args.budget
+    if getattr(args, "time_limit", None) is not None:
+        kw["time_budget"] = args.time_limit
+    w = worst_case(chain, active, **kw)
+    status = 0 if w.certified else 1
     if getattr(args, "json", False):
         data = {
             "chain": chain.name,
@@ -44,11 +50,15 @@ def run(args: argparse.Namespace) -> int:
             "bound_r_mdeg": w.bound_r * RAD_TO_MDEG,
             "bound_p_um": w.bound_p * 1e6,
             "certified": w.certified,
+            "gap_r": w.r.gap if math.isfinite(w.r.gap) else None,
+            "gap_p": w.p.gap if math.isfinite(w.p.gap) else None,
+            "stopped_by": w.stopped_by,
+            "work": w.work,
             "q_r": dict(w.q_r),
             "q_p": dict(w.q_p),
         }
         print(json.dumps(data, indent=2))
-        return 0
+        return status
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [
         f"{chain.name}, {label}",
@@ -56,7 +66,15 @@ def run(args: argparse.Namespace) -> int:
         f"    at {_fmt_q(chain, w.q_r)}",
         f"  sigma_p = {w.sigma_p * 1e6:.6g} um    (bound {w.bound_p * 1e6:.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
         f"    at {_fmt_q(chain, w.q_p)}",
-        f"  {'certified' if w.certified else 'NOT certified'} (relative gap <= {RTOL:g}) in {w.seconds:.2f} s",
+        f"  {_verdict(w)} in {w.seconds:.2f} s",
     ]
     print("\n".join(lines))
-    return 0
+    return status
+
+
+def _verdict(w: Any) -> str:
+    """``certified (gap <= 1e-06)`` or ``not certified: gap 1.0e-05 exceeds 1e-06 after 245,901 boxes (budget exhausted)``."""
+    if w.certified:
+        return f"certified (gap <= {RTOL:g})"
+    why = {"time": "time limit reached", "work": "budget exhausted"}.get(w.stopped_by or "", "search ended")
+    return f"not certified: gap {w.gap:.1e} exceeds {RTOL:g} after {w.boxes:,} boxes ({why})"

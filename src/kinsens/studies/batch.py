@@ -93,7 +93,7 @@ __all__ = [
 ]
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns.
-RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
+RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "stopped_by")
 
 #: Upper limit on the number of cases one batch file may expand to.
 MAX_CASES = 1_000_000
@@ -460,15 +460,20 @@ def _result(w: Any) -> dict[str, Any]:
         "bound_r": float(w.bound_r),
         "bound_p": float(w.bound_p),
         "certified": bool(w.certified),
+        # what ended an uncertified search: "work" (the budget), "time" (the wall-clock cap), or None
+        "stopped_by": getattr(w, "stopped_by", None),
     }
 
 
-def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR) -> list[tuple[int, str, Any]]:
+def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str | tuple[str, Mapping[str, Any]] = _DEFAULT_EVALUATOR) -> list[tuple[int, str, Any]]:
     """Evaluate cases of one chain.
 
+    *evaluator* is ``"module:function"`` or ``("module:function", keyword options)``
+    (the work budget and time limit of the search).
     Returns a list of ``(index, "ok", result dict)`` or ``(index, "error",
     message)`` for a case whose input the search rejects.
     """
+    evaluator, options = (evaluator, {}) if isinstance(evaluator, str) else evaluator
     func = _resolve(evaluator)
     out: list[tuple[int, str, Any]] = []
     for index, ref, source, scenario, params, reps in tasks:
@@ -478,7 +483,7 @@ def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR)
                 chain = chain.with_parameters(dict(params))
             if reps:
                 chain = chain.with_repeatabilities(dict(reps))
-            w = func(chain, active=scenario)
+            w = func(chain, active=scenario, **options)
         except KinsensError as exc:
             out.append((index, "error", str(exc)))
             continue
@@ -518,8 +523,11 @@ def _read_partial(path: Path, keys: set[str]) -> dict[str, dict[str, Any]]:
                         "bound_r": float(res["bound_r"]),
                         "bound_p": float(res["bound_p"]),
                         "certified": res["certified"],
+                        "stopped_by": res.get("stopped_by"),
                     }
-                except (ValueError, KeyError, TypeError):
+                    if row["stopped_by"] not in (None, "work", "time"):
+                        continue
+                except (ValueError, KeyError, TypeError, AttributeError):
                     continue  # a line cut short by the interruption
                 if isinstance(key, str) and key in keys and isinstance(row["certified"], bool):
                     done[key] = row
@@ -541,6 +549,7 @@ def _row_values(case: Case, res: Mapping[str, Any]) -> dict[str, Any]:
         "bound_r_mdeg": to_mdeg(res["bound_r"]),
         "bound_p_um": to_um(res["bound_p"]),
         "certified": bool(res["certified"]),
+        "stopped_by": res.get("stopped_by") or "",
     }
 
 
@@ -772,6 +781,8 @@ def run_batch(
     scheduler: str | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | bool | None = None,
+    budget: float | None = None,
+    time_limit: float | None = None,
     _evaluator: str = _DEFAULT_EVALUATOR,
 ) -> BatchSummary:
     """Run every case of a batch and write the output.
@@ -795,6 +806,13 @@ def run_batch(
     progress : callable, optional
         Called as ``progress(done, total)`` once before the first case and after
         each finished case (the command line draws its progress bar with it).
+    budget : float, optional
+        Work budget of each worst-case search (default the engine's, see
+        :func:`kinsens.analysis.worstcase.worst_case`); results do not depend
+        on timing, workers or load.
+    time_limit : float, optional
+        Wall-clock cap of each search, seconds (the ``stopped_by`` column says
+        ``time`` for a case it cut short).
 
     Returns
     -------
@@ -810,6 +828,9 @@ def run_batch(
         progress file.
     """
     start = time.perf_counter()
+    options = {k: v for k, v in (("budget", budget), ("time_budget", time_limit)) if v is not None}
+    if options:
+        _evaluator = (_evaluator, options)  # type: ignore[assignment]
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise UsageError(f"--workers must be a positive integer, got {workers!r}")
     out_path = Path(out) if out is not None else default_output(batch.file)
