@@ -1,0 +1,219 @@
+"""The worst-case engine on the suite of issue 11: values against an independent search,
+bounds against samples, the work budget's determinism, the time cap, bounded symbolic work.
+
+The reference search here is independent of the engine: a dense grid (or seeded random
+points) over the travels plus Nelder-Mead refinement from the best points, evaluating
+``kinsens.sigma`` (tested on its own against brute-force vertex enumeration) at points.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import chains_suite as cs  # noqa: E402
+
+import kinsens  # noqa: E402
+from kinsens.analysis.worstcase import search  # noqa: E402
+from kinsens.analysis.worstcase.search import RTOL, maximize_index, worst_case  # noqa: E402
+from kinsens.cli import main  # noqa: E402
+from kinsens.model.symbolic import derive  # noqa: E402
+
+
+def reference_max(chain, which, active, points=4000, starts=6, seed=0, maxiter=400):
+    """Dense sampling over the whole box plus Nelder-Mead from the best samples (clipped to the travels)."""
+    lo = np.array([r[0] for r in chain.ranges])
+    hi = np.array([r[1] for r in chain.ranges])
+    rng = np.random.default_rng(seed)
+    Q = lo + rng.random((points, chain.n)) * (hi - lo)
+    # plus corners of the box (travel ends)
+    corners = np.array(list(itertools.product(*[(a, b) for a, b in zip(lo, hi)])))
+    Q = np.vstack([Q, corners[: 2**min(chain.n, 8)]])
+    col = 0 if which == "r" else 1
+
+    def f(q):
+        return float(kinsens.sigma(chain, np.clip(q, lo, hi), active=active)[col])
+
+    vals = np.asarray(kinsens.sigma(chain, Q, active=active)[col])
+    best = float(vals.max())
+    for i in np.argsort(-vals)[:starts]:
+        res = minimize(lambda q: -f(q), Q[i], method="Nelder-Mead",
+                       options={"xatol": 1e-10, "fatol": 1e-16, "maxiter": maxiter})
+        best = max(best, f(res.x))
+    return best, vals.max()
+
+
+# small members of the suite: (builder, scenario, budget)
+SMALL = [
+    (lambda: cs.xyz_rot_tilt(1.0), None),
+    (lambda: cs.xyz_rot_tilt(1.0), "rotary"),
+    (cs.rrpr, None),
+    (cs.rrpr, "two"),
+    (lambda: cs.rrpr(("pi/5", "-pi/3", "pi/8", "0")), None),
+    (cs.puma560, None),
+]
+
+
+@pytest.mark.parametrize("k", range(len(SMALL)))
+def test_values_never_below_an_independent_search_and_bounds_above_samples(k):
+    builder, scenario = SMALL[k]
+    chain = builder()
+    for which in ("r", "p"):
+        r = maximize_index(chain, which, scenario, budget=2_000_000)
+        ref, sampled = reference_max(chain, which, scenario, points=1500, starts=3)
+        assert r.value >= ref * (1 - 1e-9), (which, r.value, ref)
+        assert r.bound >= r.value and r.bound >= ref
+        if r.certified:
+            assert r.gap <= RTOL
+        # the configuration is in range and attains the value
+        q = np.array([r.q[v] for v in chain.variables])
+        assert all(lo <= x <= hi for x, (lo, hi) in zip(q, chain.ranges))
+        col = 0 if which == "r" else 1
+        assert float(kinsens.sigma(chain, q, active=scenario)[col]) == pytest.approx(r.value, rel=1e-12)
+
+
+def test_small_suite_members_certify():
+    # every index with <= 10 active columns of these chains certifies within the default budget
+    for builder, scenario in SMALL[:5]:
+        w = worst_case(builder(), scenario)
+        assert w.certified and w.stopped_by is None, (w.chain, scenario, w.gap)
+
+
+def test_point_on_the_tilt_axis_written_as_a_sum_that_cancels():
+    # 25 mm - 35 mm + 10 mm is exactly 0: the tilt's column vanishes and the rotary scenario has sigma_p = 0
+    chain = cs.xyz_rot_tilt(0.0)
+    w = worst_case(chain, "rotary", budget=200_000)
+    assert w.certified and w.sigma_p == 0.0 and w.bound_p <= search.ZERO_BOUND
+    assert w.p.columns == ()
+    w = worst_case(chain, None, budget=200_000)
+    assert w.certified and w.p.columns == ("x", "y", "z")
+
+
+def test_puma_orientation_maximum_found():
+    # the true maximum 3*sqrt(2)*10 urad sits on a 45-degree lattice point
+    r = maximize_index(cs.puma560(), "r", None, budget=500_000)
+    assert r.value >= 3 * np.sqrt(2) * 10e-6 * (1 - 1e-12)
+    assert r.bound >= r.value
+
+
+def test_more_than_ten_columns_never_looser_than_the_triangle_inequality():
+    chain = cs.general_revolute(12, 12)
+    r = maximize_index(chain, "r", None, budget=300_000)
+    assert r.method == "first-order" and len(r.columns) == 12
+    # |J_w,i| = 1 for every revolute stage (unit axis, rate 1): the triangle inequality is sum rho_i
+    tri = sum(chain.rho(None))
+    assert r.bound <= tri * (1 + 1e-9)
+    ref, _ = reference_max(chain, "r", None, points=3000, starts=1, maxiter=60)
+    assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
+
+
+def _strip(r):
+    d = dict(r.__dict__)
+    d.pop("seconds")
+    return d
+
+
+def test_uncertified_results_are_identical_across_runs_and_clocks(monkeypatch):
+    chain = cs.stanford()
+    a = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    assert not a.certified and a.stopped_by == "work"
+    b = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    assert _strip(a) == _strip(b)
+    # a jittered, slow clock (a loaded machine) changes nothing while the safety cap is not reached
+    rng = np.random.default_rng(7)
+    real = time.perf_counter
+    state = {"t": real()}
+
+    def jittered():
+        state["t"] += float(rng.exponential(0.01))
+        return state["t"]
+
+    monkeypatch.setattr(search.time, "perf_counter", jittered)
+    c = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    monkeypatch.setattr(search.time, "perf_counter", real)
+    assert _strip(a) == _strip(c)
+    # a larger budget never gives a looser bound or a lower value here
+    d = maximize_index(chain, "p", None, budget=900_000, time_budget=None)
+    assert d.work > a.work and d.value >= a.value * (1 - 1e-12)
+
+
+def test_time_cap_is_respected_and_reported():
+    # the RRPR chain of the issue, cold (symbolic preparation counted), an unreachable work budget
+    from kinsens.analysis.worstcase import gram
+
+    gram._PREP_CACHE.clear()
+    chain = cs.rrpr(("0.7", "-1.1", "0.4", "pi/2"))
+    T = 1.0
+    t0 = time.perf_counter()
+    w = worst_case(chain, None, budget=1e15, time_budget=T)
+    elapsed = time.perf_counter() - t0
+    assert elapsed <= 1.2 * T + 0.5, elapsed
+    assert w.bound_p >= w.sigma_p and w.bound_r >= w.sigma_r
+    assert w.certified or w.stopped_by == "time"
+
+
+@pytest.mark.parametrize("ratio", ["300", "1000000"])
+def test_gear_ratios_are_bounded(ratio):
+    chain = cs.gear(ratio)
+    t0 = time.perf_counter()
+    derive(chain)
+    w = worst_case(chain, None, budget=400_000, time_budget=5.0)
+    assert time.perf_counter() - t0 < 20.0
+    assert w.bound_p >= w.sigma_p > 0
+    # independent check: sigma_p is never above the bound at sampled points
+    rng = np.random.default_rng(1)
+    lo = np.array([r[0] for r in chain.ranges])
+    hi = np.array([r[1] for r in chain.ranges])
+    Q = lo + rng.random((3000, chain.n)) * (hi - lo)
+    sr, sp = kinsens.sigma(chain, Q)
+    assert sp.max() <= w.bound_p and sr.max() <= w.bound_r
+    assert w.sigma_p >= sp.max() * (1 - 1e-12)
+
+
+def test_huge_multiples_and_long_sums_in_angles_are_bounded():
+    params = {f"p{i}": "1 mm" for i in range(14)}
+    params["l1"] = "1 mm"
+    chain = cs.gear("1000000", alpha="1000000*l1", params=params)
+    t0 = time.perf_counter()
+    derive(chain)
+    worst_case(chain, None, budget=200_000, time_budget=5.0)
+    summed = " + ".join(params)
+    chain = cs.gear("1", alpha=f"({summed})*10", params=params)
+    derive(chain)
+    worst_case(chain, None, budget=200_000, time_budget=5.0)
+    assert time.perf_counter() - t0 < 30.0
+
+
+def test_budget_and_time_limit_are_validated():
+    chain = cs.rrpr()
+    for bad in (float("nan"), -1.0, float("inf")):
+        with pytest.raises(ValueError):
+            worst_case(chain, budget=bad)
+    with pytest.raises(ValueError):
+        worst_case(chain, time_budget=float("nan"))
+
+
+def test_cli_sigma_exit_status_and_not_certified_line(capsys, tmp_path):
+    assert main(["sigma", "PPPP-Rt-Rz"]) == 0
+    assert "certified (gap <= 1e-06)" in capsys.readouterr().out
+    assert main(["sigma", "PPPP-Rz-Rt", "--budget", "1000"]) == 1
+    out = capsys.readouterr().out
+    line = [x for x in out.splitlines() if "not certified" in x][0]
+    assert "not certified: gap " in line and "exceeds 1e-06 after " in line and "boxes (budget exhausted)" in line
+    assert main(["sigma", "PPPP-Rz-Rt", "--budget", "1000", "--json"]) == 1
+    import json
+
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["certified"] is False and doc["stopped_by"] == "work" and doc["work"] > 0
+    with pytest.raises(SystemExit) as exc:
+        main(["sigma", "PPPP-Rt-Rz", "--time-limit", "nan"])
+    assert exc.value.code == 2
+    assert "--time-limit" in capsys.readouterr().err
