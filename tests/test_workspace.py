@@ -268,7 +268,8 @@ def test_many_columns_first_order_bound_is_valid():
 # ---------------------------------------------------------------------------
 # command line
 
-SIGMA_KEYS = {"chain", "scenario", "active", "sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "q_r", "q_p"}
+SIGMA_KEYS = {"chain", "scenario", "active", "sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "q_r", "q_p",
+              "gap_r", "gap_p", "stopped_by", "work"}
 
 
 def test_cli_sigma_json(capsys):

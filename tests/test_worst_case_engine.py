@@ -150,6 +150,7 @@ def test_time_cap_is_respected_and_reported():
     from kinsens.analysis.worstcase import gram
 
     gram._PREP_CACHE.clear()
+    gram._GRAM_CACHE.clear()
     chain = cs.rrpr(("0.7", "-1.1", "0.4", "pi/2"))
     T = 1.0
     t0 = time.perf_counter()

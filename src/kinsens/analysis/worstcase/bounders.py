@@ -40,6 +40,8 @@ class _GramBounder:
         self.ca = np.abs(coef).T
         self.ns = ns
         self.pad = (2 * self.P + 8) * 2.0 * _U
+        #: boxes() takes the sign-vector masks and the pruning threshold (second-order bound)
+        self.taylor = getattr(prep, "hess_program", None) is not None
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -72,8 +74,12 @@ class _GramBounder:
         flo, fhi = self._combine(lo, hi)
         return flo.max(axis=1), fhi.max(axis=1)
 
-    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def boxes(self, lo: np.ndarray, hi: np.ndarray, masks: np.ndarray | None = None,
+              thresh: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bounds over boxes ``[lo, hi]`` (N, k).
+
+        The second-order Taylor bound is computed only for the sign vectors
+        flagged in *masks* (N, nS) whose first-order bound exceeds *thresh*.
 
         Returns
         -------
@@ -103,7 +109,81 @@ class _GramBounder:
         # rounding of the k products, the sums and the addition: relative to the magnitudes summed
         mv = np.nextafter(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300, np.inf)
         ub = np.minimum(fb_hi, mv)
+        if getattr(self.prep, "hess_program", None) is not None and self.k:
+            need = ub > max(thresh, fc_lo.max())
+            if masks is not None:
+                need &= masks
+            rows = np.flatnonzero(need.any(axis=1))
+            if rows.size:
+                # only the boxes that need it: their box and centre rows
+                sub = np.concatenate([rows, n + rows])
+                Xs = [Interval(x.lo[sub], x.hi[sub]) for x in X]
+                bs = [(blo[sub], bhi[sub]) for blo, bhi in both]
+                ub[rows] = np.minimum(ub[rows], self._taylor2(Xs, bs, fc_hi[rows], h[rows], rows.size, need[rows]))
         return ub, fc_lo.max(axis=1), c, score
+
+    def _taylor2(self, X: list[Interval], both: list[tuple[np.ndarray, np.ndarray]], fc_hi: np.ndarray,
+                 h: np.ndarray, n: int, need: np.ndarray) -> np.ndarray:
+        """Second-order Taylor bound of every F_s over the boxes, (n, nS).
+
+        ``F(c + d) = F(c) + g(c).d + d^T H(xi) d / 2`` with ``xi`` in the box.  With
+        ``Hm`` the midpoint of the enclosure of ``H(c)`` and ``Hm = V diag(lam) V^T + E``
+        (a floating eigendecomposition and its residual, both bounded), ``y = V^T d``
+        lies in ``|y_i| <= r_i = sum_k |V_ki| h_k``, and the quadratic separates:
+        ``max g.d + d^T Hm d / 2 <= sum_i phi(gamma_i, lam_i, r_i) + sum |e_k| h_k +
+        sum |E_jl| h_j h_l / 2`` with ``gamma = V^T g``, ``e = g - V gamma``.  The rest,
+        ``d^T (H(xi) - Hm) d / 2``, is bounded by the enclosures of H over the box.
+        The gap of this bound shrinks with the cube of the box size near a maximum
+        (the mean-value form's with the square), flat directions included.
+        """
+        k, ns = self.k, self.ns
+        # gradients at the centres: rows n.. of the derivative blocks
+        g_lo = np.empty((n, ns, k))
+        g_hi = np.empty((n, ns, k))
+        for j in range(k):
+            dlo, dhi = both[1 + j]
+            a, b = self._combine(dlo[n:], dhi[n:])
+            g_lo[:, :, j], g_hi[:, :, j] = a, b
+        hblocks = self._gram(self.prep.hess_program, X, 2 * n)
+        HB_lo = np.empty((n, ns, k, k))
+        HB_hi = np.empty((n, ns, k, k))
+        HC_lo = np.empty((n, ns, k, k))
+        HC_hi = np.empty((n, ns, k, k))
+        for (j, l), (blo, bhi) in zip(self.prep.hess_pairs, hblocks):
+            a, b = self._combine(blo, bhi)
+            for jj, ll in ((j, l), (l, j)):
+                HB_lo[:, :, jj, ll], HB_hi[:, :, jj, ll] = a[:n], b[:n]
+                HC_lo[:, :, jj, ll], HC_hi[:, :, jj, ll] = a[n:], b[n:]
+        bi, si = np.nonzero(need)
+        HB_lo, HB_hi, HC_lo, HC_hi = HB_lo[bi, si], HB_hi[bi, si], HC_lo[bi, si], HC_hi[bi, si]
+        g_lo, g_hi, f0, hs = g_lo[bi, si], g_hi[bi, si], fc_hi[bi, si], h[bi]
+        Hm = 0.5 * (HC_lo + HC_hi)
+        Hm = 0.5 * (Hm + np.swapaxes(Hm, -1, -2))
+        gm = 0.5 * (g_lo + g_hi)
+        g_rad = np.maximum(g_hi - gm, gm - g_lo)
+        D = np.maximum(np.abs(HB_lo - Hm), np.abs(HB_hi - Hm))
+        hh = hs[:, :, None] * hs[:, None, :]  # (N, k, k)
+        with np.errstate(invalid="ignore", over="ignore"):
+            lam, V = np.linalg.eigh(np.nan_to_num(Hm, nan=0.0, posinf=0.0, neginf=0.0))
+            gamma = np.einsum("nji,nj->ni", V, gm)
+            e = gm - np.einsum("nij,nj->ni", V, gamma)
+            E = Hm - np.einsum("nij,nj,nlj->nil", V, lam, V)
+            r = np.einsum("nki,nk->ni", np.abs(V), hs) * (1 + 1e-12)
+            inside = (lam < 0) & (np.abs(gamma) <= -lam * r)
+            phi = np.where(inside, gamma**2 / (2.0 * np.maximum(-lam, 1e-300)), np.abs(gamma) * r + 0.5 * lam * r**2)
+            terms = [
+                phi.sum(axis=1),
+                (np.abs(e) * hs).sum(axis=1),
+                0.5 * (np.abs(E) * hh).sum(axis=(1, 2)),
+                (g_rad * hs).sum(axis=1),
+                0.5 * (D * hh).sum(axis=(1, 2)),
+            ]
+            total = f0 + sum(terms)
+            mag = np.abs(f0) + sum(np.abs(t) for t in terms) + (np.abs(gamma) * r).sum(axis=1) + (np.abs(lam) * r**2).sum(axis=1)
+            total = total + mag * 1e-10 + 1e-300
+        out = np.full(need.shape, np.inf)
+        out[bi, si] = np.where(np.isfinite(total), total, np.inf)
+        return out
 
 
 class _NumericGramBounder(_GramBounder):

@@ -50,6 +50,9 @@ class _Prep:
     symmetries: tuple[tuple[bool, bool], ...] = ()
     #: the active columns' entries (3 per column, exact, non-searched variables fixed), numeric paths only
     column_exprs: tuple[tuple[sympy.Expr, ...], ...] = ()
+    #: second derivatives d2M/dq_j dq_l of the Gram entries, (j, l) in hess_pairs, block by block (gram path)
+    hess_program: IntervalProgram | None = None
+    hess_pairs: tuple[tuple[int, int], ...] = ()
 
 
 #: Largest integer multiple of a variable inside a sin/cos that is expanded by angle
@@ -61,6 +64,10 @@ MAX_TRIG_SUM = 3
 MAX_CANONICAL_TERMS = 3000
 #: Most distinct angles of one entry for the reduction modulo ``sin^2 + cos^2 = 1``.
 MAX_ANGLES = 12
+
+
+#: Largest operation count of the Gram matrix's second derivatives compiled for the Taylor bound.
+MAX_HESSIAN_OPS = 40_000
 
 
 class _TooLarge(Exception):
@@ -275,17 +282,19 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
         return numeric("gram-numeric"), True
+    # the canonical Gram entries are formed once per kinematic form, parameters symbolic (cheap to
+    # reuse across parameter sweeps), then the exact values are substituted
+    struct = _structure_gram(chain, which, moving, block, deadline)
+    if struct is None:
+        return numeric("gram-numeric"), time.perf_counter() <= deadline
+    sgram, ssym = struct
     gram = []
-    for i, j in pairs:
-        if time.perf_counter() > deadline:
-            return numeric("gram-numeric"), False
-        g = (columns[i].T * columns[j])[0, 0]
-        if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS:
+    for a, b in pairs:
+        g = sgram.get((cols[a], cols[b]))
+        if g is None:
             return numeric("gram-numeric"), True
-        try:
-            gram.append(_canonical(g))
-        except _TooLarge:
-            return numeric("gram-numeric"), True
+        g = g.xreplace(subs).xreplace(dropped)
+        gram.append(sympy.expand(g) if _expanded_terms(g, MAX_CANONICAL_TERMS) <= MAX_CANONICAL_TERMS else g)
     gfree: set[sympy.Symbol] = set()
     for g in gram:
         gfree |= g.free_symbols
@@ -294,18 +303,71 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
     point = compile_intervals(gram, searched)
     box = compile_intervals(gram + derivs, searched) if searched else None
-    symmetries = []
-    for v in searched:
-        if chain.stages[chain.variables.index(v)].joint != "revolute":
-            symmetries.append((False, False))
-            continue
-        if time.perf_counter() > deadline:
-            return numeric("gram-numeric"), False
-        symmetries.append(
-            (_gram_symmetry(gram, pairs, m, syms[v], syms[v] + sympy.pi), _gram_symmetry(gram, pairs, m, syms[v], -syms[v]))
-        )
-    prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (), tuple(symmetries))
+    symmetries = [ssym(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False) for v in searched]
+    # second derivatives for the second-order Taylor bound (capped by size)
+    hess_program, hess_pairs = None, ()
+    if searched and time.perf_counter() <= deadline:
+        k = len(searched)
+        hp = tuple((j, l) for j in range(k) for l in range(j, k))
+        hess = [sympy.diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
+        if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
+            hess_program, hess_pairs = compile_intervals(hess, searched), hp
+    prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
+                 tuple(symmetries), (), hess_program, hess_pairs)
     return prep, True
+
+
+_GRAM_CACHE: dict[Any, Any] = {}
+
+
+def _structure_gram(chain: Chain, which: str, moving: tuple[bool, ...], block: Any, deadline: float) -> Any:
+    """Canonical Gram entries of the columns non-zero for symbolic parameters, by global column pair,
+    and a function proving the symmetries of a variable; None when a size cap is hit.
+
+    Cached by kinematic form: a parameter sweep canonicalizes once.  Symmetries
+    proven for the symbolic parameters hold for every value and for every subset
+    of the columns (a principal submatrix of ``D M D``).
+    """
+    key = (_structure_hash(chain), which, moving)
+    if key in _GRAM_CACHE:
+        return _GRAM_CACHE[key]
+    raw = [[_rationalized(block[r, i], {}) for r in range(3)] for i in range(chain.n)]
+    scols = tuple(i for i in range(chain.n) if moving[i] and not all(_is_zero(e) for e in raw[i]))
+    low = min(scols)
+    dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in range(low + 1)}
+    columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}
+    if len(scols) > MAX_ENUMERATED or sum(sympy.count_ops(e) for c in columns.values() for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+        _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
+        return None
+    gram: dict[tuple[int, int], sympy.Expr | None] = {}
+    for a in range(len(scols)):
+        for b in range(a, len(scols)):
+            if time.perf_counter() > deadline:
+                return None
+            i, j = scols[a], scols[b]
+            g = (columns[i].T * columns[j])[0, 0]
+            try:
+                gram[(i, j)] = None if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS else _canonical(g)
+            except _TooLarge:
+                gram[(i, j)] = None
+    pairs = tuple((a, b) for a in range(len(scols)) for b in range(a, len(scols)))
+    entries = [gram[(scols[a], scols[b])] for a, b in pairs]
+    memo: dict[str, tuple[bool, bool]] = {}
+    syms = {s.variable: s.symbol for s in chain.stages}
+
+    def symmetry(v: str) -> tuple[bool, bool]:
+        if v not in memo:
+            if any(e is None for e in entries):
+                memo[v] = (False, False)
+            else:
+                x = syms[v]
+                ents = [e for e in entries if e is not None]
+                memo[v] = (_gram_symmetry(ents, pairs, len(scols), x, x + sympy.pi), _gram_symmetry(ents, pairs, len(scols), x, -x))
+        return memo[v]
+
+    out = (gram, symmetry)
+    _GRAM_CACHE[key] = out
+    return out
 
 
 _COLUMN_CACHE: dict[Any, _Prep] = {}

@@ -228,7 +228,8 @@ class _Counter:
 
     def __init__(self, bounder: Any, budget: float, deadline: float):
         # per evaluation: the sign vectors combined plus the interval operations run (an eighth)
-        ops = len(bounder.prep.box_program._ops) if getattr(bounder.prep, "box_program", None) is not None else 0
+        ops = sum(len(prog._ops) for prog in (getattr(bounder.prep, "box_program", None), getattr(bounder.prep, "hess_program", None))
+                  if prog is not None)
         self.unit = max(int(getattr(bounder, "unit", bounder.ns)), 1) + ops // 8
         self.work = 0
         self.budget = budget
@@ -434,7 +435,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
                 lo[ways * rows + j, pd] = cuts[j]
                 hi[ways * rows + j, pd] = cuts[j + 1]
             masks = np.repeat(pm, ways, axis=0)
-        ub, c_lo, cen, score = bounder.boxes(lo, hi)
+        ub, c_lo, cen, score = (bounder.boxes(lo, hi, masks, inc * (1.0 + rtol)) if getattr(bounder, "taylor", False)
+                                else bounder.boxes(lo, hi))
         boxes += lo.shape[0]
         counter.add(2 * lo.shape[0])
         j = int(np.argmax(c_lo))
@@ -463,9 +465,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
             settled = max(settled, float(Qub[low].max()))
             Qlo, Qhi, Qmask, Qub, Qdim = Qlo[~low], Qhi[~low], Qmask[~low], Qub[~low], Qdim[~low]
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
-    if stopped_by is not None and not counter.timed_out:
-        # polish the incumbent (a bounded amount of work past the budget)
-        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * counter.budget)
+    if not counter.timed_out:
+        # polish the incumbent (a bounded amount of work, past the budget at most by this)
+        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=max(0.05 * counter.budget, 2000 * counter.unit))
         if f > inc:
             inc, inc_q = f, x
     bound = max(inc, settled, rest_ub)
