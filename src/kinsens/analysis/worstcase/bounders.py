@@ -42,6 +42,8 @@ class _GramBounder:
         self.pad = (2 * self.P + 8) * 2.0 * _U
         #: boxes() takes the sign-vector masks and the pruning threshold (second-order bound)
         self.taylor = getattr(prep, "hess_program", None) is not None
+        #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
+        self.extra_work = 0
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -120,6 +122,8 @@ class _GramBounder:
                 Xs = [Interval(x.lo[sub], x.hi[sub]) for x in X]
                 bs = [(blo[sub], bhi[sub]) for blo, bhi in both]
                 ub[rows] = np.minimum(ub[rows], self._taylor2(Xs, bs, fc_hi[rows], h[rows], rows.size, need[rows]))
+                # work of the second-order bound: its Hessian blocks and the (box, sign vector) pairs bounded
+                self.extra_work += rows.size * len(self.prep.hess_pairs) * self.ns + int(need.sum()) * self.k**2
         return ub, fc_lo.max(axis=1), c, score
 
     def _taylor2(self, X: list[Interval], both: list[tuple[np.ndarray, np.ndarray]], fc_hi: np.ndarray,

@@ -332,6 +332,27 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     return x[i], float(fx_lo[i])
 
 
+def _compass(bounder: Any, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
+             rounds: int = 15) -> tuple[np.ndarray, float]:
+    """Multi-scale compass search: each round tries steps of 2**-j (j = 0..44) of the travel along
+    every coordinate direction and its opposite in one batch, and moves to the best point."""
+    k = lo.size
+    steps = 2.0 ** -np.arange(45)
+    dirs = np.vstack([np.eye(k), -np.eye(k)]) * (hi - lo)[None, :]
+    offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
+    for _ in range(rounds):
+        if counter.out_of_time():
+            break
+        cand = np.clip(x[None, :] + offsets, lo, hi)
+        clo, _ = bounder.point_lower(cand)
+        counter.add(cand.shape[0])
+        j = int(np.argmax(clo))
+        if not clo[j] > f:
+            break
+        x, f = cand[j], float(clo[j])
+    return x, f
+
+
 @dataclass
 class _BBResult:
     q: np.ndarray
@@ -344,7 +365,7 @@ class _BBResult:
 
 
 def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: _Counter,
-               starts: int = 6) -> tuple[float, np.ndarray]:
+               starts: int = 10) -> tuple[float, np.ndarray]:
     """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
     multi-start local search from the best distinct seeds."""
     # seed points take at most a tenth of the budget
@@ -362,6 +383,9 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
             chosen.append(x)
     x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * counter.budget)
+    if f > inc:
+        inc, inc_q = f, x
+    x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter)
     if f > inc:
         inc, inc_q = f, x
     return inc, inc_q
@@ -439,6 +463,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
                                 else bounder.boxes(lo, hi))
         boxes += lo.shape[0]
         counter.add(2 * lo.shape[0])
+        counter.work += getattr(bounder, "extra_work", 0)
+        if hasattr(bounder, "extra_work"):
+            bounder.extra_work = 0
         j = int(np.argmax(c_lo))
         if c_lo[j] > inc:
             inc, inc_q = float(c_lo[j]), cen[j].copy()
@@ -468,6 +495,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     if not counter.timed_out:
         # polish the incumbent (a bounded amount of work, past the budget at most by this)
         x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=max(0.05 * counter.budget, 2000 * counter.unit))
+        if f > inc:
+            inc, inc_q = f, x
+        x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, rounds=5)
         if f > inc:
             inc, inc_q = f, x
     bound = max(inc, settled, rest_ub)
