@@ -153,12 +153,16 @@ def test_time_cap_is_respected_and_reported():
     gram._GRAM_CACHE.clear()
     chain = cs.rrpr(("0.7", "-1.1", "0.4", "pi/2"))
     T = 1.0
-    t0 = time.perf_counter()
-    w = worst_case(chain, None, budget=1e15, time_budget=T)
-    elapsed = time.perf_counter() - t0
-    assert elapsed <= 1.2 * T + 0.5, elapsed
-    assert w.bound_p >= w.sigma_p and w.bound_r >= w.sigma_r
-    assert w.certified or w.stopped_by == "time"
+    for scenario in ("two", None):
+        t0 = time.perf_counter()
+        w = worst_case(chain, scenario, budget=1e15, time_budget=T)
+        elapsed = time.perf_counter() - t0
+        assert elapsed <= 1.2 * T + 0.5, (scenario, elapsed)
+        assert w.bound_p >= w.sigma_p and w.bound_r >= w.sigma_r
+        assert w.certified or w.stopped_by == "time"
+    # a search the cap cut short says so
+    w = worst_case(cs.stanford(), None, budget=1e15, time_budget=0.3)
+    assert not w.certified and w.stopped_by == "time"
 
 
 @pytest.mark.parametrize("ratio", ["300", "1000000"])

@@ -333,15 +333,16 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
 
 
 def _compass(bounder: Any, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
-             rounds: int = 15) -> tuple[np.ndarray, float]:
+             rounds: int = 15, share: float = math.inf) -> tuple[np.ndarray, float]:
     """Multi-scale compass search: each round tries steps of 2**-j (j = 0..44) of the travel along
     every coordinate direction and its opposite in one batch, and moves to the best point."""
     k = lo.size
     steps = 2.0 ** -np.arange(45)
     dirs = np.vstack([np.eye(k), -np.eye(k)]) * (hi - lo)[None, :]
     offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
+    start = counter.work
     for _ in range(rounds):
-        if counter.out_of_time():
+        if counter.out_of_time() or counter.work - start + offsets.shape[0] * counter.unit > share:
             break
         cand = np.clip(x[None, :] + offsets, lo, hi)
         clo, _ = bounder.point_lower(cand)
@@ -369,7 +370,8 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
     """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
     multi-start local search from the best distinct seeds."""
     # seed points take at most a tenth of the budget
-    room = int(max(64, min(4608, 0.1 * counter.budget / counter.unit)))
+    left = max(counter.budget - counter.work, 0.0)
+    room = int(max(64, min(4608, 0.1 * left / counter.unit)))
     seeds = np.vstack([_seed_grid(lo0, hi0, total=max(room // 9, 27)), _lattice(lo0, hi0, revolute, total=room - room // 9)])
     s_lo, s_hi = bounder.point_lower(seeds)
     counter.add(seeds.shape[0])
@@ -382,10 +384,10 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         x = seeds[i]
         if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
             chosen.append(x)
-    x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * counter.budget)
+    x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * left)
     if f > inc:
         inc, inc_q = f, x
-    x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter)
+    x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, share=0.1 * left)
     if f > inc:
         inc, inc_q = f, x
     return inc, inc_q
@@ -408,6 +410,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     k = lo0.size
     if revolute is None:
         revolute = np.zeros(k, dtype=bool)
+    start_work = counter.work
     inc, inc_q = _incumbent(bounder, lo0, hi0, revolute, counter)
     settled = -np.inf
     Qlo, Qhi = lo0[None, :].copy(), hi0[None, :].copy()
@@ -494,10 +497,10 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
     if not counter.timed_out:
         # polish the incumbent (a bounded amount of work, past the budget at most by this)
-        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=max(0.05 * counter.budget, 2000 * counter.unit))
+        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * (counter.budget - start_work))
         if f > inc:
             inc, inc_q = f, x
-        x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, rounds=5)
+        x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, rounds=5, share=0.05 * (counter.budget - start_work))
         if f > inc:
             inc, inc_q = f, x
     bound = max(inc, settled, rest_ub)
