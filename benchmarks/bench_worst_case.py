@@ -4,9 +4,10 @@ Run: ``PYTHONPATH=src python benchmarks/bench_worst_case.py [--budget WORK] [--t
 
 Chains: the 3 built-ins with their scenarios and the suite of ``tests/chains_suite.py``
 (published D-H models, constructed stacks, long general chains).  Each index is
-maximized cold (symbolic preparation included in the time).  The triangle-inequality
-column is ``sum_i rho_i max |J_i|`` (its certified bound), for comparison with the
-bound when there are more than 10 active columns.
+maximized cold (symbolic preparation included in the time), sigma_r in urad and
+sigma_p in um; ``cols`` is the number of active non-zero columns, ``work`` the
+work units spent (the budget's unit), ``stop`` what ended an uncertified search.
+A chain the closed-form size limit refuses is reported as refused.
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-import chains_suite  # noqa: E402
+import chains_suite
 
-from kinsens.analysis.worstcase import maximize_index  # noqa: E402
-from kinsens.core.errors import KinsensError  # noqa: E402
-from kinsens.model.chain import builtin_chains, load_chain  # noqa: E402
+from kinsens.analysis.worstcase import maximize_index
+from kinsens.core.errors import KinsensError
+from kinsens.model.chain import builtin_chains, load_chain
 
 
 def cases() -> list[tuple[str, object, object]]:
@@ -64,13 +65,13 @@ def main() -> int:
             try:
                 r = maximize_index(chain, which, sc, **kw)
             except KinsensError as exc:
-                print(f"{label:24s} {str(sc or 'all'):10s} {which:2s} refused: {str(exc)[:80]}")
+                print(f"{label:24s} {sc or 'all'!s:10s} {which:2s} refused: {str(exc)[:80]}")
                 continue
             dt = time.perf_counter() - t
-            unit = 1e6 if which == "p" else 1e6
-            print(f"{label:24s} {str(sc or 'all'):10s} {which:2s} {len(getattr(r, 'columns', ()) or ()) or '':>4} "
-                  f"{r.value * unit:12.6g} {r.bound * unit:12.6g} {r.gap:8.1e} {getattr(r, 'work', r.boxes):10,d} "
-                  f"{dt:6.2f} {str(getattr(r, 'stopped_by', '')):>5s} {'yes' if r.certified else 'NO'}", flush=True)
+            # sigma_r in urad, sigma_p in um
+            print(f"{label:24s} {sc or 'all'!s:10s} {which:2s} {len(r.columns) or '':>4} "
+                  f"{r.value * 1e6:12.6g} {r.bound * 1e6:12.6g} {r.gap:8.1e} {r.work:10,d} "
+                  f"{dt:6.2f} {r.stopped_by or '-':>5s} {'yes' if r.certified else 'NO'}", flush=True)
     return 0
 
 

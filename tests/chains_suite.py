@@ -194,7 +194,7 @@ SUITE: list[tuple[str, Builder, list[Any]]] = [
     ("Panda", panda, [None]),
     ("7-stage 3P4R", seven_stage, [None]),
     ("RRPR", rrpr, [None, "two"]),
-    ("RRPR pi/5", lambda: rrpr(("pi/5", "-pi/3", "pi/8", "0")), [None]),
+    ("RRPR pi/5", lambda: rrpr(("pi/5", "-pi/3", "pi/8", "0")), [None, "two"]),
     ("12R (right angles, last general)", lambda: general_revolute(12, 12), [None]),
     ("12R (every 3rd twist general)", lambda: general_revolute(12), [None]),
     ("20R (right angles, last general)", lambda: general_revolute(20, 20), [None]),

@@ -19,13 +19,13 @@ from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import chains_suite as cs  # noqa: E402
+import chains_suite as cs
 
-import kinsens  # noqa: E402
-from kinsens.analysis.worstcase import search  # noqa: E402
-from kinsens.analysis.worstcase.search import RTOL, maximize_index, worst_case  # noqa: E402
-from kinsens.cli import main  # noqa: E402
-from kinsens.model.symbolic import derive  # noqa: E402
+import kinsens
+from kinsens.analysis.worstcase import search
+from kinsens.analysis.worstcase.search import RTOL, maximize_index, worst_case
+from kinsens.cli import main
+from kinsens.model.symbolic import derive
 
 
 def reference_max(chain, which, active, points=4000, starts=6, seed=0, maxiter=400):
@@ -68,7 +68,7 @@ def test_values_never_below_an_independent_search_and_bounds_above_samples(k):
     chain = builder()
     for which in ("r", "p"):
         r = maximize_index(chain, which, scenario, budget=2_000_000)
-        ref, sampled = reference_max(chain, which, scenario, points=1500, starts=3)
+        ref, _ = reference_max(chain, which, scenario, points=1500, starts=3)
         assert r.value >= ref * (1 - 1e-9), (which, r.value, ref)
         assert r.bound >= r.value and r.bound >= ref
         if r.certified:
@@ -113,6 +113,16 @@ def test_more_than_ten_columns_never_looser_than_the_triangle_inequality():
     assert r.bound <= tri * (1 + 1e-9)
     ref, _ = reference_max(chain, "r", None, points=3000, starts=1, maxiter=60)
     assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
+    # sigma_p: |J_v,i| <= |p - o_i| <= the sum of the link lengths above stage i (triangle inequality)
+    p = maximize_index(chain, "p", None, budget=300_000)
+    links = [np.hypot(0.05 + 0.01 * (i % 5), 0.02 * (i % 3)) for i in range(12)]
+    tri_p = sum(10e-6 * sum(links[i:]) for i in range(12))
+    assert p.bound <= tri_p * (1 + 1e-9)
+    lo = np.array([x[0] for x in chain.ranges])
+    hi = np.array([x[1] for x in chain.ranges])
+    Q = lo + np.random.default_rng(3).random((2000, 12)) * (hi - lo)
+    _, sp = kinsens.sigma(chain, Q)
+    assert p.bound >= sp.max() and p.value >= sp.max() * (1 - 1e-12)
 
 
 def _strip(r):
@@ -211,7 +221,7 @@ def test_cli_sigma_exit_status_and_not_certified_line(capsys, tmp_path):
     assert "certified (gap <= 1e-06)" in capsys.readouterr().out
     assert main(["sigma", "PPPP-Rz-Rt", "--budget", "1000"]) == 1
     out = capsys.readouterr().out
-    line = [x for x in out.splitlines() if "not certified" in x][0]
+    line = next(x for x in out.splitlines() if "not certified" in x)
     assert "not certified: gap " in line and "exceeds 1e-06 after " in line and "boxes (budget exhausted)" in line
     assert main(["sigma", "PPPP-Rz-Rt", "--budget", "1000", "--json"]) == 1
     import json

@@ -7,6 +7,8 @@
 
 from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, trig_canonical
 from kinsens.analysis.worstcase.search import (
+    DEFAULT_TIME_LIMIT,
+    DEFAULT_WORK,
     RTOL,
     IndexMax,
     WorstCase,
@@ -15,4 +17,4 @@ from kinsens.analysis.worstcase.search import (
     worst_case,
 )
 
-__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "trig_canonical", "MAX_ENUMERATED", "RTOL"]
+__all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "trig_canonical", "MAX_ENUMERATED", "RTOL", "DEFAULT_WORK", "DEFAULT_TIME_LIMIT"]

@@ -18,9 +18,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import sympy
 
-from kinsens.core.interval import IntervalProgram, compile_intervals
+from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import derive
 
@@ -131,7 +132,7 @@ def _canonical(e: sympy.Expr) -> sympy.Expr:
     """
     atoms = e.atoms(sympy.sin, sympy.cos)
     small = {a: sympy.expand_trig(a) for a in atoms if _expandable(a.args[0])}
-    for a, x in small.items():
+    for x in small.values():
         if _expanded_terms(x, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
             raise _TooLarge
     e = e.xreplace(small)
@@ -368,6 +369,47 @@ def _structure_gram(chain: Chain, which: str, moving: tuple[bool, ...], block: A
     out = (gram, symmetry)
     _GRAM_CACHE[key] = out
     return out
+
+
+def _column_reach(chain: Chain, which: str, i: int) -> float:
+    """A proven upper bound of ``max |J_i|`` over the travels from the link lengths (inf when it does not apply).
+
+    For a revolute stage whose ``a``, ``alpha``, ``d`` do not hold its variable,
+    ``|J_w,i| = |dtheta/dq|`` and ``|J_v,i| <= |dtheta/dq| |p - o|`` with ``o`` on
+    the axis, and ``|p - o| <= sum_{j >= i} max sqrt(a_j^2 + d_j^2)`` (each stage
+    translates by ``(a cos theta, a sin theta, d)`` or ``(a, -d sin alpha, d cos alpha)``,
+    standard or modified).  For a prismatic stage whose ``a``, ``alpha``,
+    ``theta`` do not hold its variable, ``|J_v,i| = |dd/dq|`` and ``J_w,i = 0``.
+    """
+    subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+    st = chain.stages[i]
+
+    def upper(expr: sympy.Expr, stage: Any) -> float:
+        e = _rationalized(sympy.sympify(expr), subs)
+        prog = compile_intervals([e], (stage.variable,))
+        lo, hi = stage.range
+        (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
+        v = float(max(abs(out.lo[0]), abs(out.hi[0])))
+        return v if math.isfinite(v) else math.inf
+
+    try:
+        own = [x for x in (st.a, st.alpha, st.d, st.theta) if st.symbol in sympy.sympify(x).free_symbols]
+        if st.joint == "revolute":
+            if len(own) != 1 or st.symbol not in sympy.sympify(st.theta).free_symbols:
+                return math.inf
+            rate = upper(sympy.diff(st.theta, st.symbol), st)
+            if which == "r":
+                return rate
+            reach = 0.0
+            for j in range(i, chain.n):
+                sj = chain.stages[j]
+                reach += upper(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj)
+            return float(np.nextafter(rate * reach * (1 + 1e-12), np.inf))
+        if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
+            return math.inf
+        return 0.0 if which == "r" else upper(sympy.diff(st.d, st.symbol), st)
+    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
+        return math.inf
 
 
 _COLUMN_CACHE: dict[Any, _Prep] = {}

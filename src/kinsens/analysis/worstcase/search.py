@@ -67,7 +67,6 @@ from kinsens.analysis.worstcase.bounders import (
     _NumericGramBounder,
 )
 from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, _prepare, _reduce_range
-from kinsens.core.interval import Interval
 from kinsens.model.chain import Chain
 
 __all__ = ["WorstCase", "IndexMax", "worst_case", "prepare", "maximize_index", "MAX_ENUMERATED", "RTOL", "DEFAULT_WORK", "DEFAULT_TIME_LIMIT"]
@@ -668,7 +667,7 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
     A column's norm is invariant under the motion of the stages at or below
     it, so only the variables of the stages above it are searched.
     """
-    from kinsens.analysis.worstcase.gram import _column_norm_prep
+    from kinsens.analysis.worstcase.gram import _column_norm_prep, _column_reach
 
     total = 0.0
     start = counter.work
@@ -687,7 +686,9 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
             counter.work = sub.work
             counter.timed_out = sub.timed_out
             f = res.bound
-        total += float(np.nextafter(math.sqrt(max(f, 0.0)), np.inf))
+        # the smaller of the column's own branch and bound and its link-length reach
+        reach = float(rho[c]) * _column_reach(chain, prep.which, prep.cols[c])
+        total += min(float(np.nextafter(math.sqrt(max(f, 0.0)), np.inf)), float(np.nextafter(reach * (1 + 1e-12), np.inf)))
     return float(np.nextafter(total * (1.0 + 4 * m * 2.0**-53), np.inf))
 
 
