@@ -232,3 +232,15 @@ def test_cli_sigma_exit_status_and_not_certified_line(capsys, tmp_path):
         main(["sigma", "PPPP-Rt-Rz", "--time-limit", "nan"])
     assert exc.value.code == 2
     assert "--time-limit" in capsys.readouterr().err
+
+
+def test_parallel_axes_are_searched_as_one_sum():
+    # UR5's joints 2-4 and Puma's 2-3 have parallel axes: J_w's Gram matrix holds q2 + q3 (+ q4) only
+    for builder, want in ((cs.ur5, ("q_j2", "q_j5")), (cs.puma560, ("q_j2", "q_j4", "q_j5"))):
+        chain = builder()
+        r = maximize_index(chain, "r", None, budget=2_000_000)
+        assert r.searched == want and r.certified
+        q = np.array([r.q[v] for v in chain.variables])
+        assert all(lo <= x <= hi for x, (lo, hi) in zip(q, chain.ranges))
+        ref, _ = reference_max(chain, "r", None, points=1500, starts=2)
+        assert r.value >= ref * (1 - 1e-9) and r.bound >= ref

@@ -54,6 +54,8 @@ class _Prep:
     #: second derivatives d2M/dq_j dq_l of the Gram entries, (j, l) in hess_pairs, block by block (gram path)
     hess_program: IntervalProgram | None = None
     hess_pairs: tuple[tuple[int, int], ...] = ()
+    #: (chain index of a searched variable, chain indices of the variables it stands for in a sum)
+    merged: tuple[tuple[int, tuple[int, ...]], ...] = ()
 
 
 #: Largest integer multiple of a variable inside a sin/cos that is expanded by angle
@@ -300,6 +302,12 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     for g in gram:
         gfree |= g.free_symbols
     searched = tuple(v for s, v in joint.items() if s in gfree)
+    # variables the Gram matrix holds only as a sum (parallel axes: Puma's q2 + q3, UR5's q2 + q3 + q4)
+    # are searched as one: M(u, v) = f(u + v) when dM/du = dM/dv identically, so v is set to 0 and
+    # u spans the sum of both travels
+    merged: dict[str, list[str]] = {}
+    if time.perf_counter() <= deadline:
+        gram, searched, merged = _merge_sums(gram, searched, syms, chain, deadline)
     idx = tuple(chain.variables.index(v) for v in searched)
     derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
     point = compile_intervals(gram, searched)
@@ -314,8 +322,38 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
         if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
             hess_program, hess_pairs = compile_intervals(hess, searched), hp
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
-                 tuple(symmetries), (), hess_program, hess_pairs)
+                 tuple(symmetries), (), hess_program, hess_pairs,
+                 tuple((chain.variables.index(v), tuple(chain.variables.index(w) for w in ws)) for v, ws in merged.items()))
     return prep, True
+
+
+def _merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: dict[str, sympy.Symbol], chain: Chain,
+                deadline: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+    """Merge revolute variables the Gram entries hold only through their sum (proven: equal partial
+    derivatives, canonical forms compared; capped, a failed proof merges nothing)."""
+    merged: dict[str, list[str]] = {}
+    rev = [v for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
+    gone: set[str] = set()
+    for a, u in enumerate(rev):
+        if u in gone:
+            continue
+        for v in rev[a + 1 :]:
+            if v in gone or time.perf_counter() > deadline:
+                continue
+            same = True
+            for g in gram:
+                d = sympy.diff(g, syms[u]) - sympy.diff(g, syms[v])
+                if d == 0:
+                    continue
+                c = _canonical_or_none(d)
+                if c is None or c != 0:
+                    same = False
+                    break
+            if same:
+                gram = [g.xreplace({syms[v]: sympy.Integer(0)}) for g in gram]
+                merged.setdefault(u, []).append(v)
+                gone.add(v)
+    return gram, tuple(v for v in searched if v not in gone), merged
 
 
 _GRAM_CACHE: dict[Any, Any] = {}

@@ -609,6 +609,12 @@ def maximize_index(
         else:
             idx = list(prep.searched_idx)
             lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
+            # a variable standing for a sum spans the sum of the travels
+            merged = dict(getattr(prep, "merged", ()))
+            for k, i in enumerate(idx):
+                for w in merged.get(i, ()):
+                    lo0[k] += box[w, 0]
+                    hi0[k] += box[w, 1]
             # symmetries of the Gram matrix shrink the box without changing the maximum
             for k, (shift_pi, even) in enumerate(prep.symmetries):
                 lo0[k], hi0[k] = _reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even)
@@ -623,6 +629,14 @@ def maximize_index(
                 floor = _triangle_floor(prep, rho, box, chain, counter, 0.1 * work_budget)
             res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute)
             q[idx] = res.q
+            for k, i in enumerate(idx):
+                if i in merged:
+                    # split the sum over the merged variables, each inside its travel
+                    group = [i, *merged[i]]
+                    rest = float(res.q[k]) - float(sum(box[g, 0] for g in group))
+                    for g in group:
+                        q[g] = box[g, 0] + min(max(rest, 0.0), box[g, 1] - box[g, 0])
+                        rest -= q[g] - box[g, 0]
             lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, res.work, res.stopped_by
     if sq:
         lower_s = math.sqrt(max(lower, 0.0))
