@@ -244,3 +244,42 @@ def test_parallel_axes_are_searched_as_one_sum():
         assert all(lo <= x <= hi for x, (lo, hi) in zip(q, chain.ranges))
         ref, _ = reference_max(chain, "r", None, points=1500, starts=2)
         assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
+
+
+GEAR_TOML = """
+name = "gear"
+[parameters]
+l1 = "1 mm"
+[[stages]]
+name = "x"
+joint = "prismatic"
+variable = "d_x"
+a = "0"
+alpha = "pi/2"
+d = "d_x"
+theta = "pi/2"
+range = ["0 mm", "100 mm"]
+repeatability = "1 um"
+[[stages]]
+name = "tilt"
+joint = "revolute"
+variable = "theta_t"
+a = "0.05"
+alpha = "1000000*l1"
+d = "0"
+theta = "1000000*theta_t"
+range = ["-1 deg", "1 deg"]
+repeatability = "10 urad"
+"""
+
+
+def test_cli_on_a_gear_ratio_chain_is_bounded(tmp_path, capsys):
+    # issue 17: theta = "1000000*theta_t" and alpha = "1000000*l1" hung derive and sigma
+    path = tmp_path / "gear.toml"
+    path.write_text(GEAR_TOML, encoding="utf-8")
+    t0 = time.perf_counter()
+    assert main(["derive", str(path)]) == 0
+    assert main(["sigma", str(path), "--budget", "200000", "--time-limit", "5"]) in (0, 1)
+    assert time.perf_counter() - t0 < 30.0
+    out = capsys.readouterr().out
+    assert "sigma_p" in out
