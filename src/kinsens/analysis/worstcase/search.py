@@ -376,6 +376,8 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
     counter.add(seeds.shape[0])
     order = np.argsort(-(0.5 * (s_lo + s_hi)), kind="stable")
     inc, inc_q = float(s_lo[order[0]]), seeds[order[0]].copy()
+    if lo0.size <= 2:
+        starts = 1  # the seed grid is dense in one or two variables; the branch and bound does the rest
     chosen: list[np.ndarray] = []
     for i in order:
         if len(chosen) >= starts:
