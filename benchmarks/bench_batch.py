@@ -90,7 +90,9 @@ def main() -> None:
                 print(f"speed-up {w} vs {base} worker(s): {rates[w] / rates[base]:.2f}x")
             same = all(outputs[w] == outputs[base] for w in counts)
             print(f"outputs identical across worker counts: {same}")
-        certified = sum(1 for line in outputs[counts[0]].splitlines()[1:] if line.endswith(",true"))
+        lines = outputs[counts[0]].splitlines()
+        col = lines[0].split(",").index("certified")
+        certified = sum(1 for line in lines[1:] if line.split(",")[col] == "true")
         print(f"certified cases: {certified} of {n}")
 
 

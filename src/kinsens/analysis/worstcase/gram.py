@@ -290,7 +290,7 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     struct = _structure_gram(chain, which, moving, block, deadline)
     if struct is None:
         return numeric("gram-numeric"), time.perf_counter() <= deadline
-    sgram, ssym = struct
+    sgram, ssym, smerge = struct
     gram = []
     for a, b in pairs:
         g = sgram.get((cols[a], cols[b]))
@@ -307,7 +307,7 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     # u spans the sum of both travels
     merged: dict[str, list[str]] = {}
     if time.perf_counter() <= deadline:
-        gram, searched, merged = _merge_sums(gram, searched, syms, chain, deadline)
+        gram, searched, merged = smerge(gram, searched, deadline)
     idx = tuple(chain.variables.index(v) for v in searched)
     derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
     point = compile_intervals(gram, searched)
@@ -315,7 +315,8 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     symmetries = [ssym(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False) for v in searched]
     # second derivatives for the second-order Taylor bound (capped by size)
     hess_program, hess_pairs = None, ()
-    if searched and time.perf_counter() <= deadline:
+    # (in one or two variables the mean-value form converges fast enough: no Hessians)
+    if len(searched) >= 3 and time.perf_counter() <= deadline:
         k = len(searched)
         hp = tuple((j, l) for j in range(k) for l in range(j, k))
         hess = [sympy.diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
@@ -327,10 +328,22 @@ def _prepare_uncached(chain: Chain, which: str, moving: tuple[bool, ...], deadli
     return prep, True
 
 
+def _only_sum(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> bool:
+    """Whether every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives, proven
+    by canonical forms; a size cap proves nothing)."""
+    for g in entries:
+        d = sympy.diff(g, u) - sympy.diff(g, v)
+        if d == 0:
+            continue
+        c = _canonical_or_none(d)
+        if c is None or c != 0:
+            return False
+    return True
+
+
 def _merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: dict[str, sympy.Symbol], chain: Chain,
-                deadline: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
-    """Merge revolute variables the Gram entries hold only through their sum (proven: equal partial
-    derivatives, canonical forms compared; capped, a failed proof merges nothing)."""
+                holds: Any) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+    """Merge revolute variables the Gram entries hold only through their sum (``holds(u, v)`` proves it)."""
     merged: dict[str, list[str]] = {}
     rev = [v for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
     gone: set[str] = set()
@@ -338,18 +351,7 @@ def _merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: dict[st
         if u in gone:
             continue
         for v in rev[a + 1 :]:
-            if v in gone or time.perf_counter() > deadline:
-                continue
-            same = True
-            for g in gram:
-                d = sympy.diff(g, syms[u]) - sympy.diff(g, syms[v])
-                if d == 0:
-                    continue
-                c = _canonical_or_none(d)
-                if c is None or c != 0:
-                    same = False
-                    break
-            if same:
+            if v not in gone and holds(u, v):
                 gram = [g.xreplace({syms[v]: sympy.Integer(0)}) for g in gram]
                 merged.setdefault(u, []).append(v)
                 gone.add(v)
@@ -404,7 +406,25 @@ def _structure_gram(chain: Chain, which: str, moving: tuple[bool, ...], block: A
                 memo[v] = (_gram_symmetry(ents, pairs, len(scols), x, x + sympy.pi), _gram_symmetry(ents, pairs, len(scols), x, -x))
         return memo[v]
 
-    out = (gram, symmetry)
+    sums: dict[tuple[str, str], bool] = {}
+
+    def merge(vgram: list[sympy.Expr], searched: tuple[str, ...], dl: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+        # which pairs the structure's Gram entries hold only as a sum is proven once (parameters
+        # symbolic: it then holds for every value and every subset of the columns)
+        ents = [e for e in entries if e is not None]
+        if len(ents) < len(entries):
+            return vgram, searched, {}
+
+        def holds(u: str, v: str) -> bool:
+            if (u, v) not in sums:
+                if time.perf_counter() > dl:
+                    return False
+                sums[(u, v)] = _only_sum(ents, syms[u], syms[v])
+            return sums[(u, v)]
+
+        return _merge_sums(vgram, searched, syms, chain, holds)
+
+    out = (gram, symmetry, merge)
     _GRAM_CACHE[key] = out
     return out
 

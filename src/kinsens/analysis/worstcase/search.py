@@ -385,9 +385,10 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         x = seeds[i]
         if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
             chosen.append(x)
-    x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * left)
-    if f > inc:
-        inc, inc_q = f, x
+    if lo0.size > 2:  # (in one or two variables the multi-scale compass below suffices)
+        x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * left)
+        if f > inc:
+            inc, inc_q = f, x
     x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, share=0.1 * left)
     if f > inc:
         inc, inc_q = f, x
@@ -498,9 +499,10 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
     if not counter.timed_out:
         # polish the incumbent (a bounded amount of work, past the budget at most by this)
-        x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * (counter.budget - start_work))
-        if f > inc:
-            inc, inc_q = f, x
+        if k > 2:
+            x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * (counter.budget - start_work))
+            if f > inc:
+                inc, inc_q = f, x
         x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, rounds=5, share=0.05 * (counter.budget - start_work))
         if f > inc:
             inc, inc_q = f, x
