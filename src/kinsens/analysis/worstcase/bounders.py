@@ -44,6 +44,7 @@ class _GramBounder:
         self.taylor = getattr(prep, "hess_program", None) is not None
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
+        self._hess_ops = len(prep.hess_program._ops) if self.taylor else 0
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -123,7 +124,7 @@ class _GramBounder:
                 bs = [(blo[sub], bhi[sub]) for blo, bhi in both]
                 ub[rows] = np.minimum(ub[rows], self._taylor2(Xs, bs, fc_hi[rows], h[rows], rows.size, need[rows]))
                 # work of the second-order bound: its Hessian blocks and the (box, sign vector) pairs bounded
-                self.extra_work += rows.size * len(self.prep.hess_pairs) * self.ns + int(need.sum()) * self.k**2
+                self.extra_work += rows.size * (len(self.prep.hess_pairs) * self.ns // 4 + self._hess_ops // 8) + int(need.sum()) * self.k
         return ub, fc_lo.max(axis=1), c, score
 
     def _taylor2(self, X: list[Interval], both: list[tuple[np.ndarray, np.ndarray]], fc_hi: np.ndarray,

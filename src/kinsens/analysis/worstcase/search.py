@@ -46,9 +46,18 @@ dropped when no active column lies below it, by rotational invariance).
 With more than :data:`MAX_ENUMERATED` active columns the sign vectors are not
 enumerated; the bound is then first order, ``sigma(B) <= sigma(c) +
 sum_i rho_i ||J_i[B] - J_i(c)||`` with ``sigma(c)`` exact (zonotope method),
-which converges more slowly.  In every case the search stops at the time
-budget with a valid bound and the gap; ``certified`` is true only if the gap
-closed to :data:`RTOL`.
+capped per box by the triangle inequality and over the whole box by
+``sum_i rho_i b_i`` (``b_i`` a proven bound of ``max |J_i|``), which converges
+more slowly.  With three or more searched variables a second-order Taylor
+form with interval Hessians tightens the Gram bound (cubic convergence near
+maxima, flat ridges included).
+
+The search is budgeted in work units (box and point evaluations times the
+sign vectors, plus the interval operations), so its result depends on the
+inputs and the budget only; a wall-clock cap is a separate safety net.  In
+every case the search returns a valid bound and the gap, with ``stopped_by``
+saying what ended an uncertified search; ``certified`` is true only if the
+gap closed to :data:`RTOL`.
 """
 
 from __future__ import annotations
@@ -227,8 +236,8 @@ class _Counter:
 
     def __init__(self, bounder: Any, budget: float, deadline: float):
         # per evaluation: the sign vectors combined plus the interval operations run (an eighth)
-        ops = sum(len(prog._ops) for prog in (getattr(bounder.prep, "box_program", None), getattr(bounder.prep, "hess_program", None))
-                  if prog is not None)
+        # (the second-order bound's Hessians are counted where they are evaluated)
+        ops = len(bounder.prep.box_program._ops) if getattr(bounder.prep, "box_program", None) is not None else 0
         self.unit = max(int(getattr(bounder, "unit", bounder.ns)), 1) + ops // 8
         self.work = 0
         self.budget = budget
