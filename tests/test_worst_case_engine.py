@@ -283,3 +283,22 @@ def test_cli_on_a_gear_ratio_chain_is_bounded(tmp_path, capsys):
     assert time.perf_counter() - t0 < 30.0
     out = capsys.readouterr().out
     assert "sigma_p" in out
+
+
+def test_batch_budget_reaches_the_search_and_stopped_by_is_recorded(tmp_path, capsys):
+    import csv
+
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rz-Rt"\nscenarios = ["all-fine", "tilt"]\n', encoding="utf-8")
+    out = tmp_path / "b.csv"
+    assert main(["batch", str(batch), "--out", str(out), "--budget", "1000", "--time-limit", "60"]) == 0
+    capsys.readouterr()
+    with open(out, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    by = {r["scenario"]: r for r in rows}
+    # all-fine needs more than 1000 work units for sigma_p; tilt is constant and certifies at once
+    assert by["all-fine"]["certified"] == "false" and by["all-fine"]["stopped_by"] == "work"
+    assert by["tilt"]["certified"] == "true" and by["tilt"]["stopped_by"] == ""
+    # the same numbers as the single call with that budget
+    w = worst_case(kinsens.load_chain("PPPP-Rz-Rt"), "all-fine", budget=1000, time_budget=60)
+    assert float(by["all-fine"]["bound_p_um"]) == w.bound_p * 1e6
