@@ -592,6 +592,8 @@ def maximize_index(
     moving = tuple(bool(r > 0) for r in rho_all)
     # the symbolic steps are capped by size; past 60 % of the time cap the rest goes numeric
     prep = _prepare(chain, which, moving, deadline=t0 + 0.6 * cap)
+    # symbolic work past its deadline went to the numeric path: the result may then depend on timing
+    prep_cut = time.perf_counter() > t0 + 0.6 * cap
     rho = rho_all[list(prep.cols)]
     box = np.asarray(chain.ranges, dtype=float)
     for var, (lo, hi) in (ranges or {}).items():
@@ -671,6 +673,8 @@ def maximize_index(
     certified = gap <= RTOL
     if certified:
         stopped_by = None
+    elif prep_cut:
+        stopped_by = "time"
     return IndexMax(
         value=value,
         bound=bound_s,
