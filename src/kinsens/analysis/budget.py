@@ -300,7 +300,8 @@ def _maximize(chain: Chain, which: str, h: np.ndarray, time_budget: float, value
     moving = tuple(bool(x > 0) for x in hm)
     stage_of = tuple(chain.stage_index(stage) for stage, _ in chain.error_components)
     key = ("budget", _structure_key(chain), chain.error_columns(), which, moving)
-    prep = prepare_columns(key, chain, which, cols, moving, stage_of)
+    labels = tuple(f"{stage}.{comp}" for stage, comp in chain.error_components)
+    prep = prepare_columns(key, chain, which, cols, moving, stage_of, labels if len(labels) == len(cols) else ())
     return maximize_prepared(chain, prep, hm, value_at, time_budget=time_budget)
 
 

@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_units(p)
     p.add_argument("--json", action="store_true", help=json_help)
 
+    _search_limits(p)
+    p.epilog = "exit status: 0 both maxima certified, 1 computed but not certified, 2 bad input"
+
     p = sub.add_parser("compare", help="certified sigma_r, sigma_p of several chains side by side (the paper's Table 3)")
     p.add_argument("chains", metavar="CHAIN", nargs="+", help=chain_help + "; two or more")
     p.add_argument("--scenario", metavar="NAME", action="append", default=[],
@@ -145,8 +148,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     opt.add_units(p, "the result columns (their names carry the unit)", json_keys=False)
+    _search_limits(p)
     _stack_commands(sub)
     return parser
+
+
+def _search_limits(p: argparse.ArgumentParser) -> None:
+    """--budget and --time-limit of the worst-case search (sigma, batch)."""
+    p.add_argument("--budget", metavar="WORK", type=_non_negative_number, default=None,
+                   help="work units per worst-case search (evaluations x sign vectors; default 8,000,000, "
+                        "about 10 s on 2 cores); results depend on it, never on timing")
+    p.add_argument("--time-limit", metavar="SECONDS", type=_non_negative_number, default=None,
+                   help="wall-clock safety cap per worst-case search (default 120 s); a search it cuts short "
+                        "says 'time limit reached'")
+
+
+def _non_negative_number(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def _stack_commands(sub: argparse._SubParsersAction) -> None:

@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress=progress,
             units=(units.length, units.angle),
+            budget=getattr(args, "budget", None),
+            time_limit=getattr(args, "time_limit", None),
         )
     finally:
         if bar is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
@@ -25,7 +26,13 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
     else:
         active = scenario
-    w = worst_case(chain, active)
+    kw: dict[str, Any] = {}
+    if getattr(args, "budget", None) is not None:
+        kw["budget"] = args.budget
+    if getattr(args, "time_limit", None) is not None:
+        kw["time_budget"] = args.time_limit
+    w = worst_case(chain, active, **kw)
+    status = 0 if w.certified else 1
     if getattr(args, "json", False):
         data = {
             "chain": chain.name,
@@ -36,13 +43,17 @@ def run(args: argparse.Namespace) -> int:
             f"bound_r_{A}": units.r(w.bound_r),
             f"bound_p_{L}": units.p(w.bound_p),
             "certified": w.certified,
+            "gap_r": w.r.gap if math.isfinite(w.r.gap) else None,
+            "gap_p": w.p.gap if math.isfinite(w.p.gap) else None,
+            "stopped_by": w.stopped_by,
+            "work": w.work,
             "q_r": dict(w.q_r),
             "q_p": dict(w.q_p),
             "searched": {"sigma_r": list(w.r.searched), "sigma_p": list(w.p.searched)},
-            "units": {"q_r": q_units(chain), "q_p": q_units(chain)},
+            "units": {"q_r": q_units(chain), "q_p": q_units(chain), "gap_r": "1", "gap_p": "1", "work": "work units"},
         }
         print(json_text(data))
-        return 0
+        return status
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [
         f"{chain.name}, {label}",
@@ -50,7 +61,15 @@ def run(args: argparse.Namespace) -> int:
         f"    at {fmt_where(chain, w.q_r, w.r.searched)}",
         f"  sigma_p = {units.p(w.sigma_p):.6g} {L}    (bound {units.p(w.bound_p):.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
         f"    at {fmt_where(chain, w.q_p, w.p.searched)}",
-        f"  {'certified' if w.certified else 'NOT certified'} (relative gap <= {RTOL:g}) in {w.seconds:.2f} s",
+        f"  {_verdict(w)} in {w.seconds:.2f} s",
     ]
     print("\n".join(lines))
-    return 0
+    return status
+
+
+def _verdict(w: Any) -> str:
+    """``certified (gap <= 1e-06)`` or ``not certified: gap 1.0e-05 exceeds 1e-06 after 245,901 boxes (budget exhausted)``."""
+    if w.certified:
+        return f"certified (gap <= {RTOL:g})"
+    why = {"time": "time limit reached", "work": "budget exhausted"}.get(w.stopped_by or "", "search ended")
+    return f"not certified: gap {w.gap:.1e} exceeds {RTOL:g} after {w.boxes:,} boxes ({why})"

@@ -331,7 +331,7 @@ def _along_one_direction(v: sympy.Matrix) -> sympy.Matrix | None:
     """A constant unit vector u with ``v = s u`` for a scalar expression s, if there is one."""
     syms = sorted(set().union(*(x.free_symbols for x in v)), key=lambda s: s.name)
     if not syms:
-        return None if all(_is_zero(x) for x in v) else _unit(v)
+        return None if _is_zero(sum(x * x for x in v)) else _unit(v)
     parts = [sympy.collect(sympy.expand(x), syms, evaluate=False) for x in v]
     monomials = set().union(*(p.keys() for p in parts))
     direction = None
@@ -360,7 +360,9 @@ def _normal(
     """
     w = _vec(list(p2 - p))
     c = _cross(z, z2)
-    if not all(_is_zero(x) for x in c):
+    # parallel when the cross product's squared norm is zero (the test _unit's norm passes): axes
+    # 1e-17 apart, as an angle written in decimals gives, count as parallel instead of dividing by 0
+    if not _is_zero(sum(x * x for x in c)):
         x = _unit(c)
         zz = _dot(z, z2)
         wz, wz2 = _dot(w, z), _dot(w, z2)

@@ -116,7 +116,7 @@ __all__ = [
 
 #: Result columns of the output, after ``chain``, ``scenario`` and the sweep columns
 #: (in the default units; see :func:`result_columns`).
-RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified")
+RESULT_COLUMNS: tuple[str, ...] = ("sigma_r_mdeg", "sigma_p_um", "bound_r_mdeg", "bound_p_um", "certified", "stopped_by")
 #: Columns added when any case has error components (the error budget), in the default units.
 BUDGET_COLUMNS: tuple[str, ...] = (
     "budget_p_um",
@@ -138,7 +138,9 @@ ALL_STAGES = "all"
 
 def result_columns(length_unit: str = "um", angle_unit: str = "mdeg") -> tuple[str, ...]:
     """The result columns with the display units in their names (``sigma_p_nm``, ...)."""
-    return (f"sigma_r_{angle_unit}", f"sigma_p_{length_unit}", f"bound_r_{angle_unit}", f"bound_p_{length_unit}", "certified")
+    return (
+        f"sigma_r_{angle_unit}", f"sigma_p_{length_unit}", f"bound_r_{angle_unit}", f"bound_p_{length_unit}", "certified", "stopped_by",
+    )
 
 
 def budget_columns(length_unit: str = "um", angle_unit: str = "mdeg") -> tuple[str, ...]:
@@ -692,15 +694,20 @@ def _result(w: Any) -> dict[str, Any]:
         "bound_r": float(w.bound_r),
         "bound_p": float(w.bound_p),
         "certified": bool(w.certified),
+        # what ended an uncertified search: "work" (the budget), "time" (the wall-clock cap), or None
+        "stopped_by": getattr(w, "stopped_by", None),
     }
 
 
-def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR) -> list[tuple[int, str, Any]]:
+def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str | tuple[str, Mapping[str, Any]] = _DEFAULT_EVALUATOR) -> list[tuple[int, str, Any]]:
     """Evaluate cases of one chain.
 
+    *evaluator* is ``"module:function"`` or ``("module:function", keyword options)``
+    (the work budget and time limit of the search).
     Returns a list of ``(index, "ok", result dict)`` or ``(index, "error",
     message)`` for a case whose input the search rejects.
     """
+    evaluator, options = (evaluator, {}) if isinstance(evaluator, str) else evaluator
     func = _resolve(evaluator)
     out: list[tuple[int, str, Any]] = []
     for index, ref, source, scenario, params, reps, errs in tasks:
@@ -712,7 +719,7 @@ def _evaluate_chunk(tasks: Sequence[_TASK], evaluator: str = _DEFAULT_EVALUATOR)
                 chain = chain.with_repeatabilities(dict(reps))
             if errs:
                 chain = chain.with_errors(dict(errs))
-            w = func(chain, active=scenario)
+            w = func(chain, active=scenario, **options)
             result = _result(w)
             active = set(chain.resolve_active(scenario))
             if any(st.errors for st in chain.stages if st.name in active):
@@ -785,8 +792,13 @@ def _record(line: str) -> tuple[str, dict[str, Any]]:
     key, res = entry["key"], entry["result"]
     if not isinstance(key, str) or not key:
         raise ValueError("the key is not a string")
-    if not isinstance(res, dict) or set(res) not in (set(_RESULT_KEYS), set(_RESULT_KEYS) | set(_BUDGET_KEYS)):
-        raise ValueError(f"the result must hold exactly {', '.join(_RESULT_KEYS)} (and, with a budget, {', '.join(_BUDGET_KEYS)})")
+    keys = set(res) - {"stopped_by"} if isinstance(res, dict) else set()
+    if not isinstance(res, dict) or keys not in (set(_RESULT_KEYS), set(_RESULT_KEYS) | set(_BUDGET_KEYS)):
+        raise ValueError(
+            f"the result must hold exactly {', '.join(_RESULT_KEYS)} (and stopped_by; with a budget, {', '.join(_BUDGET_KEYS)})"
+        )
+    if res.get("stopped_by") not in (None, "work", "time"):
+        raise ValueError('stopped_by is not null, "work" or "time"')
     row: dict[str, Any] = {}
     numbers = [*_RESULT_KEYS[:4], *(k for k in _BUDGET_KEYS if k in res and k != "budget_certified")]
     for name in numbers:
@@ -803,6 +815,7 @@ def _record(line: str) -> tuple[str, dict[str, Any]]:
     if not isinstance(res["certified"], bool):
         raise ValueError("certified is not true or false")
     row["certified"] = res["certified"]
+    row["stopped_by"] = res.get("stopped_by")
     if row["bound_r"] < row["sigma_r"] or row["bound_p"] < row["sigma_p"]:
         raise ValueError("a bound is below its value")
     if "budget_p" in res:
@@ -882,6 +895,7 @@ def _row_values(case: Case, res: Mapping[str, Any], units: tuple[str, str] = ("u
         cols[2]: r(res["bound_r"]),
         cols[3]: p(res["bound_p"]),
         "certified": bool(res["certified"]),
+        "stopped_by": res.get("stopped_by") or "",
     }
     has = "budget_p" in res
     b = budget_columns(length, angle)
@@ -932,6 +946,8 @@ class _Results:
         self.values = np.zeros((n, 4))
         self.certified = np.zeros(n, dtype=bool)
         self.done = np.zeros(n, dtype=bool)
+        #: what ended the uncertified searches, by index (most are certified: a dict stays small)
+        self.stopped: dict[int, str] = {}
         #: the error budgets of the (few) cases that have one, by index
         self.budgets: dict[int, dict[str, Any]] = {}
 
@@ -945,6 +961,8 @@ class _Results:
         self.values[index] = [res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"]]
         self.certified[index] = bool(res["certified"])
         self.done[index] = True
+        if res.get("stopped_by"):
+            self.stopped[index] = res["stopped_by"]
         if "budget_p" in res:
             self.budgets[index] = {k: res[k] for k in _BUDGET_KEYS}
 
@@ -956,6 +974,7 @@ class _Results:
             "bound_r": float(r[2]),
             "bound_p": float(r[3]),
             "certified": bool(self.certified[index]),
+            "stopped_by": self.stopped.get(index),
             **self.budgets.get(index, {}),
         }
 
@@ -1370,6 +1389,8 @@ def run_batch(
     resume: bool = False,
     progress: Callable[[int, int], None] | bool | None = None,
     units: tuple[str, str] = ("um", "mdeg"),
+    budget: float | None = None,
+    time_limit: float | None = None,
     _evaluator: str = _DEFAULT_EVALUATOR,
 ) -> BatchSummary:
     """Run every case of a batch and write the output.
@@ -1398,6 +1419,13 @@ def run_batch(
     units : (str, str), default ("um", "mdeg")
         Display units (length, angle) of the result columns, which carry
         them in their names (:func:`result_columns`).
+    budget : float, optional
+        Work budget of each worst-case search (default the engine's, see
+        :func:`kinsens.analysis.worstcase.worst_case`); results do not depend
+        on timing, workers or load.
+    time_limit : float, optional
+        Wall-clock cap of each search, seconds (the ``stopped_by`` column says
+        ``time`` for a case it cut short).
 
     Returns
     -------
@@ -1414,6 +1442,9 @@ def run_batch(
         progress file.
     """
     start = time.perf_counter()
+    options = {k: v for k, v in (("budget", budget), ("time_budget", time_limit)) if v is not None}
+    if options:
+        _evaluator = (_evaluator, options)  # type: ignore[assignment]
     if scheduler is None:
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise UsageError(f"--workers must be a positive integer, got {workers!r}")

@@ -14,17 +14,19 @@ The result is a :class:`Prep`, cached per kinematic form.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import sympy
 
-from kinsens.core.interval import IntervalProgram, compile_intervals
+from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import derive
 
-__all__ = ["MAX_ENUMERATED", "trig_canonical", "prepare_columns"]
+__all__ = ["MAX_ENUMERATED", "trig_canonical"]
 
 #: Largest number of active non-zero columns whose sign vectors the bound enumerates.
 MAX_ENUMERATED = 10
@@ -48,23 +50,111 @@ class _Prep:
     parameters: tuple[str, ...] = ()
     #: per searched variable: (sigma(v + pi) == sigma(v), sigma(-v) == sigma(v)), proven symbolically
     symmetries: tuple[tuple[bool, bool], ...] = ()
+    #: the active columns' entries (3 per column, exact, non-searched variables fixed), numeric paths only
+    column_exprs: tuple[tuple[sympy.Expr, ...], ...] = ()
+    #: second derivatives d2M/dq_j dq_l of the Gram entries, (j, l) in hess_pairs, block by block (gram path)
+    hess_program: IntervalProgram | None = None
+    hess_pairs: tuple[tuple[int, int], ...] = ()
+    #: (chain index of a searched variable, chain indices of the variables it stands for in a sum)
+    merged: tuple[tuple[int, tuple[int, ...]], ...] = ()
+    #: per candidate column, the stage it belongs to (empty: column i is stage i's, the Jacobian's)
+    column_stages: tuple[int, ...] = ()
+    #: per candidate column, its name in results (empty: the stage names)
+    labels: tuple[str, ...] = ()
+
+    def stage_of(self, column: int) -> int:
+        """The stage candidate column *column* belongs to."""
+        return self.column_stages[column] if self.column_stages else column
 
 
-def trig_canonical(e: sympy.Expr) -> sympy.Expr:
-    """Canonical form of a polynomial in sines and cosines.
+#: Largest integer multiple of a variable inside a sin/cos that is expanded by angle
+#: formulas (``sin(300 t)`` would become a Chebyshev polynomial of degree 300).
+MAX_TRIG_MULTIPLE = 4
+#: Most terms a sum inside a sin/cos may have to be expanded (``sin(a+b+...)`` has 2**(n-1) terms).
+MAX_TRIG_SUM = 3
+#: Most terms an entry may have once expanded for :func:`trig_canonical` to reduce it.
+MAX_CANONICAL_TERMS = 3000
+#: Most distinct angles of one entry for the reduction modulo ``sin^2 + cos^2 = 1``.
+MAX_ANGLES = 12
 
-    Expands (``expand_trig`` splits sums of angles) and reduces modulo
-    ``cos(a)^2 + sin(a)^2 - 1`` for every angle ``a`` (lex order, cosines
-    first: a Groebner basis, so the remainder is canonical and identities such
-    as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
-    the value is mathematically unchanged.
+
+#: Largest operation count of the Gram matrix's second derivatives compiled for the Taylor bound.
+MAX_HESSIAN_OPS = 40_000
+
+
+class _TooLarge(Exception):
+    """A symbolic step would exceed its size cap (the numeric path is used instead)."""
+
+
+def _expandable(arg: sympy.Expr) -> bool:
+    """Whether ``expand_trig`` of ``sin(arg)`` stays small: few terms, small integer multiples."""
+    terms = sympy.Add.make_args(arg)
+    if len(terms) > MAX_TRIG_SUM:
+        return False
+    for t in terms:
+        c, _ = t.as_coeff_Mul()
+        if c.is_Integer and abs(int(c)) > MAX_TRIG_MULTIPLE:
+            return False
+        if c.is_Rational and not c.is_Integer and (abs(c.p) > MAX_TRIG_MULTIPLE or c.q > MAX_TRIG_MULTIPLE):
+            return False
+    return True
+
+
+def _expanded_terms(e: sympy.Basic, cap: int) -> int:
+    """Upper bound of the number of terms of ``expand(e)``, capped at ``cap + 1`` (a walk of the DAG)."""
+    memo: dict[sympy.Basic, int] = {}
+
+    def terms(x: sympy.Basic) -> int:
+        if x in memo:
+            return memo[x]
+        if x.is_Atom or isinstance(x, (sympy.sin, sympy.cos)):
+            n = 1
+        elif x.is_Add:
+            n = 0
+            for a in x.args:
+                n += terms(a)
+                if n > cap:
+                    break
+        elif x.is_Mul:
+            n = 1
+            for a in x.args:
+                n *= terms(a)
+                if n > cap:
+                    break
+        elif x.is_Pow and x.exp.is_Integer and x.exp > 0:
+            b = terms(x.base)
+            n = cap + 1 if b > 1 and int(x.exp) * math.log(b) > math.log(cap + 1) else b ** int(x.exp)
+        else:
+            n = 1
+        n = min(n, cap + 1)
+        memo[x] = n
+        return n
+
+    return terms(e)
+
+
+def _canonical(e: sympy.Expr) -> sympy.Expr:
+    """Canonical form of *e* modulo ``sin^2 + cos^2 = 1``, or :class:`_TooLarge` when a size cap is hit.
+
+    Every step is bounded before it runs: angle formulas are applied only to
+    sines and cosines of short sums with small multiples (others stay atoms,
+    with their own relation), the number of terms of the expansion is
+    estimated first, and the number of angles is capped.
     """
-    if sympy.count_ops(e) > _SIMPLIFY_MAX_OPS:
-        return e  # too large to expand cheaply; bounds stay valid, only less tight
-    e = sympy.expand(sympy.expand_trig(e))
+    atoms = e.atoms(sympy.sin, sympy.cos)
+    small = {a: sympy.expand_trig(a) for a in atoms if _expandable(a.args[0])}
+    for x in small.values():
+        if _expanded_terms(x, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
+            raise _TooLarge
+    e = e.xreplace(small)
+    if _expanded_terms(e, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
+        raise _TooLarge
+    e = sympy.expand(e)
     angles = sorted({a.args[0] for a in e.atoms(sympy.sin, sympy.cos)}, key=sympy.default_sort_key)
     if not angles:
         return e
+    if len(angles) > MAX_ANGLES:
+        raise _TooLarge
     sines = [sympy.sin(a) for a in angles]
     cosines = [sympy.cos(a) for a in angles]
     relations = [c**2 + s**2 - 1 for c, s in zip(cosines, sines)]
@@ -75,10 +165,72 @@ def trig_canonical(e: sympy.Expr) -> sympy.Expr:
     return sympy.expand(rem)
 
 
-def _prepare(chain: Chain, which: str, moving: tuple[bool, ...]) -> _Prep:
-    """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form)."""
-    key = (_structure_hash(chain), which, moving)
-    return _prepare_cached(key, chain)
+def trig_canonical(e: sympy.Expr) -> sympy.Expr:
+    """Canonical form of a polynomial in sines and cosines.
+
+    Expands (``expand_trig`` splits sums of angles) and reduces modulo
+    ``cos(a)^2 + sin(a)^2 - 1`` for every angle ``a`` (lex order, cosines
+    first: a Groebner basis, so the remainder is canonical and identities such
+    as ``l^2 sin^2 + l^2 cos^2 = l^2`` cancel).  Tightens the interval bounds;
+    the value is mathematically unchanged.  Bounded: an expression whose
+    expansion would exceed the size caps (:data:`MAX_CANONICAL_TERMS`, angle
+    formulas only for multiples up to :data:`MAX_TRIG_MULTIPLE` and sums of up
+    to :data:`MAX_TRIG_SUM` terms) is returned unchanged.
+    """
+    if sympy.count_ops(e) > _SIMPLIFY_MAX_OPS:
+        return e  # too large to expand cheaply; bounds stay valid, only less tight
+    try:
+        return _canonical(e)
+    except _TooLarge:
+        return e
+
+
+def _exact_number(value: Any) -> sympy.Rational:
+    """An exact rational of a parsed number (a float, a Fraction, a sympy number): its shortest decimal."""
+    if isinstance(value, sympy.Rational):
+        return value
+    if isinstance(value, sympy.Float):
+        return sympy.Rational(str(value))
+    return sympy.Rational(str(value))
+
+
+def _rationalized(e: sympy.Expr, subs: dict[sympy.Symbol, sympy.Expr]) -> sympy.Expr:
+    """*e* with parameters replaced by exact values and every sympy Float by the rational of its decimal.
+
+    Terms that cancel on paper then cancel exactly (``25 mm - 35 mm + 10 mm``
+    is 0, not -1.7e-18), so a column on a rotation axis is recognised as zero.
+    """
+    e = e.xreplace(subs)
+    floats = e.atoms(sympy.Float)
+    if floats:
+        e = e.xreplace({f: _exact_number(f) for f in floats})
+    return e
+
+
+def _is_zero(e: sympy.Expr) -> bool:
+    if e == 0:
+        return True
+    if e.is_number:
+        return bool(e.is_zero)
+    if _expanded_terms(e, 200) <= 200:
+        return sympy.expand(e) == 0
+    return False
+
+
+def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf) -> _Prep:
+    """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form and values).
+
+    The symbolic steps are capped by size; past *deadline* (``time.perf_counter``)
+    the remaining symbolic work is skipped for the numeric path (not cached then).
+    """
+    key = (_structure_hash(chain), tuple(sorted((k, repr(v)) for k, v in chain.parameters.items())), which, moving)
+    hit = _PREP_CACHE.get(key)
+    if hit is not None:
+        return hit
+    prep, complete = _prepare_uncached(chain, which, moving, deadline)
+    if complete:
+        _PREP_CACHE[key] = prep
+    return prep
 
 
 _PREP_CACHE: dict[Any, _Prep] = {}
@@ -87,20 +239,32 @@ _PREP_CACHE: dict[Any, _Prep] = {}
 def _structure_hash(chain: Chain) -> Any:
     """Key of the kinematic form (what :meth:`Chain.structure` holds), without printing expressions."""
     stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
+    # [base] and [tool] change the columns too
     return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages,
             chain.base_transform, chain.tool_transform)
 
 
-def _prepare_cached(key: Any, chain: Chain) -> _Prep:
-    hit = _PREP_CACHE.get(key)
-    if hit is not None:
-        return hit
-    _, which, moving = key
-    # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
-    model = derive(chain, simplify=False)
-    model.require_closed("the certified worst case (it reads the closed-form Jacobian)")
-    block = model.jacobian_w if which == "r" else model.jacobian_v
-    return prepare_columns(key, chain, which, [block[:, i] for i in range(chain.n)], moving, tuple(range(chain.n)))
+def _rigid_stages(chain: Chain, low: int) -> list[int]:
+    """The stages at or below *low* whose variable the columns of stage *low* and above do not depend on.
+
+    A stage below *low* moves every frame those columns use rigidly, whatever
+    its entries.  Stage *low* itself does too, unless its own column scales with
+    its variable: a rate ``d theta/dq`` or ``d d/dq`` that holds the variable
+    (``d = sqrt(d_x)``) makes the column's length depend on it.
+    """
+    out = list(range(low))
+    st = chain.stages[low]
+    own = st.theta if st.joint == "revolute" else st.d
+    if st.symbol not in sympy.diff(sympy.sympify(own), st.symbol).free_symbols:
+        out.append(low)
+    return out
+
+
+def _fixed_value(lo: float, hi: float) -> sympy.Rational:
+    """An exact value inside ``[lo, hi]``: 0 if in range, else the rational of the midpoint's decimal."""
+    if lo <= 0.0 <= hi:
+        return sympy.Integer(0)
+    return _exact_number(0.5 * (lo + hi))
 
 
 def prepare_columns(
@@ -110,8 +274,13 @@ def prepare_columns(
     all_columns: Sequence[sympy.Matrix],
     moving: tuple[bool, ...],
     column_stages: tuple[int, ...],
+    labels: tuple[str, ...] = (),
+    deadline: float = math.inf,
 ) -> _Prep:
     """Symbolic data of one index for any 3 x 1 columns with half-widths (cached under *key*).
+
+    The engine's preparation for columns other than the Jacobian's (the error
+    Jacobian's, six per stage): the same Gram path, caps and numeric fallback.
 
     Parameters
     ----------
@@ -123,86 +292,317 @@ def prepare_columns(
     which : {"r", "p"}
         Recorded in the result.
     all_columns : sequence of sympy.Matrix (3 x 1)
-        The candidate columns (J_w or J_v columns, or error-Jacobian columns),
-        in the chain's variable and parameter symbols.
+        The candidate columns, in the chain's variable and parameter symbols.
     moving : tuple of bool
         Per column, whether it has a positive half-width.
     column_stages : tuple of int
-        Per column, the index of the stage it belongs to (for the rotational
-        invariance about the first revolute axis).
+        Per column, the stage it belongs to: a column moves rigidly with the
+        stages at or below its own, which the search uses.
+    labels : tuple of str
+        Per column, its name in results.
 
     Returns
     -------
     _Prep
         ``cols`` index *all_columns*; the bounders take the half-widths of ``cols``.
     """
-    hit = _PREP_CACHE.get(key)
+    full_key = (key, _structure_hash(chain), tuple(sorted((k, repr(v)) for k, v in chain.parameters.items())))
+    hit = _PREP_CACHE.get(full_key)
     if hit is not None:
         return hit
-    cols = tuple(i for i in range(len(all_columns)) if moving[i] and not all(e == 0 for e in all_columns[i]))
-    columns = [sympy.Matrix(all_columns[i]) for i in cols]
+    block = sympy.Matrix.hstack(*[sympy.Matrix(c) for c in all_columns])
+    prep, complete = _prepare_uncached(chain, which, moving, deadline, block, tuple(column_stages), key, tuple(labels))
+    if complete:
+        _PREP_CACHE[full_key] = prep
+    return prep
+
+
+def _prepare_uncached(
+    chain: Chain,
+    which: str,
+    moving: tuple[bool, ...],
+    deadline: float,
+    block: Any = None,
+    column_stages: tuple[int, ...] = (),
+    tag: Any = None,
+    labels: tuple[str, ...] = (),
+) -> tuple[_Prep, bool]:
+    if block is None:
+        # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
+        model = derive(chain, simplify=False)
+        model.require_closed("the certified worst case (it reads the closed-form Jacobian)")
+        block = model.jacobian_w if which == "r" else model.jacobian_v
+    ncols = block.shape[1]
+    stage_of = (lambda i: column_stages[i]) if column_stages else (lambda i: i)
+    subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols)]
+    cols = tuple(i for i in range(ncols) if moving[i] and not all(_is_zero(e) for e in raw[i]))
     joint = {s.symbol: s.variable for s in chain.stages}
+    syms = {v: s for s, v in joint.items()}
     col_free: set[sympy.Symbol] = set()
-    for c in columns:
-        col_free |= c.free_symbols
+    for i in cols:
+        for e in raw[i]:
+            col_free |= e.free_symbols
     column_deps = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in col_free)
-    pnames = tuple(chain.parameters)
+    extra = {"column_stages": tuple(column_stages), "labels": tuple(labels)}
     if not cols:
-        prep = _Prep(which, cols, column_deps, (), (), "zero")
-    elif len(cols) > MAX_ENUMERATED:
-        searched = column_deps
+        return _Prep(which, cols, column_deps, (), (), "zero", **extra), True
+    # rigid-motion invariance: the variable of a stage at or below the lowest active column moves
+    # every frame the active columns depend on (and the point) rigidly, about or along that stage's
+    # own axis (its entries hold its variable only), so the Gram matrix does not depend on it
+    low = min(stage_of(i) for i in cols)
+    dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in _rigid_stages(chain, low)}
+    columns = [sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in cols]
+    m = len(cols)
+    entries = [e for c in columns for e in c]
+    free: set[sympy.Symbol] = set()
+    for e in entries:
+        free |= e.free_symbols
+    numeric_searched = tuple(v for s, v in ((s.symbol, s.variable) for s in chain.stages) if s in free)
+    pairs = tuple((i, j) for i in range(m) for j in range(i, m))
+
+    def numeric(method: str) -> _Prep:
+        searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
-        entries = [e for c in columns for e in c]
-        syms = {v: s for s, v in joint.items()}
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched + pnames)
-        point = compile_intervals(entries, searched + pnames)
-        prep = _Prep(which, cols, column_deps, searched, idx, "first-order", (), box, point, pnames)
-    elif sum(sympy.count_ops(e) for c in columns for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+        box = compile_intervals(entries + derivs, searched)
+        point = compile_intervals(entries, searched)
+        return _Prep(which, cols, column_deps, searched, idx, method, pairs if method == "gram-numeric" else (), box, point, (),
+                     (), tuple(tuple(c) for c in columns), **extra)
+
+    if m > MAX_ENUMERATED:
+        return numeric("first-order"), True
+    if sum(sympy.count_ops(e) for e in entries) > _SYMBOLIC_GRAM_MAX_OPS:
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
-        m = len(cols)
-        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
-        searched = column_deps
-        # the first revolute stage turns everything above it rigidly about a fixed axis: when no active
-        # column lies below it, the Gram matrix (hence sigma) does not depend on its variable
-        first_rev = next((i for i, st in enumerate(chain.stages) if st.joint == "revolute"), None)
-        entries = [e for c in columns for e in c]
-        if first_rev is not None and min(column_stages[i] for i in cols) >= first_rev and chain.variables[first_rev] in searched:
-            st = chain.stages[first_rev]
-            searched = tuple(v for v in searched if v != st.variable)
-            fixed = sympy.Float(0.5 * (st.range[0] + st.range[1]))  # any value: it is set at mid-travel
-            entries = [e.xreplace({st.symbol: fixed}) for e in entries]
-        idx = tuple(chain.variables.index(v) for v in searched)
-        syms = {v: s for s, v in joint.items()}
-        derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched + pnames)
-        point = compile_intervals(entries, searched + pnames)
-        prep = _Prep(which, cols, column_deps, searched, idx, "gram-numeric", pairs, box, point, pnames)
-    else:
-        m = len(cols)
-        pairs = tuple((i, j) for i in range(m) for j in range(i, m))
-        gram = [trig_canonical((columns[i].T * columns[j])[0, 0]) for i, j in pairs]
-        free: set[sympy.Symbol] = set()
-        for g in gram:
-            free |= g.free_symbols
-        searched = tuple(v for s, v in joint.items() if s in free)
-        idx = tuple(chain.variables.index(v) for v in searched)
-        syms = {v: s for s, v in joint.items()}
-        derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
-        point = compile_intervals(gram, searched + pnames)
-        box = compile_intervals(gram + derivs, searched + pnames) if searched else None
-        symmetries = tuple(
-            (_gram_symmetry(gram, pairs, m, syms[v], syms[v] + sympy.pi), _gram_symmetry(gram, pairs, m, syms[v], -syms[v]))
-            if chain.stages[chain.variables.index(v)].joint == "revolute"
-            else (False, False)
-            for v in searched
-        )
-        prep = _Prep(
-            which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, pnames, symmetries
-        )
-    _PREP_CACHE[key] = prep
-    return prep
+        return numeric("gram-numeric"), True
+    # the canonical Gram entries are formed once per kinematic form, parameters symbolic (cheap to
+    # reuse across parameter sweeps), then the exact values are substituted
+    struct = _structure_gram(chain, which, moving, block, deadline, column_stages, tag)
+    if struct is None:
+        return numeric("gram-numeric"), time.perf_counter() <= deadline
+    sgram, ssym, smerge = struct
+    gram = []
+    for a, b in pairs:
+        g = sgram.get((cols[a], cols[b]))
+        if g is None:
+            return numeric("gram-numeric"), True
+        g = g.xreplace(subs).xreplace(dropped)
+        gram.append(sympy.expand(g) if _expanded_terms(g, MAX_CANONICAL_TERMS) <= MAX_CANONICAL_TERMS else g)
+    gfree: set[sympy.Symbol] = set()
+    for g in gram:
+        gfree |= g.free_symbols
+    searched = tuple(v for s, v in joint.items() if s in gfree)
+    # variables the Gram matrix holds only as a sum (parallel axes: Puma's q2 + q3, UR5's q2 + q3 + q4)
+    # are searched as one: M(u, v) = f(u + v) when dM/du = dM/dv identically, so v is set to 0 and
+    # u spans the sum of both travels
+    merged: dict[str, list[str]] = {}
+    if time.perf_counter() <= deadline:
+        gram, searched, merged = smerge(gram, searched, deadline)
+    idx = tuple(chain.variables.index(v) for v in searched)
+    derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
+    point = compile_intervals(gram, searched)
+    box = compile_intervals(gram + derivs, searched) if searched else None
+    symmetries = [ssym(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False) for v in searched]
+    # second derivatives for the second-order Taylor bound (capped by size)
+    hess_program, hess_pairs = None, ()
+    # (in one or two variables the mean-value form converges fast enough: no Hessians)
+    if len(searched) >= 3 and time.perf_counter() <= deadline:
+        k = len(searched)
+        hp = tuple((j, l) for j in range(k) for l in range(j, k))
+        hess = [sympy.diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
+        if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
+            hess_program, hess_pairs = compile_intervals(hess, searched), hp
+    prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
+                 tuple(symmetries), (), hess_program, hess_pairs,
+                 tuple((chain.variables.index(v), tuple(chain.variables.index(w) for w in ws)) for v, ws in merged.items()),
+                 **extra)
+    return prep, True
+
+
+def _only_sum(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> bool:
+    """Whether every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives, proven
+    by canonical forms; a size cap proves nothing)."""
+    for g in entries:
+        d = sympy.diff(g, u) - sympy.diff(g, v)
+        if d == 0:
+            continue
+        c = _canonical_or_none(d)
+        if c is None or c != 0:
+            return False
+    return True
+
+
+def _merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: dict[str, sympy.Symbol], chain: Chain,
+                holds: Any) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+    """Merge revolute variables the Gram entries hold only through their sum (``holds(u, v)`` proves it)."""
+    merged: dict[str, list[str]] = {}
+    rev = [v for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
+    gone: set[str] = set()
+    for a, u in enumerate(rev):
+        if u in gone:
+            continue
+        for v in rev[a + 1 :]:
+            if v not in gone and holds(u, v):
+                gram = [g.xreplace({syms[v]: sympy.Integer(0)}) for g in gram]
+                merged.setdefault(u, []).append(v)
+                gone.add(v)
+    return gram, tuple(v for v in searched if v not in gone), merged
+
+
+_GRAM_CACHE: dict[Any, Any] = {}
+
+
+def _structure_gram(
+    chain: Chain, which: str, moving: tuple[bool, ...], block: Any, deadline: float,
+    column_stages: tuple[int, ...] = (), tag: Any = None,
+) -> Any:
+    """Canonical Gram entries of the columns non-zero for symbolic parameters, by global column pair,
+    and a function proving the symmetries of a variable; None when a size cap is hit.
+
+    Cached by kinematic form: a parameter sweep canonicalizes once.  Symmetries
+    proven for the symbolic parameters hold for every value and for every subset
+    of the columns (a principal submatrix of ``D M D``).
+    """
+    key = (_structure_hash(chain), which, moving, tag)
+    if key in _GRAM_CACHE:
+        return _GRAM_CACHE[key]
+    ncols = block.shape[1]
+    raw = [[_rationalized(block[r, i], {}) for r in range(3)] for i in range(ncols)]
+    scols = tuple(i for i in range(ncols) if moving[i] and not all(_is_zero(e) for e in raw[i]))
+    low = min(column_stages[i] if column_stages else i for i in scols)
+    dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in _rigid_stages(chain, low)}
+    columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}
+    if len(scols) > MAX_ENUMERATED or sum(sympy.count_ops(e) for c in columns.values() for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+        _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
+        return None
+    gram: dict[tuple[int, int], sympy.Expr | None] = {}
+    for a in range(len(scols)):
+        for b in range(a, len(scols)):
+            if time.perf_counter() > deadline:
+                return None
+            i, j = scols[a], scols[b]
+            g = (columns[i].T * columns[j])[0, 0]
+            try:
+                gram[(i, j)] = None if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS else _canonical(g)
+            except _TooLarge:
+                gram[(i, j)] = None
+    pairs = tuple((a, b) for a in range(len(scols)) for b in range(a, len(scols)))
+    entries = [gram[(scols[a], scols[b])] for a, b in pairs]
+    memo: dict[str, tuple[bool, bool]] = {}
+    syms = {s.variable: s.symbol for s in chain.stages}
+
+    def symmetry(v: str) -> tuple[bool, bool]:
+        if v not in memo:
+            if any(e is None for e in entries):
+                memo[v] = (False, False)
+            else:
+                x = syms[v]
+                ents = [e for e in entries if e is not None]
+                memo[v] = (_gram_symmetry(ents, pairs, len(scols), x, x + sympy.pi), _gram_symmetry(ents, pairs, len(scols), x, -x))
+        return memo[v]
+
+    sums: dict[tuple[str, str], bool] = {}
+
+    def merge(vgram: list[sympy.Expr], searched: tuple[str, ...], dl: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+        # which pairs the structure's Gram entries hold only as a sum is proven once (parameters
+        # symbolic: it then holds for every value and every subset of the columns)
+        ents = [e for e in entries if e is not None]
+        if len(ents) < len(entries):
+            return vgram, searched, {}
+
+        def holds(u: str, v: str) -> bool:
+            if (u, v) not in sums:
+                if time.perf_counter() > dl:
+                    return False
+                sums[(u, v)] = _only_sum(ents, syms[u], syms[v])
+            return sums[(u, v)]
+
+        return _merge_sums(vgram, searched, syms, chain, holds)
+
+    out = (gram, symmetry, merge)
+    _GRAM_CACHE[key] = out
+    return out
+
+
+def _column_reach(chain: Chain, which: str, i: int) -> float:
+    """A proven upper bound of ``max |J_i|`` over the travels from the link lengths (inf when it does not apply).
+
+    For a revolute stage whose ``a``, ``alpha``, ``d`` do not hold its variable,
+    ``|J_w,i| = |dtheta/dq|`` and ``|J_v,i| <= |dtheta/dq| |p - o|`` with ``o`` on
+    the axis, and ``|p - o| <= sum_{j >= i} max sqrt(a_j^2 + d_j^2)`` (each stage
+    translates by ``(a cos theta, a sin theta, d)`` or ``(a, -d sin alpha, d cos alpha)``,
+    standard or modified).  For a prismatic stage whose ``a``, ``alpha``,
+    ``theta`` do not hold its variable, ``|J_v,i| = |dd/dq|`` and ``J_w,i = 0``.
+    """
+    subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+    st = chain.stages[i]
+
+    def upper(expr: sympy.Expr, stage: Any) -> float:
+        e = _rationalized(sympy.sympify(expr), subs)
+        prog = compile_intervals([e], (stage.variable,))
+        lo, hi = stage.range
+        (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
+        v = float(max(abs(out.lo[0]), abs(out.hi[0])))
+        return v if math.isfinite(v) else math.inf
+
+    try:
+        own = [x for x in (st.a, st.alpha, st.d, st.theta) if st.symbol in sympy.sympify(x).free_symbols]
+        if st.joint == "revolute":
+            if len(own) != 1 or st.symbol not in sympy.sympify(st.theta).free_symbols:
+                return math.inf
+            rate = upper(sympy.diff(st.theta, st.symbol), st)
+            if which == "r":
+                return rate
+            reach = 0.0
+            for j in range(i, chain.n):
+                sj = chain.stages[j]
+                reach += upper(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj)
+            return float(np.nextafter(rate * reach * (1 + 1e-12), np.inf))
+        if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
+            return math.inf
+        return 0.0 if which == "r" else upper(sympy.diff(st.d, st.symbol), st)
+    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
+        return math.inf
+
+
+_COLUMN_CACHE: dict[Any, _Prep] = {}
+
+
+def _column_norm_prep(prep: _Prep, chain: Chain, c: int) -> _Prep:
+    """Numeric preparation of ``|J_i|^2`` for the active column number *c* of *prep* (one-column Gram matrix).
+
+    The norm of column i is invariant under the motion of stages 0..i (rigid
+    motions of everything it depends on), so those variables are fixed and
+    only the stages above are searched.
+    """
+    key = (id(prep), c)
+    hit = _COLUMN_CACHE.get(key)
+    if hit is not None and hit.cols == (prep.cols[c],):
+        return hit
+    i = prep.cols[c]
+    fixed = {chain.stages[j].symbol: _fixed_value(*chain.stages[j].range) for j in _rigid_stages(chain, prep.stage_of(i))}
+    entries = [e.xreplace(fixed) for e in prep.column_exprs[c]]
+    free: set[sympy.Symbol] = set()
+    for e in entries:
+        free |= e.free_symbols
+    searched = tuple(s.variable for s in chain.stages if s.symbol in free)
+    idx = tuple(chain.variables.index(v) for v in searched)
+    syms = {s.variable: s.symbol for s in chain.stages}
+    derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
+    box = compile_intervals(entries + derivs, searched)
+    point = compile_intervals(entries, searched)
+    out = _Prep(prep.which, (i,), prep.column_dependencies, searched, idx, "gram-numeric", ((0, 0),), box, point, ())
+    _COLUMN_CACHE[key] = out
+    return out
+
+
+def _canonical_or_none(e: sympy.Expr) -> sympy.Expr | None:
+    """:func:`_canonical` of *e*, or None when a size cap is hit (the symmetry is then not claimed)."""
+    try:
+        return _canonical(e)
+    except _TooLarge:
+        return None
 
 
 def _gram_symmetry(
@@ -220,9 +620,9 @@ def _gram_symmetry(
         if g == 0:
             continue
         moved = g.xreplace({v: image})
-        if trig_canonical(moved - g) == 0:
+        if _canonical_or_none(moved - g) == 0:
             parity[(i, j)] = 1
-        elif i != j and trig_canonical(moved + g) == 0:
+        elif i != j and _canonical_or_none(moved + g) == 0:
             parity[(i, j)] = -1
         else:
             return False
