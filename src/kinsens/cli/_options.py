@@ -12,7 +12,7 @@ import argparse
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS
 from kinsens.core.errors import ChainError, UsageError
@@ -226,3 +226,20 @@ def fmt_where(chain: Chain, q: Mapping[str, float], depends: Sequence[str]) -> s
     if others:
         return ", ".join(parts) + f"; any {', '.join(others)}"
     return ", ".join(parts)
+
+
+def active_stages(chain: Chain, args: argparse.Namespace) -> Any:
+    """What moves, from ``--scenario NAME`` or ``--active a,b`` (None: every stage).
+
+    Raises
+    ------
+    UsageError
+        For an ``--active`` naming no stage.
+    """
+    active_arg = getattr(args, "active", None)
+    if active_arg is None:
+        return getattr(args, "scenario", None)
+    active = [a.strip() for a in active_arg.split(",") if a.strip()]
+    if not active:
+        raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
+    return active

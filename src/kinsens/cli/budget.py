@@ -13,7 +13,7 @@ from kinsens.core.convert import RAD_TO_MDEG
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import Chain, load_chain
 from kinsens.model.units import parse_quantity
-from kinsens.cli._options import apply_overrides
+from kinsens.cli._options import active_stages, apply_overrides
 
 
 def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
@@ -127,13 +127,7 @@ def run(args: argparse.Namespace) -> int:
         out = check_png_path(args.plot)
     chain = apply_overrides(load_chain(args.chain), args)
     scenario = getattr(args, "scenario", None)
-    active_arg = getattr(args, "active", None)
-    if active_arg is not None:
-        active: Any = [a.strip() for a in active_arg.split(",") if a.strip()]
-        if not active:
-            raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
-    else:
-        active = scenario
+    active = active_stages(chain, args)
     chain.resolve_active(active)
     at = parse_at(chain, args.at) if getattr(args, "at", None) else None
     sigmas = getattr(args, "sigmas", None)

@@ -7,8 +7,7 @@ import math
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
-from kinsens.cli._options import apply_overrides, chosen_units, fmt_where, q_units
-from kinsens.core.errors import UsageError
+from kinsens.cli._options import active_stages, apply_overrides, chosen_units, fmt_where, q_units
 from kinsens.model.chain import load_chain
 from kinsens.cli import json_text
 
@@ -19,13 +18,7 @@ def run(args: argparse.Namespace) -> int:
     units = chosen_units(args)
     L, A = units.length, units.angle
     scenario = getattr(args, "scenario", None)
-    active_arg = getattr(args, "active", None)
-    if active_arg is not None:
-        active: Any = [a.strip() for a in active_arg.split(",") if a.strip()]
-        if not active:
-            raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
-    else:
-        active = scenario
+    active = active_stages(chain, args)
     kw: dict[str, Any] = {}
     if getattr(args, "budget", None) is not None:
         kw["budget"] = args.budget
