@@ -110,6 +110,8 @@ __all__ = [
     "default_output",
     "partial_path",
     "run_batch",
+    "execute_cases",
+    "Executed",
     "max_workers",
     "csv_cell",
 ]
@@ -1078,7 +1080,7 @@ class _Progress:
 class _Recorder:
     """Collects results, appending each to the progress file as it arrives."""
 
-    def __init__(self, batch: Batch, partial: Path, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
+    def __init__(self, batch: Batch, partial: Path | None, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
         self.batch = batch
         self.bar = bar
         self.results = _Results(len(batch.cases))
@@ -1091,6 +1093,9 @@ class _Recorder:
                     kept[case.key] = resumed[case.key]
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
+        self.fh: Any = None
+        if partial is None:  # no progress file kept
+            return
         write_atomic(partial, "".join(_partial_line(k, v) for k, v in kept.items()))
         try:
             self.fh = open(partial, "a", encoding="utf-8")
@@ -1104,8 +1109,10 @@ class _Recorder:
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
             try:
-                self.fh.write(_partial_line(case.key, payload))
-                self.fh.flush()
+                line = _partial_line(case.key, payload)
+                if self.fh is not None:
+                    self.fh.write(line)
+                    self.fh.flush()
             except ValueError:
                 raise KinsensError(
                     f"{self.batch.file}: case {index} ({_describe(case)}): the result is not finite"
@@ -1115,7 +1122,8 @@ class _Recorder:
             self.bar.update(1)
 
     def close(self) -> None:
-        self.fh.close()
+        if self.fh is not None:
+            self.fh.close()
 
 
 def _describe(case: Case) -> str:
@@ -1439,9 +1447,66 @@ def run_batch(
             f"(supported: {', '.join(OUTPUT_SUFFIXES)})"
         )
     partial = partial_path(out_path)
+    executed = execute_cases(
+        batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress, _evaluator=_evaluator
+    )
+    write_atomic(out_path, _writer(batch, executed.results, out_path.suffix.lower() == ".json", units))
+    partial.unlink(missing_ok=True)
+    return BatchSummary(
+        out=out_path,
+        cases=len(batch.cases),
+        computed=executed.computed,
+        resumed=executed.resumed,
+        seconds=time.perf_counter() - start,
+        where=executed.where,
+    )
+
+
+@dataclass(frozen=True)
+class Executed:
+    """What :func:`execute_cases` computed.
+
+    Attributes
+    ----------
+    results : object
+        Result of every case by index: ``results[i]`` is a dict with
+        ``sigma_r``, ``sigma_p``, ``bound_r``, ``bound_p`` (SI), ``certified``
+        and, for a case with error components, the budget keys.
+    computed, resumed : int
+        Cases computed now / taken from the progress file.
+    where : str
+        What ran the cases.
+    """
+
+    results: Any = field(repr=False)
+    computed: int
+    resumed: int
+    where: str
+
+
+def execute_cases(
+    batch: Batch,
+    partial: Path | None,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | bool | None = None,
+    _evaluator: str = _DEFAULT_EVALUATOR,
+) -> Executed:
+    """Run every case of *batch* (the execution of :func:`run_batch`, without its output).
+
+    The cases run in this process, in *workers* local processes or on the
+    dask scheduler at *scheduler*, exactly as in :func:`run_batch`; finished
+    cases are appended to the progress file *partial* (``None``: none is
+    kept) and, with *resume*, the cases recorded there are skipped.  The
+    caller writes the output and then removes *partial*.  *workers* is
+    checked by the caller (:func:`run_batch` does).
+    """
     n = len(batch.cases)
-    finished = _read_partial(partial, n)  # a regular file or none (else one line saying how to recover)
-    check_output(partial)
+    finished = _read_partial(partial, n) if partial is not None else {}
+    if partial is not None:
+        check_output(partial)
     if finished:
         matched = 0
         for case in batch.cases:
@@ -1463,9 +1528,9 @@ def run_batch(
         quiet.__enter__()
     ok = False
     try:
-        summary = _run(batch, out_path, partial, resumed, workers, scheduler, progress, _evaluator, start, units)
+        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator)
         ok = True
-        return summary
+        return executed
     finally:
         # after a failure the client of a lost scheduler may still be retrying in the
         # background: its log lines stay silenced (the failure was reported as one error)
@@ -1499,17 +1564,14 @@ class _QuietDistributed:
 
 def _run(
     batch: Batch,
-    out_path: Path,
-    partial: Path,
+    partial: Path | None,
     resumed: Mapping[str, Mapping[str, Any]],
     workers: int,
     scheduler: str | None,
     progress: Any,
     _evaluator: str,
-    start: float,
-    units: tuple[str, str] = ("um", "mdeg"),
-) -> BatchSummary:
-    """The rest of :func:`run_batch`, once the arguments and the progress file are checked."""
+) -> Executed:
+    """The rest of :func:`execute_cases`, once the arguments and the progress file are checked."""
     n = len(batch.cases)
     client = _connect(scheduler) if scheduler is not None else None
 
@@ -1547,13 +1609,4 @@ def _run(
     missing = n - len(rec.results)
     if missing:  # pragma: no cover - every path above either fills all or raises
         raise KinsensError(f"{missing} cases did not finish")
-    write_atomic(out_path, _writer(batch, rec.results, out_path.suffix.lower() == ".json", units))
-    partial.unlink(missing_ok=True)
-    return BatchSummary(
-        out=out_path,
-        cases=n,
-        computed=n - resumed_count,
-        resumed=resumed_count,
-        seconds=time.perf_counter() - start,
-        where=where,
-    )
+    return Executed(rec.results, n - resumed_count, resumed_count, where)
