@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.worstcase.search import WorstCase, worst_case
     from kinsens.codegen.kernels import error_jacobian, jacobian
     from kinsens.analysis.budget import Budget, budget
+    from kinsens.studies.design import DesignResult, design
 
 __all__ = [
     "__version__",
@@ -52,6 +53,8 @@ __all__ = [
     "sigma",
     "worst_case",
     "WorstCase",
+    "design",
+    "DesignResult",
     "plots",
 ]
 
@@ -64,6 +67,8 @@ _LAZY = {
     "sigma": ("kinsens.analysis.sensitivity", "sigma"),
     "worst_case": ("kinsens.analysis.worstcase.search", "worst_case"),
     "WorstCase": ("kinsens.analysis.worstcase.search", "WorstCase"),
+    "design": ("kinsens.studies.design", "design"),
+    "DesignResult": ("kinsens.studies.design", "DesignResult"),
 }
 
 

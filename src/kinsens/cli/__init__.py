@@ -39,6 +39,7 @@ _HANDLERS: dict[str, tuple[str, str]] = {
     "dh": ("kinsens.cli.dh", "run"),
     "draw": ("kinsens.cli.draw", "run"),
     "import-urdf": ("kinsens.cli.import_urdf", "run"),
+    "design": ("kinsens.cli.design", "run"),
 }
 
 
@@ -146,7 +147,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     opt.add_units(p, "the result columns (their names carry the unit)", json_keys=False)
     _stack_commands(sub)
+    _design_command(sub)
     return parser
+
+
+def _design_command(sub: argparse._SubParsersAction) -> None:
+    """``design``: every ordering of a set of stages, ranked by certified worst case."""
+    p = sub.add_parser("design", help="rank every ordering of a set of stages by certified worst case (README, 'Design search')")
+    p.add_argument("spec", metavar="SPEC.toml", help="the design file (stages as bought, [tool], [scenarios], [search])")
+    p.add_argument("--scenario", metavar="NAME", action="append", default=None,
+                   help="a scenario to evaluate; repeat for several (default: every scenario of SPEC, in file order)")
+    p.add_argument("--objective", choices=("sigma_p", "sigma_r", "budget_p", "budget_r"), default="sigma_p",
+                   help="what to rank by, smallest first; ties by the other index, then the order name (default sigma_p)")
+    p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
+    p.add_argument("--out", metavar="PATH", default=None,
+                   help="every row: .csv or .json (default: SPEC's stem + .csv beside SPEC); with --write: the chain file to write (required)")
+    p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
+    p.add_argument("--top", metavar="K", type=int, default=10, help="orderings printed per scenario (default 10; the file gets every row)")
+    p.add_argument("--write", metavar="ORDER", default=None,
+                   help='write the stack chain of one ordering, names bottom to top joined by ">" (default: run the search)')
 
 
 def _stack_commands(sub: argparse._SubParsersAction) -> None:

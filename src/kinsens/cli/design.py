@@ -1,0 +1,79 @@
+"""``kinsens design``: rank every ordering of a design's stages, or write the chain of one ordering."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from kinsens.core.errors import UsageError
+
+
+def run(args: argparse.Namespace) -> int:
+    """``kinsens design SPEC.toml [--scenario NAME]... [--objective O] [--workers N] [--scheduler A] [--out PATH] [--resume] [--top K]``.
+
+    Exit status 0 when every row is certified, 1 when computed but not all certified.
+    """
+    from kinsens.core.convert import to_mdeg, to_um
+    from kinsens.studies.design import default_output, design, load_design
+
+    spec = load_design(args.spec)
+    if args.write is not None:
+        if args.out is None:
+            raise UsageError("--write needs --out FILE.toml (the chain file to write)")
+        out = Path(args.out)
+        if out.suffix.lower() != ".toml":
+            raise UsageError(f"--out {out}: the chain file of --write ends in .toml")
+        if not out.parent.is_dir():
+            raise UsageError(f"--out {out}: no such folder {out.parent}")
+        order = spec.check_order([x.strip() for x in args.write.split(">")])
+        text = spec.chain_text(order)
+        spec.chain(order)  # it loads: the file written is a valid chain
+        from kinsens.core.fileio import check_output, write_atomic
+
+        check_output(out)
+        write_atomic(out, text)
+        print(f"wrote {out} ({'>'.join(order)})")
+        return 0
+    if args.top < 0:
+        raise UsageError(f"--top must be 0 or more, got {args.top}")
+    from tqdm import tqdm
+
+    bar: Any = None
+
+    def progress(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, initial=done, unit="case", desc="kinsens design", file=sys.stderr, dynamic_ncols=True)
+        else:
+            bar.update(done - bar.n)
+
+    out = args.out if args.out is not None else default_output(args.spec)
+    try:
+        result = design(
+            spec,
+            args.scenario,
+            args.objective,
+            out=out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            progress=progress,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    certified = True
+    for scen in result.scenarios:
+        print(f"scenario {scen}: top {min(args.top, result.orderings)} of {result.orderings} orderings by {result.objective}")
+        print(f"  {'rank':>4}  {'group':>5}  {'sigma_p/um':>11}  {'sigma_r/mdeg':>12}  cert  order")
+        for row in result.rows(scen, top=args.top):
+            print(f"  {row.rank:>4}  {row.group:>5}  {to_um(row.sigma_p):>11.4f}  {to_mdeg(row.sigma_r):>12.4f}  {'yes' if row.certified else 'NO':>4}  {row.order}")
+    certified = result.certified
+    extra = f" ({result.computed} computed, {result.resumed} resumed)" if result.resumed else ""
+    print(
+        f"{result.orderings} orderings in {result.groups} kinematic groups x {len(result.scenarios)} scenarios"
+        f"{extra} on {result.where}; wrote {out}"
+    )
+    return 0 if certified else 1
