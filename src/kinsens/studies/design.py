@@ -51,19 +51,25 @@ from pathlib import Path
 from typing import IO, Any
 
 from kinsens.core.errors import ChainError, UsageError
-from kinsens.model.chain import Chain, loads_toml, parse_chain, read_text_file, type_name
+from kinsens.model.chain import (
+    Chain,
+    loads_toml,
+    parse_chain,
+    read_text_file,
+    type_name,
+)
 
 __all__ = [
-    "DesignStage",
-    "DesignSpec",
-    "DesignRow",
-    "DesignResult",
     "OBJECTIVES",
-    "load_design",
-    "parse_design",
+    "DesignResult",
+    "DesignRow",
+    "DesignSpec",
+    "DesignStage",
+    "default_output",
     "design",
     "design_columns",
-    "default_output",
+    "load_design",
+    "parse_design",
 ]
 
 #: Objectives ``--objective`` may rank by: (result key, the tie-breaking key).
@@ -276,9 +282,8 @@ class DesignSpec:
         while rest:
             best = None
             for j, n in enumerate(rest):
-                if all(self.commute(rest[k], n) for k in range(j)):
-                    if best is None or rank[n] < rank[rest[best]]:
-                        best = j
+                if (best is None or rank[n] < rank[rest[best]]) and all(self.commute(rest[k], n) for k in range(j)):
+                    best = j
             assert best is not None
             out.append(rest.pop(best))
         return tuple(out)
@@ -465,6 +470,12 @@ class _Validator:
             if n in names:
                 raise self.fail(f"{at}.name", f"duplicate stage name {n!r} (also stages[{names.index(n)}])")
             names.append(n)
+            if "errors" in st:
+                raise self.fail(
+                    f"{at}.errors",
+                    f"stage {n}: error components of stack stages are not supported yet (the stack chain format has no "
+                    "[stages.errors]; their frame would be the stage's own): give the repeatability only",
+                )
             joint = st["joint"]
             if joint == "revolute" and "axis_height" not in st:
                 raise self.fail(f"{at}.axis_height", f"missing required key (stage {n}: a revolute stage gives the height of its axis)")
@@ -647,6 +658,7 @@ class DesignResult:
     _ranked: tuple[Any, ...] = field(repr=False, default=())
     _group_of: Any = field(repr=False, default=None)
     _values: Any = field(repr=False, default=None)
+    _orders: tuple[str, ...] = field(repr=False, default=())
 
     @property
     def certified(self) -> bool:
@@ -663,26 +675,12 @@ class DesignResult:
                     break
                 g = self._group_of[idx]
                 res = self._values(s, g)
-                order = ">".join(_nth(self.spec, idx))
+                order = self._orders[idx]
                 budget = {k: res[k] for k in _BUDGET if k in res} or None
                 yield DesignRow(name, rank, order, g + 1, res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"], bool(res["certified"]), budget)
 
 
 _BUDGET = ("budget_p", "budget_r", "budget_bound_p", "budget_bound_r", "budget_certified", "rss_p", "rss_r")
-
-
-def _nth(spec: DesignSpec, idx: int) -> tuple[str, ...]:
-    cache = spec.__dict__.setdefault("_order_cache", {})
-    if idx not in cache:
-        if len(cache) > 100_000:
-            cache.clear()
-        for k, o in enumerate(spec.orderings()):
-            if k not in cache and len(cache) <= 100_000:
-                cache[k] = o
-            if k == idx:
-                cache[idx] = o
-                break
-    return cache[idx]
 
 
 # ---------------------------------------------------------------------------
@@ -847,15 +845,10 @@ def design(
     names = [">".join(o) for o in spec.orderings()]
     for s in range(len(chosen)):
         keys = [(values(s, g)[main], values(s, g)[other]) for g in range(ng)]
-        ranked.append(tuple(sorted(range(len(names)), key=lambda i: (*keys[group_of[i]], names[i]))))
-    cache = spec.__dict__.setdefault("_order_cache", {})
-    cache.clear()
-    if len(names) <= 100_000:
-        cache.update({i: tuple(n.split(">")) for i, n in enumerate(names)})
-    del names
+        ranked.append(tuple(sorted(range(len(names)), key=lambda i, keys=keys: (*keys[group_of[i]], names[i]))))
     result = DesignResult(
         spec, objective, chosen, len(group_of), ng, budgets, executed.computed, executed.resumed, executed.where,
-        tuple(ranked), group_of, values,
+        tuple(ranked), group_of, values, tuple(names),
     )
     if out_path is not None:
         from kinsens.core.fileio import write_atomic
