@@ -1023,11 +1023,13 @@ def _task(ref: str, source: _ChainSource, case: Case) -> _TASK:
     return (case.index, ref, source, case.scenario, case.parameters, case.repeatability, case.errors)
 
 
-def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterator[list[_TASK]]:
+def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int, whole: bool = False) -> Iterator[list[_TASK]]:
     """Tasks in chunks of one chain, made as they are needed (never all at once).
 
     The cases of one set of overrides run together (whatever their scenario),
-    so a worker's caches keyed on the chain serve them all.
+    so a worker's caches keyed on the chain serve them all.  With *whole*
+    (a hand-made Batch of many chains, each prepared by the worker that gets
+    it), every chain's cases make one chunk.
     """
     cases = batch.cases
     if isinstance(cases, CaseList):
@@ -1054,7 +1056,7 @@ def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterato
     for ref, group in by_chain.items():
         source = batch.sources[ref]
         group = sorted(group, key=lambda c: (c.parameters, c.repeatability, c.errors, c.index))
-        size = max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
+        size = len(group) if whole else max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
         for start in range(0, len(group), size):
             yield [_task(ref, source, c) for c in group[start : start + size]]
 
@@ -1207,8 +1209,12 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
             pass
 
 
-def _run_pool(batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool]) -> None:
-    _prepare(batch, done)
+def _run_pool(
+    batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool],
+    prepare: bool = True,
+) -> None:
+    if prepare:
+        _prepare(batch, done)
     # fork where the platform has it: the workers start with the kernels and the symbolic
     # preparation in memory (no imports, no derivation); spawn elsewhere
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
@@ -1492,6 +1498,7 @@ def execute_cases(
     scheduler: str | None = None,
     resume: bool = False,
     progress: Callable[[int, int], None] | bool | None = None,
+    whole_chains: bool = False,
     _evaluator: str = _DEFAULT_EVALUATOR,
 ) -> Executed:
     """Run every case of *batch* (the execution of :func:`run_batch`, without its output).
@@ -1501,7 +1508,11 @@ def execute_cases(
     cases are appended to the progress file *partial* (``None``: none is
     kept) and, with *resume*, the cases recorded there are skipped.  The
     caller writes the output and then removes *partial*.  *workers* is
-    checked by the caller (:func:`run_batch` does).
+    checked by the caller (:func:`run_batch` does).  With *whole_chains*
+    (for many chains of few cases each, as in a design search) every chain's
+    cases go to one worker as one chunk and that worker derives the chain's
+    kernel, instead of the parent preparing every chain before the workers
+    start; the numbers are the same.
     """
     n = len(batch.cases)
     finished = _read_partial(partial, n) if partial is not None else {}
@@ -1528,7 +1539,7 @@ def execute_cases(
         quiet.__enter__()
     ok = False
     try:
-        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator)
+        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator, whole_chains)
         ok = True
         return executed
     finally:
@@ -1570,6 +1581,7 @@ def _run(
     scheduler: str | None,
     progress: Any,
     _evaluator: str,
+    whole: bool = False,
 ) -> Executed:
     """The rest of :func:`execute_cases`, once the arguments and the progress file are checked."""
     n = len(batch.cases)
@@ -1591,12 +1603,12 @@ def _run(
             if todo:
                 if client is not None:
                     threads = _cluster_threads(client)
-                    _run_dask(_chunks(batch, done, threads), rec, client, _evaluator, 4 * threads)
+                    _run_dask(_chunks(batch, done, threads, whole), rec, client, _evaluator, 4 * threads)
                 elif workers == 1:
                     _run_local(_chunks(batch, done, 1), rec, _evaluator)
                 else:
                     count = min(workers, todo)
-                    _run_pool(batch, _chunks(batch, done, count), rec, count, _evaluator, done)
+                    _run_pool(batch, _chunks(batch, done, count, whole), rec, count, _evaluator, done, prepare=not whole)
         finally:
             rec.close()
     finally:

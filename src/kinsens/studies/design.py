@@ -277,12 +277,16 @@ class DesignSpec:
     def normal_form(self, order: Sequence[str]) -> tuple[str, ...]:
         """The lexicographically smallest ordering reachable from *order* by swaps of commuting neighbours."""
         rank = {n: k for k, n in enumerate(self.names)}
+        table = self.__dict__.get("_commute_table")
+        if table is None:
+            table = {(a, b): self.commute(a, b) for a in self.names for b in self.names}
+            object.__setattr__(self, "_commute_table", table)
         rest = list(order)
         out: list[str] = []
         while rest:
             best = None
             for j, n in enumerate(rest):
-                if (best is None or rank[n] < rank[rest[best]]) and all(self.commute(rest[k], n) for k in range(j)):
+                if (best is None or rank[n] < rank[rest[best]]) and all(table[rest[k], n] for k in range(j)):
                     best = j
             assert best is not None
             out.append(rest.pop(best))
@@ -833,7 +837,9 @@ def design(
             cases.append(Case(index, 0, f"g{g}", scen, (), (), {}, key, (), has_errors[scen]))
     batch = Batch(spec.file, (), cases, sources)
     partial = partial_path(out_path) if out_path is not None else None
-    executed = execute_cases(batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress)
+    executed = execute_cases(
+        batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress, whole_chains=True
+    )
     results = executed.results
     ng = len(reps)
 

@@ -1,0 +1,191 @@
+"""Design search: the paper's six stages in every ordering, dask scaling, 8-stage streaming.
+
+ASSUMPTIONS.  The paper gives no stage heights; this benchmark assumes
+(mounting face to top face): x_coarse 60 mm, y 50 mm, x_fine 30 mm, z 60 mm,
+tilt 40 mm with its axis 60 mm above its mounting face (a goniometer, whose
+centre of rotation lies above its top face), rot 30 mm with its axis 15 mm
+up (irrelevant: it turns about the vertical); the tool point is l2 = 6 cm
+above the top face of the top stage.  Axes, travels and repeatabilities are
+those of the built-in PPPP-Rt-Rz written as a stack (tests/data), and the six
+scenarios are the built-in chains' (all-coarse, all-fine, linear-coarse,
+linear-fine, rotary, tilt).
+
+Parts (each reported with the command that ran it):
+
+1. all 720 orderings x 6 scenarios with 2 local workers, cold (a fresh,
+   empty kernel cache): wall time, time per ordering, how many cases the
+   grouping by kinematic identity saved, every row certified; a sample of
+   groups is checked symbolically (kinsens.studies.reproduce.kinematically_identical).
+2. the same on a dask.distributed LocalCluster started here, 1 worker vs 2
+   (one thread each; a fresh cache per run), outputs compared byte for byte.
+3. eight stages (the six plus y_fine and z_fine): 40,320 orderings, through the
+   command line with --top 3 and 2 workers; peak Python memory of this
+   process (tracemalloc) and the peak resident size (getrusage) of it and of
+   its workers.
+
+Run: python benchmarks/bench_design.py [--parts 1,2,3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import random
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+GOAL_SECONDS = 300.0  # 720 orderings x 6 scenarios, 2 local workers, cold
+
+STAGES = [
+    ("x_coarse", "prismatic", "d_x1", "[1, 0, 0]", "60 mm", None, '["0 mm", "300 mm"]', "3 um"),
+    ("y", "prismatic", "d_y", "[0, -1, 0]", "50 mm", None, '["0 mm", "100 mm"]', "0.15 um"),
+    ("x_fine", "prismatic", "d_x2", "[1, 0, 0]", "30 mm", None, '["0 mm", "25 mm"]', "0.15 um"),
+    ("z", "prismatic", "d_z", "[0, 0, 1]", "60 mm", None, '["0 mm", "25 mm"]', "0.1 um"),
+    ("tilt", "revolute", "theta_t", "[0, -1, 0]", "40 mm", "60 mm", '["-45 deg", "45 deg"]', "113 urad"),
+    ("rot", "revolute", "theta_z", "[0, 0, -1]", "30 mm", "15 mm", '["-180 deg", "180 deg"]', "35 urad"),
+]
+EXTRA = [
+    ("y_fine", "prismatic", "d_y2", "[0, 1, 0]", "25 mm", None, '["0 mm", "10 mm"]', "0.05 um"),
+    ("z_fine", "prismatic", "d_z2", "[0, 0, 1]", "25 mm", None, '["0 mm", "10 mm"]', "0.05 um"),
+]
+SCENARIOS = """
+[scenarios]
+all-coarse = ["x_coarse", "y", "z", "tilt", "rot"]
+all-fine = ["y", "x_fine", "z", "tilt", "rot"]
+linear-coarse = ["x_coarse", "y", "z"]
+linear-fine = ["y", "x_fine", "z"]
+rotary = ["tilt", "rot"]
+tilt = ["tilt"]
+"""
+
+
+def spec_text(stages) -> str:
+    out = ['name = "paper-six-stages"', "[parameters]", 'l2 = "6 cm"', ""]
+    for name, joint, var, axis, h, a, rng, rep in stages:
+        out += ["[[stages]]", f'name = "{name}"', f'joint = "{joint}"', f'variable = "{var}"', f"axis = {axis}", f'height = "{h}"']
+        if a is not None:
+            out.append(f'axis_height = "{a}"')
+        out += [f"range = {rng}", f'repeatability = "{rep}"', ""]
+    out += ["[tool]", 'origin = ["0", "0", "l2"]']
+    return "\n".join(out) + "\n" + SCENARIOS
+
+
+def _cpu() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def part1(tmp: Path) -> None:
+    from kinsens.studies.design import design, load_design
+    from kinsens.studies.reproduce import kinematically_identical
+
+    os.environ["KINSENS_CACHE"] = str(tmp / "cache-part1")
+    spec_path = tmp / "six.toml"
+    spec_path.write_text(spec_text(STAGES))
+    spec = load_design(spec_path)
+    t0, c0 = time.perf_counter(), _cpu()
+    res = design(spec, workers=2, out=tmp / "six.csv")
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
+    cases = res.groups * len(res.scenarios)
+    full = res.orderings * len(res.scenarios)
+    print("1. design(six stages, all scenarios, workers=2, cold kernel cache)")
+    print(f"   {res.orderings} orderings x {len(res.scenarios)} scenarios = {full} rows; {res.groups} kinematic groups -> {cases} cases computed")
+    print(f"   wall {wall:.1f} s (goal <= {GOAL_SECONDS:.0f} s: {'met' if wall <= GOAL_SECONDS else 'NOT met'}), CPU {cpu:.1f} s")
+    print(f"   {1e3 * wall / res.orderings:.1f} ms per ordering (all 6 scenarios); {1e3 * wall / cases:.1f} ms per computed case")
+    print(f"   grouping saved {full - cases} of {full} worst-case searches ({100 * (1 - cases / full):.1f} %), "
+          f"about {(full - cases) * wall / cases:.0f} s of wall time at the measured rate")
+    print(f"   every row certified: {res.certified}")
+    for scen in res.scenarios:
+        best = next(res.rows(scen, top=1))
+        print(f"   {scen:14s} best {best.order:40s} sigma_p {best.sigma_p * 1e6:8.4f} um  sigma_r {best.sigma_r * 180e3 / 3.141592653589793:8.4f} mdeg")
+    # a sample of groups: members against the representative, symbolically
+    members: dict[int, list[str]] = {}
+    for row in res.rows(res.scenarios[0]):
+        members.setdefault(row.group, []).append(row.order)
+    rnd = random.Random(1)
+    multi = [g for g, m in members.items() if len(m) > 1]
+    checked = 0
+    t1 = time.perf_counter()
+    for g in rnd.sample(multi, min(8, len(multi))):
+        a, b = rnd.sample(members[g], 2)
+        assert kinematically_identical(spec.chain(a.split(">")), spec.chain(b.split(">"))), (a, b)
+        checked += 1
+    reps = [m[0] for m in members.values()]
+    for a, b in [tuple(rnd.sample(reps, 2)) for _ in range(8)]:
+        assert not kinematically_identical(spec.chain(a.split(">")), spec.chain(b.split(">"))), (a, b)
+    print(f"   symbolic check: {checked} random pairs within groups identical, 8 random pairs across groups not "
+          f"({time.perf_counter() - t1:.1f} s)")
+
+
+def part2(tmp: Path) -> None:
+    from distributed import LocalCluster
+
+    from kinsens.studies.design import design, load_design
+
+    spec_path = tmp / "six.toml"
+    spec_path.write_text(spec_text(STAGES))
+    outs = {}
+    walls = {}
+    for n in (1, 2):
+        os.environ["KINSENS_CACHE"] = str(tmp / f"cache-dask{n}")
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+            t0 = time.perf_counter()
+            design(load_design(spec_path), scheduler=cluster.scheduler_address, out=tmp / f"dask{n}.csv")
+            walls[n] = time.perf_counter() - t0
+        outs[n] = (tmp / f"dask{n}.csv").read_bytes()
+        print(f"2. LocalCluster({n} worker{'s' if n > 1 else ''}): {walls[n]:.1f} s, {720 * 6 / walls[n]:.0f} rows/s")
+    print(f"   speed-up 2 vs 1 workers: {walls[1] / walls[2]:.2f}x; outputs identical: {outs[1] == outs[2]}")
+    local = (tmp / "six.csv").read_bytes() if (tmp / "six.csv").exists() else None
+    if local is not None:
+        print(f"   identical to the local-worker output of part 1: {local == outs[1]}")
+
+
+def part3(tmp: Path) -> None:
+    import tracemalloc
+
+    from kinsens.cli import main
+
+    os.environ["KINSENS_CACHE"] = str(tmp / "cache-part3")
+    spec_path = tmp / "eight.toml"
+    spec_path.write_text(spec_text(STAGES + EXTRA).replace("paper-six-stages", "eight-stages"))
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["design", str(spec_path), "--top", "3", "--workers", "2", "--scenario", "all-fine", "--scenario", "rotary",
+                   "--out", str(tmp / "eight.csv")])
+    wall = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rows = sum(1 for _ in open(tmp / "eight.csv")) - 1
+    size = (tmp / "eight.csv").stat().st_size
+    me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print("3. kinsens design eight.toml --top 3 --workers 2 --scenario all-fine --scenario rotary")
+    print("   " + "\n   ".join(buf.getvalue().rstrip().splitlines()))
+    print(f"   exit {rc}; {rows} rows ({size / 1e6:.1f} MB) in {wall:.1f} s (tracemalloc on)")
+    print(f"   peak Python memory of this process (tracemalloc): {peak / 1e6:.1f} MB; "
+          f"peak RSS: this process {me:.0f} MB, largest worker {kids:.0f} MB")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="1,2,3")
+    args = ap.parse_args()
+    parts = {int(p) for p in args.parts.split(",")}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        if 1 in parts:
+            part1(tmp)
+        if 2 in parts:
+            part2(tmp)
+        if 3 in parts:
+            part3(tmp)
+
+
+if __name__ == "__main__":
+    main()
