@@ -98,10 +98,20 @@ def part1(tmp: Path) -> None:
     print(f"   {1e3 * wall / res.orderings:.1f} ms per ordering (all 6 scenarios); {1e3 * wall / cases:.1f} ms per computed case")
     print(f"   grouping saved {full - cases} of {full} worst-case searches ({100 * (1 - cases / full):.1f} %), "
           f"about {(full - cases) * wall / cases:.0f} s of wall time at the measured rate")
-    print(f"   every row certified: {res.certified}")
+    print(f"   every row certified: {res.certified}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     for scen in res.scenarios:
         best = next(res.rows(scen, top=1))
         print(f"   {scen:14s} best {best.order:40s} sigma_p {best.sigma_p * 1e6:8.4f} um  sigma_r {best.sigma_r * 180e3 / 3.141592653589793:8.4f} mdeg")
+    # the paper's Table 3 arrangements among all orderings
+    printed = {
+        "PPPP-Rt-Rz": "x_coarse>y>x_fine>z>tilt>rot",
+        "PPPP-Rz-Rt": "x_coarse>y>x_fine>z>rot>tilt",
+        "PPP-Rz-P-Rt": "x_coarse>y>x_fine>rot>z>tilt",
+    }
+    for scen in ("all-coarse", "all-fine"):
+        found = {row.order: row for row in res.rows(scen) if row.order in printed.values()}
+        parts = [f"{k} rank {found[v].rank} group {found[v].group} sigma_p {found[v].sigma_p * 1e6:.4f} um" for k, v in printed.items()]
+        print(f"   Table 3 arrangements, {scen}: " + "; ".join(parts))
     # a sample of groups: members against the representative, symbolically
     members: dict[int, list[str]] = {}
     for row in res.rows(res.scenarios[0]):
@@ -121,8 +131,13 @@ def part1(tmp: Path) -> None:
           f"({time.perf_counter() - t1:.1f} s)")
 
 
+def _worker_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def part2(tmp: Path) -> None:
-    from distributed import LocalCluster
+    from distributed import Client, LocalCluster
 
     from kinsens.studies.design import design, load_design
 
@@ -132,12 +147,17 @@ def part2(tmp: Path) -> None:
     walls = {}
     for n in (1, 2):
         os.environ["KINSENS_CACHE"] = str(tmp / f"cache-dask{n}")
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+                Client(cluster) as client:
+            before = sum(client.run(_worker_cpu).values())
             t0 = time.perf_counter()
-            design(load_design(spec_path), scheduler=cluster.scheduler_address, out=tmp / f"dask{n}.csv")
+            res = design(load_design(spec_path), scheduler=cluster.scheduler_address, out=tmp / f"dask{n}.csv")
             walls[n] = time.perf_counter() - t0
+            cpu = sum(client.run(_worker_cpu).values()) - before
         outs[n] = (tmp / f"dask{n}.csv").read_bytes()
-        print(f"2. LocalCluster({n} worker{'s' if n > 1 else ''}): {walls[n]:.1f} s, {720 * 6 / walls[n]:.0f} rows/s")
+        cases = res.groups * len(res.scenarios)
+        print(f"2. LocalCluster({n} worker{'s' if n > 1 else ''}): {walls[n]:.1f} s wall, {cases / walls[n]:.1f} cases/s; "
+              f"worker CPU {cpu:.1f} s = {cases / cpu:.1f} cases per worker-CPU-second; load average {os.getloadavg()[0]:.1f}")
     print(f"   speed-up 2 vs 1 workers: {walls[1] / walls[2]:.2f}x; outputs identical: {outs[1] == outs[2]}")
     local = (tmp / "six.csv").read_bytes() if (tmp / "six.csv").exists() else None
     if local is not None:
@@ -161,7 +181,8 @@ def part3(tmp: Path) -> None:
     wall = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    rows = sum(1 for _ in open(tmp / "eight.csv")) - 1
+    with open(tmp / "eight.csv") as fh:
+        rows = sum(1 for _ in fh) - 1
     size = (tmp / "eight.csv").stat().st_size
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024

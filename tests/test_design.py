@@ -174,7 +174,10 @@ def test_constraint_counts_against_itertools(extra, keep):
         (SPEC.replace('name = "z"', 'name = "x"'), "stages[1].name: duplicate stage name 'x'"),
         (SPEC.replace('axis_height = "35 mm"\n', ""), "stages[2].axis_height: missing required key"),
         (SPEC.replace('height = "40 mm"', 'height = "-4 mm"'), "stages[0].height: negative height"),
-        (SPEC.replace('height = "40 mm"', 'height = "4 deg"'), "stages[0].height"),
+        (SPEC.replace('height = "40 mm"', 'height = "4 deg"'), "stages[0].height: "),
+        (SPEC.replace('height = "25 mm"', 'height = "2 * Q"'), "stages[2].height: "),
+        (SPEC.replace('L = "60 mm"', 'L = "60 parsecs"'), "parameters.L"),
+        (SPEC.replace('origin = ["5 mm", "0", "L"]', 'origin = ["5 mm", "0", "1 deg"]'), "tool.origin[2]"),
     ],
 )
 def test_bad_inputs_one_line_exit_2_nothing_written(tmp_path, capsys, text, needle):
@@ -292,3 +295,36 @@ def test_errors_tables_refused_until_stack_chains_take_them(tmp_path, capsys):
     assert main(["design", str(p), "--objective", "budget_p"]) == 2
     assert "no stage with [stages.errors]" in capsys.readouterr().err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["d.toml", "e.toml"]
+
+
+def test_scenarios_in_the_order_given_top_k_printed(tmp_path, capsys):
+    p = _write(tmp_path)
+    out = tmp_path / "o.json"
+    rc = main(["design", str(p), "--scenario", "rotary", "--scenario", "all", "--top", "2", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert text.index("scenario rotary") < text.index("scenario all")
+    assert sum(1 for line in text.splitlines() if line.strip().startswith(("1 ", "2 "))) == 4
+    doc = json.loads(out.read_text())
+    assert [r["scenario"] for r in doc["rows"]] == ["rotary"] * 24 + ["all"] * 24
+    assert doc["columns"][:4] == ["scenario", "rank", "order", "group"]
+    assert main(["design", str(p), "--scenario", "nope"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (SPEC + "\n[search]\nbelow = []\n", "search.below: unknown key"),
+        (SPEC.replace('height = "40 mm"', 'height = "40 mm"\ncolour = "red"'), "stages[0].colour: unknown key"),
+        (SPEC.replace('height = "40 mm"\n', ""), "stages[0].height: missing required key"),
+        (SPEC.replace('height = "30 mm"', 'height = "30 mm"\naxis_height = "1 mm"'), "stages[1].axis_height: only revolute"),
+        (SPEC.replace('axis = [0, 1, 0]', 'axis = [0, 0, 0]'), "stages[2].axis: the axis is the zero vector"),
+    ],
+)
+def test_more_bad_inputs(tmp_path, capsys, text, needle):
+    p = _write(tmp_path, text)
+    assert main(["design", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["d.toml"]

@@ -502,53 +502,49 @@ class _Validator:
         if not isinstance(scen, dict):
             raise self.fail("scenarios", f"expected a table, got {type_name(scen)}")
 
-        # the stack chain of the file order validates every stage key the chain format knows
+        # parameters as chain files read them; then heights, which the chain only sees inside its origins
+        from kinsens.model.chain import _Validator as _ChainValidator
+
+        params, exact, pdims = _ChainValidator(self.file).parameters(data.get("parameters", {}))
+        dims = _name_dims(pdims)
+        subs = {symbol(k): v for k, v in exact.items()}
+
+        def length(text: Any, where: str, what: str) -> float:
+            e = parse_expression(text, set(params), file=self.file, where=where, dimension="length", dimensions=dims)
+            try:
+                v = float(e.xreplace(subs))
+            except TypeError:
+                raise self.fail(where, f"not a finite length ({what})") from None
+            if not math.isfinite(v) or abs(v) > 1e6:
+                raise self.fail(where, f"not a finite length below 1e6 m ({what})")
+            return v
+
+        heights: list[tuple[float, float]] = []
+        for i, (n, st) in enumerate(zip(names, stages_raw)):
+            h = length(st["height"], f"stages[{i}].height", f"stage {n}")
+            if h < 0:
+                raise self.fail(f"stages[{i}].height", f"negative height (stage {n})")
+            a = length(st["axis_height"], f"stages[{i}].axis_height", f"stage {n}") if "axis_height" in st else 0.0
+            heights.append((h, a))
+        tool_xyz = (0.0, 0.0, 0.0)
+        if "origin" in tool:
+            x, y, z = (length(v, f"tool.origin[{k}]", "the tool") for k, v in enumerate(tool["origin"]))
+            tool_xyz = (x, y, z)
+
+        # the stack chain of the file order validates every other key as the chain format does
+        # (its stages[i] is the design's stages[i])
         raw = {"parameters": data.get("parameters", {}), "tool": tool, "scenarios": scen}
         pre = DesignSpec(self.file, name, desc, tuple(
             DesignStage(n, st["joint"] if isinstance(st["joint"], str) else "?", str(st["variable"]), st,
                         _text(st["height"]), _text(st["axis_height"]) if "axis_height" in st else None, 0.0, 0.0, (0.0, 0.0, 1.0))
             for n, st in zip(names, stages_raw)
         ), tuple(scen), (), (), raw)
-        try:
-            chain = parse_chain(pre.chain_text(names), file=self.file)
-        except ChainError as exc:
-            # the file-order chain's stages[i] is the design's stages[i]; its origins are our heights
-            msg = str(exc)
-            if ".origin" in msg and "tool" not in msg.split(":")[1]:
-                m = re.search(r"stages\[(\d+)\]", msg)
-                k = int(m.group(1)) if m else 0
-                raise self.fail(f"stages[{max(0, k - 1)}].height / stages[{k}].axis_height", exc.reason) from None
-            raise
-        dims = _name_dims(chain.parameter_dimensions)
-        subs = {symbol(k): v for k, v in chain.parameter_exact.items()}
+        chain = parse_chain(pre.chain_text(names), file=self.file)
         stages: list[DesignStage] = []
-        for i, (st, cst) in enumerate(zip(pre.stages, chain.stages)):
-            vals = {}
-            for key in ("height", "axis_height"):
-                text = st.raw.get(key)
-                if text is None:
-                    vals[key] = 0.0
-                    continue
-                e = parse_expression(text, set(chain.parameters), file=self.file, where=f"stages[{i}].{key}", dimension="length", dimensions=dims)
-                try:
-                    v = float(e.xreplace(subs))
-                except TypeError:
-                    raise self.fail(f"stages[{i}].{key}", f"not a finite length (stage {st.name})") from None
-                if not math.isfinite(v):
-                    raise self.fail(f"stages[{i}].{key}", f"not a finite length (stage {st.name})")
-                if key == "height" and v < 0:
-                    raise self.fail(f"stages[{i}].{key}", f"negative height (stage {st.name})")
-                vals[key] = v
-            axis = _stage_axis(st.raw["axis"])
-            ds = DesignStage(st.name, cst.joint, cst.variable, st.raw, st.height, st.axis_height, vals["height"], vals["axis_height"], axis)
+        for st, cst, (h, a) in zip(pre.stages, chain.stages, heights):
+            ds = DesignStage(st.name, cst.joint, cst.variable, st.raw, st.height, st.axis_height, h, a, _stage_axis(st.raw["axis"]))
             object.__setattr__(ds, "_range", (float(cst.range[0]), float(cst.range[1])))
             stages.append(ds)
-        tool_xyz = (0.0, 0.0, 0.0)
-        if "origin" in tool:
-            tool_xyz = tuple(
-                float(parse_expression(x, set(chain.parameters), file=self.file, where=f"tool.origin[{k}]", dimension="length", dimensions=dims).xreplace(subs))
-                for k, x in enumerate(tool["origin"])
-            )  # type: ignore[assignment]
 
         fixed, above = self.search(data.get("search", {}), names)
         spec = DesignSpec(self.file, name, desc, tuple(stages), tuple(scen), fixed, above, raw, parameters=dict(chain.parameters))
