@@ -18,10 +18,10 @@ Parts (each reported with the command that ran it):
    groups is checked symbolically (kinsens.studies.reproduce.kinematically_identical).
 2. the same on a dask.distributed LocalCluster started here, 1 worker vs 2
    (one thread each; a fresh cache per run), outputs compared byte for byte.
-3. eight stages (the six plus y_fine and z_fine): 40,320 orderings, through the
-   command line with --top 3 and 2 workers; peak Python memory of this
-   process (tracemalloc) and the peak resident size (getrusage) of it and of
-   its workers.
+3. eight stages (seven linear stages and a rotary table): 40,320 orderings,
+   through the command line with --top 3 and 2 workers; the peak resident size
+   (getrusage) of this process and its workers, and the peak Python
+   allocations (tracemalloc) of a one-process run.
 
 Run: python benchmarks/bench_design.py [--parts 1,2,3]
 """
@@ -164,33 +164,63 @@ def part2(tmp: Path) -> None:
         print(f"   identical to the local-worker output of part 1: {local == outs[1]}")
 
 
-def part3(tmp: Path) -> None:
-    import tracemalloc
+EIGHT = [
+    ("x_coarse", "prismatic", "d_x1", "[1, 0, 0]", "60 mm", None, '["0 mm", "300 mm"]', "3 um"),
+    ("y", "prismatic", "d_y", "[0, -1, 0]", "50 mm", None, '["0 mm", "100 mm"]', "0.15 um"),
+    ("x_fine", "prismatic", "d_x2", "[1, 0, 0]", "30 mm", None, '["0 mm", "25 mm"]', "0.15 um"),
+    ("y_fine", "prismatic", "d_y2", "[0, 1, 0]", "25 mm", None, '["0 mm", "10 mm"]', "0.05 um"),
+    ("z", "prismatic", "d_z", "[0, 0, 1]", "60 mm", None, '["0 mm", "25 mm"]', "0.1 um"),
+    ("z_fine", "prismatic", "d_z2", "[0, 0, 1]", "25 mm", None, '["0 mm", "10 mm"]', "0.05 um"),
+    ("xy", "prismatic", "d_xy", "[1, 1, 0]", "20 mm", None, '["0 mm", "10 mm"]', "0.2 um"),
+    ("rot", "revolute", "theta_z", "[0, 0, -1]", "30 mm", "15 mm", '["-180 deg", "180 deg"]', "35 urad"),
+]
+EIGHT_SCENARIOS = """
+[scenarios]
+all = ["x_coarse", "y", "x_fine", "y_fine", "z", "z_fine", "xy", "rot"]
+rot-only = ["rot"]
+"""
 
+
+def part3(tmp: Path) -> None:
+    """Eight stages, 40,320 orderings.  Seven linear stages and a rotary table, so that the
+    groups (which linear stages sit under the table) are few and the run is about streaming
+    rows, not about deriving 8-stage kernels (the six paper stages plus two give 648 groups,
+    about 1 s each on this loaded machine: too long for a benchmark)."""
     from kinsens.cli import main
+    from kinsens.studies.design import load_design
 
     os.environ["KINSENS_CACHE"] = str(tmp / "cache-part3")
     spec_path = tmp / "eight.toml"
-    spec_path.write_text(spec_text(STAGES + EXTRA).replace("paper-six-stages", "eight-stages"))
-    tracemalloc.start()
+    text = spec_text(EIGHT).replace("paper-six-stages", "eight-stages")
+    spec_path.write_text(text[: text.index("[scenarios]")] + EIGHT_SCENARIOS)
+    spec = load_design(spec_path)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(["design", str(spec_path), "--top", "3", "--workers", "2", "--scenario", "all-fine", "--scenario", "rotary",
-                   "--out", str(tmp / "eight.csv")])
+        rc = main(["design", str(spec_path), "--top", "3", "--workers", "2", "--out", str(tmp / "eight.csv")])
     wall = time.perf_counter() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
     with open(tmp / "eight.csv") as fh:
         rows = sum(1 for _ in fh) - 1
     size = (tmp / "eight.csv").stat().st_size
     me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print("3. kinsens design eight.toml --top 3 --workers 2 --scenario all-fine --scenario rotary")
+    print(f"3. kinsens design eight.toml --top 3 --workers 2 ({spec.count()} orderings)")
     print("   " + "\n   ".join(buf.getvalue().rstrip().splitlines()))
-    print(f"   exit {rc}; {rows} rows ({size / 1e6:.1f} MB) in {wall:.1f} s (tracemalloc on)")
-    print(f"   peak Python memory of this process (tracemalloc): {peak / 1e6:.1f} MB; "
-          f"peak RSS: this process {me:.0f} MB, largest worker {kids:.0f} MB")
+    print(f"   exit {rc}; {rows} rows ({size / 1e6:.1f} MB of CSV) in {wall:.1f} s")
+    print(f"   peak RSS of this process: {rss0:.0f} MB before the run (imports), {me:.0f} MB after; largest worker {kids:.0f} MB")
+    # the ranking state alone, with tracemalloc (single process: no worker inherits the tracing)
+    import tracemalloc
+
+    from kinsens.studies.design import design
+
+    tracemalloc.start()
+    res = design(spec, ["rot-only"])
+    n = sum(1 for _ in res.rows())
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(f"   design(spec, ['rot-only']) in one process, warm kernels: {n} rows; peak Python allocations "
+          f"(tracemalloc) {peak / 1e6:.1f} MB = {peak / n:.0f} bytes per ordering")
 
 
 def main() -> None:
