@@ -2,5 +2,6 @@
 
 The source paper's equations and the check against them (:mod:`~kinsens.studies.paper`),
 the reproduction of its printed results (:mod:`~kinsens.studies.reproduce`) and batch
-runs on local processes or a dask cluster (:mod:`~kinsens.studies.batch`).
+runs on local processes or a dask cluster (:mod:`~kinsens.studies.batch`), and design
+searches over every ordering of a set of stages (:mod:`~kinsens.studies.design`).
 """
