@@ -328,3 +328,13 @@ def test_more_bad_inputs(tmp_path, capsys, text, needle):
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1, err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["d.toml"]
+
+
+def test_dask_scheduler_gives_the_same_rows(run_small, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    d, p, _, _ = run_small
+    spec = load_design(p)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        res = design(spec, out=tmp_path / "dask.csv", scheduler=cluster.scheduler_address)
+    assert res.where.startswith("dask scheduler")
+    assert (tmp_path / "dask.csv").read_text() == (d / "d.csv").read_text()
