@@ -338,3 +338,22 @@ def test_dask_scheduler_gives_the_same_rows(run_small, tmp_path):
         res = design(spec, out=tmp_path / "dask.csv", scheduler=cluster.scheduler_address)
     assert res.where.startswith("dask scheduler")
     assert (tmp_path / "dask.csv").read_text() == (d / "d.csv").read_text()
+
+
+def test_exit_status_1_when_a_row_is_not_certified(tmp_path, monkeypatch, capsys):
+    from kinsens.studies import batch as batch_mod
+
+    real = batch_mod._result
+
+    def uncertified(w):
+        out = real(w)
+        out["certified"] = out["certified"] and "tilt" not in w.active
+        return out
+
+    monkeypatch.setattr(batch_mod, "_result", uncertified)
+    p = _write(tmp_path)
+    assert main(["design", str(p), "--scenario", "rotary", "--top", "1"]) == 1
+    with open(tmp_path / "d.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 24 and all(r["certified"] == "false" for r in rows)
+    assert "NO" in capsys.readouterr().out
