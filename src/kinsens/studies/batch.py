@@ -110,6 +110,8 @@ __all__ = [
     "default_output",
     "partial_path",
     "run_batch",
+    "execute_cases",
+    "Executed",
     "max_workers",
     "csv_cell",
 ]
@@ -1040,11 +1042,13 @@ def _task(ref: str, source: _ChainSource, case: Case) -> _TASK:
     return (case.index, ref, source, case.scenario, case.parameters, case.repeatability, case.errors)
 
 
-def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterator[list[_TASK]]:
+def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int, whole: bool = False) -> Iterator[list[_TASK]]:
     """Tasks in chunks of one chain, made as they are needed (never all at once).
 
     The cases of one set of overrides run together (whatever their scenario),
-    so a worker's caches keyed on the chain serve them all.
+    so a worker's caches keyed on the chain serve them all.  With *whole*
+    (a hand-made Batch of many chains, each prepared by the worker that gets
+    it), every chain's cases make one chunk.
     """
     cases = batch.cases
     if isinstance(cases, CaseList):
@@ -1071,7 +1075,7 @@ def _chunks(batch: Batch, done: Callable[[int], bool], parallel: int) -> Iterato
     for ref, group in by_chain.items():
         source = batch.sources[ref]
         group = sorted(group, key=lambda c: (c.parameters, c.repeatability, c.errors, c.index))
-        size = max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
+        size = len(group) if whole else max(1, min(8, math.ceil(len(group) / (4 * max(1, parallel)))))
         for start in range(0, len(group), size):
             yield [_task(ref, source, c) for c in group[start : start + size]]
 
@@ -1097,7 +1101,7 @@ class _Progress:
 class _Recorder:
     """Collects results, appending each to the progress file as it arrives."""
 
-    def __init__(self, batch: Batch, partial: Path, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
+    def __init__(self, batch: Batch, partial: Path | None, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
         self.batch = batch
         self.bar = bar
         self.results = _Results(len(batch.cases))
@@ -1110,6 +1114,9 @@ class _Recorder:
                     kept[case.key] = resumed[case.key]
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
+        self.fh: Any = None
+        if partial is None:  # no progress file kept
+            return
         write_atomic(partial, "".join(_partial_line(k, v) for k, v in kept.items()))
         try:
             self.fh = open(partial, "a", encoding="utf-8")
@@ -1123,8 +1130,10 @@ class _Recorder:
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
             try:
-                self.fh.write(_partial_line(case.key, payload))
-                self.fh.flush()
+                line = _partial_line(case.key, payload)
+                if self.fh is not None:
+                    self.fh.write(line)
+                    self.fh.flush()
             except ValueError:
                 raise KinsensError(
                     f"{self.batch.file}: case {index} ({_describe(case)}): the result is not finite"
@@ -1134,7 +1143,8 @@ class _Recorder:
             self.bar.update(1)
 
     def close(self) -> None:
-        self.fh.close()
+        if self.fh is not None:
+            self.fh.close()
 
 
 def _describe(case: Case) -> str:
@@ -1218,8 +1228,12 @@ def _end_workers(pool: ProcessPoolExecutor) -> None:
             pass
 
 
-def _run_pool(batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool]) -> None:
-    _prepare(batch, done)
+def _run_pool(
+    batch: Batch, chunks: Iterator[list[_TASK]], rec: _Recorder, workers: int, evaluator: str, done: Callable[[int], bool],
+    prepare: bool = True,
+) -> None:
+    if prepare:
+        _prepare(batch, done)
     # fork where the platform has it: the workers start with the kernels and the symbolic
     # preparation in memory (no imports, no derivation); spawn elsewhere
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
@@ -1470,9 +1484,71 @@ def run_batch(
             f"(supported: {', '.join(OUTPUT_SUFFIXES)})"
         )
     partial = partial_path(out_path)
+    executed = execute_cases(
+        batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress, _evaluator=_evaluator
+    )
+    write_atomic(out_path, _writer(batch, executed.results, out_path.suffix.lower() == ".json", units))
+    partial.unlink(missing_ok=True)
+    return BatchSummary(
+        out=out_path,
+        cases=len(batch.cases),
+        computed=executed.computed,
+        resumed=executed.resumed,
+        seconds=time.perf_counter() - start,
+        where=executed.where,
+    )
+
+
+@dataclass(frozen=True)
+class Executed:
+    """What :func:`execute_cases` computed.
+
+    Attributes
+    ----------
+    results : object
+        Result of every case by index: ``results[i]`` is a dict with
+        ``sigma_r``, ``sigma_p``, ``bound_r``, ``bound_p`` (SI), ``certified``
+        and, for a case with error components, the budget keys.
+    computed, resumed : int
+        Cases computed now / taken from the progress file.
+    where : str
+        What ran the cases.
+    """
+
+    results: Any = field(repr=False)
+    computed: int
+    resumed: int
+    where: str
+
+
+def execute_cases(
+    batch: Batch,
+    partial: Path | None,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | bool | None = None,
+    whole_chains: bool = False,
+    _evaluator: str = _DEFAULT_EVALUATOR,
+) -> Executed:
+    """Run every case of *batch* (the execution of :func:`run_batch`, without its output).
+
+    The cases run in this process, in *workers* local processes or on the
+    dask scheduler at *scheduler*, exactly as in :func:`run_batch`; finished
+    cases are appended to the progress file *partial* (``None``: none is
+    kept) and, with *resume*, the cases recorded there are skipped.  The
+    caller writes the output and then removes *partial*.  *workers* is
+    checked by the caller (:func:`run_batch` does).  With *whole_chains*
+    (for many chains of few cases each, as in a design search) every chain's
+    cases go to one worker as one chunk and that worker derives the chain's
+    kernel, instead of the parent preparing every chain before the workers
+    start; the numbers are the same.
+    """
     n = len(batch.cases)
-    finished = _read_partial(partial, n)  # a regular file or none (else one line saying how to recover)
-    check_output(partial)
+    finished = _read_partial(partial, n) if partial is not None else {}
+    if partial is not None:
+        check_output(partial)
     if finished:
         matched = 0
         for case in batch.cases:
@@ -1494,9 +1570,9 @@ def run_batch(
         quiet.__enter__()
     ok = False
     try:
-        summary = _run(batch, out_path, partial, resumed, workers, scheduler, progress, _evaluator, start, units)
+        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator, whole_chains)
         ok = True
-        return summary
+        return executed
     finally:
         # after a failure the client of a lost scheduler may still be retrying in the
         # background: its log lines stay silenced (the failure was reported as one error)
@@ -1530,17 +1606,15 @@ class _QuietDistributed:
 
 def _run(
     batch: Batch,
-    out_path: Path,
-    partial: Path,
+    partial: Path | None,
     resumed: Mapping[str, Mapping[str, Any]],
     workers: int,
     scheduler: str | None,
     progress: Any,
     _evaluator: str,
-    start: float,
-    units: tuple[str, str] = ("um", "mdeg"),
-) -> BatchSummary:
-    """The rest of :func:`run_batch`, once the arguments and the progress file are checked."""
+    whole: bool = False,
+) -> Executed:
+    """The rest of :func:`execute_cases`, once the arguments and the progress file are checked."""
     n = len(batch.cases)
     client = _connect(scheduler) if scheduler is not None else None
 
@@ -1560,12 +1634,12 @@ def _run(
             if todo:
                 if client is not None:
                     threads = _cluster_threads(client)
-                    _run_dask(_chunks(batch, done, threads), rec, client, _evaluator, 4 * threads)
+                    _run_dask(_chunks(batch, done, threads, whole), rec, client, _evaluator, 4 * threads)
                 elif workers == 1:
                     _run_local(_chunks(batch, done, 1), rec, _evaluator)
                 else:
                     count = min(workers, todo)
-                    _run_pool(batch, _chunks(batch, done, count), rec, count, _evaluator, done)
+                    _run_pool(batch, _chunks(batch, done, count, whole), rec, count, _evaluator, done, prepare=not whole)
         finally:
             rec.close()
     finally:
@@ -1578,13 +1652,4 @@ def _run(
     missing = n - len(rec.results)
     if missing:  # pragma: no cover - every path above either fills all or raises
         raise KinsensError(f"{missing} cases did not finish")
-    write_atomic(out_path, _writer(batch, rec.results, out_path.suffix.lower() == ".json", units))
-    partial.unlink(missing_ok=True)
-    return BatchSummary(
-        out=out_path,
-        cases=n,
-        computed=n - resumed_count,
-        resumed=resumed_count,
-        seconds=time.perf_counter() - start,
-        where=where,
-    )
+    return Executed(rec.results, n - resumed_count, resumed_count, where)
