@@ -285,16 +285,31 @@ def test_two_workers_and_resume_give_identical_output(run_small, tmp_path):
     assert res.scenarios == ("rotary",) and res.orderings == 24
 
 
-def test_errors_tables_refused_until_stack_chains_take_them(tmp_path, capsys):
-    text = SPEC.replace('repeatability = "20 urad"', 'repeatability = "20 urad"\nerrors = { rx = "10 urad" }')
+def test_errors_give_budget_columns_equal_to_the_written_chains_budget(tmp_path, capsys):
+    import kinsens
+    from kinsens.model.chain import load_chain
+
+    text = SPEC.replace('repeatability = "20 urad"', 'repeatability = "20 urad"\nerrors = { rx = "10 urad", dx = "1 um" }')
     p = _write(tmp_path, text)
-    assert main(["design", str(p)]) == 2
-    err = capsys.readouterr().err
-    assert "stages[2].errors" in err and "not supported yet" in err
+    out = tmp_path / "rows.json"
+    assert main(["design", str(p), "--scenario", "all", "--objective", "budget_p", "--out", str(out)]) in (0, 1)
+    doc = json.loads(out.read_text())
+    assert "budget_p_um" in doc["columns"] and "rss_p_um" in doc["columns"]
+    rows = doc["rows"]
+    assert [r["rank"] for r in rows] == list(range(1, len(rows) + 1))
+    assert all(a["budget_p_um"] <= b["budget_p_um"] for a, b in zip(rows, rows[1:]))
+    # two rows: the budget of the chain --write gives for that ordering, computed directly
+    for row in (rows[0], rows[-1]):
+        chain_file = tmp_path / "one.toml"
+        assert main(["design", str(p), "--write", row["order"], "--out", str(chain_file)]) == 0
+        capsys.readouterr()
+        b = kinsens.budget(load_chain(chain_file), "all")
+        assert row["budget_p_um"] == pytest.approx(b.position.worst_case * 1e6, rel=1e-9)
+        assert row["budget_r_mdeg"] == pytest.approx(math.degrees(b.rotation.worst_case) * 1e3, rel=1e-9)
+    # a budget objective needs a stage with errors in the scenario
     p = _write(tmp_path, SPEC, "e.toml")
     assert main(["design", str(p), "--objective", "budget_p"]) == 2
     assert "no stage with [stages.errors]" in capsys.readouterr().err
-    assert sorted(x.name for x in tmp_path.iterdir()) == ["d.toml", "e.toml"]
 
 
 def test_scenarios_in_the_order_given_top_k_printed(tmp_path, capsys):

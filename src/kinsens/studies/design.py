@@ -270,6 +270,10 @@ class DesignSpec:
     def commute(self, a: str, b: str) -> bool:
         """Whether adjacent stages *a* and *b* may swap without changing the kinematics (proven rule)."""
         sa, sb = self.stage(a), self.stage(b)
+        if sa.raw.get("errors") or sb.raw.get("errors"):
+            # the tool transform is the same after the swap, but not the frames the two
+            # stages' error twists act in (their heights change): the budgets differ
+            return False
         if sa.joint == "prismatic" and sb.joint == "prismatic":
             return True
         return sa.vertical and sb.vertical
@@ -474,12 +478,6 @@ class _Validator:
             if n in names:
                 raise self.fail(f"{at}.name", f"duplicate stage name {n!r} (also stages[{names.index(n)}])")
             names.append(n)
-            if "errors" in st:
-                raise self.fail(
-                    f"{at}.errors",
-                    f"stage {n}: error components of stack stages are not supported yet (the stack chain format has no "
-                    "[stages.errors]; their frame would be the stage's own): give the repeatability only",
-                )
             joint = st["joint"]
             if joint == "revolute" and "axis_height" not in st:
                 raise self.fail(f"{at}.axis_height", f"missing required key (stage {n}: a revolute stage gives the height of its axis)")
@@ -621,6 +619,8 @@ class DesignRow:
     bound_p: float
     certified: bool
     budget: Mapping[str, Any] | None = None
+    #: what ended an uncertified search ("work", "time"), None when certified
+    stopped_by: str | None = None
 
 
 @dataclass(frozen=True)
@@ -677,7 +677,10 @@ class DesignResult:
                 res = self._values(s, g)
                 order = self._orders[idx]
                 budget = {k: res[k] for k in _BUDGET if k in res} or None
-                yield DesignRow(name, rank, order, g + 1, res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"], bool(res["certified"]), budget)
+                yield DesignRow(
+                    name, rank, order, g + 1, res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"],
+                    bool(res["certified"]), budget, res.get("stopped_by"),
+                )
 
 
 _BUDGET = ("budget_p", "budget_r", "budget_bound_p", "budget_bound_r", "budget_certified", "rss_p", "rss_r")
@@ -707,6 +710,9 @@ def group_orderings(spec: DesignSpec) -> tuple[array, list[tuple[str, ...]]]:
             reps.append(order)
         group_of.append(g)
     # different normal forms, same numbers: compare symbolically and merge the identical ones
+    # (equal d and J say nothing about the error budgets: not when stages have errors)
+    if any(st.raw.get("errors") for st in spec.stages):
+        return group_of, reps
     by_print: dict[tuple[float, ...], list[int]] = {}
     for g, order in enumerate(reps):
         by_print.setdefault(spec.fingerprint(order), []).append(g)
@@ -884,8 +890,12 @@ def _check_out(out_path: Path, spec: DesignSpec) -> None:
 def _row_dict(row: DesignRow, columns: Sequence[str], units: tuple[str, str] = ("um", "mdeg")) -> dict[str, Any]:
     from kinsens.core.convert import to_mdeg, to_um
 
-    vals: list[Any] = [row.scenario, row.rank, row.order, row.group, to_mdeg(row.sigma_r), to_um(row.sigma_p), to_mdeg(row.bound_r), to_um(row.bound_p), row.certified]
-    if len(columns) > 9:
+    vals: list[Any] = [
+        row.scenario, row.rank, row.order, row.group, to_mdeg(row.sigma_r), to_um(row.sigma_p), to_mdeg(row.bound_r),
+        to_um(row.bound_p), row.certified, row.stopped_by or "",
+    ]
+    assert columns[len(vals) - 1] == "stopped_by", columns  # the batch's result columns, in their order
+    if len(columns) > len(vals):
         b = row.budget
         if b is None:
             vals.extend([None] * 7)
