@@ -243,3 +243,31 @@ def active_stages(chain: Chain, args: argparse.Namespace) -> Any:
     if not active:
         raise UsageError(f"--active needs stage names (known: {', '.join(chain.stage_names)})")
     return active
+
+
+class ProgressBar:
+    """A tqdm bar on stderr fed by ``progress(done, total)`` callbacks (batch and design runs).
+
+    Use as ``with ProgressBar("kinsens batch") as bar: run(..., progress=bar.update)``.
+    """
+
+    def __init__(self, desc: str):
+        self.desc = desc
+        self.bar: Any = None
+
+    def update(self, done: int, total: int) -> None:
+        if self.bar is None:
+            import sys
+
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="case", desc=self.desc, file=sys.stderr, dynamic_ncols=True)
+        else:
+            self.bar.update(done - self.bar.n)
+
+    def __enter__(self) -> ProgressBar:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
-from typing import Any
 
-from kinsens.cli._options import chosen_units
+from kinsens.cli._options import ProgressBar, chosen_units
 from kinsens.studies.batch import BatchSummary, load_batch, run_batch
 
 
@@ -18,33 +16,19 @@ def summary_line(summary: BatchSummary) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens batch FILE [--out PATH] [--workers N] [--scheduler ADDRESS] [--resume] [--units U[,U]]``."""
-    from tqdm import tqdm
-
     units = chosen_units(args)
     batch = load_batch(args.file)
-    bar: Any = None
-
-    def progress(done: int, total: int) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=total, initial=done, unit="case", desc="kinsens batch", file=sys.stderr, dynamic_ncols=True)
-        else:
-            bar.update(done - bar.n)
-
-    try:
+    with ProgressBar("kinsens batch") as bar:
         summary = run_batch(
             batch,
             args.out,
             workers=args.workers,
             scheduler=args.scheduler,
             resume=args.resume,
-            progress=progress,
+            progress=bar.update,
             units=(units.length, units.angle),
             budget=getattr(args, "budget", None),
             time_limit=getattr(args, "time_limit", None),
         )
-    finally:
-        if bar is not None:
-            bar.close()
     print(summary_line(summary))
     return 0

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
-from typing import Any
 
+from kinsens.cli._options import ProgressBar
 from kinsens.core.errors import UsageError
 
 
@@ -38,19 +37,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.top < 0:
         raise UsageError(f"--top must be 0 or more, got {args.top}")
-    from tqdm import tqdm
-
-    bar: Any = None
-
-    def progress(done: int, total: int) -> None:
-        nonlocal bar
-        if bar is None:
-            bar = tqdm(total=total, initial=done, unit="case", desc="kinsens design", file=sys.stderr, dynamic_ncols=True)
-        else:
-            bar.update(done - bar.n)
-
     out = args.out if args.out is not None else default_output(args.spec)
-    try:
+    with ProgressBar("kinsens design") as bar:
         result = design(
             spec,
             args.scenario,
@@ -59,11 +47,8 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             resume=args.resume,
-            progress=progress,
+            progress=bar.update,
         )
-    finally:
-        if bar is not None:
-            bar.close()
     certified = True
     for scen in result.scenarios:
         print(f"scenario {scen}: top {min(args.top, result.orderings)} of {result.orderings} orderings by {result.objective}")
