@@ -340,6 +340,45 @@ for r in rows:
         lines.append(f"| {r['scenario']} | {r['paper']['sigma_p_um']:.2f} | {other['paper']['sigma_p_um']:.2f} | {r['computed']['sigma_p_um']:.4f} |")
 display(Markdown("σ_p in µm.\n\n" + "\n".join(lines)))
 '''),
+    ("md", r'''
+## Every ordering of the paper's stages
+
+The paper's real question is in which order to stack its six stages; Table 3 answers it for three
+orderings picked by hand. `kinsens.design` ranks every ordering (720) by certified worst case.
+The paper gives no stage heights, so **the heights below are assumptions** (mounting face to top
+face; the goniometer's axis 60 mm above its mounting face), the same as in
+`benchmarks/bench_design.py`; axes, travels and repeatabilities are those of PPPP-Rt-Rz. Orderings
+with identical kinematics form one group and are evaluated once.
+'''),
+    ("code", r'''
+import pathlib
+STAGES = [  # name, joint, variable, axis, height, axis height, range, repeatability
+    ("x_coarse", "prismatic", "d_x1", "[1, 0, 0]", "60 mm", None, '["0 mm", "300 mm"]', "3 um"),
+    ("y", "prismatic", "d_y", "[0, -1, 0]", "50 mm", None, '["0 mm", "100 mm"]', "0.15 um"),
+    ("x_fine", "prismatic", "d_x2", "[1, 0, 0]", "30 mm", None, '["0 mm", "25 mm"]', "0.15 um"),
+    ("z", "prismatic", "d_z", "[0, 0, 1]", "60 mm", None, '["0 mm", "25 mm"]', "0.1 um"),
+    ("tilt", "revolute", "theta_t", "[0, -1, 0]", "40 mm", "60 mm", '["-45 deg", "45 deg"]', "113 urad"),
+    ("rot", "revolute", "theta_z", "[0, 0, -1]", "30 mm", "15 mm", '["-180 deg", "180 deg"]', "35 urad"),
+]
+lines = ['name = "paper-six-stages"', "[parameters]", 'l2 = "6 cm"']
+for name, joint, var, axis, h, a, rng, rep in STAGES:
+    lines += ["[[stages]]", f'name = "{name}"', f'joint = "{joint}"', f'variable = "{var}"', f"axis = {axis}", f'height = "{h}"']
+    lines += [f'axis_height = "{a}"'] if a else []
+    lines += [f"range = {rng}", f'repeatability = "{rep}"']
+lines += ["[tool]", 'origin = ["0", "0", "l2"]', "[scenarios]", 'all-coarse = ["x_coarse", "y", "z", "tilt", "rot"]']
+spec = pathlib.Path(tempfile.mkdtemp()) / "paper-six-stages.toml"
+spec.write_text("\n".join(lines) + "\n")
+result = kinsens.design(spec, ["all-coarse"], "sigma_p")
+rows = list(result.rows())
+print(f"{result.orderings} orderings in {result.groups} groups; every row certified: {all(r.certified for r in rows)}")
+printed = {"x_coarse>y>x_fine>z>tilt>rot": "PPPP-Rt-Rz", "x_coarse>y>x_fine>z>rot>tilt": "PPPP-Rz-Rt",
+           "x_coarse>y>x_fine>rot>z>tilt": "PPP-Rz-P-Rt"}
+table = ["| rank | order (bottom > top) | group | σ_p [µm] | σ_r [mdeg] | the paper's |", "|---:|---|---:|---:|---:|---|"]
+for r in rows:
+    if r.rank <= 8 or r.order in printed:
+        table.append(f"| {r.rank} | {r.order} | {r.group} | {r.sigma_p * 1e6:.4f} | {math.degrees(r.sigma_r) * 1e3:.3f} | {printed.get(r.order, '')} |")
+display(Markdown("all-coarse, ranked by σ_p (ties by σ_r, then by name):\n\n" + "\n".join(table)))
+'''),
 ]
 
 # ---------------------------------------------------------------------------
