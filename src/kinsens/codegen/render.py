@@ -394,10 +394,6 @@ def _common(chain: Chain, simplify: bool) -> dict[str, Any]:
     }
 
 
-def _cost(fn: dict[str, Any]) -> int:
-    return int(fn["ops"])
-
-
 def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any]:
     """Context of the closed-form module: one cse pass per function over its closed-form entries."""
     printer = KernelPrinter(scalars=frozenset(chain.parameters))
@@ -452,7 +448,7 @@ def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any
         "convention": chain.convention,
         "error_slots": [list(error_slots(s.joint, s.error_axis)) for s in chain.stages],
         "sigma": sigma_fn,
-        "cost": _cost(jacobian_fn),
+        "cost": int(jacobian_fn["ops"]),
     }
 
 

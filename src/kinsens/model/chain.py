@@ -720,6 +720,14 @@ class _Validator:
             for k, x in enumerate(items)
         )
 
+    def check_values(self, where: str, origin: Sequence[sympy.Expr], rpy: Sequence[sympy.Expr], exact: Mapping[str, sympy.Expr]) -> None:
+        """Every entry of an ``origin`` and an ``rpy`` finite and in range at the parameter values."""
+        for key, values in (("origin", origin), ("rpy", rpy)):
+            for k, e in enumerate(values):
+                problem = _value_problem(e, exact)
+                if problem:
+                    raise self.fail(f"{where}.{key}[{k}]", problem)
+
     def placement(
         self,
         value: Any,
@@ -738,11 +746,7 @@ class _Validator:
         allowed = set(parameters)
         origin = self.vector(table.get("origin", [0, 0, 0]), f"{where}.origin", "length", allowed, pdims)
         rpy = self.vector(table.get("rpy", [0, 0, 0]), f"{where}.rpy", "angle", allowed, pdims)
-        for key, values in (("origin", origin), ("rpy", rpy)):
-            for k, e in enumerate(values):
-                problem = _value_problem(e, exact)
-                if problem:
-                    raise self.fail(f"{where}.{key}[{k}]", problem)
+        self.check_values(where, origin, rpy, exact)
         return sympy.ImmutableMatrix((translation(origin) * rpy_matrix(rpy)).applyfunc(simp))
 
     def stack_stage(
@@ -766,11 +770,7 @@ class _Validator:
         origin = self.vector(raw.get("origin", [0, 0, 0]), f"{at}.origin", "length", set(parameters), pdims)
         # the rotations must be constant: which axes are parallel or intersect decides the D-H table
         rpy = self.vector(raw.get("rpy", [0, 0, 0]), f"{at}.rpy", "angle", set(), {})
-        for key, values in (("origin", origin), ("rpy", rpy)):
-            for k, e in enumerate(values):
-                problem = _value_problem(e, exact)
-                if problem:
-                    raise self.fail(f"{at}.{key}[{k}]", problem)
+        self.check_values(at, origin, rpy, exact)
         axis = self.axis(raw["axis"], f"{at}.axis")
         lo, hi, rep = self.travel(raw, at, joint)
         error_axis = "z"
