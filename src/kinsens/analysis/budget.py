@@ -373,8 +373,16 @@ def budget(
     scenario = active if isinstance(active, str) else None
     h = np.asarray(chain.error_half_widths(names), dtype=float)
 
+    from kinsens.codegen.kernels import error_jacobian
+
+    # the quantiles' samples: drawn once (what budget_at draws for the same seed), for both indices
+    draws: list[np.ndarray] = []
+
     def build(name: str, q: np.ndarray, bound: float | None, certified: bool, gap: float, method: str) -> IndexBudget:
-        worst, rss, q95, q9973, contributions = budget_at(chain, q, h, samples=samples, seed=seed, sigmas=sigmas)[name]
+        if not draws:
+            draws.append(_draw(np.random.default_rng(seed), h, samples, sigmas))
+        C = error_jacobian(chain, q)
+        worst, rss, q95, q9973, contributions = _index_at(C[_ROWS[name]], h, chain, draws[0])
         return IndexBudget(
             worst_case=worst,
             bound=worst if bound is None else max(bound, worst),
@@ -394,8 +402,6 @@ def budget(
         for name in _ROWS:
             indices[name] = build(name, q, None, True, 0.0, "at")
     else:
-        from kinsens.codegen.kernels import error_jacobian
-
         for name, which in (("rotation", "r"), ("position", "p")):
             rows = _ROWS[name]
 

@@ -50,14 +50,22 @@ def run(args: argparse.Namespace) -> int:
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(w.active))
     lines = [
         f"{chain.name}, {label}",
-        f"  sigma_r = {units.r(w.sigma_r):.6g} {A}  (bound {units.r(w.bound_r):.6g}, gap {w.r.gap:.1e}, searched: {', '.join(w.r.searched) or 'none'})",
+        f"  sigma_r = {units.r(w.sigma_r):.6g} {A}  (bound {units.r(w.bound_r):.6g}, gap {w.r.gap:.1e}, searched: {_searched(w.r)})",
         f"    at {fmt_where(chain, w.q_r, w.r.searched)}",
-        f"  sigma_p = {units.p(w.sigma_p):.6g} {L}    (bound {units.p(w.bound_p):.6g}, gap {w.p.gap:.1e}, searched: {', '.join(w.p.searched) or 'none'})",
+        f"  sigma_p = {units.p(w.sigma_p):.6g} {L}    (bound {units.p(w.bound_p):.6g}, gap {w.p.gap:.1e}, searched: {_searched(w.p)})",
         f"    at {fmt_where(chain, w.q_p, w.p.searched)}",
         f"  {_verdict(w)} in {w.seconds:.2f} s",
     ]
     print("\n".join(lines))
     return status
+
+
+def _searched(r: Any) -> str:
+    """The searched variables, the convex ones (searched at their travel ends only) marked."""
+    if not r.searched:
+        return "none"
+    ends = set(r.at_travel_ends)
+    return ", ".join(f"{v} (ends)" if v in ends else v for v in r.searched)
 
 
 def _verdict(w: Any) -> str:

@@ -244,6 +244,8 @@ class _FirstOrderBounder:
         self.ns = 1
         #: work units per evaluation (columns handled)
         self.unit = self.m
+        #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
+        self.extra_work = 0
 
     def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,))
@@ -287,9 +289,60 @@ class _FirstOrderBounder:
         e = np.sqrt((dev**2).sum(axis=1)) * (1 + 1e-14)  # (n, m)
         s_lo, s_hi = self._sigma_centre(c)
         ub = np.minimum(s_hi + (e * self.rho[None, :]).sum(axis=1) * (1 + 1e-14), tri)
+        second = self._second_order(c, h, hi > lo, Xb)
+        if second is not None:
+            ub = np.minimum(ub, second)
         # score: contribution of each variable
         score = (np.sqrt((per**2).sum(axis=2)) * self.rho[None, None, :]).sum(axis=2)
         return ub[:, None], s_lo, c, score[:, None, :]
+
+    def _second_order(self, c: np.ndarray, h: np.ndarray, wide: np.ndarray, Xb: list[Interval]) -> np.ndarray | None:
+        """Second-order bound of sigma over the boxes, or None where it does not apply.
+
+        With ``L(q) = J(c) + sum_j dJ/dq_j(c) (q_j - c_j)`` the linearized
+        columns and ``R = J - L`` the remainder (Taylor, interval Hessians over
+        the box: ``|R_i| <= 1/2 sum_jl |d2J_i/dq_j dq_l [B]| h_j h_l``
+        entrywise), ``sigma(q) <= sigma_L(q) + sum_i rho_i |R_i|``.  ``sigma_L``
+        is convex in ``q`` (a norm of columns affine in ``q``, maximized over
+        the sign vectors), so its maximum over the box is at one of the 2**k
+        corners, where it is computed exactly.  The bound's excess shrinks
+        quadratically with the box, where the first-order one's shrinks linearly.
+        *wide* flags the variables each box leaves open (``hi > lo``); the
+        bound applies when they are among those of the Hessian program.
+        """
+        program = self.prep.column_hess_program
+        if program is None:
+            return None
+        pairs = self.prep.column_hess_pairs
+        dims = sorted({j for pair in pairs for j in pair})
+        open_dims = np.flatnonzero(wide.any(axis=0))
+        if not set(open_dims.tolist()) <= set(dims):
+            return None
+        n = c.shape[0]
+        k = len(dims)
+        # values and first derivatives at the centres (enclosures: midpoints, radii into the remainder)
+        Xc = [Interval.point(c[:, j]) for j in range(self.k)]
+        blocks = self._J(self.prep.box_program, Xc, n, 1 + self.k)
+        mids = [0.5 * (lo + hi) for lo, hi in blocks]
+        rad = np.zeros_like(mids[0])
+        for j, (lo, hi) in enumerate(blocks):
+            r = np.nextafter(np.maximum(hi - mids[j], mids[j] - lo), np.inf)
+            rad += r if j == 0 else r * h[:, j - 1, None, None]
+        # the remainder over the boxes
+        hess = self._J(program, Xb, n, len(pairs))
+        for (j, l), (lo, hi) in zip(pairs, hess):
+            mag = np.maximum(np.abs(lo), np.abs(hi))
+            rad += (0.5 if j == l else 1.0) * mag * (h[:, j] * h[:, l])[:, None, None]
+        rem = (np.sqrt((rad**2).sum(axis=1)) * self.rho[None, :]).sum(axis=1) * (1 + 1e-12)
+        # sigma of the linearized columns at every corner of every box
+        corners = ((np.arange(1 << k)[:, None] >> np.arange(k)[None, :]) & 1) * 2.0 - 1.0  # (2^k, k)
+        L = np.repeat(mids[0][:, None], 1 << k, axis=1)  # (n, 2^k, 3, m)
+        for a, j in enumerate(dims):
+            L += mids[1 + j][:, None] * (corners[:, a][None, :] * h[:, j][:, None])[:, :, None, None]
+        corner = _exact_sigma(L.reshape(n << k, 3, self.m), self.rho).reshape(n, 1 << k).max(axis=1)
+        # the corners cost a centre evaluation each, the Hessians one per pair
+        self.extra_work += int(n * ((1 << k) + len(pairs)) * self.unit)
+        return corner * (1 + 1e-12) + rem
 
 
 def _exact_sigma(J: np.ndarray, rho: np.ndarray) -> np.ndarray:

@@ -61,6 +61,13 @@ class _Prep:
     column_stages: tuple[int, ...] = ()
     #: per candidate column, its name in results (empty: the stage names)
     labels: tuple[str, ...] = ()
+    #: second derivatives of the active columns' entries (first-order path): per pair (j, l) of
+    #: searched variables in column_hess_pairs, a block of 3 m entries, for the second-order bound
+    column_hess_program: IntervalProgram | None = None
+    column_hess_pairs: tuple[tuple[int, int], ...] = ()
+    #: per searched variable: every active column is affine in it (proven symbolically), so the
+    #: index is convex in it and its maximum over any interval lies at an end (:func:`_affine_in`)
+    convex: tuple[bool, ...] = ()
 
     def stage_of(self, column: int) -> int:
         """The stage candidate column *column* belongs to."""
@@ -80,6 +87,9 @@ MAX_ANGLES = 12
 
 #: Largest operation count of the Gram matrix's second derivatives compiled for the Taylor bound.
 MAX_HESSIAN_OPS = 40_000
+#: Largest number of open variables of a box for which the first-order path's second-order bound
+#: (linearized columns at the 2**k corners) is formed.
+MAX_VERTEX_DIMS = 4
 
 
 class _TooLarge(Exception):
@@ -367,8 +377,20 @@ def _prepare_uncached(
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
         box = compile_intervals(entries + derivs, searched)
         point = compile_intervals(entries, searched)
+        convex = _convex_flags(entries, searched, syms)
+        hess_program, hess_pairs = None, ()
+        # the second-order bound of the first-order path: Hessians in the variables the boxes keep
+        # open (the convex ones sit at the ends of their travels), for a few such variables
+        open_dims = [j for j, c in enumerate(convex) if not c]
+        if method == "first-order" and 0 < len(open_dims) <= MAX_VERTEX_DIMS and time.perf_counter() <= deadline:
+            hp = tuple((j, l) for a, j in enumerate(open_dims) for l in open_dims[a:])
+            n_e = len(entries)
+            hess = [sympy.diff(derivs[j * n_e + p], syms[searched[l]]) for j, l in hp for p in range(n_e)]
+            if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
+                hess_program, hess_pairs = compile_intervals(hess, searched), hp
         return _Prep(which, cols, column_deps, searched, idx, method, pairs if method == "gram-numeric" else (), box, point, (),
-                     (), tuple(tuple(c) for c in columns), **extra)
+                     (), tuple(tuple(c) for c in columns), **extra, convex=convex,
+                     column_hess_program=hess_program, column_hess_pairs=hess_pairs)
 
     if m > MAX_ENUMERATED:
         return numeric("first-order"), True
@@ -416,8 +438,42 @@ def _prepare_uncached(
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
                  tuple(symmetries), (), hess_program, hess_pairs,
                  tuple((chain.variables.index(v), tuple(chain.variables.index(w) for w in ws)) for v, ws in merged.items()),
-                 **extra)
+                 **extra, convex=_convex_flags(entries, searched, syms, merged))
     return prep, True
+
+
+#: Largest size (operations) of the column entries the affinity test differentiates.
+MAX_AFFINE_OPS = 20_000
+
+
+def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
+    """Whether every entry is affine in *x*: its second derivative is identically zero.
+
+    Proven structurally (``diff`` returns 0 only when it is); an entry whose
+    second derivative does not come out as 0 counts as not affine (a missed
+    reduction, never a wrong one).
+    """
+    for e in entries:
+        if x in e.free_symbols and sympy.diff(e, x, 2) != 0:
+            return False
+    return True
+
+
+def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: dict[str, sympy.Symbol],
+                  merged: dict[str, list[str]] | None = None) -> tuple[bool, ...]:
+    """Per searched variable, whether the index is convex in it.
+
+    With every active column affine in a variable ``x`` (others fixed), each
+    ``||sum_k s_k h_k c_k(q)||`` is the norm of an affine function of ``x``,
+    convex, and so is their maximum over the sign vectors ``s``: the index's
+    maximum over an interval of ``x`` lies at one of its ends.  Linear stages
+    give such variables (positions are affine in them, orientations do not
+    depend on them).  A variable standing for a sum is never flagged.
+    """
+    if sum(sympy.count_ops(e) for e in entries) > MAX_AFFINE_OPS:
+        return tuple(False for _ in searched)
+    merged = merged or {}
+    return tuple(v not in merged and _affine_in(entries, syms[v]) for v in searched)
 
 
 def _only_sum(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> bool:
@@ -592,7 +648,8 @@ def _column_norm_prep(prep: _Prep, chain: Chain, c: int) -> _Prep:
     derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
     box = compile_intervals(entries + derivs, searched)
     point = compile_intervals(entries, searched)
-    out = _Prep(prep.which, (i,), prep.column_dependencies, searched, idx, "gram-numeric", ((0, 0),), box, point, ())
+    out = _Prep(prep.which, (i,), prep.column_dependencies, searched, idx, "gram-numeric", ((0, 0),), box, point, (),
+                convex=_convex_flags(entries, searched, syms))
     _COLUMN_CACHE[key] = out
     return out
 

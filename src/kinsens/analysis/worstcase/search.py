@@ -146,6 +146,9 @@ class IndexMax:
         None when the search converged.
     columns : tuple of str
         Stages whose columns are active and non-zero.
+    at_travel_ends : tuple of str
+        Searched variables the index is proven convex in (every active column
+        affine in them: linear stages), searched at the ends of their travels only.
     """
 
     value: float
@@ -161,6 +164,7 @@ class IndexMax:
     work: int = 0
     stopped_by: str | None = None
     columns: tuple[str, ...] = ()
+    at_travel_ends: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -385,18 +389,29 @@ class _BBResult:
 
 
 def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: _Counter,
-               starts: int = 10) -> tuple[float, np.ndarray]:
+               starts: int = 10, ends: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
-    multi-start local search from the best distinct seeds."""
+    multi-start local search from the best distinct seeds.
+
+    Variables flagged in *ends* (the index is convex in them) take seed values
+    at the ends of their intervals only, and do not count towards the
+    dimension that calls for a local search.
+    """
     # seed points take at most a tenth of the budget
     left = max(counter.budget - counter.work, 0.0)
     room = int(max(64, min(4608, 0.1 * left / counter.unit)))
     seeds = np.vstack([_seed_grid(lo0, hi0, total=max(room // 9, 27)), _lattice(lo0, hi0, revolute, total=room - room // 9)])
+    dims = lo0.size
+    if ends is not None and ends.any():
+        upper = seeds[:, ends] >= 0.5 * (lo0[ends] + hi0[ends])
+        seeds[:, ends] = np.where(upper, hi0[ends], lo0[ends])
+        seeds = np.unique(seeds, axis=0)
+        dims -= int(ends.sum())
     s_lo, s_hi = bounder.point_lower(seeds)
     counter.add(seeds.shape[0])
     order = np.argsort(-(0.5 * (s_lo + s_hi)), kind="stable")
     inc, inc_q = float(s_lo[order[0]]), seeds[order[0]].copy()
-    if lo0.size <= 2:
+    if dims <= 2:
         starts = 1  # the seed grid is dense in one or two variables; the branch and bound does the rest
     chosen: list[np.ndarray] = []
     for i in order:
@@ -405,7 +420,7 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         x = seeds[i]
         if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
             chosen.append(x)
-    if lo0.size > 2:  # (in one or two variables the multi-scale compass below suffices)
+    if dims > 2:  # (in one or two variables the multi-scale compass below suffices)
         x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * left)
         if f > inc:
             inc, inc_q = f, x
@@ -415,8 +430,38 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
     return inc, inc_q
 
 
+#: At most this many convex variables are put at the ends of their travels up front (2**k root boxes);
+#: further ones are split like the others.
+MAX_CONVEX_ENDS = 8
+
+
+def _end_dims(lo0: np.ndarray, hi0: np.ndarray, convex: np.ndarray | None) -> np.ndarray:
+    """Flags of the (at most :data:`MAX_CONVEX_ENDS`) convex variables put at the ends of their intervals."""
+    ends = np.zeros(lo0.size, dtype=bool)
+    if convex is not None:
+        ends[[k for k in np.flatnonzero(convex) if hi0[k] > lo0[k]][:MAX_CONVEX_ENDS]] = True
+    return ends
+
+
+def _travel_ends(lo0: np.ndarray, hi0: np.ndarray, convex: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The root boxes: every combination of the ends of the convex variables' intervals (others whole).
+
+    The index is convex in each such variable, so its maximum over the box is
+    its maximum over these faces: the search loses those dimensions.
+    """
+    dims = np.flatnonzero(_end_dims(lo0, hi0, convex))
+    count = 1 << len(dims)
+    lo = np.repeat(lo0[None, :], count, axis=0)
+    hi = np.repeat(hi0[None, :], count, axis=0)
+    for bit, k in enumerate(dims):
+        upper = (np.arange(count) >> bit) & 1 == 1
+        lo[upper, k] = hi0[k]
+        hi[~upper, k] = lo0[k]
+    return lo, hi
+
+
 def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _Counter, rtol: float,
-                      revolute: np.ndarray | None = None) -> _BBResult:
+                      revolute: np.ndarray | None = None, convex: np.ndarray | None = None) -> _BBResult:
     """Maximize the bounder's objective over the box ``[lo0, hi0]`` (vectorized best-first).
 
     The queue holds boxes with, per box, the sign vectors still alive and the
@@ -433,12 +478,13 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     if revolute is None:
         revolute = np.zeros(k, dtype=bool)
     start_work = counter.work
-    inc, inc_q = _incumbent(bounder, lo0, hi0, revolute, counter)
+    ends = _end_dims(lo0, hi0, convex)
+    inc, inc_q = _incumbent(bounder, lo0, hi0, revolute, counter, ends=ends)
     settled = -np.inf
-    Qlo, Qhi = lo0[None, :].copy(), hi0[None, :].copy()
-    Qmask = np.ones((1, bounder.ns), dtype=bool)
-    Qub = np.full(1, np.inf)
-    Qdim = np.zeros(1, dtype=int)
+    Qlo, Qhi = _travel_ends(lo0, hi0, convex)
+    Qmask = np.ones((Qlo.shape[0], bounder.ns), dtype=bool)
+    Qub = np.full(Qlo.shape[0], np.inf)
+    Qdim = np.zeros(Qlo.shape[0], dtype=int)
     boxes = 0
     ways = _WAYS
     # boxes split per round: a fixed amount of work (boxes x sign vectors), never a timing, so the
@@ -519,7 +565,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     rest_ub = float(Qub.max()) if Qub.size else -np.inf
     if not counter.timed_out:
         # polish the incumbent (a bounded amount of work, past the budget at most by this)
-        if k > 2:
+        if k - int(ends.sum()) > 2:
             x, f = _local_search(bounder, inc_q, lo0, hi0, counter, share=0.05 * (counter.budget - start_work))
             if f > inc:
                 inc, inc_q = f, x
@@ -669,6 +715,7 @@ def maximize_prepared(
     work = 0
     stopped_by: str | None = None
     floor = math.inf
+    ends: tuple[str, ...] = ()
     if prep.method == "zero":
         lower = bound = 0.0
         sq = False
@@ -705,7 +752,9 @@ def maximize_prepared(
                 # the triangle inequality sum_i rho_i max |J_i| (each maximum certified) is a floor
                 # the bound never exceeds; it gets a tenth of the budget
                 floor = _triangle_floor(prep, rho, box, chain, counter, 0.1 * work_budget)
-            res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute)
+            convex = np.array(prep.convex, dtype=bool) if len(prep.convex) == len(idx) else None
+            ends = tuple(prep.searched[k] for k in np.flatnonzero(_end_dims(lo0, hi0, convex)))
+            res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute, convex)
             q[idx] = res.q
             for k, i in enumerate(idx):
                 if i in merged:
@@ -751,6 +800,7 @@ def maximize_prepared(
         work=int(work),
         stopped_by=stopped_by,
         columns=tuple((prep.labels[i] if prep.labels else chain.stages[prep.stage_of(i)].name) for i in prep.cols),
+        at_travel_ends=ends,
     )
 
 
@@ -775,7 +825,7 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
             idx = list(cp.searched_idx)
             sub = _Counter(b, start + share * (c + 1) / m, counter.deadline)
             sub.work = counter.work
-            res = _branch_and_bound(b, box[idx, 0].copy(), box[idx, 1].copy(), sub, 1e-8)
+            res = _branch_and_bound(b, box[idx, 0].copy(), box[idx, 1].copy(), sub, 1e-8, None, np.array(cp.convex, dtype=bool))
             counter.work = sub.work
             counter.timed_out = sub.timed_out
             f = res.bound
