@@ -322,3 +322,26 @@ def test_a_stage_whose_own_rate_varies_is_searched_not_dropped():
     w = worst_case(chain_from_rows("square", rows), budget=200_000)
     assert w.certified and w.sigma_r == pytest.approx(2 * 0.5 * 1e-6, rel=1e-12)
     assert w.sigma_p == pytest.approx(2 * 0.5 * 1e-6 * 0.1, rel=1e-12)
+
+
+def test_the_reach_floor_counts_the_tool_offset():
+    # eleven stages with no link lengths and the tool 100 mm out: every |J_v,i| comes from the tool
+    # offset alone, so a reach of the D-H lengths only (0) would "certify" a wrong bound
+    from kinsens.model.chain import chain_from_rows
+
+    rows = [{"name": f"s{i}", "joint": "revolute", "variable": f"q{i}", "a": "0", "alpha": "pi/2" if i % 2 else "0",
+             "d": "0", "theta": f"q{i}", "range": ["-1 rad", "1 rad"], "repeatability": "10 urad"} for i in range(11)]
+    chain = chain_from_rows("tooled", rows, tool={"origin": ["100 mm", "0", "0"]})
+    r = maximize_index(chain, "p", None, budget=300_000)
+    assert r.method == "first-order"
+    Q = np.random.default_rng(4).uniform(-1.0, 1.0, (3000, 11))
+    sampled = float(np.asarray(kinsens.sigma(chain, Q)[1]).max())
+    assert r.bound >= r.value >= sampled * (1 - 1e-12)
+    # the floor: 11 columns, each at most 10 urad * 100 mm
+    assert r.bound <= 11 * 10e-6 * 0.1 * (1 + 1e-9)
+    # each column's reach is the tool arm: |J_v,i| = |z_i x (p - o_i)| reaches 100 mm (axis across the arm)
+    from kinsens.analysis.worstcase.gram import _column_reach
+
+    for i in range(11):
+        assert 0.1 <= _column_reach(chain, "p", i) <= 0.1 * (1 + 1e-9)
+        assert _column_reach(chain, "r", i) == 1.0

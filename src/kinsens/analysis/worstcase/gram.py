@@ -586,9 +586,9 @@ def _column_reach(chain: Chain, which: str, i: int) -> float:
 
     For a revolute stage whose ``a``, ``alpha``, ``d`` do not hold its variable,
     ``|J_w,i| = |dtheta/dq|`` and ``|J_v,i| <= |dtheta/dq| |p - o|`` with ``o`` on
-    the axis, and ``|p - o| <= sum_{j >= i} max sqrt(a_j^2 + d_j^2)`` (each stage
+    the axis, and ``|p - o| <= sum_{j >= i} max sqrt(a_j^2 + d_j^2) + |t|`` (each stage
     translates by ``(a cos theta, a sin theta, d)`` or ``(a, -d sin alpha, d cos alpha)``,
-    standard or modified).  For a prismatic stage whose ``a``, ``alpha``,
+    standard or modified; ``t`` the origin of the ``[tool]`` transform).  For a prismatic stage whose ``a``, ``alpha``,
     ``theta`` do not hold its variable, ``|J_v,i| = |dd/dq|`` and ``J_w,i = 0``.
     """
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
@@ -614,6 +614,11 @@ def _column_reach(chain: Chain, which: str, i: int) -> float:
             for j in range(i, chain.n):
                 sj = chain.stages[j]
                 reach += upper(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj)
+            # the tool origin's offset from the last D-H frame ([tool]) adds its length
+            tail = [_rationalized(sympy.sympify(e), subs) for e in sympy.Matrix(chain.tool_transform)[:3, 3]]
+            if any(e.free_symbols for e in tail):
+                return math.inf
+            reach += float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in tail)) * (1 + 1e-15), np.inf))
             return float(np.nextafter(rate * reach * (1 + 1e-12), np.inf))
         if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
             return math.inf
