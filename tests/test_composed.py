@@ -194,8 +194,27 @@ def test_bad_shapes_give_the_same_errors_in_both_forms(bad, pattern):
 def test_composed_worst_case_and_derive_say_why(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("KINSENS_CACHE", str(tmp_path))
     chain = _chain(_general(12), "general12")
-    with pytest.raises(kinsens.ChainError, match="certified worst case .* no closed form"):
-        kinsens.worst_case(chain)
+    # no closed form: the value from a local search on the kernels, the bound the triangle inequality
+    w = kinsens.worst_case(chain, budget=1_000_000)
+    assert w.r.method == w.p.method == "triangle"
+    lo = np.array([r[0] for r in chain.ranges])
+    hi = np.array([r[1] for r in chain.ranges])
+    Q = lo + np.random.default_rng(8).random((1500, 12)) * (hi - lo)
+    sr, sp = kinsens.sigma(chain, Q)
+    for value, bound, sampled in ((w.sigma_r, w.bound_r, sr.max()), (w.sigma_p, w.bound_p, sp.max())):
+        assert bound >= value >= sampled * (1 - 1e-12)
+    # sigma_r's bound is sum rho_i |dtheta_i/dq_i| over the revolute stages (unit rates here)
+    rho = np.asarray(chain.rho(), dtype=float)
+    revolute = [i for i, s in enumerate(chain.stages) if s.joint == "revolute"]
+    assert w.bound_r == pytest.approx(rho[revolute].sum(), rel=1e-12)
+    q = np.array([w.q_r[v] for v in chain.variables])
+    assert float(kinsens.sigma(chain, q)[0]) == pytest.approx(w.sigma_r, rel=1e-12)
+    # equal inputs, equal results
+    again = kinsens.worst_case(chain, budget=1_000_000)
+    assert (again.sigma_r, again.sigma_p, again.bound_p, again.work) == (w.sigma_r, w.sigma_p, w.bound_p, w.work)
+    # one active revolute stage: sigma_r = rho everywhere, which the bound reaches: certified
+    one = kinsens.worst_case(chain, [chain.stages[revolute[-1]].name], budget=100_000)
+    assert one.r.certified and one.sigma_r == pytest.approx(rho[revolute[-1]], rel=1e-12)
     path = tmp_path / "g12.toml"
     from kinsens.cli import main
 
@@ -211,6 +230,9 @@ def test_composed_worst_case_and_derive_say_why(tmp_path, monkeypatch, capsys):
     assert main(["derive", str(path)]) == 0
     out = capsys.readouterr().out
     assert "structured (composed) form" in out and out.count("theta =") == 12
+    assert main(["sigma", str(path), "--budget", "200000"]) == 1
+    out = capsys.readouterr().out
+    assert "no closed form: the bound is the triangle inequality" in out
 
 
 @pytest.mark.parametrize(

@@ -136,7 +136,9 @@ class IndexMax:
     method : str
         ``"zero"``, ``"constant"``, ``"gram"`` (sign vectors enumerated, Gram matrix
         symbolic), ``"gram-numeric"`` (Gram matrix formed in interval arithmetic
-        from large column expressions) or ``"first-order"`` (many columns).
+        from large column expressions), ``"first-order"`` (many columns) or
+        ``"triangle"`` (no closed form: the value from a local search on the
+        composed kernels, the bound the triangle inequality of the columns' reach).
     seconds : float
         Wall time.
     work : int
@@ -389,17 +391,20 @@ class _BBResult:
 
 
 def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: _Counter,
-               starts: int = 10, ends: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+               starts: int = 10, ends: np.ndarray | None = None,
+               shares: tuple[float, float, float] = (0.1, 0.2, 0.1), max_seeds: int = 4608) -> tuple[float, np.ndarray]:
     """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
     multi-start local search from the best distinct seeds.
 
     Variables flagged in *ends* (the index is convex in them) take seed values
     at the ends of their intervals only, and do not count towards the
-    dimension that calls for a local search.
+    dimension that calls for a local search.  *shares* are the parts of the
+    budget left for the seeds, the local search and the final compass search
+    (the rest is the branch and bound's).
     """
     # seed points take at most a tenth of the budget
     left = max(counter.budget - counter.work, 0.0)
-    room = int(max(64, min(4608, 0.1 * left / counter.unit)))
+    room = int(max(64, min(max_seeds, shares[0] * left / counter.unit)))
     seeds = np.vstack([_seed_grid(lo0, hi0, total=max(room // 9, 27)), _lattice(lo0, hi0, revolute, total=room - room // 9)])
     dims = lo0.size
     if ends is not None and ends.any():
@@ -421,10 +426,10 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         if all(np.max(np.abs(x - c) / np.maximum(hi0 - lo0, 1e-300)) > 0.05 for c in chosen):
             chosen.append(x)
     if dims > 2:  # (in one or two variables the multi-scale compass below suffices)
-        x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=0.2 * left)
+        x, f = _local_search(bounder, np.array(chosen), lo0, hi0, counter, share=shares[1] * left)
         if f > inc:
             inc, inc_q = f, x
-    x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, share=0.1 * left)
+    x, f = _compass(bounder, inc_q, inc, lo0, hi0, counter, share=shares[2] * left)
     if f > inc:
         inc, inc_q = f, x
     return inc, inc_q
@@ -646,6 +651,10 @@ def maximize_index(
     names = chain.resolve_active(active)
     rho_all = np.asarray(chain.rho(names), dtype=float)
     moving = tuple(bool(r > 0) for r in rho_all)
+    from kinsens.model.symbolic import derive
+
+    if not derive(chain, simplify=False).is_closed:
+        return _maximize_composed(chain, which, names, rho_all, work_budget, cap, ranges, t0)
     # the symbolic steps are capped by size; past 60 % of the time cap the rest goes numeric
     prep = _prepare(chain, which, moving, deadline=t0 + 0.6 * cap)
 
@@ -801,6 +810,97 @@ def maximize_prepared(
         stopped_by=stopped_by,
         columns=tuple((prep.labels[i] if prep.labels else chain.stages[prep.stage_of(i)].name) for i in prep.cols),
         at_travel_ends=ends,
+    )
+
+
+class _KernelPoints:
+    """Values of an index at points from the generated kernels (composed chains: no symbolic columns).
+
+    ``point_lower`` returns sigma computed by :func:`kinsens.analysis.sensitivity.sigma`
+    with a relative margin of 1e-12 either side (its rounding); there are no box bounds.
+    """
+
+    #: work units per column and evaluation: a kernel evaluation of sigma costs about this many
+    #: interval evaluations of a column (measured on the reference machine)
+    COST = 8
+
+    def __init__(self, chain: Chain, which: str, names: tuple[str, ...], idx: list[int], q0: np.ndarray, m: int):
+        self.chain, self.names, self.idx, self.q0 = chain, names, idx, q0
+        self.col = 0 if which == "r" else 1
+        self.ns = 1
+        self.unit = self.COST * max(m, 1)
+        self.prep = None
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        from kinsens.analysis.sensitivity import sigma
+
+        Q = np.repeat(self.q0[None, :], C.shape[0], axis=0)
+        Q[:, self.idx] = C
+        v = np.asarray(sigma(self.chain, Q, active=self.names)[self.col], dtype=float).reshape(-1)
+        return v * (1 - 1e-12), v * (1 + 1e-12)
+
+
+def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all: np.ndarray, work_budget: float,
+                       cap: float, ranges: Mapping[str, tuple[float, float]] | None, t0: float) -> IndexMax:
+    """Maximum of one index of a chain with no closed form (composed kernels): method ``"triangle"``.
+
+    The value comes from the seed lattice and the multi-start local search on
+    the generated kernels; the bound is the triangle inequality over the whole
+    box, ``sum_i rho_i b_i`` with ``b_i`` the column's link-length reach
+    (:func:`kinsens.analysis.worstcase.gram._column_reach`), proven from the
+    D-H entries alone.  No branch and bound refines it (there are no symbolic
+    columns to bound over boxes), so the result is certified only when the
+    value reaches that bound.
+    """
+    from kinsens.analysis.worstcase.gram import _column_reach, _rigid_stages
+
+    box = np.asarray(chain.ranges, dtype=float)
+    for var, (lo, hi) in (ranges or {}).items():
+        i = chain.variables.index(var)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"bad range for {var}: {(lo, hi)}")
+        box[i] = (lo, hi)
+    q = 0.5 * (box[:, 0] + box[:, 1])
+    active = [i for i in range(chain.n) if rho_all[i] > 0]
+    if not active:
+        return IndexMax(0.0, 0.0, {v: float(x) for v, x in zip(chain.variables, q)}, True, 0.0, (), (), 0, "zero",
+                        time.perf_counter() - t0)
+    # rigid-motion invariance: the stages at or below the lowest active one move the columns rigidly
+    fixed = set(_rigid_stages(chain, min(active)))
+    idx = [i for i in range(chain.n) if i not in fixed]
+    bounder = _KernelPoints(chain, which, names, idx, q, len(active))
+    counter = _Counter(bounder, work_budget, t0 + cap)
+    searched = tuple(chain.variables[i] for i in idx)
+    work = 0
+    if idx:
+        lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
+        revolute = np.array([chain.stages[i].joint == "revolute" for i in idx])
+        # no branch and bound follows: the whole budget goes to the seeds and the local searches
+        _, x = _incumbent(bounder, lo0, hi0, revolute, counter, shares=(0.3, 0.5, 0.2), max_seeds=20_000)
+        q[idx] = x
+        work = counter.work
+    value = float(bounder.point_lower(q[idx][None, :] if idx else np.zeros((1, 0)))[0][0] / (1 - 1e-12))
+    total = 0.0
+    for i in active:
+        total += float(rho_all[i]) * _column_reach(chain, which, i)
+    bound = max(float(np.nextafter(total * (1 + 4 * len(active) * 2.0**-53), np.inf)), value)
+    gap = (bound - value) / value if value > 0 else (0.0 if bound <= ZERO_BOUND else math.inf)
+    certified = gap <= RTOL
+    stopped_by = "time" if counter.timed_out and not certified else None
+    return IndexMax(
+        value=value,
+        bound=bound,
+        q={v: float(x) for v, x in zip(chain.variables, q)},
+        certified=bool(certified),
+        gap=float(gap),
+        searched=searched,
+        column_dependencies=searched,
+        boxes=0,
+        method="triangle",
+        seconds=time.perf_counter() - t0,
+        work=int(work),
+        stopped_by=stopped_by,
+        columns=tuple(chain.stages[i].name for i in active),
     )
 
 
