@@ -522,6 +522,64 @@ def _stage_code(
     return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps, "eframe": eframe}, free, ops
 
 
+def _motion_code(
+    chain: Chain, model: Model, printer: KernelPrinter
+) -> tuple[list[list[list[str]]], list[dict[str, Any]], set[sympy.Basic]]:
+    """The chain as fixed 4 x 4 matrices between the joints' own motions, for the Jacobian.
+
+    ``base A_0 ... A_{n-1} tool = K_0 M_0 K_1 M_1 ... M_{n-1} K_n`` with ``M_i``
+    the part of stage ``i``'s ``Rz(theta) Tz(d)`` that moves with its variable
+    (``Rz(theta_var)`` or ``Tz(d_var)``; the fixed rest of theta or d commutes
+    with it and joins the next ``K``).  The frame before ``M_i`` has the joint's
+    axis as z and a point on it as origin, so the Jacobian needs only these.
+
+    Returns the printed entries of ``K_0 .. K_n`` (numbers where they hold no
+    parameter), one entry per stage (revolute: the printed half angle
+    ``theta_var / 2`` and its row among the revolute stages; prismatic: the
+    printed ``d_var``), and the free symbols used.
+    """
+    free: set[sympy.Basic] = set()
+
+    def rz(t: sympy.Expr) -> sympy.Matrix:
+        c, s = sympy.cos(t), sympy.sin(t)
+        return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+    def tz(d: sympy.Expr) -> sympy.Matrix:
+        m = sympy.eye(4)
+        m[2, 3] = d
+        return m
+
+    fixed = [sympy.Matrix(chain.base_transform) * sympy.Matrix(model.stages[0].pre)]
+    motions = []
+    row = 0
+    for i, terms in enumerate(model.stages):
+        q = chain.stages[i].symbol
+        after = sympy.Matrix(terms.post)
+        after = after * (sympy.Matrix(model.stages[i + 1].pre) if i + 1 < chain.n else sympy.Matrix(chain.tool_transform))
+        if terms.joint == "revolute":
+            rest, moving = terms.theta.as_independent(q, as_Add=True)
+            fixed.append(rz(rest) * tz(terms.d) * after)
+            free |= moving.free_symbols
+            motions.append({"index": i, "revolute": True, "row": row, "half": printer.doprint(moving / 2)})
+            row += 1
+        else:
+            rest, moving = terms.d.as_independent(q, as_Add=True)
+            fixed.append(rz(terms.theta) * tz(rest) * after)
+            free |= moving.free_symbols
+            motions.append({"index": i, "revolute": False, "shift": printer.doprint(moving)})
+
+    def entry(e: sympy.Expr) -> str:
+        nonlocal free
+        e = sympy.sympify(e)
+        if not e.free_symbols:
+            return repr(float(e))
+        free |= e.free_symbols
+        return printer.doprint(e)
+
+    matrices = [[[entry(m[r, c]) for c in range(4)] for r in range(4)] for m in fixed]
+    return matrices, motions, free
+
+
 def _dh_row_outputs(chain: Chain) -> list[tuple[str, sympy.Expr]]:
     """The D-H entries (a, alpha, d, theta) of every stage, as outputs of a generated function."""
     return [(f"{i}, {k}", getattr(st, key)) for i, st in enumerate(chain.stages) for k, key in enumerate(("a", "alpha", "d", "theta"))]
@@ -549,6 +607,8 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
             ends[key].append(step)
             free |= f
             ops += o
+    matrices, motions, f = _motion_code(chain, model, printer)
+    free |= f
     rates = []
     for i, terms in enumerate(model.stages):
         free |= terms.rate.free_symbols
@@ -562,6 +622,9 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
         "variables": [(s.variable, i) for i, s in enumerate(chain.stages) if s.symbol in free],
         "parameters": [name for name, sym in zip(chain.parameters, chain.parameter_symbols) if sym in free],
         "rates": rates,
+        "matrices": matrices,
+        "motions": motions,
+        "n_revolute": sum(1 for m in motions if m["revolute"]),
         "unit_rates": all(r == sympy.Integer(1) for r in (t.rate for t in model.stages)),
         "revolute": [i for i, s in enumerate(chain.stages) if s.joint == "revolute"],
         "prismatic": [i for i, s in enumerate(chain.stages) if s.joint == "prismatic"],
