@@ -297,3 +297,24 @@ def sympy_eye4():
     import sympy
 
     return sympy.ImmutableMatrix(sympy.eye(4))
+
+
+@pytest.mark.parametrize("convention", ["standard", "modified"])
+def test_composed_jacobian_with_parameters_and_rates_equals_the_closed_form(convention):
+    # angles and offsets that are not the bare variable: scaled variables (rates other than 1),
+    # parameters inside the fixed transforms, and a prismatic stage moving against its variable
+    rows = [
+        {"name": "a", "joint": "revolute", "variable": "qa", "a": "l1", "alpha": "t0", "d": "k*l1",
+         "theta": "2*qa + t0/2", "range": ["-1 rad", "1 rad"], "repeatability": "1 urad"},
+        {"name": "b", "joint": "prismatic", "variable": "qb", "a": "0.03", "alpha": "-0.7", "d": "l1 - qb/3",
+         "theta": "t0", "range": ["0 m", "0.1 m"], "repeatability": "1 um"},
+        {"name": "c", "joint": "revolute", "variable": "qc", "a": "0.02", "alpha": "1.1", "d": "0.01",
+         "theta": "-qc", "range": ["-1 rad", "1 rad"], "repeatability": "1 urad"},
+    ]
+    chain = chain_from_rows("rated", rows, parameters={"l1": "1 cm", "t0": "30 deg", "k": "2"}, convention=convention)
+    closed = _module(codegen.render(chain, form="closed"))
+    composed = _module(codegen.render(chain, form="composed"))
+    Q = np.random.default_rng(5).uniform(-1.0, 1.0, (9, chain.n))
+    for params in (None, {"l1": 0.02, "t0": -0.4}):
+        np.testing.assert_allclose(composed["jacobian"](Q, params), closed["jacobian"](Q, params), atol=1e-14)
+        np.testing.assert_allclose(composed["jacobian"](Q[3], params), closed["jacobian"](Q[3], params), atol=1e-14)
