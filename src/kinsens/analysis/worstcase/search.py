@@ -840,6 +840,50 @@ class _KernelPoints:
         return v * (1 - 1e-12), v * (1 + 1e-12)
 
 
+class _Spent(Exception):
+    """The local optimizer's share of the budget is used up."""
+
+
+def _gradient_polish(bounder: Any, x0: np.ndarray, f0: float, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
+                     share: float) -> tuple[float, np.ndarray]:
+    """Bounded quasi-Newton ascent (L-BFGS-B) from *x0* with central-difference gradients (deterministic).
+
+    Each gradient is one batch of ``2 k + 1`` points (steps of 1e-7 of each
+    travel, inside the box); every point evaluated counts against *share* and
+    the best one is kept, so the result is never below ``f0``.
+    """
+    from scipy.optimize import minimize
+
+    k = x0.size
+    step = 1e-7 * np.maximum(hi - lo, 1e-12)
+    limit = counter.work + share
+    best = [f0, np.asarray(x0, dtype=float).copy()]
+
+    def fg(x: np.ndarray) -> tuple[float, np.ndarray]:
+        if counter.work >= limit or counter.out_of_time():
+            raise _Spent
+        x = np.clip(x, lo, hi)
+        up = np.minimum(x + step, hi)
+        dn = np.maximum(x - step, lo)
+        P = np.vstack([x[None, :], np.where(np.eye(k, dtype=bool), up[None, :], x[None, :]),
+                       np.where(np.eye(k, dtype=bool), dn[None, :], x[None, :])])
+        vals, _ = bounder.point_lower(P)
+        counter.add(P.shape[0])
+        j = int(np.argmax(vals))
+        if vals[j] > best[0]:
+            best[0], best[1] = float(vals[j]), P[j].copy()
+        width = np.where(up > dn, up - dn, 1.0)
+        grad = (vals[1 : k + 1] - vals[k + 1 :]) / width
+        return -float(vals[0]), -grad
+
+    try:
+        minimize(fg, best[1], jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                 options={"maxiter": 500, "ftol": 1e-15, "gtol": 1e-14})
+    except _Spent:
+        pass
+    return best[0], best[1]
+
+
 def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all: np.ndarray, work_budget: float,
                        cap: float, ranges: Mapping[str, tuple[float, float]] | None, t0: float) -> IndexMax:
     """Maximum of one index of a chain with no closed form (composed kernels): method ``"triangle"``.
@@ -876,7 +920,8 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
         lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
         revolute = np.array([chain.stages[i].joint == "revolute" for i in idx])
         # no branch and bound follows: the whole budget goes to the seeds and the local searches
-        _, x = _incumbent(bounder, lo0, hi0, revolute, counter, shares=(0.3, 0.5, 0.2), max_seeds=20_000)
+        f, x = _incumbent(bounder, lo0, hi0, revolute, counter, shares=(0.25, 0.25, 0.1), max_seeds=20_000)
+        f, x = _gradient_polish(bounder, x, f, lo0, hi0, counter, share=max(counter.budget - counter.work, 0.0))
         q[idx] = x
         work = counter.work
     value = float(bounder.point_lower(q[idx][None, :] if idx else np.zeros((1, 0)))[0][0] / (1 - 1e-12))
