@@ -304,6 +304,33 @@ def _check_names(chain: Chain) -> None:
     assert isinstance(chain.name, str) and '"' not in chain.name and "\\" not in chain.name and "\n" not in chain.name
 
 
+def _half_angle(exprs: list[sympy.Expr], variables: frozenset[sympy.Symbol]) -> list[sympy.Expr]:
+    """*exprs* with ``sin(u)``, ``cos(u)`` of joint-dependent angles written through ``t = tan(u / 2)``.
+
+    ``sin u = 2 t / (1 + t^2)`` and ``cos u = 1 - 2 t^2 / (1 + t^2)`` are exact
+    identities (u = pi, where t is the largest finite tangent, gives sin u of
+    order 1e-16 and cos u = -1, as the functions do); numpy's float64 tangent is
+    vectorized where its sine and cosine are scalar loops, so one tangent per
+    angle (shared by cse) costs less than a sine and a cosine.  Angles of
+    constants and parameters keep their sine and cosine (evaluated once per call).
+    """
+    angles: dict[sympy.Expr, tuple[sympy.Expr, sympy.Expr]] = {}
+    for e in exprs:
+        for atom in e.atoms(sympy.sin, sympy.cos):
+            u = atom.args[0]
+            if u.free_symbols & variables and u not in angles:
+                t = sympy.tan(u / 2)
+                w = 1 / (1 + t**2)
+                angles[u] = (2 * t * w, 1 - 2 * t**2 * w)
+    if not angles:
+        return exprs
+    mapping: dict[sympy.Expr, sympy.Expr] = {}
+    for u, (sin_u, cos_u) in angles.items():
+        mapping[sympy.sin(u)] = sin_u
+        mapping[sympy.cos(u)] = cos_u
+    return [e.xreplace(mapping) for e in exprs]
+
+
 def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sympy.Expr]]) -> dict[str, Any]:
     """One cse pass over the outputs of one function, printed.
 
@@ -311,7 +338,7 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
     variables (evaluated per block of configurations) and those that do not
     (evaluated once per call, from the parameters and half-widths).
     """
-    exprs = [sympy.sympify(e) for _, e in outputs]
+    exprs = _half_angle([sympy.sympify(e) for _, e in outputs], frozenset(chain.symbols))
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_x"), order="canonical")
     varying: set[sympy.Basic] = set(chain.symbols)
     fixed_temps, block_temps = [], []
