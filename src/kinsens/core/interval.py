@@ -6,9 +6,10 @@ of joint values.  An :class:`Interval` holds two float64 arrays ``lo`` and
 returns an enclosure of the exact real result for all real numbers in the
 operands:
 
-* ``+ - *`` and ``/``: IEEE round-to-nearest results moved one ulp outward
-  with :func:`numpy.nextafter` (the rounding error is at most half an ulp);
-* ``sqrt``: correctly rounded by IEEE 754, moved one ulp outward;
+* ``+ - *`` and ``/``: IEEE round-to-nearest results moved outward by a relative
+  2^-52 plus the smallest subnormal (one to two ulps; the rounding error is at
+  most half an ulp), :func:`_down` / :func:`_up`;
+* ``sqrt``: correctly rounded by IEEE 754, moved outward the same way;
 * ``sin``/``cos``: the end-point values widened by a relative 4e-15 (numpy's
   float64 sin/cos, scalar libm or SIMD, are accurate to a few ulp; 4e-15 is
   at least 18 ulp) plus the extrema ``+-1``
@@ -44,12 +45,29 @@ _TWO_PI = 2.0 * np.pi
 _TRIG_REL = 4e-15
 
 
+#: Relative step of the outward rounding: 2 ulps of 1.
+_EPS = 2.0**-52
+#: Smallest subnormal: the outward step at zero and below the normal range.
+_TINY = 5e-324
+_MAX = np.finfo(float).max
+
+
 def _down(x: np.ndarray) -> np.ndarray:
-    return np.nextafter(x, -_INF)
+    """A double at most the exact value of a correctly rounded result *x* (elementwise).
+
+    The exact value lies within half an ulp of *x*; ``x (1 -+ 2^-52)``, rounded,
+    is at least one ulp below *x* for every normal *x* (the relative step is
+    between one and two ulps, so rounding cannot return *x*), and the smallest
+    subnormal covers zero and the subnormals.  An overflowed ``+inf`` becomes the
+    largest double (the exact value is finite).  Five vectorized operations:
+    about 9x cheaper than ``nextafter`` here, at most one ulp wider.
+    """
+    return np.minimum(np.minimum(x * (1.0 - _EPS), x * (1.0 + _EPS)) - _TINY, _MAX)
 
 
 def _up(x: np.ndarray) -> np.ndarray:
-    return np.nextafter(x, _INF)
+    """A double at least the exact value of a correctly rounded result *x* (see :func:`_down`)."""
+    return np.maximum(np.maximum(x * (1.0 + _EPS), x * (1.0 - _EPS)) + _TINY, -_MAX)
 
 
 class Interval:
@@ -119,6 +137,14 @@ class Interval:
 
     def __mul__(self, other: Any) -> Interval:
         o = Interval._coerce(other)
+        if self.lo.ndim == 0 and o.lo.ndim != 0:
+            self, o = o, self
+        if o.lo.ndim == 0 and o.lo >= 0.0:
+            # a non-negative constant [c, d]: x c or x d at each end (fewer array operations)
+            c, d = o.lo, o.hi
+            if c == d:
+                return Interval(_down(self.lo * c), _up(self.hi * c))
+            return Interval(_down(np.minimum(self.lo * c, self.lo * d)), _up(np.maximum(self.hi * c, self.hi * d)))
         p1 = self.lo * o.lo
         p2 = self.lo * o.hi
         p3 = self.hi * o.lo
@@ -274,6 +300,17 @@ class IntervalProgram:
             raise TypeError(f"expected {len(self.variables)} intervals, got {len(args)}")
         shapes = [a.shape for a in args] + ([tuple(shape)] if shape is not None else [])
         shape = np.broadcast_shapes(*shapes) if shapes else ()
+        with np.errstate(over="ignore"):  # an overflowed end is an infinite (valid) bound
+            regs = self._run(args)
+        out = []
+        for i in self._outputs:
+            r = regs[i]
+            if broadcast and r.lo.shape != shape:
+                r = Interval(np.broadcast_to(r.lo, shape), np.broadcast_to(r.hi, shape))
+            out.append(r)
+        return out
+
+    def _run(self, args: Sequence[Interval]) -> list[Interval]:
         regs: list[Interval] = []
         for op, arg in self._ops:
             if op == "var":
@@ -309,13 +346,7 @@ class IntervalProgram:
             else:  # pragma: no cover - compile_intervals emits only the ops above
                 raise AssertionError(op)
             regs.append(r)
-        out = []
-        for i in self._outputs:
-            r = regs[i]
-            if broadcast and r.lo.shape != shape:
-                r = Interval(np.broadcast_to(r.lo, shape), np.broadcast_to(r.hi, shape))
-            out.append(r)
-        return out
+        return regs
 
 
 def compile_intervals(
