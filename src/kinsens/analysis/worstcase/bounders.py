@@ -242,8 +242,9 @@ class _FirstOrderBounder:
         self.m = len(prep.cols)
         self.rho = rho
         self.ns = 1
-        #: work units per evaluation (columns handled)
-        self.unit = self.m
+        #: work units per evaluation: the columns handled, three times over (the zonotope method at
+        #: the centre costs about that against the interval operations; measured on the reference machine)
+        self.unit = 3 * self.m
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
 
