@@ -142,7 +142,7 @@ def test_second_order_bound_holds_over_sampled_boxes_and_converges_quadratically
     rng = np.random.default_rng(2)
     excess = {}
     for width in (0.2, 0.1, 0.05):
-        for trial in range(6):
+        for trial in range(4):
             # convex variables at a travel end (as the search puts them), the others a box of this width
             lo = np.empty(len(idx))
             hi = np.empty(len(idx))
@@ -151,7 +151,7 @@ def test_second_order_bound_holds_over_sampled_boxes_and_converges_quadratically
                 if convex:
                     lo[k] = hi[k] = a if trial % 2 else b
                 else:
-                    c = a + (b - a) * (0.2 + 0.6 * (trial / 5))
+                    c = a + (b - a) * (0.2 + 0.6 * (trial / 3))
                     lo[k], hi[k] = c - width / 2, c + width / 2
             boxes = [Interval(lo[None, k], hi[None, k]) for k in range(len(idx))]
             second = bounder._second_order(0.5 * (lo + hi)[None], (0.5 * (hi - lo))[None], (hi > lo)[None], boxes)

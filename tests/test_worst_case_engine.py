@@ -345,3 +345,27 @@ def test_the_reach_floor_counts_the_tool_offset():
     for i in range(11):
         assert 0.1 <= _column_reach(chain, "p", i) <= 0.1 * (1 + 1e-9)
         assert _column_reach(chain, "r", i) == 1.0
+
+
+def test_trig_polynomial_derivatives_equal_sympys():
+    # the ring-based chain rule of the Gram preparation against sympy.diff, as functions, at random points
+    import sympy
+
+    from kinsens.analysis.worstcase.gram import _trig_diff
+
+    x, y, d = sympy.symbols("x y d", real=True)
+    exprs = [
+        sympy.sin(x) ** 2 * sympy.cos(y) - sympy.Rational(3, 7) * sympy.cos(x) * sympy.sin(x + y) + d * sympy.sin(2 * x),
+        d**2 * sympy.cos(x - y) + sympy.sin(x) * sympy.cos(x) ** 3 - 5,
+        sympy.cos(y) * d,
+        sympy.sqrt(2 + sympy.sin(x)) * sympy.cos(x),  # not a polynomial in the atoms: sympy.diff
+        sympy.sin(x**2) + x * sympy.cos(x),  # an argument not linear in x: sympy.diff
+    ]
+    rng = np.random.default_rng(1)
+    for e in exprs:
+        for v in (x, y, d):
+            mine, ref = _trig_diff(e, v), sympy.diff(e, v)
+            f, g = sympy.lambdify((x, y, d), mine), sympy.lambdify((x, y, d), ref)
+            for p in rng.uniform(-3, 3, (5, 3)):
+                assert float(f(*p)) == pytest.approx(float(g(*p)), rel=1e-12, abs=1e-12), (e, v)
+    assert _trig_diff(sympy.cos(y) * d, x) == 0

@@ -422,17 +422,21 @@ def _prepare_uncached(
     if time.perf_counter() <= deadline:
         gram, searched, merged = smerge(gram, searched, deadline)
     idx = tuple(chain.variables.index(v) for v in searched)
-    derivs = [sympy.diff(g, syms[v]) for v in searched for g in gram]
+    derivs = [_trig_diff(g, syms[v]) for v in searched for g in gram]
     point = compile_intervals(gram, searched)
     box = compile_intervals(gram + derivs, searched) if searched else None
     symmetries = [ssym(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False) for v in searched]
     # second derivatives for the second-order Taylor bound (capped by size)
     hess_program, hess_pairs = None, ()
     # (in one or two variables the mean-value form converges fast enough: no Hessians)
-    if len(searched) >= 3 and time.perf_counter() <= deadline:
-        k = len(searched)
+    k = len(searched)
+    # a second derivative is about as large as a first one (the estimate runs 5-10 % high on the
+    # suite's arms): skip Hessians estimated past the cap before forming them (they would be dropped)
+    if k >= 3 and sum(sympy.count_ops(d) for d in derivs) * (k + 1) / 2 > 1.1 * MAX_HESSIAN_OPS:
+        k = 0
+    if k >= 3 and time.perf_counter() <= deadline:
         hp = tuple((j, l) for j in range(k) for l in range(j, k))
-        hess = [sympy.diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
+        hess = [_trig_diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
         if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
             hess_program, hess_pairs = compile_intervals(hess, searched), hp
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
@@ -440,6 +444,44 @@ def _prepare_uncached(
                  tuple((chain.variables.index(v), tuple(chain.variables.index(w) for w in ws)) for v, ws in merged.items()),
                  **extra, convex=_convex_flags(entries, searched, syms, merged))
     return prep, True
+
+
+def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
+    """``de/dx`` of a polynomial in the joint variables and in sines and cosines of arguments
+    linear in them, differentiated in a polynomial ring (the chain rule on the trig atoms:
+    ``d sin(u) = cos(u) du``), which skips sympy's assumption queries; anything else goes to
+    :func:`sympy.diff`.  Equal to ``sympy.diff(e, x)`` as a function (tested), not term by term.
+    """
+    if x not in e.free_symbols:
+        return sympy.Integer(0)
+    dummies: dict[sympy.Expr, sympy.Dummy] = {}
+    rates: dict[sympy.Expr, sympy.Expr] = {}
+    for atom in sorted(e.atoms(sympy.sin, sympy.cos), key=sympy.default_sort_key):
+        u = atom.args[0]
+        rate = sympy.diff(u, x)
+        if rate.free_symbols:
+            return sympy.diff(e, x)
+        for f in (sympy.sin, sympy.cos):
+            partner = f(u)
+            if not isinstance(partner, (sympy.sin, sympy.cos)) or partner.args[0] != u:
+                return sympy.diff(e, x)
+            dummies.setdefault(partner, sympy.Dummy())
+        rates[u] = rate
+    rep = e.xreplace(dummies)
+    gens = [*dummies.values(), *sorted(rep.free_symbols - set(dummies.values()), key=sympy.default_sort_key)]
+    try:
+        poly = sympy.Poly(rep, *gens)
+    except sympy.PolynomialError:
+        return sympy.diff(e, x)
+    out = poly.diff(x) if x in gens else sympy.Poly(0, *gens)
+    for atom, d in dummies.items():
+        u = atom.args[0]
+        if rates[u] == 0:
+            continue
+        inner = dummies[sympy.cos(u)] * rates[u] if isinstance(atom, sympy.sin) else -dummies[sympy.sin(u)] * rates[u]
+        out += poly.diff(d) * sympy.Poly(inner, *gens)
+    back = {d: a for a, d in dummies.items()}
+    return out.as_expr().xreplace(back)
 
 
 #: Largest size (operations) of the column entries the affinity test differentiates.
