@@ -593,6 +593,17 @@ def _sigma_values(chain: Chain, q: np.ndarray, active: tuple[str, ...]) -> tuple
     return float(sr), float(sp)
 
 
+def _travel_box(chain: Chain, ranges: Mapping[str, tuple[float, float]] | None) -> np.ndarray:
+    """The box of travels (n, 2), SI, with *ranges* replacing some (what-if studies)."""
+    box = np.asarray(chain.ranges, dtype=float)
+    for var, (lo, hi) in (ranges or {}).items():
+        i = chain.variables.index(var)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"bad range for {var}: {(lo, hi)}")
+        box[i] = (lo, hi)
+    return box
+
+
 def _check_limits(budget: float | None, time_budget: float | None) -> tuple[float, float]:
     work = DEFAULT_WORK / 2 if budget is None else budget
     cap = math.inf if time_budget is None else time_budget
@@ -713,12 +724,7 @@ def maximize_prepared(
     # symbolic work past its deadline went to the numeric path: the result may then depend on timing
     prep_cut = time.perf_counter() > t0 + 0.6 * cap
     rho = rho_all[list(prep.cols)]
-    box = np.asarray(chain.ranges, dtype=float)
-    for var, (lo, hi) in (ranges or {}).items():
-        i = chain.variables.index(var)
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ValueError(f"bad range for {var}: {(lo, hi)}")
-        box[i] = (lo, hi)
+    box = _travel_box(chain, ranges)
     q = 0.5 * (box[:, 0] + box[:, 1])
     boxes = 0
     work = 0
@@ -898,12 +904,7 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
     """
     from kinsens.analysis.worstcase.gram import _column_reach, _rigid_stages
 
-    box = np.asarray(chain.ranges, dtype=float)
-    for var, (lo, hi) in (ranges or {}).items():
-        i = chain.variables.index(var)
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-            raise ValueError(f"bad range for {var}: {(lo, hi)}")
-        box[i] = (lo, hi)
+    box = _travel_box(chain, ranges)
     q = 0.5 * (box[:, 0] + box[:, 1])
     active = [i for i in range(chain.n) if rho_all[i] > 0]
     if not active:
