@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import sympy
 
-__all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "isqrt", "iexp", "ilog"]
+__all__ = ["Interval", "IntervalProgram", "compile_intervals", "isin", "icos", "isqrt", "iexp", "ilog", "round_down", "round_up"]
 
 _INF = np.inf
 _TWO_PI = 2.0 * np.pi
@@ -68,6 +68,11 @@ def _down(x: np.ndarray) -> np.ndarray:
 def _up(x: np.ndarray) -> np.ndarray:
     """A double at least the exact value of a correctly rounded result *x* (see :func:`_down`)."""
     return np.maximum(np.maximum(x * (1.0 + _EPS), x * (1.0 - _EPS)) + _TINY, -_MAX)
+
+
+#: Public names of the outward rounding, for code that rounds its own float results.
+round_down = _down
+round_up = _up
 
 
 class Interval:

@@ -14,6 +14,8 @@ import numpy as np
 
 from kinsens.analysis.worstcase.gram import _Prep
 from kinsens.core.interval import Interval, IntervalProgram
+from kinsens.core.interval import round_down as _down
+from kinsens.core.interval import round_up as _up
 
 _U = 2.0**-53
 
@@ -52,7 +54,7 @@ class _GramBounder:
         err = self.pad * (mag @ self.ca) + 1e-300
         up = hi @ self.cp + lo @ self.cn
         dn = lo @ self.cp + hi @ self.cn
-        return np.nextafter(dn - err, -np.inf), np.nextafter(up + err, np.inf)
+        return _down(dn - err), _up(up + err)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,), broadcast=False)
@@ -94,7 +96,7 @@ class _GramBounder:
         n = lo.shape[0]
         c = 0.5 * (lo + hi)
         c = np.minimum(np.maximum(c, lo), hi)
-        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        h = np.maximum(_up(hi - c), _up(c - lo))
         # one program call for the boxes and their centres (stacked; the derivatives at the centres are unused)
         X = [Interval(np.concatenate([lo[:, j], c[:, j]]), np.concatenate([hi[:, j], c[:, j]])) for j in range(self.k)]
         both = self._gram(self.prep.box_program, X, 2 * n)
@@ -110,7 +112,7 @@ class _GramBounder:
         terms = score.sum(axis=2)
         mv = fc_hi + terms
         # rounding of the k products, the sums and the addition: relative to the magnitudes summed
-        mv = np.nextafter(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300, np.inf)
+        mv = _up(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300)
         ub = np.minimum(fb_hi, mv)
         if getattr(self.prep, "hess_program", None) is not None and self.k:
             need = ub > max(thresh, fc_lo.max())
@@ -264,7 +266,7 @@ class _FirstOrderBounder:
         X = [Interval.point(C[:, j]) for j in range(self.k)]
         ((lo, hi),) = self._J(self.prep.point_program, X, n, 1)
         mid = 0.5 * (lo + hi)
-        rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
+        rad = _up(np.maximum(hi - mid, mid - lo))
         val = _exact_sigma(mid, self.rho)
         slack = (np.sqrt((rad**2).sum(axis=1)) * self.rho[None, :]).sum(axis=1)
         return val * (1 - 1e-12) - slack, val * (1 + 1e-12) + slack
@@ -275,7 +277,7 @@ class _FirstOrderBounder:
     def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = lo.shape[0]
         c = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
-        h = np.maximum(np.nextafter(hi - c, np.inf), np.nextafter(c - lo, np.inf))
+        h = np.maximum(_up(hi - c), _up(c - lo))
         Xb = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
         blocks = self._J(self.prep.box_program, Xb, n, 1 + self.k)
         # triangle inequality over the box: sum_i rho_i max |J_i[B]| (interval enclosure of each norm)
@@ -327,7 +329,7 @@ class _FirstOrderBounder:
         mids = [0.5 * (lo + hi) for lo, hi in blocks]
         rad = np.zeros_like(mids[0])
         for j, (lo, hi) in enumerate(blocks):
-            r = np.nextafter(np.maximum(hi - mids[j], mids[j] - lo), np.inf)
+            r = _up(np.maximum(hi - mids[j], mids[j] - lo))
             rad += r if j == 0 else r * h[:, j - 1, None, None]
         # the remainder over the boxes
         hess = self._J(program, Xb, n, len(pairs))
