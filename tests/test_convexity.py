@@ -31,7 +31,7 @@ from kinsens.analysis.budget import _merge_constant_parallel, _symbolic_columns 
 from kinsens.analysis.sensitivity import max_norm_signs  # noqa: E402
 from kinsens.analysis.worstcase.bounders import _FirstOrderBounder  # noqa: E402
 from kinsens.analysis.worstcase.gram import _prepare, prepare_columns  # noqa: E402
-from kinsens.analysis.worstcase.search import _travel_ends, maximize_index  # noqa: E402
+from kinsens.analysis.worstcase.search import _end_dims, _travel_ends, maximize_index  # noqa: E402
 from kinsens.codegen.kernels import error_jacobian  # noqa: E402
 from kinsens.core.interval import Interval  # noqa: E402
 from kinsens.model.chain import chain_from_rows, error_slots  # noqa: E402
@@ -77,13 +77,13 @@ def test_a_travel_entering_non_linearly_is_not_flagged_and_its_interior_maximum_
 
 def test_travel_end_root_boxes_cover_every_corner_of_the_convex_variables():
     lo, hi = np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 5.0])
-    blo, bhi = _travel_ends(lo, hi, np.array([True, False, True]))
+    blo, bhi = _travel_ends(lo, hi, _end_dims(lo, hi, np.array([True, False, True])))
     assert blo.shape == (4, 3)
     corners = {(a, c) for a, c in zip(blo[:, 0], blo[:, 2])}
     assert corners == {(0.0, 2.0), (0.0, 5.0), (1.0, 2.0), (1.0, 5.0)}
     assert np.array_equal(blo[:, [0, 2]], bhi[:, [0, 2]])
     assert np.all(blo[:, 1] == -1.0) and np.all(bhi[:, 1] == 1.0)
-    blo, bhi = _travel_ends(lo, hi, None)
+    blo, bhi = _travel_ends(lo, hi, _end_dims(lo, hi, None))
     assert np.array_equal(blo, lo[None]) and np.array_equal(bhi, hi[None])
 
 

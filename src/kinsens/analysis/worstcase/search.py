@@ -448,13 +448,14 @@ def _end_dims(lo0: np.ndarray, hi0: np.ndarray, convex: np.ndarray | None) -> np
     return ends
 
 
-def _travel_ends(lo0: np.ndarray, hi0: np.ndarray, convex: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """The root boxes: every combination of the ends of the convex variables' intervals (others whole).
+def _travel_ends(lo0: np.ndarray, hi0: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The root boxes: every combination of the ends of the intervals flagged in *ends* (others whole).
 
-    The index is convex in each such variable, so its maximum over the box is
-    its maximum over these faces: the search loses those dimensions.
+    The index is convex in each such variable (:func:`_end_dims`), so its
+    maximum over the box is its maximum over these faces: the search loses
+    those dimensions.
     """
-    dims = np.flatnonzero(_end_dims(lo0, hi0, convex))
+    dims = np.flatnonzero(ends)
     count = 1 << len(dims)
     lo = np.repeat(lo0[None, :], count, axis=0)
     hi = np.repeat(hi0[None, :], count, axis=0)
@@ -486,7 +487,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     ends = _end_dims(lo0, hi0, convex)
     inc, inc_q = _incumbent(bounder, lo0, hi0, revolute, counter, ends=ends)
     settled = -np.inf
-    Qlo, Qhi = _travel_ends(lo0, hi0, convex)
+    Qlo, Qhi = _travel_ends(lo0, hi0, ends)
     Qmask = np.ones((Qlo.shape[0], bounder.ns), dtype=bool)
     Qub = np.full(Qlo.shape[0], np.inf)
     Qdim = np.zeros(Qlo.shape[0], dtype=int)
