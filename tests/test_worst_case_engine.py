@@ -247,6 +247,34 @@ def test_parallel_axes_are_searched_as_one_sum():
         assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
 
 
+def test_antiparallel_axes_are_searched_as_one_difference():
+    # Jaco's twist of pi between joints 2 and 3: their axes are antiparallel, so J_w's Gram matrix
+    # holds q2 - q3 only (turning both alike changes no angle between the axes)
+    chain = cs.jaco()
+    q = np.array([0.3, 2.0, 1.0, 0.4, -0.7, 0.2])
+    shifted = q + np.array([0.0, 0.5, 0.5, 0.0, 0.0, 0.0])
+    a, b = (float(kinsens.sigma(chain, x)[0]) for x in (q, shifted))
+    assert a == pytest.approx(b, rel=1e-12)
+    r = maximize_index(chain, "r", None, budget=4_000_000)
+    assert r.searched == ("q_j2", "q_j4", "q_j5") and r.certified
+    qr = np.array([r.q[v] for v in chain.variables])
+    assert all(lo <= x <= hi for x, (lo, hi) in zip(qr, chain.ranges))
+    ref, _ = reference_max(chain, "r", None, points=3000, starts=4)
+    assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
+
+
+def test_split_sum_keeps_every_variable_in_its_travel():
+    rng = np.random.default_rng(5)
+    box = np.array([[-1.0, 2.0], [0.5, 3.0], [-2.0, -0.5]])
+    terms = [(0, 1), (1, -1), (2, 1)]
+    lo = -1.0 - 3.0 - 2.0
+    hi = 2.0 - 0.5 - 0.5
+    for t in np.concatenate([rng.uniform(lo, hi, 200), [lo, hi]]):
+        x = search._split_sum(float(t), terms, box)
+        assert np.all(x >= box[:, 0]) and np.all(x <= box[:, 1])
+        assert x[0] - x[1] + x[2] == pytest.approx(t, abs=1e-12)
+
+
 GEAR_TOML = """
 name = "gear"
 [parameters]

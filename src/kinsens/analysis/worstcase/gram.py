@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,8 +55,10 @@ class _Prep:
     #: second derivatives d2M/dq_j dq_l of the Gram entries, (j, l) in hess_pairs, block by block (gram path)
     hess_program: IntervalProgram | None = None
     hess_pairs: tuple[tuple[int, int], ...] = ()
-    #: (chain index of a searched variable, chain indices of the variables it stands for in a sum)
-    merged: tuple[tuple[int, tuple[int, ...]], ...] = ()
+    #: (chain index of a searched variable u, ((chain index of w, sign), ...)): u stands for
+    #: ``u + sum sign_w w`` (sign +1: a sum of parallel axes turning alike, -1: a difference, axes
+    #: turning opposite ways), the ws held at 0 in the Gram entries
+    merged: tuple[tuple[int, tuple[tuple[int, int], ...]], ...] = ()
     #: per candidate column, the stage it belongs to (empty: column i is stage i's, the Jacobian's)
     column_stages: tuple[int, ...] = ()
     #: per candidate column, its name in results (empty: the stage names)
@@ -416,9 +418,10 @@ def _prepare_uncached(
         gfree |= g.free_symbols
     searched = tuple(v for s, v in joint.items() if s in gfree)
     # variables the Gram matrix holds only as a sum (parallel axes: Puma's q2 + q3, UR5's q2 + q3 + q4)
-    # are searched as one: M(u, v) = f(u + v) when dM/du = dM/dv identically, so v is set to 0 and
-    # u spans the sum of both travels
-    merged: dict[str, list[str]] = {}
+    # or a difference (antiparallel axes: Jaco's q2 - q3 in sigma_r) are searched as one:
+    # M(u, v) = f(u + s v) when dM/du = s dM/dv identically (s = +1 or -1), so v is set to 0 and
+    # u spans the range of u + s v
+    merged: dict[str, list[tuple[str, int]]] = {}
     if time.perf_counter() <= deadline:
         gram, searched, merged = smerge(gram, searched, deadline)
     idx = tuple(chain.variables.index(v) for v in searched)
@@ -441,7 +444,7 @@ def _prepare_uncached(
             hess_program, hess_pairs = compile_intervals(hess, searched), hp
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
                  tuple(symmetries), (), hess_program, hess_pairs,
-                 tuple((chain.variables.index(v), tuple(chain.variables.index(w) for w in ws)) for v, ws in merged.items()),
+                 tuple((chain.variables.index(v), tuple((chain.variables.index(w), sg) for w, sg in ws)) for v, ws in merged.items()),
                  **extra, convex=_convex_flags(entries, searched, syms, merged))
     return prep, True
 
@@ -502,7 +505,7 @@ def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
 
 
 def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: dict[str, sympy.Symbol],
-                  merged: dict[str, list[str]] | None = None) -> tuple[bool, ...]:
+                  merged: Mapping[str, Any] | None = None) -> tuple[bool, ...]:
     """Per searched variable, whether the index is convex in it.
 
     With every active column affine in a variable ``x`` (others fixed), each
@@ -510,7 +513,7 @@ def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: 
     convex, and so is their maximum over the sign vectors ``s``: the index's
     maximum over an interval of ``x`` lies at one of its ends.  Linear stages
     give such variables (positions are affine in them, orientations do not
-    depend on them).  A variable standing for a sum is never flagged.
+    depend on them).  A variable standing for a sum or difference is never flagged.
     """
     if sum(sympy.count_ops(e) for e in entries) > MAX_AFFINE_OPS:
         return tuple(False for _ in searched)
@@ -518,32 +521,40 @@ def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: 
     return tuple(v not in merged and _affine_in(entries, syms[v]) for v in searched)
 
 
-def _only_sum(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> bool:
-    """Whether every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives, proven
-    by canonical forms; a size cap proves nothing)."""
-    for g in entries:
-        d = sympy.diff(g, u) - sympy.diff(g, v)
-        if d == 0:
-            continue
-        c = _canonical_or_none(d)
-        if c is None or c != 0:
-            return False
-    return True
+def _sum_sign(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> int:
+    """+1 if every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives),
+    -1 if only through ``u - v`` (opposite ones), else 0; proven by canonical forms (a size cap
+    proves nothing)."""
+    for sign in (1, -1):
+        for g in entries:
+            d = sympy.diff(g, u) - sign * sympy.diff(g, v)
+            if d == 0:
+                continue
+            c = _canonical_or_none(d)
+            if c is None or c != 0:
+                break
+        else:
+            return sign
+    return 0
 
 
 def _merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: dict[str, sympy.Symbol], chain: Chain,
-                holds: Any) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
-    """Merge revolute variables the Gram entries hold only through their sum (``holds(u, v)`` proves it)."""
-    merged: dict[str, list[str]] = {}
+                holds: Any) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[tuple[str, int]]]]:
+    """Merge revolute variables the Gram entries hold only through their sum or difference
+    (``holds(u, v)`` proves it: +1, -1 or 0); *u* then stands for ``u + sign v`` and *v* is set to 0."""
+    merged: dict[str, list[tuple[str, int]]] = {}
     rev = [v for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
     gone: set[str] = set()
     for a, u in enumerate(rev):
         if u in gone:
             continue
         for v in rev[a + 1 :]:
-            if v not in gone and holds(u, v):
+            if v in gone:
+                continue
+            sign = holds(u, v)
+            if sign:
                 gram = [g.xreplace({syms[v]: sympy.Integer(0)}) for g in gram]
-                merged.setdefault(u, []).append(v)
+                merged.setdefault(u, []).append((v, sign))
                 gone.add(v)
     return gram, tuple(v for v in searched if v not in gone), merged
 
@@ -600,20 +611,20 @@ def _structure_gram(
                 memo[v] = (_gram_symmetry(ents, pairs, len(scols), x, x + sympy.pi), _gram_symmetry(ents, pairs, len(scols), x, -x))
         return memo[v]
 
-    sums: dict[tuple[str, str], bool] = {}
+    sums: dict[tuple[str, str], int] = {}
 
-    def merge(vgram: list[sympy.Expr], searched: tuple[str, ...], dl: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[str]]]:
+    def merge(vgram: list[sympy.Expr], searched: tuple[str, ...], dl: float) -> tuple[list[sympy.Expr], tuple[str, ...], dict[str, list[tuple[str, int]]]]:
         # which pairs the structure's Gram entries hold only as a sum is proven once (parameters
         # symbolic: it then holds for every value and every subset of the columns)
         ents = [e for e in entries if e is not None]
         if len(ents) < len(entries):
             return vgram, searched, {}
 
-        def holds(u: str, v: str) -> bool:
+        def holds(u: str, v: str) -> int:
             if (u, v) not in sums:
                 if time.perf_counter() > dl:
-                    return False
-                sums[(u, v)] = _only_sum(ents, syms[u], syms[v])
+                    return 0
+                sums[(u, v)] = _sum_sign(ents, syms[u], syms[v])
             return sums[(u, v)]
 
         return _merge_sums(vgram, searched, syms, chain, holds)

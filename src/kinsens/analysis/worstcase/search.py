@@ -750,12 +750,12 @@ def maximize_prepared(
         else:
             idx = list(prep.searched_idx)
             lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
-            # a variable standing for a sum spans the sum of the travels
+            # a variable standing for u + sum s_w w spans the range of that sum
             merged = dict(getattr(prep, "merged", ()))
             for k, i in enumerate(idx):
-                for w in merged.get(i, ()):
-                    lo0[k] += box[w, 0]
-                    hi0[k] += box[w, 1]
+                for w, sg in merged.get(i, ()):
+                    lo0[k] += min(sg * box[w, 0], sg * box[w, 1])
+                    hi0[k] += max(sg * box[w, 0], sg * box[w, 1])
             # symmetries of the Gram matrix shrink the box without changing the maximum
             for k, (shift_pi, even) in enumerate(prep.symmetries):
                 lo0[k], hi0[k] = _reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even)
@@ -774,12 +774,7 @@ def maximize_prepared(
             q[idx] = res.q
             for k, i in enumerate(idx):
                 if i in merged:
-                    # split the sum over the merged variables, each inside its travel
-                    group = [i, *merged[i]]
-                    rest = float(res.q[k]) - float(sum(box[g, 0] for g in group))
-                    for g in group:
-                        q[g] = box[g, 0] + min(max(rest, 0.0), box[g, 1] - box[g, 0])
-                        rest -= q[g] - box[g, 0]
+                    q[[i, *(w for w, _ in merged[i])]] = _split_sum(float(res.q[k]), [(i, 1), *merged[i]], box)
             lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, res.work, res.stopped_by
     if sq:
         lower_s = math.sqrt(max(lower, 0.0))
@@ -818,6 +813,20 @@ def maximize_prepared(
         columns=tuple((prep.labels[i] if prep.labels else chain.stages[prep.stage_of(i)].name) for i in prep.cols),
         at_travel_ends=ends,
     )
+
+
+def _split_sum(t: float, terms: list[tuple[int, int]], box: np.ndarray) -> np.ndarray:
+    """Values of the variables ``(i, s_i)`` of *terms*, each inside its travel, with ``sum s_i q_i = t``
+    (clipped to the reachable range): every term starts at its smallest contribution and takes what
+    is left of ``t`` in turn."""
+    los = [min(sg * box[i, 0], sg * box[i, 1]) for i, sg in terms]
+    rest = t - sum(los)
+    out = np.empty(len(terms))
+    for n, ((i, sg), low) in enumerate(zip(terms, los)):
+        take = min(max(rest, 0.0), float(box[i, 1] - box[i, 0]))
+        out[n] = sg * (low + take)
+        rest -= take
+    return out
 
 
 class _KernelPoints:
