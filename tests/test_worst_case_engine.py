@@ -263,6 +263,53 @@ def test_antiparallel_axes_are_searched_as_one_difference():
     assert r.value >= ref * (1 - 1e-9) and r.bound >= ref
 
 
+def test_monotone_boxes_are_dropped_but_a_maximum_at_a_travel_end_is_kept(monkeypatch):
+    # short travels put the maxima at travel ends, where sigma is monotone: boxes inside are
+    # dropped by the monotonicity test, boxes on the domain's faces must not be
+    from kinsens.analysis.worstcase import bounders
+
+    chain = cs.rrpr(("pi/5", "-pi/3", "pi/8", "0"))
+    ranges = {"q_r2": (0.2, 0.6), "q_r4": (-0.3, 0.1)}
+    fired = []
+    orig = bounders._GramBounder.boxes
+
+    def spy(self, lo, hi, *a, **k):
+        out = orig(self, lo, hi, *a, **k)
+        fired.append(int(np.count_nonzero(self.last_mono)))
+        return out
+
+    monkeypatch.setattr(bounders._GramBounder, "boxes", spy)
+    box = np.array(chain.ranges, dtype=float)
+    for v, (a, b) in ranges.items():
+        box[chain.variables.index(v)] = (a, b)
+    rng = np.random.default_rng(3)
+    Q = box[:, 0] + rng.random((20000, chain.n)) * (box[:, 1] - box[:, 0])
+    corners = np.array(list(itertools.product(*box)))
+    Q = np.vstack([Q, corners])
+    for which, col in (("r", 0), ("p", 1)):
+        fired.clear()
+        r = maximize_index(chain, which, None, budget=2_000_000, ranges=ranges)
+        ref = float(np.max(kinsens.sigma(chain, Q)[col]))
+        assert r.certified and r.value >= ref * (1 - 1e-12) and r.bound >= ref
+        assert sum(fired) > 0
+        q = np.array([r.q[v] for v in chain.variables])
+        assert np.all(q >= box[:, 0]) and np.all(q <= box[:, 1])
+    # the bound alone, from a search that gets no help from seeds or local searches (a value at
+    # the domain's centre only): the boxes at the travel ends must keep the maximum
+    def centre_only(b, lo, hi, *a, **k):
+        c = 0.5 * (lo + hi)
+        return float(b.point_lower(c[None, :])[0][0]), c
+
+    monkeypatch.setattr(search, "_incumbent", centre_only)
+    monkeypatch.setattr(search, "_compass", lambda b, x, f, *a, **k: (x, f))
+    monkeypatch.setattr(search, "_local_search", lambda b, x, *a, **k: (np.atleast_2d(x)[0], -np.inf))
+    for which, col in (("r", 0), ("p", 1)):
+        ref = float(np.max(kinsens.sigma(chain, Q)[col]))
+        r = maximize_index(chain, which, None, budget=2_000_000, ranges=ranges, evaluate=False)
+        assert r.bound >= ref * (1 - 1e-12)
+        assert r.value <= r.bound
+
+
 def test_split_sum_keeps_every_variable_in_its_travel():
     rng = np.random.default_rng(5)
     box = np.array([[-1.0, 2.0], [0.5, 3.0], [-2.0, -0.5]])

@@ -105,10 +105,15 @@ class _GramBounder:
         _, fb_hi = self._combine(glo, ghi)
         fc_lo, fc_hi = self._combine(both[0][0][n:], both[0][1][n:])
         score = np.empty((n, self.ns, self.k))
+        mono = np.zeros((n, self.ns, self.k), dtype=np.int8)
         for j in range(self.k):
             dlo, dhi = blocks[1 + j]
             d_lo, d_hi = self._combine(dlo, dhi)
             score[:, :, j] = np.maximum(np.abs(d_lo), np.abs(d_hi)) * h[:, j : j + 1]
+            mono[:, :, j] = (d_lo > 0).astype(np.int8) - (d_hi < 0).astype(np.int8)
+        #: per box, sign vector and variable: +1 (-1) where F_s is proven strictly increasing
+        #: (decreasing) in the variable over the whole box, else 0 (the monotonicity test)
+        self.last_mono = mono
         terms = score.sum(axis=2)
         mv = fc_hi + terms
         # rounding of the k products, the sums and the addition: relative to the magnitudes summed

@@ -547,6 +547,14 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
         if c_lo[j] > inc:
             inc, inc_q = float(c_lo[j]), cen[j].copy()
         thresh = inc * (1.0 + rtol)
+        mono = getattr(bounder, "last_mono", None)
+        if mono is not None and k:
+            # monotonicity test: where F_s is strictly monotone in a variable over a box whose face in
+            # the rising direction is inside the domain, every point of the box is below a point of
+            # the neighbouring box across that face, so the box cannot hold F_s's maximum: s is
+            # dropped there without its bound (the boxes covering the face keep theirs)
+            inner = ((mono > 0) & (hi < hi0)[:, None, :]) | ((mono < 0) & (lo > lo0)[:, None, :])
+            masks = masks & ~inner.any(axis=2)
         ub = np.where(masks, ub, -np.inf)
         keep = ub > thresh
         dropped = masks & ~keep
