@@ -339,6 +339,27 @@ def test_interrupted_run_keeps_finished_cases_and_resume_skips_them(tmp_path, mo
     assert out.read_text(encoding="utf-8") == reference
 
 
+def test_resume_with_other_search_options_is_refused(tmp_path, monkeypatch, capsys):
+    # results computed with one --budget are not mixed with results of another on --resume
+    path = _write(tmp_path, RESUME)
+    out = tmp_path / "batch.csv"
+    partial = partial_path(out)
+    first = _counting(monkeypatch, stop_after=2)
+    assert cli.main(["batch", str(path), "--budget", "300000"]) == 130
+    assert len(first) == 2 and len(partial.read_text(encoding="utf-8").splitlines()) == 2
+    capsys.readouterr()
+    for other in ([], ["--budget", "400000"], ["--budget", "300000", "--time-limit", "50"]):
+        assert cli.main(["batch", str(path), "--resume", *other]) == 2
+        err = capsys.readouterr().err
+        assert "--budget or --time-limit changed" in err and str(partial) in err and len(err.strip().splitlines()) == 1
+        assert len(partial.read_text(encoding="utf-8").splitlines()) == 2 and not out.exists()
+    monkeypatch.undo()
+    second = _counting(monkeypatch)
+    assert cli.main(["batch", str(path), "--resume", "--budget", "300000"]) == 0
+    assert "6 cases (4 computed, 2 resumed)" in capsys.readouterr().out
+    assert len(second) == 4 and not partial.exists()
+
+
 def test_resume_with_nothing_to_resume_runs_everything(tmp_path, monkeypatch):
     path = _write(tmp_path, RESUME)
     calls = _counting(monkeypatch)

@@ -879,6 +879,16 @@ def _read_partial(path: Path, n_cases: int) -> dict[str, dict[str, Any]]:
     return done
 
 
+def _record_key(case_key: str, options: Mapping[str, Any]) -> str:
+    """The key of a case's record in the progress file: the case's own key, qualified by the
+    search options (``--budget``, ``--time-limit``) when any is given, so a run resumed with
+    other options does not take results computed with different ones."""
+    if not options:
+        return case_key
+    data = [case_key, sorted((k, repr(float(v))) for k, v in options.items())]
+    return hashlib.sha256(json.dumps(data, separators=(",", ":")).encode()).hexdigest()[:32]
+
+
 def _partial_line(key: str, result: Mapping[str, Any]) -> str:
     return json.dumps({"key": key, "result": dict(result)}, separators=(",", ":"), allow_nan=False) + "\n"
 
@@ -1101,17 +1111,20 @@ class _Progress:
 class _Recorder:
     """Collects results, appending each to the progress file as it arrives."""
 
-    def __init__(self, batch: Batch, partial: Path | None, resumed: Mapping[str, Mapping[str, Any]], bar: Any):
+    def __init__(self, batch: Batch, partial: Path | None, resumed: Mapping[str, Mapping[str, Any]], bar: Any,
+                 options: Mapping[str, Any] | None = None):
         self.batch = batch
+        self.options = dict(options or {})
         self.bar = bar
         self.results = _Results(len(batch.cases))
         self.partial = partial
         kept: dict[str, Mapping[str, Any]] = {}
         if resumed:
             for case in batch.cases:
-                if case.key in resumed:
-                    self.results[case.index] = resumed[case.key]
-                    kept[case.key] = resumed[case.key]
+                key = _record_key(case.key, self.options)
+                if key in resumed:
+                    self.results[case.index] = resumed[key]
+                    kept[key] = resumed[key]
         # rewrite the progress file with the valid entries only, so appending
         # after a line cut short by an interruption stays readable
         self.fh: Any = None
@@ -1130,7 +1143,7 @@ class _Recorder:
                 raise KinsensError(f"{self.batch.file}: case {index} ({_describe(case)}): {payload}")
             self.results[index] = payload
             try:
-                line = _partial_line(case.key, payload)
+                line = _partial_line(_record_key(case.key, self.options), payload)
                 if self.fh is not None:
                     self.fh.write(line)
                     self.fh.flush()
@@ -1549,15 +1562,16 @@ def execute_cases(
     finished = _read_partial(partial, n) if partial is not None else {}
     if partial is not None:
         check_output(partial)
+    options = _evaluator[1] if isinstance(_evaluator, tuple) else {}
     if finished:
         matched = 0
         for case in batch.cases:
-            if case.key in finished:
+            if _record_key(case.key, options) in finished:
                 matched += 1
         if matched != len(finished):
             raise UsageError(
                 f"progress file {partial} holds {len(finished) - matched} records of cases that are not in this batch "
-                f"(was the batch file changed?): delete it (rm {partial}) to start over"
+                f"(was the batch file, --budget or --time-limit changed?): delete it (rm {partial}) to start over"
             )
     if finished and not resume:
         raise UsageError(
@@ -1626,7 +1640,7 @@ def _run(
     else:
         where = f"{workers} worker processes"
     try:
-        rec = _Recorder(batch, partial, resumed, bar)
+        rec = _Recorder(batch, partial, resumed, bar, _evaluator[1] if isinstance(_evaluator, tuple) else None)
         resumed_count = len(rec.results)
         todo = n - resumed_count
         done = rec.results.__contains__
