@@ -166,3 +166,24 @@ def test_identifiers(name):
 )
 def test_not_identifiers(name):
     assert not is_identifier(name)
+
+
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("9 cm**2/(1 cm)", sympy.Rational(9, 100)),  # 9 square centimetres over 1 cm
+        ("(9 cm)**2/(1 cm)", sympy.Rational(81, 100)),
+        ("-3 mm**2/(1 mm)", sympy.Rational(-3, 1000)),
+        ("1/2 mm", sympy.Rational(1, 2000)),  # half a millimetre, as pint reads it
+        ("2 * 3 mm", sympy.Rational(3, 500)),
+        ("1_000 mm - 1e-3 m", sympy.Rational(999, 1000)),
+    ],
+)
+def test_a_unit_binds_like_a_name(text, value):
+    assert parse_expression(text, [], dimension="length") == value
+
+
+def test_messages_show_quantities_as_written():
+    with pytest.raises(ChainError) as info:
+        parse_expression("l1 + 3 deg", ["l1"], dimension="length", dimensions={"l1": (1, 0)})
+    assert "3 deg" in str(info.value) and "__kq" not in str(info.value)

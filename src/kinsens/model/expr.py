@@ -7,7 +7,8 @@ whitelist straight into sympy objects.  Text from a file never reaches
 
 Grammar accepted: numbers (int or decimal literals, kept exact as rationals),
 quantities (a number followed by one unit name, ``35 mm``, ``-90 deg``,
-``0.5 in``: exact SI values), ``pi``, the names the caller allows,
+``0.5 in``: exact SI values; the unit binds as a name does, so ``9 cm**2``
+is 9 square centimetres), ``pi``, the names the caller allows,
 ``+ - * / **``, parentheses, unary signs and the functions ``sin``, ``cos``
 and ``sqrt`` of one argument.  Everything else (other calls, attributes,
 subscripts, strings, lambdas, comparisons, ...) is rejected with a
@@ -160,7 +161,7 @@ def parse_expression(
         raise fail("expression contains a NUL character")
     allowed = set(allowed)
     dims: dict[str, Dim] = {k: _norm(v) for k, v in (dimensions or {}).items()}
-    source, quantities = _substitute_quantities(text.strip(), allowed, fail)
+    source, quantities, spelled = _substitute_quantities(text.strip(), allowed, fail)
     source = source.strip()
     try:
         with warnings.catch_warnings():
@@ -185,6 +186,8 @@ def parse_expression(
 
     def segment(node: ast.AST) -> str:
         piece = ast.get_source_segment(source, node) or "?"
+        for substituted, written in spelled.items():
+            piece = piece.replace(substituted, written)
         for name, (_, _, written) in quantities.items():
             piece = piece.replace(name, written)
         return piece
@@ -348,16 +351,23 @@ def _terms(node: ast.AST) -> list[ast.AST]:
     return [node]
 
 
-def _substitute_quantities(text: str, allowed: set[str], fail) -> tuple[str, dict[str, tuple[sympy.Expr, Dim, str]]]:
-    """Replace every ``number unit`` in *text* by a placeholder name.
+def _substitute_quantities(
+    text: str, allowed: set[str], fail
+) -> tuple[str, dict[str, tuple[sympy.Expr, Dim, str]], dict[str, str]]:
+    """Replace every ``number unit`` in *text* by ``number*placeholder``, the placeholder
+    standing for the unit.
 
-    Returns the new text and ``placeholder -> (exact SI value, dimension,
-    text as written)``.  A number followed by a name that is allowed or
+    The unit binds as a name does, so ``9 cm**2`` is 9 square centimetres and
+    ``1/2 mm`` half a millimetre (as pint reads them), not ``(9 cm)**2``.
+    Returns the new text, ``placeholder -> (exact SI factor of the unit,
+    dimension, unit as written)`` and ``substituted text -> quantity as
+    written`` (for messages).  A number followed by a name that is allowed or
     reserved (``2 pi``) is left alone (the parser then reports the syntax).
     """
     if _PLACEHOLDER in text:
         raise fail(f"names starting with {_PLACEHOLDER!r} are not allowed")
     found: dict[str, tuple[sympy.Expr, Dim, str]] = {}
+    spelled: dict[str, str] = {}
     pieces: list[str] = []
     last = 0
     for match in _QUANTITY_IN_EXPR.finditer(text):
@@ -380,16 +390,14 @@ def _substitute_quantities(text: str, allowed: set[str], fail) -> tuple[str, dic
         if abs(value) > MAX_LITERAL:
             raise fail(f"number larger than {MAX_LITERAL:g}")
         name = f"{_PLACEHOLDER}{len(found)}"
-        found[name] = (
-            sympy.Rational(value.numerator, value.denominator) * factor,
-            LENGTH if kind == "length" else ANGLE,
-            match.group(0).strip(),
-        )
+        found[name] = (factor, LENGTH if kind == "length" else ANGLE, unit)
+        substituted = f"{number}*{name}"
+        spelled[substituted] = match.group(0).strip()
         pieces.append(text[last : match.start()])
-        pieces.append(name)
+        pieces.append(substituted)
         last = match.end()
     pieces.append(text[last:])
-    return "".join(pieces), found
+    return "".join(pieces), found, spelled
 
 
 def _check_size(value: sympy.Expr, fail) -> None:
