@@ -1,6 +1,6 @@
 """Worst-case engine on the suite of issue 11: value, bound, gap, work, seconds, certified per index.
 
-Run: ``PYTHONPATH=src python benchmarks/bench_worst_case.py [--budget WORK] [--time-limit S] [--only LABEL]``
+Run: ``PYTHONPATH=src python benchmarks/bench_worst_case.py [--budget WORK] [--time-limit S] [--only LABEL] [--worst-case]``
 
 Chains: the 3 built-ins with their scenarios and the suite of ``tests/chains_suite.py``
 (published D-H models, constructed stacks, long general chains).  Each index is
@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chains_suite
 
-from kinsens.analysis.worstcase import maximize_index
+from kinsens.analysis.worstcase import DEFAULT_WORK, maximize_index, worst_case
 from kinsens.core.errors import KinsensError
 from kinsens.model.chain import builtin_chains, load_chain
 
@@ -43,6 +43,8 @@ def main() -> int:
     ap.add_argument("--budget", type=float, default=None, help="work budget per index (default: the engine's)")
     ap.add_argument("--time-limit", type=float, default=None, help="wall-clock cap per index, seconds")
     ap.add_argument("--only", default=None, help="run only chains whose label contains this")
+    ap.add_argument("--worst-case", action="store_true",
+                    help="also run worst_case (both indices, its default budget: sigma_p gets what sigma_r leaves)")
     a = ap.parse_args()
     kw = {}
     if a.budget is not None:
@@ -72,6 +74,21 @@ def main() -> int:
             print(f"{label:24s} {sc or 'all'!s:10s} {which:2s} {len(r.columns) or '':>4} "
                   f"{r.value * 1e6:12.6g} {r.bound * 1e6:12.6g} {r.gap:8.1e} {r.work:10,d} "
                   f"{dt:6.2f} {r.stopped_by or '-':>5s} {'yes' if r.certified else 'NO'}", flush=True)
+    if a.worst_case:
+        print(f"\nworst_case (default budget {DEFAULT_WORK:,} for both indices), cold")
+        print(f"{'chain':24s} {'scenario':10s} {'gap_r':>8s} {'gap_p':>8s} {'work':>11s} {'s':>6s} cert")
+        for label, builder, sc in cases():
+            if a.only and a.only not in label:
+                continue
+            try:
+                chain = builder()
+                t = time.perf_counter()
+                w = worst_case(chain, sc, **({"time_budget": a.time_limit} if a.time_limit is not None else {}))
+            except KinsensError as exc:
+                print(f"{label:24s} {sc or 'all'!s:10s} refused: {str(exc)[:80]}")
+                continue
+            print(f"{label:24s} {sc or 'all'!s:10s} {w.r.gap:8.1e} {w.p.gap:8.1e} {w.work:11,d} "
+                  f"{time.perf_counter() - t:6.2f} {'yes' if w.certified else 'NO'}", flush=True)
     return 0
 
 
