@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -161,20 +162,58 @@ def _canonical(e: sympy.Expr) -> sympy.Expr:
     e = e.xreplace(small)
     if _expanded_terms(e, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS:
         raise _TooLarge
-    e = sympy.expand(e)
     angles = sorted({a.args[0] for a in e.atoms(sympy.sin, sympy.cos)}, key=sympy.default_sort_key)
     if not angles:
-        return e
+        return sympy.expand(e)
     if len(angles) > MAX_ANGLES:
         raise _TooLarge
     sines = [sympy.sin(a) for a in angles]
     cosines = [sympy.cos(a) for a in angles]
-    relations = [c**2 + s**2 - 1 for c, s in zip(cosines, sines)]
     try:
-        _, rem = sympy.reduced(e, relations, *cosines, *sines, order="lex")
-    except (sympy.PolynomialError, sympy.polys.polyerrors.PolificationFailed, NotImplementedError):
-        return e
-    return sympy.expand(rem)
+        # expanded in a polynomial ring over the trig atoms (much faster than sympy.expand)
+        poly, surds = _poly(e, [*cosines, *sines])
+    except sympy.PolynomialError:
+        return sympy.expand(e)
+    if any(c.has(*cosines, *sines) for c in poly.coeffs()):
+        return sympy.expand(e)
+    squares = {2 * len(angles) + k: int(surds[d].base) for k, d in enumerate(poly.gens[2 * len(angles):])}
+    return _pythagorean_remainder(poly, len(angles), squares).as_expr().xreplace(surds)
+
+
+def _pythagorean_remainder(poly: sympy.Poly, n: int, squares: Mapping[int, int] | None = None) -> sympy.Poly:
+    """Remainder of *poly* (generators ``cos a_1 .. cos a_n, sin a_1 .. sin a_n``) modulo the
+    ``cos^2 + sin^2 - 1``, lex order with cosines first: every ``cos^k`` with ``k >= 2`` is
+    ``cos^(k mod 2) (1 - sin^2)^(k // 2)`` (binomially).  The relations have coprime leading
+    terms, so they are a Groebner basis and this remainder, that of ``sympy.reduced``, is canonical.
+    *squares* maps the index of a generator standing for ``sqrt(k)`` to ``k`` (``r**2 = k``).
+    """
+    squares = dict(squares or {})
+    out: dict[tuple[int, ...], Any] = {}
+    dom = poly.domain
+    for mon, coeff in poly.rep.to_dict().items():  # native domain elements: no conversions
+        partial: list[tuple[list[int], Any]] = [(list(mon), coeff)]
+        for i in range(n):
+            k = mon[i] // 2
+            if not k:
+                continue
+            nxt = []
+            for m, c in partial:
+                for j in range(k + 1):
+                    m2 = list(m)
+                    m2[i] = mon[i] % 2
+                    m2[n + i] += 2 * j
+                    nxt.append((m2, c * dom.convert((-1) ** j * math.comb(k, j))))
+            partial = nxt
+        for m, c in partial:
+            for g, k in squares.items():
+                if m[g] >= 2:
+                    c = c * dom.convert(k ** (m[g] // 2))
+                    m[g] %= 2
+            key = tuple(m)
+            out[key] = out[key] + c if key in out else c
+    kept = {m: c for m, c in out.items() if c}
+    size = len(poly.gens)
+    return sympy.Poly.new(type(poly.rep).from_dict(kept or {(0,) * size: dom.zero}, size - 1, dom), *poly.gens)
 
 
 def trig_canonical(e: sympy.Expr) -> sympy.Expr:
@@ -377,8 +416,8 @@ def _prepare_uncached(
         searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = compile_intervals(entries + derivs, searched)
-        point = compile_intervals(entries, searched)
+        box = _compile_nested(entries + derivs, searched, chain, syms, deadline, expand=True)
+        point = _compile_nested(entries, searched, chain, syms, deadline, expand=True)
         convex = _convex_flags(entries, searched, syms)
         hess_program, hess_pairs = None, ()
         # the second-order bound of the first-order path: Hessians in the variables the boxes keep
@@ -426,8 +465,9 @@ def _prepare_uncached(
         gram, searched, merged = smerge(gram, searched, deadline)
     idx = tuple(chain.variables.index(v) for v in searched)
     derivs = [_trig_diff(g, syms[v]) for v in searched for g in gram]
-    point = compile_intervals(gram, searched)
-    box = compile_intervals(gram + derivs, searched) if searched else None
+    # compiled in nested harmonic form where shorter (tighter enclosures; derivatives taken before)
+    point = _compile_nested(gram, searched, chain, syms, deadline)
+    box = _compile_nested(gram + derivs, searched, chain, syms, deadline) if searched else None
     symmetries = [ssym(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False) for v in searched]
     # second derivatives for the second-order Taylor bound (capped by size)
     hess_program, hess_pairs = None, ()
@@ -441,12 +481,140 @@ def _prepare_uncached(
         hp = tuple((j, l) for j in range(k) for l in range(j, k))
         hess = [_trig_diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
         if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
-            hess_program, hess_pairs = compile_intervals(hess, searched), hp
+            hess_program, hess_pairs = _compile_nested(hess, searched, chain, syms, deadline), hp
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
                  tuple(symmetries), (), hess_program, hess_pairs,
                  tuple((chain.variables.index(v), tuple((chain.variables.index(w), sg) for w, sg in ws)) for v, ws in merged.items()),
                  **extra, convex=_convex_flags(entries, searched, syms, merged))
     return prep, True
+
+
+@lru_cache(maxsize=None)
+def _harmonics(a: int, b: int) -> tuple[tuple[int, sympy.Rational, sympy.Rational], ...]:
+    """``cos(x)**a sin(x)**b`` as ``sum_h C_h cos(h x) + S_h sin(h x)``: the ``(h, C_h, S_h)``, exact."""
+    half = sympy.Rational(1, 2)
+    cur: dict[int, list[sympy.Expr]] = {0: [sympy.Integer(1), sympy.Integer(0)]}
+    for kind in "c" * a + "s" * b:
+        out: dict[int, list[sympy.Expr]] = {}
+
+        def put(h: int, c: sympy.Expr, sn: sympy.Expr) -> None:
+            if h < 0:  # cos(-h x) = cos(h x), sin(-h x) = -sin(h x)
+                h, sn = -h, -sn
+            slot = out.setdefault(h, [sympy.Integer(0), sympy.Integer(0)])
+            slot[0] += c
+            slot[1] += sn
+
+        for h, (c, sn) in cur.items():
+            if kind == "c":  # cos(hx) cos x, sin(hx) cos x
+                put(h + 1, half * c, half * sn)
+                put(h - 1, half * c, half * sn)
+            else:  # cos(hx) sin x, sin(hx) sin x
+                put(h + 1, -half * sn, half * c)
+                put(h - 1, half * sn, -half * c)
+        cur = out
+    return tuple((h, c, sn) for h, (c, sn) in sorted(cur.items()) if c != 0 or sn != 0)
+
+
+def _nested_terms(terms: dict[tuple[int, ...], sympy.Expr], trig: list[sympy.Symbol], poly: list[sympy.Symbol]) -> sympy.Expr:
+    """The polynomial *terms* (exponents of cos, sin of each *trig* variable, then of each *poly*
+    one -> coefficient) nested: harmonics of the first trig variable times nested rest, and
+    Horner's scheme in the polynomial variables."""
+    if not terms:
+        return sympy.Integer(0)
+    if trig:
+        x = trig[0]
+        groups: dict[tuple[int, int], dict[tuple[int, ...], sympy.Expr]] = {}
+        for mon, coeff in terms.items():
+            for h, c, sn in _harmonics(mon[0], mon[1]):
+                for kind, k in ((0, c), (1, sn)):
+                    if k != 0 and not (h == 0 and kind == 1):
+                        g = groups.setdefault((h, kind), {})
+                        g[mon[2:]] = g.get(mon[2:], sympy.Integer(0)) + k * coeff
+        out = []
+        for (h, kind), inner in sorted(groups.items()):
+            inner = {m: v for m, v in inner.items() if v != 0}
+            if inner:
+                atom = sympy.Integer(1) if h == 0 else (sympy.cos if kind == 0 else sympy.sin)(h * x)
+                out.append(atom * _nested_terms(inner, trig[1:], poly))
+        return sympy.Add(*out)
+    if poly:
+        d = poly[0]
+        by_power: dict[int, dict[tuple[int, ...], sympy.Expr]] = {}
+        for mon, coeff in terms.items():
+            g = by_power.setdefault(mon[0], {})
+            g[mon[1:]] = g.get(mon[1:], sympy.Integer(0)) + coeff
+        res: sympy.Expr = sympy.Integer(0)
+        for power in range(max(by_power), -1, -1):
+            res = res * d + _nested_terms({m: v for m, v in by_power.get(power, {}).items() if v != 0}, [], poly[1:])
+        return res
+    return sympy.Add(*terms.values())
+
+
+def _nested(e: sympy.Expr, trig: Sequence[sympy.Symbol], poly: Sequence[sympy.Symbol]) -> sympy.Expr:
+    """*e* (a polynomial in the sines and cosines of *trig* and in *poly*) in nested harmonic form
+    (*e* itself when it is not such a polynomial).
+
+    ``cos(x)**a sin(x)**b`` products become sums of ``cos(h x)``, ``sin(h x)``
+    (exact product-to-sum identities), each harmonic of the first variable
+    multiplies the nested form of its coefficient, and linear variables go by
+    Horner's scheme.  Every variable then occurs in few places, so interval
+    enclosures are tighter (about 2x for the position Gram matrices of
+    revolute arms); the value is the same.
+    """
+    gens = [f(x) for x in trig for f in (sympy.cos, sympy.sin)] + list(poly)
+    if not gens or not e.free_symbols:
+        return e
+    try:
+        P, surds = _poly(e, gens)
+    except sympy.PolynomialError:
+        return e
+    if any(not g.is_number for g in P.coeffs()):
+        return e  # other functions of the variables in the coefficients: left as they are
+    return _nested_terms(dict(P.terms()), list(trig), [*poly, *surds]).xreplace(surds)
+
+
+def _compile_nested(exprs: Sequence[sympy.Expr], searched: Sequence[str], chain: Chain,
+                    syms: Mapping[str, sympy.Symbol], deadline: float, expand: bool = False) -> IntervalProgram:
+    """The interval program of *exprs* in nested harmonic form (:func:`_nested`) or as they are,
+    whichever is shorter (nesting pays where entries are long products, as in the position
+    Gram matrices of arms; short multilinear entries gain nothing).  Past *deadline* (the
+    preparation's share of the time cap) the expressions are compiled as they are."""
+    trig = [syms[v] for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
+    poly = [syms[v] for v in searched if chain.stages[chain.variables.index(v)].joint != "revolute"]
+    plain = compile_intervals(exprs, searched)
+    if expand:
+        # unexpanded products (the numeric paths): expanded first, within the size cap
+        if any(_expanded_terms(e, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS for e in exprs):
+            return plain
+    forms = []
+    for e in exprs:
+        if time.perf_counter() > deadline:
+            return plain
+        forms.append(_nested(sympy.expand(e) if expand else e, trig, poly))
+    nested = compile_intervals(forms, searched)
+    return nested if len(nested._ops) < len(plain._ops) else plain
+
+
+def _poly(e: sympy.Expr, gens: Sequence[sympy.Expr]) -> tuple[sympy.Poly, dict[sympy.Dummy, sympy.Expr]]:
+    """``sympy.Poly(e, *gens)`` and the square roots of integers it took as generators.
+
+    A coefficient holding ``sqrt(3)`` (60-degree twists) puts sympy in its generic
+    ``EX`` domain, where products run some 40x slower (and an algebraic field
+    converts each coefficient slower still): such square roots become extra
+    generators (dummies appended to *gens*, returned with their values), so the
+    domain stays rational.  Reduce ``r**2`` to its integer where a canonical
+    form is needed (:func:`_pythagorean_remainder`).
+    """
+    poly = sympy.Poly(e, *gens)
+    if poly.domain.is_EX:
+        surds = sorted({a for a in e.atoms(sympy.Pow) if a.base.is_Integer and a.exp == sympy.S.Half},
+                       key=sympy.default_sort_key)
+        if surds:
+            sub = {a: sympy.Dummy() for a in surds}
+            alt = sympy.Poly(e.xreplace(sub), *gens, *sub.values())
+            if not alt.domain.is_EX:
+                return alt, {d: a for a, d in sub.items()}
+    return poly, {}
 
 
 def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
@@ -473,18 +641,19 @@ def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
     rep = e.xreplace(dummies)
     gens = [*dummies.values(), *sorted(rep.free_symbols - set(dummies.values()), key=sympy.default_sort_key)]
     try:
-        poly = sympy.Poly(rep, *gens)
+        poly, surds = _poly(rep, gens)
     except sympy.PolynomialError:
         return sympy.diff(e, x)
-    out = poly.diff(x) if x in gens else sympy.Poly(0, *gens)
+    gens = list(poly.gens)
+    out = poly.diff(x) if x in gens else sympy.Poly(0, *gens, domain=poly.domain)
     for atom, d in dummies.items():
         u = atom.args[0]
         if rates[u] == 0:
             continue
         inner = dummies[sympy.cos(u)] * rates[u] if isinstance(atom, sympy.sin) else -dummies[sympy.sin(u)] * rates[u]
-        out += poly.diff(d) * sympy.Poly(inner, *gens)
+        out += poly.diff(d) * sympy.Poly(inner, *gens, domain=poly.domain)
     back = {d: a for a, d in dummies.items()}
-    return out.as_expr().xreplace(back)
+    return out.as_expr().xreplace(back).xreplace(surds)
 
 
 #: Largest size (operations) of the column entries the affinity test differentiates.
