@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chains_suite
 
-from kinsens.analysis.worstcase import DEFAULT_WORK, maximize_index, worst_case
+from kinsens.analysis.worstcase import DEFAULT_WORK, gram, maximize_index, worst_case
 from kinsens.core.errors import KinsensError
 from kinsens.model.chain import builtin_chains, load_chain
 
@@ -82,6 +82,8 @@ def main() -> int:
                 continue
             try:
                 chain = builder()
+                gram._PREP_CACHE.clear()  # cold: the symbolic preparation counts
+                gram._GRAM_CACHE.clear()
                 t = time.perf_counter()
                 w = worst_case(chain, sc, **({"time_budget": a.time_limit} if a.time_limit is not None else {}))
             except KinsensError as exc:

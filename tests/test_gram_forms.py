@@ -109,3 +109,14 @@ def test_square_roots_become_generators_of_a_rational_ring():
 def test_ur5_position_index_certifies_in_half_the_default_budget():
     r = maximize_index(cs.ur5(), "p", None, budget=8_000_000)
     assert r.certified and r.gap <= 1e-6
+
+
+def test_the_symbolic_gram_cap_follows_the_constants_domain():
+    # rationals and square roots of integers keep the polynomial ring rational: the larger cap
+    assert G._gram_cap([sympy.sqrt(3) * sympy.cos(x) + sympy.sin(sympy.Rational(7, 10)) * L]) == G._SYMBOLIC_GRAM_MAX_OPS
+    # sin(pi/5) is a nested radical: sympy's generic domain, the smaller cap
+    assert G._gram_cap([sympy.sin(sympy.pi / 5) * sympy.cos(x)]) == G._SYMBOLIC_GRAM_MAX_OPS_GENERIC
+    # the 7-stage chain (decimal twists) and Jaco (sqrt(3)) form their position Gram matrices symbolically
+    for chain in (cs.seven_stage(), cs.jaco()):
+        moving = tuple(r > 0 for r in chain.rho(chain.resolve_active(None)))
+        assert G._prepare(chain, "p", moving).method == "gram"

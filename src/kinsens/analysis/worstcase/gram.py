@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -33,8 +33,22 @@ __all__ = ["MAX_ENUMERATED", "trig_canonical"]
 MAX_ENUMERATED = 10
 
 _SIMPLIFY_MAX_OPS = 600
-#: Above this many operations in the active columns the Gram matrix is not formed symbolically.
-_SYMBOLIC_GRAM_MAX_OPS = 600
+#: Above this many operations in the active columns the Gram matrix is not formed symbolically
+#: (when their constants are rationals and square roots of integers; else the lower cap below).
+_SYMBOLIC_GRAM_MAX_OPS = 2000
+#: The cap for columns holding other radicals (``sin(pi/5)``'s nested ones), which leave sympy
+#: in its generic domain, where the symbolic steps run some 40x slower.  (Sines and cosines of
+#: other constants, ``sin(7/10)``, are generators of the polynomial ring like the joints'.)
+_SYMBOLIC_GRAM_MAX_OPS_GENERIC = 600
+
+
+def _gram_cap(exprs: Iterable[sympy.Expr]) -> int:
+    """The size cap of the symbolic Gram matrix for columns *exprs* (see :data:`_SYMBOLIC_GRAM_MAX_OPS`)."""
+    for e in exprs:
+        for a in e.atoms(sympy.Pow):
+            if not a.free_symbols and not (a.base.is_Integer and a.exp == sympy.S.Half):
+                return _SYMBOLIC_GRAM_MAX_OPS_GENERIC
+    return _SYMBOLIC_GRAM_MAX_OPS
 
 
 @dataclass(frozen=True)
@@ -416,8 +430,8 @@ def _prepare_uncached(
         searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
         derivs = [sympy.diff(e, syms[v]) for v in searched for e in entries]
-        box = _compile_nested(entries + derivs, searched, chain, syms, deadline, expand=True)
-        point = _compile_nested(entries, searched, chain, syms, deadline, expand=True)
+        box = compile_intervals(entries + derivs, searched)
+        point = compile_intervals(entries, searched)
         convex = _convex_flags(entries, searched, syms)
         hess_program, hess_pairs = None, ()
         # the second-order bound of the first-order path: Hessians in the variables the boxes keep
@@ -435,7 +449,7 @@ def _prepare_uncached(
 
     if m > MAX_ENUMERATED:
         return numeric("first-order"), True
-    if sum(sympy.count_ops(e) for e in entries) > _SYMBOLIC_GRAM_MAX_OPS:
+    if sum(sympy.count_ops(e) for e in entries) > _gram_cap(entries):
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
         return numeric("gram-numeric"), True
@@ -574,7 +588,7 @@ def _nested(e: sympy.Expr, trig: Sequence[sympy.Symbol], poly: Sequence[sympy.Sy
 
 
 def _compile_nested(exprs: Sequence[sympy.Expr], searched: Sequence[str], chain: Chain,
-                    syms: Mapping[str, sympy.Symbol], deadline: float, expand: bool = False) -> IntervalProgram:
+                    syms: Mapping[str, sympy.Symbol], deadline: float) -> IntervalProgram:
     """The interval program of *exprs* in nested harmonic form (:func:`_nested`) or as they are,
     whichever is shorter (nesting pays where entries are long products, as in the position
     Gram matrices of arms; short multilinear entries gain nothing).  Past *deadline* (the
@@ -582,15 +596,11 @@ def _compile_nested(exprs: Sequence[sympy.Expr], searched: Sequence[str], chain:
     trig = [syms[v] for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
     poly = [syms[v] for v in searched if chain.stages[chain.variables.index(v)].joint != "revolute"]
     plain = compile_intervals(exprs, searched)
-    if expand:
-        # unexpanded products (the numeric paths): expanded first, within the size cap
-        if any(_expanded_terms(e, MAX_CANONICAL_TERMS) > MAX_CANONICAL_TERMS for e in exprs):
-            return plain
     forms = []
     for e in exprs:
         if time.perf_counter() > deadline:
             return plain
-        forms.append(_nested(sympy.expand(e) if expand else e, trig, poly))
+        forms.append(_nested(e, trig, poly))
     nested = compile_intervals(forms, searched)
     return nested if len(nested._ops) < len(plain._ops) else plain
 
@@ -690,15 +700,38 @@ def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: 
     return tuple(v not in merged and _affine_in(entries, syms[v]) for v in searched)
 
 
+def _surely_nonzero(e: sympy.Expr) -> bool:
+    """Whether *e* is proven not identically zero by a rigorous interval evaluation at two fixed
+    points (an enclosure that excludes 0); False proves nothing.  A cheap test before a
+    canonical form: most candidate identities fail it."""
+    names = sorted(e.free_symbols, key=sympy.default_sort_key)
+    if not names:
+        return bool(e != 0)
+    try:
+        program = compile_intervals([e], [n.name for n in names])
+    except ValueError:
+        return False
+    for point in ((0.3141, 0.5772, 0.6931, 1.2021, 0.9159, 1.6180, 0.2718, 1.4142),
+                  (1.0472, -0.4142, 2.2360, -1.7320, 0.1234, -0.9876, 1.9021, -0.5257)):
+        vals = [Interval.point(np.array([point[k % len(point)] * (1 + k // len(point))])) for k in range(len(names))]
+        with np.errstate(all="ignore"):
+            (out,) = program(*vals, shape=(1,))
+        if np.all(out.lo > 0) or np.all(out.hi < 0):
+            return True
+    return False
+
+
 def _sum_sign(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol) -> int:
     """+1 if every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives),
     -1 if only through ``u - v`` (opposite ones), else 0; proven by canonical forms (a size cap
     proves nothing)."""
     for sign in (1, -1):
         for g in entries:
-            d = sympy.diff(g, u) - sign * sympy.diff(g, v)
+            d = _trig_diff(g, u) - sign * _trig_diff(g, v)
             if d == 0:
                 continue
+            if _surely_nonzero(d):
+                break
             c = _canonical_or_none(d)
             if c is None or c != 0:
                 break
@@ -751,7 +784,8 @@ def _structure_gram(
     low = min(column_stages[i] if column_stages else i for i in scols)
     dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in _rigid_stages(chain, low)}
     columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}
-    if len(scols) > MAX_ENUMERATED or sum(sympy.count_ops(e) for c in columns.values() for e in c) > _SYMBOLIC_GRAM_MAX_OPS:
+    if (len(scols) > MAX_ENUMERATED
+            or sum(sympy.count_ops(e) for c in columns.values() for e in c) > _gram_cap(e for c in columns.values() for e in c)):
         _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
         return None
     gram: dict[tuple[int, int], sympy.Expr | None] = {}
@@ -904,9 +938,9 @@ def _gram_symmetry(
         if g == 0:
             continue
         moved = g.xreplace({v: image})
-        if _canonical_or_none(moved - g) == 0:
+        if not _surely_nonzero(moved - g) and _canonical_or_none(moved - g) == 0:
             parity[(i, j)] = 1
-        elif i != j and _canonical_or_none(moved + g) == 0:
+        elif i != j and not _surely_nonzero(moved + g) and _canonical_or_none(moved + g) == 0:
             parity[(i, j)] = -1
         else:
             return False
