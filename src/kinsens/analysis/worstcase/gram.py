@@ -627,6 +627,28 @@ def _poly(e: sympy.Expr, gens: Sequence[sympy.Expr]) -> tuple[sympy.Poly, dict[s
     return poly, {}
 
 
+@lru_cache(maxsize=4096)
+def _trig_ring(e: sympy.Expr) -> tuple[sympy.Poly, tuple[tuple[sympy.Expr, sympy.Dummy], ...], dict[sympy.Dummy, sympy.Expr]] | None:
+    """*e* as a polynomial over dummies for its sines and cosines (with their partners) and its
+    other symbols, with the dummies and the square roots taken as generators; None when it is
+    not such a polynomial.  Cached: an entry is differentiated in every searched variable."""
+    dummies: dict[sympy.Expr, sympy.Dummy] = {}
+    for atom in sorted(e.atoms(sympy.sin, sympy.cos), key=sympy.default_sort_key):
+        u = atom.args[0]
+        for f in (sympy.sin, sympy.cos):
+            partner = f(u)
+            if not isinstance(partner, (sympy.sin, sympy.cos)) or partner.args[0] != u:
+                return None
+            dummies.setdefault(partner, sympy.Dummy())
+    rep = e.xreplace(dummies)
+    gens = [*dummies.values(), *sorted(rep.free_symbols - set(dummies.values()), key=sympy.default_sort_key)]
+    try:
+        poly, surds = _poly(rep, gens)
+    except sympy.PolynomialError:
+        return None
+    return poly, tuple(dummies.items()), surds
+
+
 def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
     """``de/dx`` of a polynomial in the joint variables and in sines and cosines of arguments
     linear in them, differentiated in a polynomial ring (the chain rule on the trig atoms:
@@ -635,34 +657,26 @@ def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
     """
     if x not in e.free_symbols:
         return sympy.Integer(0)
-    dummies: dict[sympy.Expr, sympy.Dummy] = {}
+    ring = _trig_ring(e)
+    if ring is None:
+        return sympy.diff(e, x)
+    poly, pairs, surds = ring
+    dummies = dict(pairs)
     rates: dict[sympy.Expr, sympy.Expr] = {}
-    for atom in sorted(e.atoms(sympy.sin, sympy.cos), key=sympy.default_sort_key):
-        u = atom.args[0]
-        rate = sympy.diff(u, x)
+    for atom, _ in pairs:
+        rate = sympy.diff(atom.args[0], x)
         if rate.free_symbols:
             return sympy.diff(e, x)
-        for f in (sympy.sin, sympy.cos):
-            partner = f(u)
-            if not isinstance(partner, (sympy.sin, sympy.cos)) or partner.args[0] != u:
-                return sympy.diff(e, x)
-            dummies.setdefault(partner, sympy.Dummy())
-        rates[u] = rate
-    rep = e.xreplace(dummies)
-    gens = [*dummies.values(), *sorted(rep.free_symbols - set(dummies.values()), key=sympy.default_sort_key)]
-    try:
-        poly, surds = _poly(rep, gens)
-    except sympy.PolynomialError:
-        return sympy.diff(e, x)
+        rates[atom.args[0]] = rate
     gens = list(poly.gens)
     out = poly.diff(x) if x in gens else sympy.Poly(0, *gens, domain=poly.domain)
-    for atom, d in dummies.items():
+    for atom, d in pairs:
         u = atom.args[0]
         if rates[u] == 0:
             continue
         inner = dummies[sympy.cos(u)] * rates[u] if isinstance(atom, sympy.sin) else -dummies[sympy.sin(u)] * rates[u]
         out += poly.diff(d) * sympy.Poly(inner, *gens, domain=poly.domain)
-    back = {d: a for a, d in dummies.items()}
+    back = {d: a for a, d in pairs}
     return out.as_expr().xreplace(back).xreplace(surds)
 
 
