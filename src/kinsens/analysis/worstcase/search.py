@@ -18,7 +18,11 @@ unsimplified derivation and brought to a canonical form (polynomial in sines
 and cosines reduced modulo ``sin^2 + cos^2 = 1``, :func:`trig_canonical`), so
 identities cancel; the indices depend only on the joint variables left in
 ``M`` (a subset of those of the active columns), so only these are searched;
-the others are set at the middle of their travel.
+the others are set at the middle of their travel.  Variables ``M`` holds only
+as a sum or a difference (parallel or antiparallel axes) are searched as one.
+``M`` and its derivatives are compiled in nested harmonic form (sums of
+``cos(h q)``, ``sin(h q)`` times nested coefficients), where each variable
+occurs in few places, for tighter enclosures.
 
 Branch and bound over the box of searched variables, with, per sub-box ``B``
 (centre ``c``, half-widths ``h``) and sign vector ``s``, the upper bound
@@ -33,7 +37,10 @@ relative gap reaches 1e-6 after about ten levels of subdivision.  Each round
 splits the best boxes in four along the variable contributing most to the
 mean-value term.  Sign vectors whose bound falls within the tolerance of the
 incumbent are dropped for the box and all its children (their largest bound
-is kept for the final bound); boxes with no sign vector left are discarded.
+is kept for the final bound); so are sign vectors whose ``F_s`` is proven
+strictly monotone in a variable over a box whose rising face lies inside the
+domain (the monotonicity test: the maximum lies across that face); boxes with
+no sign vector left are discarded.
 Lower bounds: the rigorous lower end of ``F(c)`` at every box centre, a seed
 grid, and a bounded multi-scale compass search from the best point.  The
 reported value is always ``sigma`` computed at the returned configuration
