@@ -120,3 +120,12 @@ def test_the_symbolic_gram_cap_follows_the_constants_domain():
     for chain in (cs.seven_stage(), cs.jaco()):
         moving = tuple(r > 0 for r in chain.rho(chain.resolve_active(None)))
         assert G._prepare(chain, "p", moving).method == "gram"
+
+
+def test_surely_nonzero_rejects_non_identities_and_never_an_identity():
+    assert G._surely_nonzero(sympy.sin(x) * sympy.cos(y) - sympy.cos(x) * L)
+    assert G._surely_nonzero(sympy.Integer(3))
+    # identities (zero for every value) are never called non-zero, however they are written
+    for e in (sympy.sin(x) ** 2 + sympy.cos(x) ** 2 - 1, sympy.sin(2 * x) - 2 * sympy.sin(x) * sympy.cos(x),
+              L * (sympy.cos(x + y) - sympy.cos(x) * sympy.cos(y) + sympy.sin(x) * sympy.sin(y))):
+        assert not G._surely_nonzero(e)
