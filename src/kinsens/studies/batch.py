@@ -1584,7 +1584,7 @@ def execute_cases(
         quiet.__enter__()
     ok = False
     try:
-        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator, whole_chains)
+        executed = _run(batch, partial, resumed, workers, scheduler, progress, _evaluator, whole_chains, options)
         ok = True
         return executed
     finally:
@@ -1627,8 +1627,10 @@ def _run(
     progress: Any,
     _evaluator: str,
     whole: bool = False,
+    options: Mapping[str, Any] | None = None,
 ) -> Executed:
-    """The rest of :func:`execute_cases`, once the arguments and the progress file are checked."""
+    """The rest of :func:`execute_cases`, once the arguments and the progress file are checked
+    (*options*: the search options that key the progress file's records)."""
     n = len(batch.cases)
     client = _connect(scheduler) if scheduler is not None else None
 
@@ -1640,7 +1642,7 @@ def _run(
     else:
         where = f"{workers} worker processes"
     try:
-        rec = _Recorder(batch, partial, resumed, bar, _evaluator[1] if isinstance(_evaluator, tuple) else None)
+        rec = _Recorder(batch, partial, resumed, bar, options)
         resumed_count = len(rec.results)
         todo = n - resumed_count
         done = rec.results.__contains__

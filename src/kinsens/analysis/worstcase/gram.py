@@ -615,16 +615,14 @@ def _poly(e: sympy.Expr, gens: Sequence[sympy.Expr]) -> tuple[sympy.Poly, dict[s
     domain stays rational.  Reduce ``r**2`` to its integer where a canonical
     form is needed (:func:`_pythagorean_remainder`).
     """
-    poly = sympy.Poly(e, *gens)
-    if poly.domain.is_EX:
-        surds = sorted({a for a in e.atoms(sympy.Pow) if a.base.is_Integer and a.exp == sympy.S.Half},
-                       key=sympy.default_sort_key)
-        if surds:
-            sub = {a: sympy.Dummy() for a in surds}
-            alt = sympy.Poly(e.xreplace(sub), *gens, *sub.values())
-            if not alt.domain.is_EX:
-                return alt, {d: a for a, d in sub.items()}
-    return poly, {}
+    surds = sorted({a for a in e.atoms(sympy.Pow) if a.base.is_Integer and a.exp == sympy.S.Half},
+                   key=sympy.default_sort_key)
+    if surds:  # (tried first: building the EX polynomial only to discard it costs as much again)
+        sub = {a: sympy.Dummy() for a in surds}
+        alt = sympy.Poly(e.xreplace(sub), *gens, *sub.values())
+        if not alt.domain.is_EX:
+            return alt, {d: a for a, d in sub.items()}
+    return sympy.Poly(e, *gens), {}
 
 
 @lru_cache(maxsize=4096)
