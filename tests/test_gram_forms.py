@@ -5,6 +5,7 @@ slow generic domain."""
 
 from __future__ import annotations
 
+import itertools
 import random
 import sys
 from pathlib import Path
@@ -129,3 +130,52 @@ def test_surely_nonzero_rejects_non_identities_and_never_an_identity():
     for e in (sympy.sin(x) ** 2 + sympy.cos(x) ** 2 - 1, sympy.sin(2 * x) - 2 * sympy.sin(x) * sympy.cos(x),
               L * (sympy.cos(x + y) - sympy.cos(x) * sympy.cos(y) + sympy.sin(x) * sympy.sin(y))):
         assert not G._surely_nonzero(e)
+
+
+@pytest.mark.parametrize("builder,which", [(cs.ur5, "p"), (cs.panda, "r"), (cs.stanford, "p")])
+def test_second_order_bound_holds_over_samples_and_tightens_small_boxes(builder, which):
+    # every sign vector's second-order (interval Hessian) bound over a box is above F_s = |J_c (rho s)|^2
+    # at points sampled in the box, F_s evaluated independently from the generated Jacobian kernel;
+    # on small boxes it is tighter than the mean-value form it refines
+    import dataclasses
+
+    import kinsens
+    from kinsens.analysis.worstcase.bounders import _GramBounder
+
+    chain = builder()
+    active = chain.resolve_active(None)
+    rho_all = np.asarray(chain.rho(active), dtype=float)
+    prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
+    assert prep.method == "gram" and prep.hess_program is not None
+    rho = rho_all[list(prep.cols)]
+    taylor = _GramBounder(prep, rho, [])
+    plain = _GramBounder(dataclasses.replace(prep, hess_program=None, hess_pairs=()), rho, [])
+    idx = list(prep.searched_idx)
+    travel = np.array(chain.ranges)[idx]
+    rng = np.random.default_rng(1)
+    rows = slice(3, 6) if which == "r" else slice(0, 3)
+    tighter = 0
+    for width in (0.8, 0.1, 0.01):
+        n = 60
+        c = travel[:, 0] + rng.random((n, len(idx))) * (travel[:, 1] - travel[:, 0])
+        lo, hi = c - width / 2, c + width / 2
+        # one box per call: the bound is computed where F_s may exceed the box's own centre values
+        ub = np.vstack([taylor.boxes(lo[b : b + 1], hi[b : b + 1], np.ones((1, taylor.ns), dtype=bool), -np.inf)[0]
+                        for b in range(n)])
+        ub1 = plain.boxes(lo, hi)[0]
+        assert np.all(ub <= ub1 * (1 + 1e-12) + 1e-300)
+        if width <= 0.1:
+            tighter += int((ub.max(axis=1) < ub1.max(axis=1) * (1 - 1e-9)).sum())
+        # the centre, random points and every corner (where a bound that drops a term fails first)
+        corners = np.array(list(itertools.product((0.0, 1.0), repeat=len(idx))))
+        for t in range(8 + len(corners)):
+            u = (np.full((n, len(idx)), 0.5) if t == 0 else rng.random((n, len(idx))) if t < 8
+                 else np.repeat(corners[t - 8][None, :], n, axis=0))
+            Q = np.zeros((n, chain.n))
+            Q[:, idx] = lo + u * (hi - lo)
+            Jc = np.asarray(kinsens.jacobian(chain, Q))[:, rows, :][:, :, list(prep.cols)]  # (n, 3, m)
+            F = (np.einsum("nim,sm->nsi", Jc, taylor.signs * rho) ** 2).sum(axis=2)  # (n, nS)
+            assert np.all(F <= ub * (1 + 1e-9) + 1e-300), (width, float((F - ub).max()))
+    # the second-order bound is active: the box's bound (its largest over the sign vectors) is tighter
+    # on every small box
+    assert tighter == 120

@@ -139,7 +139,8 @@ class _GramBounder:
         """Second-order Taylor bound of every F_s over the boxes, (n, nS).
 
         ``F(c + d) = F(c) + g(c).d + d^T H(xi) d / 2`` with ``xi`` in the box.  With
-        ``Hm`` the midpoint of the enclosure of ``H(c)`` and ``Hm = V diag(lam) V^T + E``
+        ``Hm`` the midpoint of the enclosure of ``H`` over the box (any fixed
+        symmetric matrix would do; the midpoint makes the remainder smallest) and ``Hm = V diag(lam) V^T + E``
         (a floating eigendecomposition and its residual, both bounded), ``y = V^T d``
         lies in ``|y_i| <= r_i = sum_k |V_ki| h_k``, and the quadratic separates:
         ``max g.d + d^T Hm d / 2 <= sum_i phi(gamma_i, lam_i, r_i) + sum |e_k| h_k +
@@ -148,28 +149,28 @@ class _GramBounder:
         The gap of this bound shrinks with the cube of the box size near a maximum
         (the mean-value form's with the square), flat directions included.
         """
-        k, ns = self.k, self.ns
+        k = self.k
+        # only the (box, sign vector) pairs that need the bound are gathered (never an (n, nS, k, k) array)
+        bi, si = np.nonzero(need)
+        m = bi.size
         # gradients at the centres: rows n.. of the derivative blocks
-        g_lo = np.empty((n, ns, k))
-        g_hi = np.empty((n, ns, k))
+        g_lo = np.empty((m, k))
+        g_hi = np.empty((m, k))
         for j in range(k):
             dlo, dhi = both[1 + j]
             a, b = self._combine(dlo[n:], dhi[n:])
-            g_lo[:, :, j], g_hi[:, :, j] = a, b
-        hblocks = self._gram(self.prep.hess_program, X, 2 * n)
-        HB_lo = np.empty((n, ns, k, k))
-        HB_hi = np.empty((n, ns, k, k))
-        HC_lo = np.empty((n, ns, k, k))
-        HC_hi = np.empty((n, ns, k, k))
+            g_lo[:, j], g_hi[:, j] = a[bi, si], b[bi, si]
+        HB_lo = np.empty((m, k, k))
+        HB_hi = np.empty((m, k, k))
+        # the Hessian over the boxes only: its midpoint is the expansion's quadratic term
+        hblocks = self._gram(self.prep.hess_program, [Interval(x.lo[:n], x.hi[:n]) for x in X], n)
         for (j, l), (blo, bhi) in zip(self.prep.hess_pairs, hblocks):
             a, b = self._combine(blo, bhi)
+            b_lo, b_hi = a[bi, si], b[bi, si]
             for jj, ll in ((j, l), (l, j)):
-                HB_lo[:, :, jj, ll], HB_hi[:, :, jj, ll] = a[:n], b[:n]
-                HC_lo[:, :, jj, ll], HC_hi[:, :, jj, ll] = a[n:], b[n:]
-        bi, si = np.nonzero(need)
-        HB_lo, HB_hi, HC_lo, HC_hi = HB_lo[bi, si], HB_hi[bi, si], HC_lo[bi, si], HC_hi[bi, si]
-        g_lo, g_hi, f0, hs = g_lo[bi, si], g_hi[bi, si], fc_hi[bi, si], h[bi]
-        Hm = 0.5 * (HC_lo + HC_hi)
+                HB_lo[:, jj, ll], HB_hi[:, jj, ll] = b_lo, b_hi
+        f0, hs = fc_hi[bi, si], h[bi]
+        Hm = 0.5 * (HB_lo + HB_hi)
         Hm = 0.5 * (Hm + np.swapaxes(Hm, -1, -2))
         gm = 0.5 * (g_lo + g_hi)
         g_rad = np.maximum(g_hi - gm, gm - g_lo)
@@ -193,6 +194,18 @@ class _GramBounder:
             total = f0 + sum(terms)
             mag = np.abs(f0) + sum(np.abs(t) for t in terms) + (np.abs(gamma) * r).sum(axis=1) + (np.abs(lam) * r**2).sum(axis=1)
             total = total + mag * 1e-10 + 1e-300
+            # the same expansion in the variables' own axes (tighter where the gradient dominates, as
+            # the eigenvector rotation mixes the box's half-widths): per variable, the maximum of
+            # g_k d_k + max(H_kk) d_k^2 / 2 over |d_k| <= h_k, plus the cross terms' magnitudes
+            a = np.diagonal(HB_hi, axis1=1, axis2=2)
+            inside = (a < 0) & (np.abs(gm) <= -a * hs)
+            psi = np.where(inside, gm**2 / (2.0 * np.maximum(-a, 1e-300)), np.abs(gm) * hs + 0.5 * a * hs**2)
+            cross = np.maximum(np.abs(HB_lo), np.abs(HB_hi)) * hh
+            cross = 0.5 * (cross.sum(axis=(1, 2)) - np.trace(cross, axis1=1, axis2=2))
+            axes = [psi.sum(axis=1), (g_rad * hs).sum(axis=1), cross]
+            mag2 = np.abs(f0) + sum(np.abs(t) for t in axes) + (np.abs(gm) * hs).sum(axis=1) + (np.abs(a) * hs**2).sum(axis=1)
+            alt = f0 + sum(axes) + mag2 * 1e-10 + 1e-300
+            total = np.fmin(total, np.where(np.isfinite(alt), alt, np.inf))
         out = np.full(need.shape, np.inf)
         out[bi, si] = np.where(np.isfinite(total), total, np.inf)
         return out
