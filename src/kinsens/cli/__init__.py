@@ -158,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _search_limits(p: argparse.ArgumentParser) -> None:
     """--budget and --time-limit of the worst-case search (sigma, batch)."""
     p.add_argument("--budget", metavar="WORK", type=_non_negative_number, default=None,
-                   help="work units per worst-case search (evaluations x sign vectors; default 16,000,000, "
+                   help="work units per worst-case search (evaluations x sign vectors; default 32,000,000, "
                         "about 10 s on 2 cores); results depend on it, never on timing")
     p.add_argument("--time-limit", metavar="SECONDS", type=_non_negative_number, default=None,
                    help="wall-clock safety cap per worst-case search (default 120 s); a search it cuts short "

@@ -109,7 +109,7 @@ _WAYS = 4
 _ROUND_WORK = 1 << 17
 #: Default work budget of :func:`worst_case` (both indices): box and point evaluations times
 #: the sign vectors enumerated; about 10 s on the reference machine (2 cores) when nothing certifies.
-DEFAULT_WORK = 16_000_000
+DEFAULT_WORK = 32_000_000
 #: Default wall-clock safety cap of :func:`worst_case`, seconds (the work budget normally ends first).
 DEFAULT_TIME_LIMIT: float | None = 120.0
 
