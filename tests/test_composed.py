@@ -203,10 +203,11 @@ def test_composed_worst_case_and_derive_say_why(tmp_path, monkeypatch, capsys):
     sr, sp = kinsens.sigma(chain, Q)
     for value, bound, sampled in ((w.sigma_r, w.bound_r, sr.max()), (w.sigma_p, w.bound_p, sp.max())):
         assert bound >= value >= sampled * (1 - 1e-12)
-    # sigma_r's bound is sum rho_i |dtheta_i/dq_i| over the revolute stages (unit rates here)
+    # sigma_r's bound is at most the triangle inequality sum rho_i |dtheta_i/dq_i| over the revolute
+    # stages (unit rates here), and below it: the grouped triangle inequality (groups with closed forms)
     rho = np.asarray(chain.rho(), dtype=float)
     revolute = [i for i, s in enumerate(chain.stages) if s.joint == "revolute"]
-    assert w.bound_r == pytest.approx(rho[revolute].sum(), rel=1e-12)
+    assert w.bound_r < rho[revolute].sum() * (1 - 0.1)
     q = np.array([w.q_r[v] for v in chain.variables])
     assert float(kinsens.sigma(chain, q)[0]) == pytest.approx(w.sigma_r, rel=1e-12)
     # equal inputs, equal results

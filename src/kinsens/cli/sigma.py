@@ -74,7 +74,8 @@ def _verdict(w: Any) -> str:
         return f"certified (gap <= {RTOL:g})"
     why = {"time": "time limit reached", "work": "budget exhausted"}.get(w.stopped_by or "", "search ended")
     if "triangle" in (w.r.method, w.p.method) and w.stopped_by != "time":
-        # composed chains: no boxes to refine, the bound is the triangle inequality of the columns' reach
+        # composed chains: no boxes to refine, the bound is a triangle inequality (the columns' reach, or
+        # groups of columns searched as chains of their own)
         return (f"not certified: gap {w.gap:.1e} exceeds {RTOL:g} (no closed form: the bound is the triangle "
-                f"inequality of the columns' reach, the value a local search on the kernels)")
+                f"inequality of the columns' reach or of groups of columns, the value a local search on the kernels)")
     return f"not certified: gap {w.gap:.1e} exceeds {RTOL:g} after {w.boxes:,} boxes ({why})"

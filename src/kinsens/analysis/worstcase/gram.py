@@ -878,19 +878,43 @@ def _column_reach(chain: Chain, which: str, i: int) -> float:
             rate = upper(sympy.diff(st.theta, st.symbol), st)
             if which == "r":
                 return rate
-            reach = 0.0
-            for j in range(i, chain.n):
-                sj = chain.stages[j]
-                reach += upper(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj)
-            # the tool origin's offset from the last D-H frame ([tool]) adds its length
-            tail = [_rationalized(sympy.sympify(e), subs) for e in sympy.Matrix(chain.tool_transform)[:3, 3]]
-            if any(e.free_symbols for e in tail):
-                return math.inf
-            reach += float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in tail)) * (1 + 1e-15), np.inf))
-            return float(np.nextafter(rate * reach * (1 + 1e-12), np.inf))
+            return float(np.nextafter(rate * _reach_from(chain, i) * (1 + 1e-12), np.inf))
         if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
             return math.inf
         return 0.0 if which == "r" else upper(sympy.diff(st.d, st.symbol), st)
+    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
+        return math.inf
+
+
+def _reach_from(chain: Chain, i: int) -> float:
+    """A proven upper bound of the distance from D-H frame ``i - 1``'s origin (the base for ``i = 0``)
+    to the tool point over the travels: ``sum_{j >= i} max sqrt(a_j^2 + d_j^2) + |t|`` (inf when
+    an entry holds another stage's variable or is unbounded).
+
+    Stage j moves the point by ``(a cos theta, a sin theta, d)`` (standard) or ``(a, -d sin alpha,
+    d cos alpha)`` (modified) in a rotating frame, ``t`` is the origin of the ``[tool]`` transform.
+    """
+    subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+    try:
+        reach = 0.0
+        for j in range(i, chain.n):
+            sj = chain.stages[j]
+            e = _rationalized(sympy.sympify(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2)), subs)
+            if e.free_symbols - {sj.symbol}:
+                return math.inf
+            prog = compile_intervals([e], (sj.variable,))
+            lo, hi = sj.range
+            (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
+            v = float(max(abs(out.lo[0]), abs(out.hi[0])))
+            if not math.isfinite(v):
+                return math.inf
+            reach += v
+        # the tool origin's offset from the last D-H frame ([tool]) adds its length
+        tail = [_rationalized(sympy.sympify(e), subs) for e in sympy.Matrix(chain.tool_transform)[:3, 3]]
+        if any(e.free_symbols for e in tail):
+            return math.inf
+        reach += float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in tail)) * (1 + 1e-15), np.inf))
+        return float(np.nextafter(reach * (1 + 1e-12), np.inf))
     except (ValueError, TypeError, ZeroDivisionError, OverflowError):
         return math.inf
 

@@ -145,7 +145,8 @@ class IndexMax:
         symbolic), ``"gram-numeric"`` (Gram matrix formed in interval arithmetic
         from large column expressions), ``"first-order"`` (many columns) or
         ``"triangle"`` (no closed form: the value from a local search on the
-        composed kernels, the bound the triangle inequality of the columns' reach).
+        composed kernels, the bound the smaller of the triangle inequality of
+        the columns' reach and the grouped triangle inequality, :func:`_group_floor`).
     seconds : float
         Wall time.
     work : int
@@ -474,7 +475,8 @@ def _travel_ends(lo0: np.ndarray, hi0: np.ndarray, ends: np.ndarray) -> tuple[np
 
 
 def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _Counter, rtol: float,
-                      revolute: np.ndarray | None = None, convex: np.ndarray | None = None) -> _BBResult:
+                      revolute: np.ndarray | None = None, convex: np.ndarray | None = None,
+                      ceiling: float = math.inf) -> _BBResult:
     """Maximize the bounder's objective over the box ``[lo0, hi0]`` (vectorized best-first).
 
     The queue holds boxes with, per box, the sign vectors still alive and the
@@ -485,7 +487,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     dropped bound is kept (``settled``) so the final bound covers everything.
     The search stops when the queue is empty (converged), when the work
     counter reaches its budget (``"work"``: deterministic), or at the
-    wall-clock deadline (``"time"``, a safety cap).
+    wall-clock deadline (``"time"``, a safety cap).  A proven *ceiling* of the
+    objective (from elsewhere) ends the search once the incumbent is within
+    ``rtol`` of it; the caller's bound is then the ceiling.
     """
     k = lo0.size
     if revolute is None:
@@ -506,6 +510,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     stopped_by: str | None = None
     first = True
     while Qub.size:
+        if inc * (1.0 + rtol) >= ceiling:
+            break
         if not first:
             if counter.work >= counter.budget or Qub.size * max(bounder.ns, 8) > 40_000_000:
                 stopped_by = "work"
@@ -746,6 +752,7 @@ def maximize_prepared(
     work = 0
     stopped_by: str | None = None
     floor = math.inf
+    floor_cut = False
     ends: tuple[str, ...] = ()
     if prep.method == "zero":
         lower = bound = 0.0
@@ -783,9 +790,17 @@ def maximize_prepared(
                 # the triangle inequality sum_i rho_i max |J_i| (each maximum certified) is a floor
                 # the bound never exceeds; it gets a tenth of the budget
                 floor = _triangle_floor(prep, rho, box, chain, counter, 0.1 * work_budget)
+                if len(prep.cols) > MAX_ENUMERATED and not prep.column_stages:
+                    # and the grouped triangle inequality (groups of columns searched whole), three tenths
+                    gf = _group_floor(chain, prep.which, rho_all, list(prep.cols), ranges, 0.3 * work_budget,
+                                      counter.deadline)
+                    counter.work += gf.work
+                    floor_cut = gf.timed_out
+                    floor = min(floor, gf.bound)
             convex = np.array(prep.convex, dtype=bool) if len(prep.convex) == len(idx) else None
             ends = tuple(prep.searched[k] for k in np.flatnonzero(_end_dims(lo0, hi0, convex)))
-            res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute, convex)
+            ceiling = floor if not sq or not math.isfinite(floor) else float(np.nextafter(floor * floor, np.inf))
+            res = _branch_and_bound(bounder, lo0, hi0, counter, tol, revolute, convex, ceiling)
             q[idx] = res.q
             for k, i in enumerate(idx):
                 if i in merged:
@@ -810,7 +825,7 @@ def maximize_prepared(
     certified = gap <= RTOL
     if certified:
         stopped_by = None
-    elif prep_cut:
+    elif prep_cut or floor_cut:
         stopped_by = "time"
     return IndexMax(
         value=value,
@@ -920,12 +935,14 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
     """Maximum of one index of a chain with no closed form (composed kernels): method ``"triangle"``.
 
     The value comes from the seed lattice and the multi-start local search on
-    the generated kernels; the bound is the triangle inequality over the whole
-    box, ``sum_i rho_i b_i`` with ``b_i`` the column's link-length reach
-    (:func:`kinsens.analysis.worstcase.gram._column_reach`), proven from the
-    D-H entries alone.  No branch and bound refines it (there are no symbolic
-    columns to bound over boxes), so the result is certified only when the
-    value reaches that bound.
+    the generated kernels; the bound is the smaller of the triangle inequality
+    over the whole box, ``sum_i rho_i b_i`` with ``b_i`` the column's
+    link-length reach (:func:`kinsens.analysis.worstcase.gram._column_reach`),
+    proven from the D-H entries alone, and the grouped triangle inequality
+    (:func:`_group_floor`: groups of stages small enough for closed forms).
+    No branch and bound refines it (there are no symbolic columns to bound
+    over boxes), so the result is certified only when the value reaches that
+    bound.
     """
     from kinsens.analysis.worstcase.gram import _column_reach, _rigid_stages
 
@@ -941,6 +958,14 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
     bounder = _KernelPoints(chain, which, names, idx, q, len(active))
     counter = _Counter(bounder, work_budget, t0 + cap)
     searched = tuple(chain.variables[i] for i in idx)
+    # the grouped triangle inequality (groups small enough for a closed form), three tenths of the budget
+    cols = [i for i in active if which == "p" or chain.stages[i].joint == "revolute"]
+    grouped = math.inf
+    if len(cols) > GROUP_COLUMNS[which]:
+        gf = _group_floor(chain, which, rho_all, cols, ranges, 0.3 * work_budget, t0 + cap)
+        counter.work += gf.work
+        counter.timed_out |= gf.timed_out
+        grouped = gf.bound
     work = 0
     if idx:
         lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
@@ -949,12 +974,12 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
         f, x = _incumbent(bounder, lo0, hi0, revolute, counter, shares=(0.25, 0.25, 0.1), max_seeds=20_000)
         f, x = _gradient_polish(bounder, x, f, lo0, hi0, counter, share=max(counter.budget - counter.work, 0.0))
         q[idx] = x
-        work = counter.work
+    work = counter.work
     value = float(bounder.point_lower(q[idx][None, :] if idx else np.zeros((1, 0)))[0][0] / (1 - 1e-12))
     total = 0.0
     for i in active:
         total += float(rho_all[i]) * _column_reach(chain, which, i)
-    bound = max(float(np.nextafter(total * (1 + 4 * len(active) * 2.0**-53), np.inf)), value)
+    bound = max(min(float(np.nextafter(total * (1 + 4 * len(active) * 2.0**-53), np.inf)), grouped), value)
     gap = (bound - value) / value if value > 0 else (0.0 if bound <= ZERO_BOUND else math.inf)
     certified = gap <= RTOL
     stopped_by = "time" if counter.timed_out and not certified else None
@@ -1005,6 +1030,99 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
         reach = float(rho[c]) * (_column_reach(chain, prep.which, prep.cols[c]) if not prep.column_stages else math.inf)
         total += min(float(np.nextafter(math.sqrt(max(f, 0.0)), np.inf)), float(np.nextafter(reach * (1 + 1e-12), np.inf)))
     return float(np.nextafter(total * (1.0 + 4 * m * 2.0**-53), np.inf))
+
+
+#: Active columns per group of the grouped triangle inequality (chains of more than
+#: MAX_ENUMERATED active columns), per index: small enough for the enumerated, symbolic search to
+#: certify each group within its share.  sigma_p's groups are smaller: each but the last carries
+#: the reach relaxation ``B + R A``, and groups of 3 (2 searched variables) certify in well under a
+#: second where groups of 4-6 need seconds and bound the 12- and 20-stage chains more loosely.
+GROUP_COLUMNS = {"r": 6, "p": 3}
+
+
+def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) -> Chain:
+    """Stages ``a..b`` of *chain* as a chain of their own (base at D-H frame ``a - 1``), with the
+    half-widths *rho_all* (per stage of *chain*) as their repeatabilities.
+
+    Its Jacobian columns are the chain's columns of those stages seen from
+    frame ``a - 1`` (a rigid motion, which keeps every norm): with *tool* the
+    chain's tool point (``b`` the last stage), else the origin of frame ``b``.
+    """
+    import dataclasses
+
+    from kinsens.model.chain import IDENTITY4
+
+    stages = tuple(dataclasses.replace(st, repeatability=float(rho_all[a + j])) for j, st in enumerate(chain.stages[a : b + 1]))
+    return dataclasses.replace(
+        chain, name=f"{chain.name}[{chain.stages[a].name}..{chain.stages[b].name}]", stages=stages,
+        scenarios={}, base_transform=IDENTITY4, tool_transform=chain.tool_transform if tool else IDENTITY4,
+        stage_frames=chain.stage_frames[a : b + 1] if chain.stage_frames else (), source=None,
+    )
+
+
+@dataclass(frozen=True)
+class _GroupFloor:
+    """The grouped triangle inequality: a proven bound of one index and how it was made."""
+
+    bound: float
+    work: int
+    #: per group: (first stage, last stage, the group's bound, its searches certified)
+    groups: tuple[tuple[str, str, float, bool], ...]
+    #: whether the wall-clock cap cut a group's search (its bound is valid, but depends on timing)
+    timed_out: bool = False
+
+
+def _group_floor(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int],
+                 ranges: Mapping[str, tuple[float, float]] | None, work_budget: float, deadline: float) -> _GroupFloor:
+    """``sum_g max_q max_s |sum_{i in g} s_i rho_i J_i|`` over consecutive groups g of the active columns.
+
+    The index is ``max_s |sum_i s_i rho_i J_i|``; by the triangle inequality over
+    the groups it is at most the sum of the groups' own maxima, each a chain of
+    at most :data:`GROUP_COLUMNS` columns searched by the enumerated branch and
+    bound (its bound is valid where it does not certify too).  A group's sigma_r
+    is that of its stages alone (J_w,i = z_i, seen from the group's base frame).
+    Its sigma_p is exact for the last group (the stages from its first one to the
+    tool); for another group ending at stage b, ``J_v,i = z_i x (o_b - o_i) + z_i x
+    (p - o_b)`` gives ``B + R A``, with B the group's sigma_p at the origin of frame
+    b, A its sigma_r and R the proven reach from that origin to the tool
+    (:func:`kinsens.analysis.worstcase.gram._reach_from`).  Callers take the
+    smaller of this and the columns' own triangle inequality.
+    """
+    from kinsens.analysis.worstcase.gram import _reach_from
+
+    parts = np.array_split(np.asarray(cols), math.ceil(len(cols) / GROUP_COLUMNS[which]))
+    searches = sum(1 if which == "r" or k == len(parts) - 1 else 2 for k in range(len(parts)))
+    each = work_budget / max(searches, 1)
+    total, work = 0.0, 0
+    groups = []
+    cut = []
+
+    def search(sub: Chain, w: str, active: tuple[str, ...]) -> IndexMax:
+        keep = None if ranges is None else {v: r for v, r in ranges.items() if v in sub.variables}
+        r = maximize_index(sub, w, active, budget=each, time_budget=max(deadline - time.perf_counter(), 0.0),
+                           evaluate=False, ranges=keep)
+        cut.append(r.stopped_by == "time")
+        return r
+
+    for k, g in enumerate(parts):
+        a, b = int(g[0]), int(g[-1])
+        active = tuple(chain.stages[i].name for i in g)
+        if which == "r":
+            r = search(_sub_chain(chain, a, b, False, rho_all), "r", active)
+            bound, work, ok = r.bound, work + r.work, r.certified
+        elif k == len(parts) - 1:
+            r = search(_sub_chain(chain, a, chain.n - 1, True, rho_all), "p", active)
+            bound, work, ok = r.bound, work + r.work, r.certified
+        else:
+            reach = _reach_from(chain, b + 1)
+            sub = _sub_chain(chain, a, b, False, rho_all)
+            rp, rr = search(sub, "p", active), search(sub, "r", active)
+            bound = float(np.nextafter((rp.bound + reach * rr.bound) * (1 + 4 * 2.0**-53), np.inf))
+            work, ok = work + rp.work + rr.work, rp.certified and rr.certified
+        groups.append((chain.stages[a].name, chain.stages[b].name, bound, ok))
+        total += bound
+    total = float(np.nextafter(total * (1.0 + 4 * len(parts) * 2.0**-53), np.inf))
+    return _GroupFloor(total if math.isfinite(total) else math.inf, int(work), tuple(groups), any(cut))
 
 
 def prepare(chain: Chain, active: str | Iterable[str] | None = None) -> None:
