@@ -111,3 +111,18 @@ def test_group_floor_of_a_short_chain_is_above_its_certified_maximum(which):
     exact = maximize_index(chain, which, None, budget=4_000_000)
     assert exact.certified and gf.bound >= exact.value
     assert len(gf.groups) == -(-len(cols) // search.GROUP_COLUMNS[which])
+
+
+def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkeypatch):
+    chain = cs.general_revolute(12, 12)
+
+    def refuse(*a, **k):
+        raise ChainError("<12R>: stages: closed-form kinematics exceed the limit")
+
+    monkeypatch.setattr(search, "_one_group", refuse)
+    rho = np.asarray(chain.rho(None), dtype=float)
+    gf = search._group_floor(chain, "r", rho, list(range(12)), None, 100_000, float("inf"))
+    assert gf.bound == float("inf") and gf.groups == ()
+    r = maximize_index(chain, "r", None, budget=300_000)
+    # the bound falls back to sum rho_i (unit axes), still above every sample
+    assert r.bound == pytest.approx(sum(chain.rho(None)), rel=1e-9) and not r.certified

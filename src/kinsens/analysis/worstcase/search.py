@@ -1088,14 +1088,14 @@ def _group_floor(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int],
     (:func:`kinsens.analysis.worstcase.gram._reach_from`).  Callers take the
     smaller of this and the columns' own triangle inequality.
     """
-    from kinsens.analysis.worstcase.gram import _reach_from
+    from kinsens.core.errors import KinsensError
 
     parts = np.array_split(np.asarray(cols), math.ceil(len(cols) / GROUP_COLUMNS[which]))
     searches = sum(1 if which == "r" or k == len(parts) - 1 else 2 for k in range(len(parts)))
     each = work_budget / max(searches, 1)
     total, work = 0.0, 0
-    groups = []
-    cut = []
+    groups: list[tuple[str, str, float, bool]] = []
+    cut: list[bool] = []
 
     def search(sub: Chain, w: str, active: tuple[str, ...]) -> IndexMax:
         keep = None if ranges is None else {v: r for v, r in ranges.items() if v in sub.variables}
@@ -1107,22 +1107,33 @@ def _group_floor(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int],
     for k, g in enumerate(parts):
         a, b = int(g[0]), int(g[-1])
         active = tuple(chain.stages[i].name for i in g)
-        if which == "r":
-            r = search(_sub_chain(chain, a, b, False, rho_all), "r", active)
-            bound, work, ok = r.bound, work + r.work, r.certified
-        elif k == len(parts) - 1:
-            r = search(_sub_chain(chain, a, chain.n - 1, True, rho_all), "p", active)
-            bound, work, ok = r.bound, work + r.work, r.certified
-        else:
-            reach = _reach_from(chain, b + 1)
-            sub = _sub_chain(chain, a, b, False, rho_all)
-            rp, rr = search(sub, "p", active), search(sub, "r", active)
-            bound = float(np.nextafter((rp.bound + reach * rr.bound) * (1 + 4 * 2.0**-53), np.inf))
-            work, ok = work + rp.work + rr.work, rp.certified and rr.certified
+        try:
+            bound, work, ok = _one_group(chain, which, rho_all, a, b, k == len(parts) - 1, active, search, work)
+        except KinsensError:
+            # a group the model refuses (too large a closed form, say): no grouped bound
+            return _GroupFloor(math.inf, int(work), tuple(groups), any(cut))
         groups.append((chain.stages[a].name, chain.stages[b].name, bound, ok))
         total += bound
     total = float(np.nextafter(total * (1.0 + 4 * len(parts) * 2.0**-53), np.inf))
     return _GroupFloor(total if math.isfinite(total) else math.inf, int(work), tuple(groups), any(cut))
+
+
+def _one_group(chain: Chain, which: str, rho_all: np.ndarray, a: int, b: int, last: bool, active: tuple[str, ...],
+               search: Any, work: int) -> tuple[float, int, bool]:
+    """One group's bound (see :func:`_group_floor`), the work so far plus its searches', and whether they certified."""
+    from kinsens.analysis.worstcase.gram import _reach_from
+
+    if which == "r":
+        r = search(_sub_chain(chain, a, b, False, rho_all), "r", active)
+        return r.bound, work + r.work, r.certified
+    if last:
+        r = search(_sub_chain(chain, a, chain.n - 1, True, rho_all), "p", active)
+        return r.bound, work + r.work, r.certified
+    reach = _reach_from(chain, b + 1)
+    sub = _sub_chain(chain, a, b, False, rho_all)
+    rp, rr = search(sub, "p", active), search(sub, "r", active)
+    bound = float(np.nextafter((rp.bound + reach * rr.bound) * (1 + 4 * 2.0**-53), np.inf))
+    return bound, work + rp.work + rr.work, rp.certified and rr.certified
 
 
 def prepare(chain: Chain, active: str | Iterable[str] | None = None) -> None:
