@@ -55,9 +55,12 @@ enumerated; the bound is then first order, ``sigma(B) <= sigma(c) +
 sum_i rho_i ||J_i[B] - J_i(c)||`` with ``sigma(c)`` exact (zonotope method),
 capped per box by the triangle inequality and over the whole box by
 ``sum_i rho_i b_i`` (``b_i`` a proven bound of ``max |J_i|``), which converges
-more slowly.  With three or more searched variables a second-order Taylor
-form with interval Hessians tightens the Gram bound (cubic convergence near
-maxima, flat ridges included).
+more slowly, and by the grouped triangle inequality: the sum of the maxima
+of consecutive groups of columns, each group searched as a short chain of
+its own (:func:`_group_floor`).  With three or more searched variables a
+second-order Taylor form with interval Hessians tightens the Gram bound
+(cubic convergence near maxima, flat ridges included), the smaller of its
+eigenvector form and its form in the variables' own axes.
 
 The search is budgeted in work units (box and point evaluations times the
 sign vectors, plus the interval operations), so its result depends on the
