@@ -110,7 +110,11 @@ def test_group_floor_of_a_short_chain_is_above_its_certified_maximum(which):
     gf = search._group_floor(chain, which, rho, cols, None, 2_000_000, float("inf"))
     exact = maximize_index(chain, which, None, budget=4_000_000)
     assert exact.certified and gf.bound >= exact.value
-    assert len(gf.groups) == -(-len(cols) // search.GROUP_COLUMNS[which])
+    # the groups of one of the sizes tried (sizes below the column count; else one group), whose sum is smallest
+    sizes = [g for g in search.GROUP_COLUMNS[which] if g < len(cols)] or [len(cols)]
+    assert len(gf.groups) in {-(-len(cols) // size) for size in sizes}
+    assert gf.bound == min(search._group_partition(chain, which, rho, cols, size, None, 2_000_000 / len(sizes),
+                                                   float("inf")).bound for size in sizes)
 
 
 def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkeypatch):
@@ -126,3 +130,21 @@ def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkey
     r = maximize_index(chain, "r", None, budget=300_000)
     # the bound falls back to sum rho_i (unit axes), still above every sample
     assert r.bound == pytest.approx(sum(chain.rho(None)), rel=1e-9) and not r.certified
+
+
+def test_an_enumerated_search_that_stops_at_its_budget_gets_the_grouped_bound(monkeypatch):
+    chain = cs.panda()
+    lo = np.array([x[0] for x in chain.ranges])
+    hi = np.array([x[1] for x in chain.ranges])
+    Q = lo + np.random.default_rng(11).random((3000, chain.n)) * (hi - lo)
+    sampled = float(np.max(kinsens.sigma(chain, Q)[0]))
+    r = maximize_index(chain, "r", None, budget=2_000_000)
+    assert r.method == "gram" and r.stopped_by == "work" and not r.certified
+    assert r.bound >= r.value >= sampled * (1 - 1e-12)
+    rho = np.asarray(chain.rho(None), dtype=float)
+    gf = search._group_floor(chain, "r", rho, list(range(7)), None, 0.05 * 2_000_000, float("inf"))
+    assert r.bound <= gf.bound
+    # without groups (sizes past the column count) the same search ends with a looser bound
+    monkeypatch.setitem(search.GROUP_COLUMNS, "r", (50,))
+    plain = maximize_index(chain, "r", None, budget=2_000_000)
+    assert plain.bound > 1.02 * r.bound and plain.value >= sampled * (1 - 1e-12)

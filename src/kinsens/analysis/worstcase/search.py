@@ -57,7 +57,9 @@ capped per box by the triangle inequality and over the whole box by
 ``sum_i rho_i b_i`` (``b_i`` a proven bound of ``max |J_i|``), which converges
 more slowly, and by the grouped triangle inequality: the sum of the maxima
 of consecutive groups of columns, each group searched as a short chain of
-its own (:func:`_group_floor`).  With three or more searched variables a
+its own (:func:`_group_floor`; an enumerated search of more columns than a
+group that stops at its budget gets it too, from a twentieth of the budget
+kept aside).  With three or more searched variables a
 second-order Taylor form with interval Hessians tightens the Gram bound
 (cubic convergence near maxima, flat ridges included), the smaller of its
 eigenvector form and its form in the variables' own axes.
@@ -800,6 +802,12 @@ def maximize_prepared(
                     counter.work += gf.work
                     floor_cut = gf.timed_out
                     floor = min(floor, gf.bound)
+            # the enumerated search of an index with more columns than a group gets a twentieth of the
+            # budget less; should it not converge, the grouped triangle inequality gets that twentieth
+            late_groups = (prep.method in ("gram", "gram-numeric") and not prep.column_stages
+                           and len(prep.cols) > min(GROUP_COLUMNS[prep.which]))
+            if late_groups:
+                counter.budget = 0.95 * work_budget
             convex = np.array(prep.convex, dtype=bool) if len(prep.convex) == len(idx) else None
             ends = tuple(prep.searched[k] for k in np.flatnonzero(_end_dims(lo0, hi0, convex)))
             ceiling = floor if not sq or not math.isfinite(floor) else float(np.nextafter(floor * floor, np.inf))
@@ -809,6 +817,12 @@ def maximize_prepared(
                 if i in merged:
                     q[[i, *(w for w, _ in merged[i])]] = _split_sum(float(res.q[k]), [(i, 1), *merged[i]], box)
             lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, res.work, res.stopped_by
+            if late_groups and stopped_by == "work":
+                gf = _group_floor(chain, prep.which, rho_all, list(prep.cols), ranges, 0.05 * work_budget,
+                                  counter.deadline)
+                work += gf.work
+                floor_cut = gf.timed_out
+                floor = min(floor, gf.bound)
     if sq:
         lower_s = math.sqrt(max(lower, 0.0))
         bound_s = float(np.nextafter(math.sqrt(max(bound, 0.0)), np.inf)) if bound > 0 else 0.0
@@ -964,7 +978,7 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
     # the grouped triangle inequality (groups small enough for a closed form), three tenths of the budget
     cols = [i for i in active if which == "p" or chain.stages[i].joint == "revolute"]
     grouped = math.inf
-    if len(cols) > GROUP_COLUMNS[which]:
+    if len(cols) > min(GROUP_COLUMNS[which]):
         gf = _group_floor(chain, which, rho_all, cols, ranges, 0.3 * work_budget, t0 + cap)
         counter.work += gf.work
         counter.timed_out |= gf.timed_out
@@ -1035,12 +1049,13 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
     return float(np.nextafter(total * (1.0 + 4 * m * 2.0**-53), np.inf))
 
 
-#: Active columns per group of the grouped triangle inequality (chains of more than
-#: MAX_ENUMERATED active columns), per index: small enough for the enumerated, symbolic search to
-#: certify each group within its share.  sigma_p's groups are smaller: each but the last carries
-#: the reach relaxation ``B + R A``, and groups of 3 (2 searched variables) certify in well under a
-#: second where groups of 4-6 need seconds and bound the 12- and 20-stage chains more loosely.
-GROUP_COLUMNS = {"r": 6, "p": 3}
+#: Active columns per group of the grouped triangle inequality, per index: the sizes tried (the
+#: smallest bound is kept), small enough for the enumerated, symbolic search to certify each group
+#: within its share.  sigma_p's groups are smaller: each but the last carries the reach relaxation
+#: ``B + R A``; groups of 3 (2 searched variables) certify in well under a second where groups of
+#: 4-6 need seconds and bound the 12- and 20-stage chains more loosely, and groups of 2 bound
+#: Panda more tightly than groups of 3 (21.3 um against 22.8) but the long chains less so.
+GROUP_COLUMNS = {"r": (6,), "p": (3, 2)}
 
 
 def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) -> Chain:
@@ -1081,8 +1096,9 @@ def _group_floor(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int],
 
     The index is ``max_s |sum_i s_i rho_i J_i|``; by the triangle inequality over
     the groups it is at most the sum of the groups' own maxima, each a chain of
-    at most :data:`GROUP_COLUMNS` columns searched by the enumerated branch and
-    bound (its bound is valid where it does not certify too).  A group's sigma_r
+    the columns of :data:`GROUP_COLUMNS` (every size there is tried, the
+    smallest sum kept) searched by the enumerated branch and bound (its bound is
+    valid where it does not certify too).  A group's sigma_r
     is that of its stages alone (J_w,i = z_i, seen from the group's base frame).
     Its sigma_p is exact for the last group (the stages from its first one to the
     tool); for another group ending at stage b, ``J_v,i = z_i x (o_b - o_i) + z_i x
@@ -1091,9 +1107,24 @@ def _group_floor(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int],
     (:func:`kinsens.analysis.worstcase.gram._reach_from`).  Callers take the
     smaller of this and the columns' own triangle inequality.
     """
+    sizes = [g for g in GROUP_COLUMNS[which] if g < len(cols)] or [len(cols)]
+    best = _GroupFloor(math.inf, 0, ())
+    work, cut = 0, False
+    for size in sizes:
+        f = _group_partition(chain, which, rho_all, cols, size, ranges, work_budget / len(sizes), deadline)
+        work, cut = work + f.work, cut or f.timed_out
+        if f.bound < best.bound:
+            best = f
+    return _GroupFloor(best.bound, work, best.groups, cut)
+
+
+def _group_partition(chain: Chain, which: str, rho_all: np.ndarray, cols: list[int], size: int,
+                     ranges: Mapping[str, tuple[float, float]] | None, work_budget: float,
+                     deadline: float) -> _GroupFloor:
+    """The grouped triangle inequality (:func:`_group_floor`) for groups of at most *size* columns."""
     from kinsens.core.errors import KinsensError
 
-    parts = np.array_split(np.asarray(cols), math.ceil(len(cols) / GROUP_COLUMNS[which]))
+    parts = np.array_split(np.asarray(cols), math.ceil(len(cols) / size))
     searches = sum(1 if which == "r" or k == len(parts) - 1 else 2 for k in range(len(parts)))
     each = work_budget / max(searches, 1)
     total, work = 0.0, 0
