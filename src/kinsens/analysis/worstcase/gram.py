@@ -861,29 +861,32 @@ def _column_reach(chain: Chain, which: str, i: int) -> float:
     """
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
     st = chain.stages[i]
-
-    def upper(expr: sympy.Expr, stage: Any) -> float:
-        e = _rationalized(sympy.sympify(expr), subs)
-        prog = compile_intervals([e], (stage.variable,))
-        lo, hi = stage.range
-        (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
-        v = float(max(abs(out.lo[0]), abs(out.hi[0])))
-        return v if math.isfinite(v) else math.inf
-
     try:
         own = [x for x in (st.a, st.alpha, st.d, st.theta) if st.symbol in sympy.sympify(x).free_symbols]
         if st.joint == "revolute":
             if len(own) != 1 or st.symbol not in sympy.sympify(st.theta).free_symbols:
                 return math.inf
-            rate = upper(sympy.diff(st.theta, st.symbol), st)
+            rate = _max_abs_over_travel(sympy.diff(st.theta, st.symbol), st, subs)
             if which == "r":
                 return rate
             return float(np.nextafter(rate * _reach_from(chain, i) * (1 + 1e-12), np.inf))
         if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
             return math.inf
-        return 0.0 if which == "r" else upper(sympy.diff(st.d, st.symbol), st)
+        return 0.0 if which == "r" else _max_abs_over_travel(sympy.diff(st.d, st.symbol), st, subs)
     except (ValueError, TypeError, ZeroDivisionError, OverflowError):
         return math.inf
+
+
+def _max_abs_over_travel(expr: Any, stage: Any, subs: dict[sympy.Symbol, sympy.Expr]) -> float:
+    """A proven bound of ``|expr|`` over *stage*'s travel (its variable only; parameters in *subs*), or inf."""
+    e = _rationalized(sympy.sympify(expr), subs)
+    if e.free_symbols - {stage.symbol}:
+        return math.inf
+    prog = compile_intervals([e], (stage.variable,))
+    lo, hi = stage.range
+    (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
+    v = float(max(abs(out.lo[0]), abs(out.hi[0])))
+    return v if math.isfinite(v) else math.inf
 
 
 def _reach_from(chain: Chain, i: int) -> float:
@@ -899,16 +902,9 @@ def _reach_from(chain: Chain, i: int) -> float:
         reach = 0.0
         for j in range(i, chain.n):
             sj = chain.stages[j]
-            e = _rationalized(sympy.sympify(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2)), subs)
-            if e.free_symbols - {sj.symbol}:
-                return math.inf
-            prog = compile_intervals([e], (sj.variable,))
-            lo, hi = sj.range
-            (out,) = prog(Interval(np.array([lo]), np.array([hi])), shape=(1,))
-            v = float(max(abs(out.lo[0]), abs(out.hi[0])))
-            if not math.isfinite(v):
-                return math.inf
-            reach += v
+            reach += _max_abs_over_travel(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj, subs)
+        if not math.isfinite(reach):
+            return math.inf
         # the tool origin's offset from the last D-H frame ([tool]) adds its length
         tail = [_rationalized(sympy.sympify(e), subs) for e in sympy.Matrix(chain.tool_transform)[:3, 3]]
         if any(e.free_symbols for e in tail):

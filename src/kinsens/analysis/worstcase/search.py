@@ -791,17 +791,22 @@ def maximize_prepared(
             tol = 1.6 * rtol if sq else 0.8 * rtol
             # the search gets the rest of the cap, at least a fifth of it
             counter = _Counter(bounder, work_budget, max(deadline, time.perf_counter() + 0.2 * cap))
+
+            def grouped(share: float) -> None:
+                # the grouped triangle inequality (groups of columns searched whole) lowers the floor
+                nonlocal floor, floor_cut
+                gf = _group_floor(chain, prep.which, rho_all, list(prep.cols), ranges, share * work_budget,
+                                  counter.deadline)
+                counter.work += gf.work
+                floor_cut = floor_cut or gf.timed_out
+                floor = min(floor, gf.bound)
+
             if prep.method == "first-order":
                 # the triangle inequality sum_i rho_i max |J_i| (each maximum certified) is a floor
                 # the bound never exceeds; it gets a tenth of the budget
                 floor = _triangle_floor(prep, rho, box, chain, counter, 0.1 * work_budget)
                 if len(prep.cols) > MAX_ENUMERATED and not prep.column_stages:
-                    # and the grouped triangle inequality (groups of columns searched whole), three tenths
-                    gf = _group_floor(chain, prep.which, rho_all, list(prep.cols), ranges, 0.3 * work_budget,
-                                      counter.deadline)
-                    counter.work += gf.work
-                    floor_cut = gf.timed_out
-                    floor = min(floor, gf.bound)
+                    grouped(0.3)  # before the search: a ceiling that can end it
             # the enumerated search of an index with more columns than a group gets a twentieth of the
             # budget less; should it not converge, the grouped triangle inequality gets that twentieth
             late_groups = (prep.method in ("gram", "gram-numeric") and not prep.column_stages
@@ -816,13 +821,9 @@ def maximize_prepared(
             for k, i in enumerate(idx):
                 if i in merged:
                     q[[i, *(w for w, _ in merged[i])]] = _split_sum(float(res.q[k]), [(i, 1), *merged[i]], box)
-            lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, res.work, res.stopped_by
-            if late_groups and stopped_by == "work":
-                gf = _group_floor(chain, prep.which, rho_all, list(prep.cols), ranges, 0.05 * work_budget,
-                                  counter.deadline)
-                work += gf.work
-                floor_cut = gf.timed_out
-                floor = min(floor, gf.bound)
+            if late_groups and res.stopped_by == "work":
+                grouped(0.05)
+            lower, bound, boxes, work, stopped_by = res.lower, res.bound, res.boxes, counter.work, res.stopped_by
     if sq:
         lower_s = math.sqrt(max(lower, 0.0))
         bound_s = float(np.nextafter(math.sqrt(max(bound, 0.0)), np.inf)) if bound > 0 else 0.0
