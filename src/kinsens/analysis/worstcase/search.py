@@ -77,7 +77,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -87,8 +87,14 @@ from kinsens.analysis.worstcase.bounders import (
     _GramBounder,
     _NumericGramBounder,
 )
-from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, _prepare, _reduce_range
-from kinsens.model.chain import Chain
+from kinsens.analysis.worstcase.gram import (
+    MAX_ENUMERATED,
+    _prepare,
+    _reach_from,
+    _reduce_range,
+)
+from kinsens.core.errors import KinsensError
+from kinsens.model.chain import IDENTITY4, Chain
 
 __all__ = [
     "WorstCase",
@@ -1067,12 +1073,8 @@ def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) ->
     frame ``a - 1`` (a rigid motion, which keeps every norm): with *tool* the
     chain's tool point (``b`` the last stage), else the origin of frame ``b``.
     """
-    import dataclasses
-
-    from kinsens.model.chain import IDENTITY4
-
-    stages = tuple(dataclasses.replace(st, repeatability=float(rho_all[a + j])) for j, st in enumerate(chain.stages[a : b + 1]))
-    return dataclasses.replace(
+    stages = tuple(replace(st, repeatability=float(rho_all[a + j])) for j, st in enumerate(chain.stages[a : b + 1]))
+    return replace(
         chain, name=f"{chain.name}[{chain.stages[a].name}..{chain.stages[b].name}]", stages=stages,
         scenarios={}, base_transform=IDENTITY4, tool_transform=chain.tool_transform if tool else IDENTITY4,
         stage_frames=chain.stage_frames[a : b + 1] if chain.stage_frames else (), source=None,
@@ -1123,8 +1125,6 @@ def _group_partition(chain: Chain, which: str, rho_all: np.ndarray, cols: list[i
                      ranges: Mapping[str, tuple[float, float]] | None, work_budget: float,
                      deadline: float) -> _GroupFloor:
     """The grouped triangle inequality (:func:`_group_floor`) for groups of at most *size* columns."""
-    from kinsens.core.errors import KinsensError
-
     parts = np.array_split(np.asarray(cols), math.ceil(len(cols) / size))
     searches = sum(1 if which == "r" or k == len(parts) - 1 else 2 for k in range(len(parts)))
     each = work_budget / max(searches, 1)
@@ -1156,8 +1156,6 @@ def _group_partition(chain: Chain, which: str, rho_all: np.ndarray, cols: list[i
 def _one_group(chain: Chain, which: str, rho_all: np.ndarray, a: int, b: int, last: bool, active: tuple[str, ...],
                search: Any, work: int) -> tuple[float, int, bool]:
     """One group's bound (see :func:`_group_floor`), the work so far plus its searches', and whether they certified."""
-    from kinsens.analysis.worstcase.gram import _reach_from
-
     if which == "r":
         r = search(_sub_chain(chain, a, b, False, rho_all), "r", active)
         return r.bound, work + r.work, r.certified
