@@ -148,6 +148,8 @@ def test_second_order_bound_holds_over_samples_and_tightens_small_boxes(builder,
     prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
     assert prep.method == "gram" and prep.hess_program is not None
     rho = rho_all[list(prep.cols)]
+    # (the polygon bound, which replaces it where formed, is left out: tests/test_polygon_bound.py)
+    prep = dataclasses.replace(prep, polygon_form="", polygon_tensor=None, polygon_angles=())
     taylor = _GramBounder(prep, rho, [])
     plain = _GramBounder(dataclasses.replace(prep, hess_program=None, hess_pairs=()), rho, [])
     idx = list(prep.searched_idx)

@@ -18,6 +18,14 @@ from kinsens.core.interval import round_down as _down
 from kinsens.core.interval import round_up as _up
 
 _U = 2.0**-53
+#: Widest arc (rad) over which the polygon bound is formed (its tangent vertices lie at
+#: ``1 / cos(w / (2 arcs))`` from the origin: 1.14 at this width; each sub-arc must stay below pi).
+POLYGON_MAX_WIDTH = 2.0
+#: Multiplications of the polygon bound's contractions per work unit.
+POLYGON_OPS_PER_UNIT = 64
+#: Sub-arcs per angle of the polygon bound (each adds a tangent vertex: (2 + arcs)**k vertices).
+#: With 2, Panda's sigma_r certifies within 16e6 work units; with 1 its gap stays at 4e-4.
+POLYGON_ARCS = 2
 
 
 class _GramBounder:
@@ -42,11 +50,12 @@ class _GramBounder:
         self.ca = np.abs(coef).T
         self.ns = ns
         self.pad = (2 * self.P + 8) * 2.0 * _U
-        #: boxes() takes the sign-vector masks and the pruning threshold (second-order bound)
-        self.taylor = getattr(prep, "hess_program", None) is not None
+        self._polygon_setup(prep, rho, coef)
+        #: boxes() takes the sign-vector masks and the pruning threshold (second-order and polygon bounds)
+        self.taylor = getattr(prep, "hess_program", None) is not None or self.polygon is not None
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
-        self._hess_ops = len(prep.hess_program._ops) if self.taylor else 0
+        self._hess_ops = len(prep.hess_program._ops) if getattr(prep, "hess_program", None) is not None else 0
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -119,8 +128,22 @@ class _GramBounder:
         # rounding of the k products, the sums and the addition: relative to the magnitudes summed
         mv = _up(mv + (np.abs(fc_hi) + terms) * ((self.k + 2) * 2.0 * _U) + 1e-300)
         ub = np.minimum(fb_hi, mv)
-        if getattr(self.prep, "hess_program", None) is not None and self.k:
+        polygon = np.zeros(ub.shape, dtype=bool)
+        if self.polygon is not None and self.k:
             need = ub > max(thresh, fc_lo.max())
+            if masks is not None:
+                need &= masks
+            # (angles over arcs narrower than POLYGON_MAX_WIDTH: wider ones bulge too far)
+            need &= ((hi - lo) <= POLYGON_MAX_WIDTH)[:, self.polygon_angles].all(axis=1)[:, None]
+            bi, si = np.nonzero(need)
+            if bi.size:
+                ub[bi, si] = np.minimum(ub[bi, si], self._polygon(lo, hi, bi, si))
+                self.extra_work += bi.size * self._polygon_cost
+                polygon = need
+        if getattr(self.prep, "hess_program", None) is not None and self.k:
+            # (where the polygon bound was formed, the second-order one is not: on the suite's arms
+            # it was tighter on every box tried, 0.005 to 0.8 rad wide)
+            need = (ub > max(thresh, fc_lo.max())) & ~polygon
             if masks is not None:
                 need &= masks
             rows = np.flatnonzero(need.any(axis=1))
@@ -133,6 +156,88 @@ class _GramBounder:
                 # work of the second-order bound: its Hessian blocks and the (box, sign vector) pairs bounded
                 self.extra_work += rows.size * (len(self.prep.hess_pairs) * self.ns // 4 + self._hess_ops // 8) + int(need.sum()) * self.k
         return ub, fc_lo.max(axis=1), c, score
+
+    def _polygon_setup(self, prep: _Prep, rho: np.ndarray, coef: np.ndarray) -> None:
+        """Per sign vector, the multi-affine coefficients of the polygon bound (:meth:`_polygon`)."""
+        T = getattr(prep, "polygon_tensor", None)
+        self.polygon: np.ndarray | None = None
+        #: work units of the polygon bound per (box, sign vector) it is formed for (read by the search
+        #: to size its rounds)
+        self.pair_cost = 0
+        if T is None or not self.k:
+            return
+        k = self.k
+        if prep.polygon_form == "gram":
+            # F_s = sum_p coef_sp M_p: one multi-affine function per sign vector
+            Ts = (coef @ T)[:, None, :]
+        else:
+            # v_s = sum_i s_i rho_i c_i: three multi-affine functions per sign vector, F_s = |v_s|^2
+            m = len(prep.cols)
+            Ts = np.einsum("si,i,icb->scb", self.signs, rho, T.reshape(m, 3, 3**k))
+        self.polygon = Ts
+        self._polygon_square = prep.polygon_form != "gram"
+        #: per sign vector: sum over components of sum_b |T_b| (the rounding error's scale)
+        self._polygon_mag = np.abs(Ts).sum(axis=(1, 2))
+        self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
+        # work units per (box, sign vector): the contractions' multiplications over the cost of a unit
+        self._polygon_arcs = POLYGON_ARCS
+        nv = self._polygon_arcs + 2
+        self._polygon_cost = 4 + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
+        self.pair_cost = self._polygon_cost
+
+    def _polygon(self, lo: np.ndarray, hi: np.ndarray, bi: np.ndarray, si: np.ndarray) -> np.ndarray:
+        """The polygon bound of F_s over boxes ``bi`` for sign vectors ``si`` (pairs), (len(bi),).
+
+        Each entry is multi-affine in the points ``(cos q, sin q)`` of the angles
+        and in the displacements (:func:`~kinsens.analysis.worstcase.gram._multiaffine_tensor`),
+        so over a product of convex polygons ``g_s(x) = sum_b T_b prod_j phi_j`` (the
+        Gram form) and ``|v_s(x)|`` (the column form: the norm of a multi-affine
+        vector, the maximum over unit vectors u of the multi-affine ``u . v_s``)
+        attain their maxima at vertices.  The arc ``[lo, hi]`` of an angle lies in the
+        triangle of its end points and the crossing of their tangents (at
+        ``1 / cos(w / 2)`` from the origin), a displacement's interval is its own
+        polygon; the bound is the largest value over the 3**k vertex products.
+        Exact in the displacements, the bound's excess shrinks with the square of
+        the arcs' widths, without the dependency losses of interval arithmetic.
+        """
+        k = self.k
+        n = lo.shape[0]
+        ang = self.polygon_angles
+        nt = self._polygon_arcs
+        nv = nt + 2
+        V = np.empty((n, k, nv, 3))
+        V[:, :, :, 0] = 1.0
+        w = hi - lo
+        r = 1.0 / np.cos(0.5 * w / nt)
+        # angles: end points and the tangents' crossings of nt equal sub-arcs; displacements: the ends
+        V[:, :, 0, 1] = np.where(ang, np.cos(lo), lo)
+        V[:, :, 0, 2] = np.where(ang, np.sin(lo), 0.0)
+        for t in range(nt):
+            mid = lo + w * ((t + 0.5) / nt)
+            V[:, :, 1 + t, 1] = np.where(ang, r * np.cos(mid), hi)
+            V[:, :, 1 + t, 2] = np.where(ang, r * np.sin(mid), 0.0)
+        V[:, :, nv - 1, 1] = np.where(ang, np.cos(hi), hi)
+        V[:, :, nv - 1, 2] = np.where(ang, np.sin(hi), 0.0)
+        comps = self.polygon.shape[1]
+        f = np.empty(bi.size)
+        # in chunks of pairs (the last contraction holds comps * nv**k values per pair)
+        step = max(1, (1 << 21) // (comps * nv**k))
+        for a in range(0, bi.size, step):
+            b, sg = bi[a : a + step], si[a : a + step]
+            X = self.polygon[sg]  # (m, comps, 3**k)
+            m = X.shape[0]
+            for j in range(k):
+                # contract variable j's basis (1, cos, sin) with its vertices: (m, comps * nv**j, nv, 3**(k-j-1))
+                X = V[b, j][:, None] @ X.reshape(m, comps * nv**j, 3, 3 ** (k - j - 1))
+            vals = X.reshape(m, comps, nv**k)
+            f[a : a + step] = ((vals**2).sum(axis=1) if self._polygon_square else vals[:, 0]).max(axis=1)
+        # rounding: every value is a sum of terms |T_b| prod |phi| <= mag * scale with
+        # scale = prod_j max(1, |phi_j|); the products, sums and vertices err by far less than 1e-12 of it
+        scale = np.prod(np.where(ang, np.maximum(r, 1.0), np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))), axis=1)[bi]
+        mag = self._polygon_mag[si] * scale
+        pad = 1e-12 * (mag**2 if self._polygon_square else mag) + 1e-300
+        out = _up(f + pad)
+        return np.where(np.isfinite(out), out, np.inf)
 
     def _taylor2(self, X: list[Interval], both: list[tuple[np.ndarray, np.ndarray]], fc_hi: np.ndarray,
                  h: np.ndarray, n: int, need: np.ndarray) -> np.ndarray:

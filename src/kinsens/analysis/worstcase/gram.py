@@ -13,10 +13,11 @@ The result is a :class:`Prep`, cached per kinematic form.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -85,6 +86,13 @@ class _Prep:
     #: per searched variable: every active column is affine in it (proven symbolically), so the
     #: index is convex in it and its maximum over any interval lies at an end (:func:`_affine_in`)
     convex: tuple[bool, ...] = ()
+    #: the multi-affine form of the polygon bound (:func:`_multiaffine_tensor`): "gram" (the Gram
+    #: entries, one row per pair) or "columns" (the active columns' entries, 3 rows per column),
+    #: empty when neither is multi-affine in the searched variables
+    polygon_form: str = ""
+    #: its coefficients, (rows, 3**k), and per searched variable whether it is an angle
+    polygon_tensor: np.ndarray | None = field(default=None, compare=False, repr=False)
+    polygon_angles: tuple[bool, ...] = ()
 
     def stage_of(self, column: int) -> int:
         """The stage candidate column *column* belongs to."""
@@ -107,6 +115,11 @@ MAX_HESSIAN_OPS = 40_000
 #: Largest number of open variables of a box for which the first-order path's second-order bound
 #: (linearized columns at the 2**k corners) is formed.
 MAX_VERTEX_DIMS = 4
+#: Most searched variables for the polygon bound (4**k vertices per box; at 6 it cost more than it
+#: saved on the 7-stage chain's sigma_p).
+MAX_POLYGON_VARS = 5
+#: Most harmonic terms formed while writing an index's entries in multi-affine form.
+MAX_POLYGON_TERMS = 200_000
 
 
 class _TooLarge(Exception):
@@ -496,10 +509,11 @@ def _prepare_uncached(
         hess = [_trig_diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
         if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
             hess_program, hess_pairs = _compile_nested(hess, searched, chain, syms, deadline), hp
+    polygon = _polygon_form(gram, entries, searched, merged, chain, syms, deadline)
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
                  tuple(symmetries), (), hess_program, hess_pairs,
                  tuple((chain.variables.index(v), tuple((chain.variables.index(w), sg) for w, sg in ws)) for v, ws in merged.items()),
-                 **extra, convex=_convex_flags(entries, searched, syms, merged))
+                 **extra, convex=_convex_flags(entries, searched, syms, merged), **polygon)
     return prep, True
 
 
@@ -846,6 +860,125 @@ def _structure_gram(
 
     out = (gram, symmetry, merge)
     _GRAM_CACHE[key] = out
+    return out
+
+
+def _polygon_form(gram: Sequence[sympy.Expr], entries: Sequence[sympy.Expr], searched: tuple[str, ...],
+                  merged: Mapping[str, Sequence[tuple[str, int]]], chain: Chain, syms: Mapping[str, sympy.Symbol],
+                  deadline: float) -> dict[str, Any]:
+    """The polygon bound's data (:class:`_Prep` fields): the Gram entries if they are multi-affine
+    (sigma_r of D-H chains), else the columns' entries (sigma_p), else nothing.
+
+    The columns are taken at the Gram matrix's configurations: the variables a
+    merged one stands for at 0, the variables the Gram matrix does not hold at
+    an exact value of their travel (any value gives the same Gram matrix).
+    """
+    k = len(searched)
+    if not 0 < k <= MAX_POLYGON_VARS or time.perf_counter() > deadline:
+        return {}
+    angles = tuple(chain.stages[chain.variables.index(v)].joint == "revolute" for v in searched)
+    tensor = _multiaffine_tensor(gram, searched, angles, syms, deadline)
+    if tensor is not None:
+        return {"polygon_form": "gram", "polygon_tensor": tensor, "polygon_angles": angles}
+    held = {syms[w]: sympy.Integer(0) for ws in merged.values() for w, _ in ws}
+    keep = {syms[v] for v in searched}
+    for st in chain.stages:
+        if st.symbol not in keep and st.symbol not in held:
+            held[st.symbol] = _fixed_value(*st.range)
+    tensor = _multiaffine_tensor([e.xreplace(held) for e in entries], searched, angles, syms, deadline)
+    if tensor is not None:
+        return {"polygon_form": "columns", "polygon_tensor": tensor, "polygon_angles": angles}
+    return {}
+
+
+def _multiaffine_tensor(exprs: Sequence[sympy.Expr], searched: Sequence[str], angles: Sequence[bool],
+                        syms: Mapping[str, sympy.Symbol], deadline: float) -> np.ndarray | None:
+    """*exprs* as multi-affine functions of the searched variables' harmonics, or None.
+
+    An entry of a D-H chain's columns is a product of transforms each holding
+    one joint's variable, so on the torus it is affine in ``(cos q, sin q)`` of
+    every angle ``q`` (and in every displacement) separately; the Gram entries
+    of sigma_r, ``z_i . z_j``, are too.  Each entry is written exactly as
+    ``sum_b T_b prod_j phi_j[b_j]`` with ``phi_j = (1, cos q_j, sin q_j)`` for an
+    angle and ``(1, d_j, 0)`` for a displacement (product-to-sum identities per
+    monomial, :func:`_harmonics`); an entry with a non-vanishing second harmonic,
+    a square of a displacement or another function of a variable gives None.
+
+    Returns
+    -------
+    ndarray, shape (len(exprs), 3**k)
+        The coefficients ``T``, variable 0 the slowest index (floats of the
+        exact sums, within an ulp).
+    """
+    k = len(searched)
+    gens: list[sympy.Expr] = []
+    for v, ang in zip(searched, angles):
+        x = syms[v]
+        gens += [sympy.cos(x), sympy.sin(x)] if ang else [x]
+    out = np.zeros((len(exprs), 3**k))
+    budget = MAX_POLYGON_TERMS
+    mine = {syms[v] for v in searched}
+    for row, e in enumerate(exprs):
+        if time.perf_counter() > deadline:
+            return None
+        # sines and cosines of sums (a joint's offset, angles added) by the addition formulas; a
+        # multiple of a variable (a geared stage: cos(300 q)) is a higher harmonic: no polygon form
+        atoms = [a for a in e.atoms(sympy.sin, sympy.cos) if a.args[0].free_symbols & mine]
+        for a in atoms:
+            arg = a.args[0]
+            if len(sympy.Add.make_args(arg)) > MAX_TRIG_SUM or not arg.is_polynomial(*mine):
+                return None
+            if any(abs(arg.coeff(x)) != 1 for x in arg.free_symbols & mine):
+                return None
+        e = e.xreplace({a: sympy.expand_trig(a) for a in atoms})
+        try:
+            P, surds = _poly(sympy.expand(e), gens)
+        except sympy.PolynomialError:
+            return None
+        sv = list(surds.values())
+        acc: dict[tuple[Any, ...], sympy.Expr] = {}
+        for mon, coeff in P.terms():
+            c = sympy.Mul(coeff, *[a**n for a, n in zip(sv, mon[len(gens):])])
+            if not c.is_number:
+                return None
+            factors: list[list[tuple[Any, sympy.Expr]]] = []
+            pos = 0
+            for ang in angles:
+                if ang:
+                    a, b = mon[pos], mon[pos + 1]
+                    pos += 2
+                    f: list[tuple[Any, sympy.Expr]] = []
+                    for h, ch, sh in _harmonics(a, b):
+                        if h == 0:
+                            f.append((0, ch))
+                        elif h == 1:
+                            f += [(1, ch), (2, sh)]
+                        else:
+                            f += [(("h", h, 0), ch), (("h", h, 1), sh)]
+                    factors.append([t for t in f if t[1] != 0])
+                else:
+                    a = mon[pos]
+                    pos += 1
+                    factors.append([(a if a <= 1 else ("h", a, 0), sympy.Integer(1))])
+            n_terms = 1
+            for f in factors:
+                n_terms *= len(f)
+            budget -= n_terms
+            if budget < 0:
+                return None
+            for combo in itertools.product(*factors):
+                key = tuple(t[0] for t in combo)
+                acc[key] = acc.get(key, sympy.Integer(0)) + sympy.Mul(c, *[t[1] for t in combo])
+        for key, val in acc.items():
+            val = sympy.expand(val)
+            if any(not isinstance(b, int) for b in key):
+                if val != 0:
+                    return None  # a second harmonic (or a square) that does not cancel
+                continue
+            idx = 0
+            for b in key:
+                idx = 3 * idx + b
+            out[row, idx] = float(val)
     return out
 
 

@@ -520,6 +520,8 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
     batch = int(min(1024, max(8, _ROUND_WORK // (ways * max(bounder.ns, 1)))))
     stopped_by: str | None = None
     first = True
+    extra_per_box = 0.0
+    alive_per_box = float(bounder.ns)
     while Qub.size:
         if inc * (1.0 + rtol) >= ceiling:
             break
@@ -536,8 +538,11 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
             Qmask, Qub, Qdim = np.empty((0, bounder.ns), dtype=bool), np.empty(0), np.empty(0, dtype=int)
             first = False
         else:
-            # never more than the budget left (at least 8 boxes): a bounded overshoot
-            take = int(min(batch, max(8, (counter.budget - counter.work) // (2 * ways * counter.unit))))
+            # never more than the budget left (at least one box): a bounded overshoot; a box costs its
+            # evaluations plus what the last round's boxes spent beyond them (the polygon and
+            # second-order bounds)
+            per_box = 2 * counter.unit + max(extra_per_box, getattr(bounder, "pair_cost", 0) * alive_per_box)
+            take = int(min(batch, max(1, (counter.budget - counter.work) // (ways * per_box))))
             if Qub.size > take:
                 # deterministic for equal inputs (no timing enters the queue)
                 sel = np.argpartition(-Qub, take)[:take]
@@ -565,6 +570,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
         boxes += lo.shape[0]
         counter.add(2 * lo.shape[0])
         counter.work += getattr(bounder, "extra_work", 0)
+        extra_per_box = getattr(bounder, "extra_work", 0) / max(lo.shape[0], 1)
         if hasattr(bounder, "extra_work"):
             bounder.extra_work = 0
         j = int(np.argmax(c_lo))
@@ -593,6 +599,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
             Qlo = np.vstack([Qlo, lo[alive]])
             Qhi = np.vstack([Qhi, hi[alive]])
             Qmask = np.vstack([Qmask, kp])
+            alive_per_box = float(kp.sum()) / kp.shape[0]
             Qub = np.concatenate([Qub, u])
             Qdim = np.concatenate([Qdim, dim])
         # re-prune the queue against the (possibly raised) incumbent
