@@ -5,7 +5,9 @@ half-widths of the active columns and offers ``point_lower(C)`` (rigorous
 enclosures of the objective at points) and ``boxes(lo, hi)`` (upper bounds
 over boxes, lower bounds at their centres, and per-variable scores for
 branching).  Everything is evaluated in outward-rounded interval arithmetic
-(:mod:`kinsens.core.interval`), so the bounds hold including rounding.
+(:mod:`kinsens.core.interval`), so the bounds hold including rounding; the
+polygon bound, evaluated in floating point, adds a pad of 1e-12 of its terms'
+magnitude, some 1e4 times the rounding error of its sums and products.
 """
 
 from __future__ import annotations

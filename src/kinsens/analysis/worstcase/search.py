@@ -33,7 +33,12 @@ Branch and bound over the box of searched variables, with, per sub-box ``B``
 symbolically, everything is evaluated in outward-rounded interval arithmetic,
 :mod:`kinsens.core.interval`, so the bound is rigorous including rounding).  The
 mean-value form's gap shrinks quadratically with the box size, so the
-relative gap reaches 1e-6 after about ten levels of subdivision.  Each round
+relative gap reaches 1e-6 after about ten levels of subdivision.  Two
+refinements tighten it where it stays above the incumbent: the polygon bound
+(the entries are multi-affine in each angle's ``(cos q, sin q)`` and in each
+displacement, so the maximum over polygons around the arcs lies at their
+vertices; :meth:`~kinsens.analysis.worstcase.bounders._GramBounder._polygon`)
+and, where that is not formed, a second-order Taylor form.  Each round
 splits the best boxes in four along the variable contributing most to the
 mean-value term.  Sign vectors whose bound falls within the tolerance of the
 incumbent are dropped for the box and all its children (their largest bound
