@@ -195,10 +195,11 @@ class _GramBounder:
         so over a product of convex polygons ``g_s(x) = sum_b T_b prod_j phi_j`` (the
         Gram form) and ``|v_s(x)|`` (the column form: the norm of a multi-affine
         vector, the maximum over unit vectors u of the multi-affine ``u . v_s``)
-        attain their maxima at vertices.  The arc ``[lo, hi]`` of an angle lies in the
-        triangle of its end points and the crossing of their tangents (at
-        ``1 / cos(w / 2)`` from the origin), a displacement's interval is its own
-        polygon; the bound is the largest value over the 3**k vertex products.
+        attain their maxima at vertices.  The arc ``[lo, hi]`` of an angle, cut into
+        :data:`POLYGON_ARCS` equal sub-arcs, lies in the polygon of its end points and
+        the crossings of the sub-arcs' end tangents (at ``1 / cos(w / (2 arcs))`` from
+        the origin); a displacement's interval is its own polygon.  The bound is the
+        largest value over the ``(2 + arcs)**k`` vertex products, plus a rounding pad.
         Exact in the displacements, the bound's excess shrinks with the square of
         the arcs' widths, without the dependency losses of interval arithmetic.
         """
