@@ -150,6 +150,10 @@ def test_random_chain_jacobian_against_complex_step(spec):
     except ChainError as exc:  # general twists on many stages: refused by size, by design
         assert too_large(exc), exc
         reject()
+    if model.form != "closed":
+        # past the closed-form size limit the chain is kept as a product of its stage transforms
+        # (no symbolic Jacobian to compare; tests/test_composed.py checks those kernels)
+        reject()
     args = [*chain.symbols, *chain.parameter_symbols]
     f_j = sympy.lambdify(args, model.jacobian, "numpy", cse=True)
     f_r = sympy.lambdify(args, model.rotation, "numpy", cse=True)
