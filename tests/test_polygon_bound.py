@@ -146,8 +146,8 @@ def test_the_polygon_bound_holds_on_random_chains(rows_conv, which, seed):
     try:
         chain = build(rows, convention)
         prep, rho = _prepared(chain, which)
-    except ChainError as exc:  # pragma: no cover - a documented refusal of huge closed forms
-        assert too_large(exc)
+    except ChainError as exc:  # pragma: no cover - past the closed-form limit: no symbolic columns
+        assert too_large(exc) or "no closed form" in str(exc), exc
         return
     if prep.method != "gram" or not prep.polygon_form:
         return
