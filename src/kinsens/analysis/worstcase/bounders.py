@@ -140,7 +140,7 @@ class _GramBounder:
             bi, si = np.nonzero(need)
             if bi.size:
                 ub[bi, si] = np.minimum(ub[bi, si], self._polygon(lo, hi, bi, si))
-                self.extra_work += bi.size * self._polygon_cost
+                self.extra_work += bi.size * self.pair_cost
                 polygon = need
         if getattr(self.prep, "hess_program", None) is not None and self.k:
             # (where the polygon bound was formed, the second-order one is not: on the suite's arms
@@ -182,10 +182,8 @@ class _GramBounder:
         self._polygon_mag = np.abs(Ts).sum(axis=(1, 2))
         self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
         # work units per (box, sign vector): the contractions' multiplications over the cost of a unit
-        self._polygon_arcs = POLYGON_ARCS
-        nv = self._polygon_arcs + 2
-        self._polygon_cost = 4 + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
-        self.pair_cost = self._polygon_cost
+        nv = POLYGON_ARCS + 2
+        self.pair_cost = 4 + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
 
     def _polygon(self, lo: np.ndarray, hi: np.ndarray, bi: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The polygon bound of F_s over boxes ``bi`` for sign vectors ``si`` (pairs), (len(bi),).
@@ -206,7 +204,7 @@ class _GramBounder:
         k = self.k
         n = lo.shape[0]
         ang = self.polygon_angles
-        nt = self._polygon_arcs
+        nt = POLYGON_ARCS
         nv = nt + 2
         V = np.empty((n, k, nv, 3))
         V[:, :, :, 0] = 1.0

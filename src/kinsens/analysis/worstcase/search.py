@@ -574,8 +574,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
                                 else bounder.boxes(lo, hi))
         boxes += lo.shape[0]
         counter.add(2 * lo.shape[0])
-        counter.work += getattr(bounder, "extra_work", 0)
-        extra_per_box = getattr(bounder, "extra_work", 0) / max(lo.shape[0], 1)
+        extra = getattr(bounder, "extra_work", 0)
+        counter.work += extra
+        extra_per_box = extra / max(lo.shape[0], 1)
         if hasattr(bounder, "extra_work"):
             bounder.extra_work = 0
         j = int(np.argmax(c_lo))
