@@ -134,9 +134,9 @@ def _strip(r):
 
 def test_uncertified_results_are_identical_across_runs_and_clocks(monkeypatch):
     chain = cs.stanford()
-    a = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    a = maximize_index(chain, "p", None, budget=100_000, time_budget=None)
     assert not a.certified and a.stopped_by == "work"
-    b = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    b = maximize_index(chain, "p", None, budget=100_000, time_budget=None)
     assert _strip(a) == _strip(b)
     # a jittered, slow clock (a loaded machine) changes nothing while the safety cap is not reached
     rng = np.random.default_rng(7)
@@ -148,11 +148,11 @@ def test_uncertified_results_are_identical_across_runs_and_clocks(monkeypatch):
         return state["t"]
 
     monkeypatch.setattr(search.time, "perf_counter", jittered)
-    c = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
+    c = maximize_index(chain, "p", None, budget=100_000, time_budget=None)
     monkeypatch.setattr(search.time, "perf_counter", real)
     assert _strip(a) == _strip(c)
     # a larger budget never gives a looser bound or a lower value here
-    d = maximize_index(chain, "p", None, budget=900_000, time_budget=None)
+    d = maximize_index(chain, "p", None, budget=300_000, time_budget=None)
     assert d.work > a.work and d.value >= a.value * (1 - 1e-12)
 
 

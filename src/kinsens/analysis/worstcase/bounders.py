@@ -23,11 +23,17 @@ _U = 2.0**-53
 #: Widest arc (rad) over which the polygon bound is formed (its tangent vertices lie at
 #: ``1 / cos(w / (2 arcs))`` from the origin: 1.14 at this width; each sub-arc must stay below pi).
 POLYGON_MAX_WIDTH = 2.0
-#: Multiplications of the polygon bound's contractions per work unit.
-POLYGON_OPS_PER_UNIT = 64
+#: Multiplications of the polygon bound's contractions per work unit, and its fixed cost per pair
+#: (vertices, chunking).  Measured against the time of a unit of the interval bounds (4,096 pairs
+#: per arm at 0.1 rad, 3 sub-arcs), a pair cost 30 units on Panda's sigma_r (counted 48), 98 on its
+#: sigma_p (132), 8-23 on the 4-variable sigma_p of UR5, Stanford and Jaco (29), 5-6 on the small
+#: ones (6-8): counted at or above its cost.
+POLYGON_OPS_PER_UNIT = 512
+POLYGON_PAIR_UNITS = 6
 #: Sub-arcs per angle of the polygon bound (each adds a tangent vertex: (2 + arcs)**k vertices).
-#: With 2, Panda's sigma_r certifies within 16e6 work units; with 1 its gap stays at 4e-4.
-POLYGON_ARCS = 2
+#: Panda's sigma_p certifies after 30,965 boxes with 3, 92,797 with 2 (a third of the work, as
+#: a pair costs 2.3x); with 1, Panda's sigma_r stays at a gap of 4e-4 after 16e6 work units.
+POLYGON_ARCS = 3
 
 
 class _GramBounder:
@@ -183,7 +189,7 @@ class _GramBounder:
         self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
         # work units per (box, sign vector): the contractions' multiplications over the cost of a unit
         nv = POLYGON_ARCS + 2
-        self.pair_cost = 4 + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
+        self.pair_cost = POLYGON_PAIR_UNITS + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
 
     def _polygon(self, lo: np.ndarray, hi: np.ndarray, bi: np.ndarray, si: np.ndarray) -> np.ndarray:
         """The polygon bound of F_s over boxes ``bi`` for sign vectors ``si`` (pairs), (len(bi),).
@@ -221,15 +227,19 @@ class _GramBounder:
         V[:, :, nv - 1, 2] = np.where(ang, np.sin(hi), 0.0)
         comps = self.polygon.shape[1]
         f = np.empty(bi.size)
-        # in chunks of pairs (the last contraction holds comps * nv**k values per pair)
-        step = max(1, (1 << 21) // (comps * nv**k))
+        # in chunks of pairs small enough for the cache (the last contraction holds comps * nv**k
+        # values per pair; 1 MiB chunks ran 4x faster than 16 MiB ones on Panda's sigma_p)
+        step = max(1, (1 << 17) // (comps * nv**k))
         for a in range(0, bi.size, step):
             b, sg = bi[a : a + step], si[a : a + step]
-            X = self.polygon[sg]  # (m, comps, 3**k)
+            X = self.polygon[sg]  # (m, comps, 3**k), variable 0's basis index the most significant
             m = X.shape[0]
-            for j in range(k):
-                # contract variable j's basis (1, cos, sin) with its vertices: (m, comps * nv**j, nv, 3**(k-j-1))
-                X = V[b, j][:, None] @ X.reshape(m, comps * nv**j, 3, 3 ** (k - j - 1))
+            # the last variable first, its vertices trailing: (m, comps * 3**(k-1), nv)
+            X = X.reshape(m, comps * 3 ** (k - 1), 3) @ np.swapaxes(V[b, k - 1], 1, 2)
+            for j in range(k - 2, -1, -1):
+                # variable j's basis (1, cos, sin) against its vertices, ahead of the vertices already
+                # formed (long rows for the batched products): (m, comps * 3**j, nv, nv**(k-1-j))
+                X = V[b, j][:, None] @ X.reshape(m, comps * 3**j, 3, nv ** (k - 1 - j))
             vals = X.reshape(m, comps, nv**k)
             f[a : a + step] = ((vals**2).sum(axis=1) if self._polygon_square else vals[:, 0]).max(axis=1)
         # rounding: every value is a sum of terms |T_b| prod |phi| <= mag * scale with
