@@ -64,6 +64,10 @@ class _GramBounder:
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
         self._hess_ops = len(prep.hess_program._ops) if getattr(prep, "hess_program", None) is not None else 0
+        #: work units of one box and of one point (a box's centre, a seed): the sign vectors combined
+        #: plus an eighth of the interval operations their program runs (read by the search's counter)
+        self.box_unit = self.ns + _ops(prep.box_program) // 8
+        self.point_unit = self.ns + _ops(prep.point_program) // 8
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -115,12 +119,15 @@ class _GramBounder:
         c = np.minimum(np.maximum(c, lo), hi)
         h = np.maximum(_up(hi - c), _up(c - lo))
         # one program call for the boxes and their centres (stacked; the derivatives at the centres are unused)
-        X = [Interval(np.concatenate([lo[:, j], c[:, j]]), np.concatenate([hi[:, j], c[:, j]])) for j in range(self.k)]
-        both = self._gram(self.prep.box_program, X, 2 * n)
-        blocks = [(blo[:n], bhi[:n]) for blo, bhi in both]
+        X = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
+        blocks = self._gram(self.prep.box_program, X, n)
         (glo, ghi) = blocks[0]
         _, fb_hi = self._combine(glo, ghi)
-        fc_lo, fc_hi = self._combine(both[0][0][n:], both[0][1][n:])
+        # the centres by the point program (the Gram entries alone); the second-order bound's
+        # gradients at the centres are evaluated below, for the boxes that need them
+        Xc = [Interval.point(c[:, j]) for j in range(self.k)]
+        ((clo, chi),) = self._gram(self.prep.point_program, Xc, n)
+        fc_lo, fc_hi = self._combine(clo, chi)
         score = np.empty((n, self.ns, self.k))
         mono = np.zeros((n, self.ns, self.k), dtype=np.int8)
         for j in range(self.k):
@@ -156,13 +163,17 @@ class _GramBounder:
                 need &= masks
             rows = np.flatnonzero(need.any(axis=1))
             if rows.size:
-                # only the boxes that need it: their box and centre rows
-                sub = np.concatenate([rows, n + rows])
-                Xs = [Interval(x.lo[sub], x.hi[sub]) for x in X]
-                bs = [(blo[sub], bhi[sub]) for blo, bhi in both]
+                # only the boxes that need it: their box rows, and their centres' derivatives
+                Xs = [Interval(np.concatenate([x.lo[rows], y.lo[rows]]), np.concatenate([x.hi[rows], y.hi[rows]]))
+                      for x, y in zip(X, Xc)]
+                cb = self._gram(self.prep.box_program, [y[rows] for y in Xc], rows.size)
+                bs = [(np.concatenate([blo[rows], clo_]), np.concatenate([bhi[rows], chi_]))
+                      for (blo, bhi), (clo_, chi_) in zip(blocks, cb)]
                 ub[rows] = np.minimum(ub[rows], self._taylor2(Xs, bs, fc_hi[rows], h[rows], rows.size, need[rows]))
-                # work of the second-order bound: its Hessian blocks and the (box, sign vector) pairs bounded
-                self.extra_work += rows.size * (len(self.prep.hess_pairs) * self.ns // 4 + self._hess_ops // 8) + int(need.sum()) * self.k
+                # work of the second-order bound: the centres' derivatives, its Hessian blocks and
+                # the (box, sign vector) pairs bounded
+                self.extra_work += rows.size * (self.box_unit + len(self.prep.hess_pairs) * self.ns // 4
+                                                + self._hess_ops // 8) + int(need.sum()) * self.k
         return ub, fc_lo.max(axis=1), c, score
 
     def _polygon_setup(self, prep: _Prep, rho: np.ndarray, coef: np.ndarray) -> None:
@@ -327,6 +338,11 @@ class _GramBounder:
         return out
 
 
+def _ops(program: IntervalProgram | None) -> int:
+    """Interval operations a compiled program runs per row (0 for none)."""
+    return len(program._ops) if program is not None else 0
+
+
 class _NumericGramBounder(_GramBounder):
     """As :class:`_GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
 
@@ -338,6 +354,8 @@ class _NumericGramBounder(_GramBounder):
         self.diag = self.I == self.J
         #: work units per evaluation: the sign vectors plus the interval products forming M and dM/dq
         self.unit = self.ns + self.P * (self.k + 1) // 2
+        self.box_unit = self.unit + _ops(prep.box_program) // 8
+        self.point_unit = self.ns + self.P // 2 + _ops(prep.point_program) // 8
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,), broadcast=False)

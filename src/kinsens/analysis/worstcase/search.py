@@ -280,13 +280,19 @@ class _Counter:
         # (the second-order bound's Hessians are counted where they are evaluated)
         ops = len(bounder.prep.box_program._ops) if getattr(bounder.prep, "box_program", None) is not None else 0
         self.unit = max(int(getattr(bounder, "unit", bounder.ns)), 1) + ops // 8
+        #: per point (a box's centre, a seed, a step of a local search): the bounder's point program
+        #: where it counts it apart (the Gram entries without their derivatives), else a box's unit
+        self.point_unit = max(int(getattr(bounder, "point_unit", 0)), 1) if hasattr(bounder, "point_unit") else self.unit
         self.work = 0
         self.budget = budget
         self.deadline = deadline
         self.timed_out = False
 
-    def add(self, points: int) -> None:
-        self.work += points * self.unit
+    def add(self, boxes: int) -> None:
+        self.work += boxes * self.unit
+
+    def add_points(self, points: int) -> None:
+        self.work += points * self.point_unit
 
     def out_of_time(self) -> bool:
         if time.perf_counter() > self.deadline:
@@ -353,7 +359,7 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     D = dirs.shape[0]
     x = np.minimum(np.maximum(x0, lo), hi)
     flo, fhi = bounder.point_lower(x)
-    counter.add(S)
+    counter.add_points(S)
     fx, fx_lo = 0.5 * (flo + fhi), flo.copy()
     step = np.full(S, 0.125)
     start = counter.work
@@ -364,7 +370,7 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
         rows = np.flatnonzero(live)
         cand = np.clip(x[rows, None, :] + step[rows, None, None] * dirs[None, :, :], lo, hi).reshape(-1, k)
         clo, chi = bounder.point_lower(cand)
-        counter.add(cand.shape[0])
+        counter.add_points(cand.shape[0])
         vals = (0.5 * (clo + chi)).reshape(rows.size, D)
         j = np.argmax(vals, axis=1)
         best = vals[np.arange(rows.size), j]
@@ -391,11 +397,11 @@ def _compass(bounder: Any, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarr
     offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
     start = counter.work
     for _ in range(rounds):
-        if counter.out_of_time() or counter.work - start + offsets.shape[0] * counter.unit > share:
+        if counter.out_of_time() or counter.work - start + offsets.shape[0] * counter.point_unit > share:
             break
         cand = np.clip(x[None, :] + offsets, lo, hi)
         clo, _ = bounder.point_lower(cand)
-        counter.add(cand.shape[0])
+        counter.add_points(cand.shape[0])
         j = int(np.argmax(clo))
         if not clo[j] > f:
             break
@@ -428,7 +434,7 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
     """
     # seed points take at most a tenth of the budget
     left = max(counter.budget - counter.work, 0.0)
-    room = int(max(64, min(max_seeds, shares[0] * left / counter.unit)))
+    room = int(max(64, min(max_seeds, shares[0] * left / counter.point_unit)))
     seeds = np.vstack([_seed_grid(lo0, hi0, total=max(room // 9, 27)), _lattice(lo0, hi0, revolute, total=room - room // 9)])
     dims = lo0.size
     if ends is not None and ends.any():
@@ -437,7 +443,7 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
         seeds = np.unique(seeds, axis=0)
         dims -= int(ends.sum())
     s_lo, s_hi = bounder.point_lower(seeds)
-    counter.add(seeds.shape[0])
+    counter.add_points(seeds.shape[0])
     order = np.argsort(-(0.5 * (s_lo + s_hi)), kind="stable")
     inc, inc_q = float(s_lo[order[0]]), seeds[order[0]].copy()
     if dims <= 2:
@@ -546,7 +552,7 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
             # never more than the budget left (at least one box): a bounded overshoot; a box costs its
             # evaluations plus what the last round's boxes spent beyond them (the polygon and
             # second-order bounds)
-            per_box = 2 * counter.unit + max(extra_per_box, getattr(bounder, "pair_cost", 0) * alive_per_box)
+            per_box = counter.unit + counter.point_unit + max(extra_per_box, getattr(bounder, "pair_cost", 0) * alive_per_box)
             take = int(min(batch, max(1, (counter.budget - counter.work) // (ways * per_box))))
             if Qub.size > take:
                 # deterministic for equal inputs (no timing enters the queue)
@@ -573,7 +579,9 @@ def _branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: _
         ub, c_lo, cen, score = (bounder.boxes(lo, hi, masks, inc * (1.0 + rtol)) if getattr(bounder, "taylor", False)
                                 else bounder.boxes(lo, hi))
         boxes += lo.shape[0]
-        counter.add(2 * lo.shape[0])
+        # each box and its centre
+        counter.add(lo.shape[0])
+        counter.add_points(lo.shape[0])
         extra = getattr(bounder, "extra_work", 0)
         counter.work += extra
         extra_per_box = extra / max(lo.shape[0], 1)
