@@ -34,6 +34,14 @@ POLYGON_PAIR_UNITS = 6
 #: Panda's sigma_p certifies after 30,965 boxes with 3, 92,797 with 2 (a third of the work, as
 #: a pair costs 2.3x); with 1, Panda's sigma_r stays at a gap of 4e-4 after 16e6 work units.
 POLYGON_ARCS = 3
+#: Sub-arcs per angle from this many searched variables on: the 7-stage chain's sigma_p (6) took
+#: 6.4e6 work units with 2, 8.5e6 with 3 (the vertices grow as (2 + arcs)**k).
+POLYGON_FEWER_ARCS_FROM = 6
+
+
+def _polygon_arcs(k: int) -> int:
+    """Sub-arcs per angle of the polygon bound in *k* searched variables."""
+    return POLYGON_ARCS if k < POLYGON_FEWER_ARCS_FROM else min(POLYGON_ARCS, 2)
 
 
 class _GramBounder:
@@ -199,7 +207,7 @@ class _GramBounder:
         self._polygon_mag = np.abs(Ts).sum(axis=(1, 2))
         self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
         # work units per (box, sign vector): the contractions' multiplications over the cost of a unit
-        nv = POLYGON_ARCS + 2
+        nv = _polygon_arcs(k) + 2
         self.pair_cost = POLYGON_PAIR_UNITS + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
 
     def _polygon(self, lo: np.ndarray, hi: np.ndarray, bi: np.ndarray, si: np.ndarray) -> np.ndarray:
@@ -211,7 +219,7 @@ class _GramBounder:
         Gram form) and ``|v_s(x)|`` (the column form: the norm of a multi-affine
         vector, the maximum over unit vectors u of the multi-affine ``u . v_s``)
         attain their maxima at vertices.  The arc ``[lo, hi]`` of an angle, cut into
-        :data:`POLYGON_ARCS` equal sub-arcs, lies in the polygon of its end points and
+        :func:`_polygon_arcs` equal sub-arcs, lies in the polygon of its end points and
         the crossings of the sub-arcs' end tangents (at ``1 / cos(w / (2 arcs))`` from
         the origin); a displacement's interval is its own polygon.  The bound is the
         largest value over the ``(2 + arcs)**k`` vertex products, plus a rounding pad.
@@ -221,7 +229,7 @@ class _GramBounder:
         k = self.k
         n = lo.shape[0]
         ang = self.polygon_angles
-        nt = POLYGON_ARCS
+        nt = _polygon_arcs(k)
         nv = nt + 2
         V = np.empty((n, k, nv, 3))
         V[:, :, :, 0] = 1.0

@@ -115,9 +115,9 @@ MAX_HESSIAN_OPS = 40_000
 #: Largest number of open variables of a box for which the first-order path's second-order bound
 #: (linearized columns at the 2**k corners) is formed.
 MAX_VERTEX_DIMS = 4
-#: Most searched variables for the polygon bound (4**k vertices per box; at 6 it cost more than it
-#: saved on the 7-stage chain's sigma_p).
-MAX_POLYGON_VARS = 5
+#: Most searched variables for the polygon bound ((2 + arcs)**k vertices per box and sign vector).
+#: At 6, the 7-stage chain's sigma_p certifies after 1,192 boxes (15,640 without it).
+MAX_POLYGON_VARS = 6
 #: Most harmonic terms formed while writing an index's entries in multi-affine form.
 MAX_POLYGON_TERMS = 200_000
 
