@@ -315,6 +315,45 @@ class IntervalProgram:
             out.append(r)
         return out
 
+    def values(self, *args: np.ndarray) -> list[np.ndarray]:
+        """Plain float64 values of the outputs at points (no enclosure: round to nearest).
+
+        For searches that only compare values (a local search's moves); every
+        constant enters as the midpoint of its enclosure.  Outputs may keep a
+        smaller broadcastable shape (constants: ``()``).
+        """
+        if len(args) != len(self.variables):
+            raise TypeError(f"expected {len(self.variables)} arrays, got {len(args)}")
+        regs: list[Any] = []
+        with np.errstate(all="ignore"):
+            for op, arg in self._ops:
+                if op == "var":
+                    r = np.asarray(args[arg], dtype=float)
+                elif op == "const":
+                    r = np.float64(0.5 * (arg[0] + arg[1]))
+                elif op == "add":
+                    r = regs[arg[0]]
+                    for j in arg[1:]:
+                        r = r + regs[j]
+                elif op == "mul":
+                    r = regs[arg[0]]
+                    for j in arg[1:]:
+                        r = r * regs[j]
+                elif op == "neg":
+                    r = -regs[arg]
+                elif op == "pow":
+                    r = regs[arg[0]] ** arg[1]
+                elif op == "sqrt":
+                    r = np.sqrt(np.maximum(regs[arg], 0.0))
+                elif op == "rsqrt":
+                    r = 1.0 / np.sqrt(np.maximum(regs[arg], 0.0))
+                elif op in ("sin", "cos", "abs", "exp", "log"):
+                    r = getattr(np, op)(regs[arg])
+                else:  # pragma: no cover - compile_intervals emits only the ops above
+                    raise AssertionError(op)
+                regs.append(r)
+        return [regs[i] for i in self._outputs]
+
     def _run(self, args: Sequence[Interval]) -> list[Interval]:
         regs: list[Interval] = []
         for op, arg in self._ops:

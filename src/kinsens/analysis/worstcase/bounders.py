@@ -76,6 +76,9 @@ class _GramBounder:
         #: plus an eighth of the interval operations their program runs (read by the search's counter)
         self.box_unit = self.ns + _ops(prep.box_program) // 8
         self.point_unit = self.ns + _ops(prep.point_program) // 8
+        #: per float value at a point (:meth:`point_value`): measured 6-19x cheaper than the interval
+        #: point on the suite's arms (40 and 400 points), counted at a quarter
+        self.value_unit = self.point_unit // 4 + 1
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -107,6 +110,18 @@ class _GramBounder:
         ((lo, hi),) = self._gram(self.prep.point_program, X, n)
         flo, fhi = self._combine(lo, hi)
         return flo.max(axis=1), fhi.max(axis=1)
+
+    def point_value(self, C: np.ndarray) -> np.ndarray:
+        """Float values of ``max_s F_s`` at points C (N, k) -> (N,), rounded to nearest (no enclosure).
+
+        For comparisons only (a local search's moves): the point program run in
+        plain float arithmetic, several times cheaper than its interval run.
+        """
+        n = C.shape[0]
+        G = np.empty((n, self.P))
+        for j, v in enumerate(self.prep.point_program.values(*[C[:, i] for i in range(self.k)])):
+            G[:, j] = v
+        return (G @ (self.cp + self.cn)).max(axis=1)
 
     def boxes(self, lo: np.ndarray, hi: np.ndarray, masks: np.ndarray | None = None,
               thresh: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -364,6 +379,12 @@ class _NumericGramBounder(_GramBounder):
         self.unit = self.ns + self.P * (self.k + 1) // 2
         self.box_unit = self.unit + _ops(prep.box_program) // 8
         self.point_unit = self.ns + self.P // 2 + _ops(prep.point_program) // 8
+        self.value_unit = self.point_unit
+
+    def point_value(self, C: np.ndarray) -> np.ndarray:
+        """Midpoints of the enclosures of ``max_s F_s`` at points C (the point program gives columns)."""
+        lo, hi = self.point_lower(C)
+        return 0.5 * (lo + hi)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         out = program(*X, *self.pvals, shape=(n,), broadcast=False)

@@ -283,6 +283,8 @@ class _Counter:
         #: per point (a box's centre, a seed, a step of a local search): the bounder's point program
         #: where it counts it apart (the Gram entries without their derivatives), else a box's unit
         self.point_unit = max(int(getattr(bounder, "point_unit", 0)), 1) if hasattr(bounder, "point_unit") else self.unit
+        #: per float value at a point (a local search's comparisons), where the bounder has them
+        self.value_unit = max(int(getattr(bounder, "value_unit", 0)), 1) if hasattr(bounder, "value_unit") else self.point_unit
         self.work = 0
         self.budget = budget
         self.deadline = deadline
@@ -293,6 +295,9 @@ class _Counter:
 
     def add_points(self, points: int) -> None:
         self.work += points * self.point_unit
+
+    def add_values(self, points: int) -> None:
+        self.work += points * self.value_unit
 
     def out_of_time(self) -> bool:
         if time.perf_counter() > self.deadline:
@@ -337,6 +342,16 @@ def _seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 512) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
 
 
+def _point_values(bounder: Any, C: np.ndarray, counter: _Counter) -> np.ndarray:
+    """Values of the objective at points C (N, k) for comparisons (float where the bounder has them), counted."""
+    counter.add_values(C.shape[0])
+    value = getattr(bounder, "point_value", None)
+    if value is not None:
+        return value(C)
+    flo, fhi = bounder.point_lower(C)
+    return 0.5 * (flo + fhi)
+
+
 def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
                   iterations: int = 120, share: float = math.inf) -> tuple[np.ndarray, float]:
     """Bounded multi-start pattern search for local maxima from the rows of *x0* (deterministic).
@@ -347,7 +362,8 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     ridges that coordinate steps cannot climb); a start moves to its best point
     and doubles its step, or halves it when nothing improves, down to 1e-10 of
     the travel.  Stops after *iterations* or when *share* work units are spent.
-    Returns the best point and the rigorous lower end of the objective there.
+    The moves compare float values (:func:`_point_values`); the returned value
+    is the rigorous lower end of the objective at the best final point.
     """
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
     S, k = x0.shape
@@ -358,9 +374,7 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     dirs = np.vstack([np.eye(k), -np.eye(k), oblique, -oblique]) * scale[None, :]
     D = dirs.shape[0]
     x = np.minimum(np.maximum(x0, lo), hi)
-    flo, fhi = bounder.point_lower(x)
-    counter.add_points(S)
-    fx, fx_lo = 0.5 * (flo + fhi), flo.copy()
+    fx = _point_values(bounder, x, counter)
     step = np.full(S, 0.125)
     start = counter.work
     for _ in range(iterations):
@@ -369,44 +383,50 @@ def _local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
             break
         rows = np.flatnonzero(live)
         cand = np.clip(x[rows, None, :] + step[rows, None, None] * dirs[None, :, :], lo, hi).reshape(-1, k)
-        clo, chi = bounder.point_lower(cand)
-        counter.add_points(cand.shape[0])
-        vals = (0.5 * (clo + chi)).reshape(rows.size, D)
+        vals = _point_values(bounder, cand, counter).reshape(rows.size, D)
         j = np.argmax(vals, axis=1)
         best = vals[np.arange(rows.size), j]
         up = best > fx[rows]
-        for r, jj, b, u in zip(rows, j, best, up):
+        for a, (r, jj, b, u) in enumerate(zip(rows, j, best, up)):
             if u:
-                x[r] = cand[(np.searchsorted(rows, r)) * D + jj]
+                x[r] = cand[a * D + jj]
                 fx[r] = b
-                fx_lo[r] = clo[(np.searchsorted(rows, r)) * D + jj]
                 step[r] = min(2.0 * step[r], 0.5)
             else:
                 step[r] *= 0.5
-    i = int(np.argmax(fx_lo))
-    return x[i], float(fx_lo[i])
+    flo, _ = bounder.point_lower(x)
+    counter.add_points(S)
+    i = int(np.argmax(flo))
+    return x[i], float(flo[i])
 
 
 def _compass(bounder: Any, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarray, counter: _Counter,
              rounds: int = 15, share: float = math.inf) -> tuple[np.ndarray, float]:
-    """Multi-scale compass search: each round tries steps of 2**-j (j = 0..44) of the travel along
-    every coordinate direction and its opposite in one batch, and moves to the best point."""
+    """Multi-scale compass search from *x* (rigorous lower value *f*): each round tries steps of
+    2**-j (j = 0..44) of the travel along every coordinate direction and its opposite in one batch,
+    and moves to the best point (float comparisons).  Returns the end point and its rigorous lower
+    value if that exceeds *f*, else ``(x, f)``."""
     k = lo.size
     steps = 2.0 ** -np.arange(45)
     dirs = np.vstack([np.eye(k), -np.eye(k)]) * (hi - lo)[None, :]
     offsets = (steps[:, None, None] * dirs[None, :, :]).reshape(-1, k)
     start = counter.work
+    x0 = x
+    fx = float(_point_values(bounder, x[None, :], counter)[0])
     for _ in range(rounds):
-        if counter.out_of_time() or counter.work - start + offsets.shape[0] * counter.point_unit > share:
+        if counter.out_of_time() or counter.work - start + offsets.shape[0] * counter.value_unit > share:
             break
         cand = np.clip(x[None, :] + offsets, lo, hi)
-        clo, _ = bounder.point_lower(cand)
-        counter.add_points(cand.shape[0])
-        j = int(np.argmax(clo))
-        if not clo[j] > f:
+        vals = _point_values(bounder, cand, counter)
+        j = int(np.argmax(vals))
+        if not vals[j] > fx:
             break
-        x, f = cand[j], float(clo[j])
-    return x, f
+        x, fx = cand[j], float(vals[j])
+    if x is x0:
+        return x0, f
+    flo, _ = bounder.point_lower(x[None, :])
+    counter.add_points(1)
+    return (x, float(flo[0])) if flo[0] > f else (x0, f)
 
 
 @dataclass
