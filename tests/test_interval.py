@@ -76,3 +76,30 @@ def test_interval_products_and_sums_enclose_every_point(a, w, c, v, t, s, consta
     for res, exact in ((x * y, px * py), (y * x, px * py), (x + y, px + py), (x - y, px - py)):
         lo, hi = float(np.ravel(res.lo)[0]), float(np.ravel(res.hi)[0])
         assert _holds(lo, exact, hi), (a, w, c, v, t, s, constant, lo, hi)
+
+
+def test_program_float_values_follow_the_expressions_inside_their_enclosures():
+    # every op the compiler emits: sums, products, negation, integer and half powers, 1/sqrt,
+    # sin, cos, |.|, exp, log and a general power (exp of a product with log)
+    import sympy
+
+    from kinsens.core.interval import compile_intervals
+
+    x, y = sympy.symbols("x y")
+    exprs = [
+        3 * x * y - sympy.Rational(7, 5) * y**3 + sympy.pi,
+        -sympy.sin(2 * x + 1) * sympy.cos(y) + sympy.Abs(x - y),
+        sympy.sqrt(x**2 + 1) + 1 / sympy.sqrt(y**2 + 2) + (x**2 + 3) ** sympy.Rational(3, 2),
+        sympy.exp(x / 3) * sympy.log(y**2 + 1) + (y**2 + 1) ** sympy.Rational(1, 3),
+        sympy.Integer(5),
+    ]
+    prog = compile_intervals(exprs, ("x", "y"))
+    rng = np.random.default_rng(3)
+    X, Y = rng.uniform(-3, 3, 200), rng.uniform(-3, 3, 200)
+    vals = [np.broadcast_to(v, X.shape) for v in prog.values(X, Y)]
+    boxes = prog(Interval.point(X), Interval.point(Y))
+    fs = [sympy.lambdify((x, y), e, "numpy") for e in exprs]
+    for v, b, f in zip(vals, boxes, fs):
+        ref = np.broadcast_to(f(X, Y), X.shape)
+        np.testing.assert_allclose(v, ref, rtol=1e-12, atol=1e-12)
+        assert np.all(b.lo <= v) and np.all(v <= b.hi)

@@ -444,3 +444,25 @@ def test_trig_polynomial_derivatives_equal_sympys():
             for p in rng.uniform(-3, 3, (5, 3)):
                 assert float(f(*p)) == pytest.approx(float(g(*p)), rel=1e-12, abs=1e-12), (e, v)
     assert _trig_diff(sympy.cos(y) * d, x) == 0
+
+
+@pytest.mark.parametrize("builder,which", [(cs.panda, "p"), (cs.seven_stage, "p"), (cs.jaco, "r"), (cs.stanford, "p")])
+def test_local_search_float_values_lie_in_the_point_enclosures(builder, which):
+    # the local searches move on float values (IntervalProgram.values); they must be the values
+    # the rigorous point enclosures hold, so a move never follows a value the model does not have
+    from kinsens.analysis.worstcase.bounders import _GramBounder
+    from kinsens.analysis.worstcase.gram import _prepare
+
+    chain = builder()
+    prep = _prepare(chain, which, tuple([True] * chain.n))
+    assert prep.method == "gram"
+    rho = np.asarray(chain.rho(chain.resolve_active(None)), dtype=float)[list(prep.cols)]
+    b = _GramBounder(prep, rho, [])
+    idx = list(prep.searched_idx)
+    lo = np.array([chain.ranges[i][0] for i in idx])
+    hi = np.array([chain.ranges[i][1] for i in idx])
+    C = lo + np.random.default_rng(5).random((300, len(idx))) * (hi - lo)
+    v = b.point_value(C)
+    flo, fhi = b.point_lower(C)
+    assert np.all(flo <= v) and np.all(v <= fhi)
+    np.testing.assert_allclose(v, 0.5 * (flo + fhi), rtol=1e-9)
