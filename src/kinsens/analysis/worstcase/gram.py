@@ -701,10 +701,14 @@ def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
 
     Proven structurally (``diff`` returns 0 only when it is); an entry whose
     second derivative does not come out as 0 counts as not affine (a missed
-    reduction, never a wrong one).
+    reduction, never a wrong one), and so, without differentiating, does an
+    entry holding *x* inside a sine or cosine (a revolute stage's variable:
+    differentiating a 12-stage chain's columns twice took seconds).
     """
     for e in entries:
-        if x in e.free_symbols and sympy.diff(e, x, 2) != 0:
+        if x not in e.free_symbols:
+            continue
+        if any(x in f.free_symbols for f in e.atoms(sympy.sin, sympy.cos)) or sympy.diff(e, x, 2) != 0:
             return False
     return True
 
