@@ -341,3 +341,23 @@ def test_composed_jacobian_with_parameters_and_rates_equals_the_closed_form(conv
     for params in (None, {"l1": 0.02, "t0": -0.4}):
         np.testing.assert_allclose(composed["jacobian"](Q, params), closed["jacobian"](Q, params), atol=1e-14)
         np.testing.assert_allclose(composed["jacobian"](Q[3], params), closed["jacobian"](Q[3], params), atol=1e-14)
+
+
+@pytest.mark.parametrize("which", ["r", "p"])
+def test_composed_search_values_are_kinsens_sigma_of_their_index(tmp_path, monkeypatch, which):
+    # the composed path's point values (one index, the other block's rows dropped) against
+    # kinsens.sigma at the full configurations, some stages locked
+    monkeypatch.setenv("KINSENS_CACHE", str(tmp_path))
+    from kinsens.analysis.worstcase.search import _KernelPoints
+
+    chain = _chain(_general(12), "general12")
+    names = tuple(chain.stage_names[1::2]) + (chain.stage_names[0],)
+    q0 = np.random.default_rng(2).uniform(-1, 1, chain.n)
+    idx = list(range(1, chain.n))
+    kp = _KernelPoints(chain, which, names, idx, q0, len(names))
+    C = np.random.default_rng(3).uniform(-1.5, 1.5, (40, len(idx)))
+    lo, hi = kp.point_lower(C)
+    Q = np.repeat(q0[None, :], 40, axis=0)
+    Q[:, idx] = C
+    ref = kinsens.sigma(chain, Q, active=names)[0 if which == "r" else 1]
+    assert np.all(lo <= ref) and np.all(ref <= hi) and np.all(ref > 0)

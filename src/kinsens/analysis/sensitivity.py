@@ -74,8 +74,10 @@ __all__ = [
 BRUTE_FORCE_MAX = 10
 
 #: :func:`sigma` uses a generated kernel's fused ``sigma`` only when its
-#: ``SIGMA_ENUMERATED`` (the most columns it enumerates) is at most this.
-FUSED_MAX = 12
+#: ``SIGMA_ENUMERATED`` (the most columns it enumerates) is at most this.  At 12 columns the
+#: fused kernel's 2048 sign vectors took 21-33 ms for 1-600 configurations, the zonotope method
+#: 5-28 ms (and as long for 20,000); at 11 the fused kernel is faster for large batches.
+FUSED_MAX = 11
 
 #: Relative tolerance of the sign and parallelism decisions.
 TOL = 1e-12

@@ -936,18 +936,27 @@ class _KernelPoints:
     COST = 8
 
     def __init__(self, chain: Chain, which: str, names: tuple[str, ...], idx: list[int], q0: np.ndarray, m: int):
+        from kinsens.codegen import kernels
+
         self.chain, self.names, self.idx, self.q0 = chain, names, idx, q0
         self.col = 0 if which == "r" else 1
         self.ns = 1
         self.unit = self.COST * max(m, 1)
         self.prep = None
+        self._kernel = kernels.load(chain)
+        self._rho = np.asarray(chain.rho(names), dtype=float)
+        #: the Jacobian rows of the other index, zeroed (its columns then drop out at once)
+        self._other = slice(0, 3) if which == "r" else slice(3, 6)
 
     def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from kinsens.analysis.sensitivity import sigma
+        from kinsens.analysis.sensitivity import sigma_from_jacobian
 
         Q = np.repeat(self.q0[None, :], C.shape[0], axis=0)
         Q[:, self.idx] = C
-        v = np.asarray(sigma(self.chain, Q, active=self.names)[self.col], dtype=float).reshape(-1)
+        # the exact sigma of :func:`kinsens.analysis.sensitivity.sigma`, for this index alone
+        J = np.array(self._kernel.jacobian(Q, dict(self.chain.parameters)), dtype=float)
+        J[:, self._other, :] = 0.0
+        v = np.asarray(sigma_from_jacobian(J, self._rho)[:, self.col], dtype=float).reshape(-1)
         return v * (1 - 1e-12), v * (1 + 1e-12)
 
 
