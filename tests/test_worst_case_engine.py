@@ -446,6 +446,40 @@ def test_trig_polynomial_derivatives_equal_sympys():
     assert _trig_diff(sympy.cos(y) * d, x) == 0
 
 
+def test_graph_derivatives_equal_sympys():
+    # the memoized node-by-node derivative of the numeric preparation against sympy.diff, as
+    # functions at random points: sums, products, rational powers, sines and cosines of
+    # non-linear arguments, a fallback node (Abs), a parameter symbol, shared subexpressions,
+    # and the position columns of a D-H chain
+    import sympy
+
+    from kinsens.analysis.worstcase.gram import _dag_diff
+
+    x, y, d, L = sympy.symbols("x y d L", real=True)
+    shared = sympy.cos(x + y) * (L + d) - sympy.sin(x) * d**2
+    exprs = [
+        shared**2 - 3 * shared * sympy.sin(y) + sympy.pi,
+        sympy.sqrt(2 + sympy.sin(x * y)) * sympy.cos(x) ** 3 / (3 + d**2),
+        sympy.Abs(x - d) * sympy.cos(y) + (1 + x**2) ** sympy.Rational(-3, 2),
+        sympy.Integer(7) + L * y,
+    ]
+    chain = cs.seven_stage()
+    block = derive(chain, simplify=False).jacobian_v
+    syms = [s.symbol for s in chain.stages]
+    cols = [block[r, i] for r in range(3) for i in range(chain.n)]
+    rng = np.random.default_rng(4)
+    for group, vars_, params in ((exprs, (x, y, d), (L,)), (cols, tuple(syms), tuple(chain.parameter_symbols))):
+        args = vars_ + params
+        for v in vars_:
+            mine = _dag_diff(group, v)
+            ref = [sympy.diff(e, v) for e in group]
+            f, g = sympy.lambdify(args, mine), sympy.lambdify(args, ref)
+            for p in rng.uniform(0.2, 1.5, (3, len(args))):
+                np.testing.assert_allclose(np.array(f(*p), dtype=float), np.array(g(*p), dtype=float),
+                                           rtol=1e-11, atol=1e-12)
+    assert _dag_diff([sympy.cos(y) * d], x) == [0]
+
+
 @pytest.mark.parametrize("builder,which", [(cs.panda, "p"), (cs.seven_stage, "p"), (cs.jaco, "r"), (cs.stanford, "p")])
 def test_local_search_float_values_lie_in_the_point_enclosures(builder, which):
     # the local searches move on float values (IntervalProgram.values); they must be the values
