@@ -324,43 +324,23 @@ class IntervalProgram:
         """
         if len(args) != len(self.variables):
             raise TypeError(f"expected {len(self.variables)} arrays, got {len(args)}")
-        regs: list[Any] = []
         with np.errstate(all="ignore"):
-            for op, arg in self._ops:
-                if op == "var":
-                    r = np.asarray(args[arg], dtype=float)
-                elif op == "const":
-                    r = np.float64(0.5 * (arg[0] + arg[1]))
-                elif op == "add":
-                    r = regs[arg[0]]
-                    for j in arg[1:]:
-                        r = r + regs[j]
-                elif op == "mul":
-                    r = regs[arg[0]]
-                    for j in arg[1:]:
-                        r = r * regs[j]
-                elif op == "neg":
-                    r = -regs[arg]
-                elif op == "pow":
-                    r = regs[arg[0]] ** arg[1]
-                elif op == "sqrt":
-                    r = np.sqrt(np.maximum(regs[arg], 0.0))
-                elif op == "rsqrt":
-                    r = 1.0 / np.sqrt(np.maximum(regs[arg], 0.0))
-                elif op in ("sin", "cos", "abs", "exp", "log"):
-                    r = getattr(np, op)(regs[arg])
-                else:  # pragma: no cover - compile_intervals emits only the ops above
-                    raise AssertionError(op)
-                regs.append(r)
+            regs = self._execute([np.asarray(a, dtype=float) for a in args],
+                                 lambda c: np.float64(0.5 * (c[0] + c[1])), _FLOAT_UNARY)
         return [regs[i] for i in self._outputs]
 
     def _run(self, args: Sequence[Interval]) -> list[Interval]:
-        regs: list[Interval] = []
+        return self._execute(args, lambda c: Interval(np.float64(c[0]), np.float64(c[1])), _INTERVAL_UNARY)
+
+    def _execute(self, args: Sequence[Any], const: Any, unary: Mapping[str, Any]) -> list[Any]:
+        """Run the instructions on *args* (intervals or float arrays): *const* builds a constant from
+        its enclosure, *unary* maps each one-argument op to its function."""
+        regs: list[Any] = []
         for op, arg in self._ops:
             if op == "var":
                 r = args[arg]
             elif op == "const":
-                r = Interval(np.float64(arg[0]), np.float64(arg[1]))
+                r = const(arg)
             elif op == "add":
                 r = regs[arg[0]]
                 for j in arg[1:]:
@@ -373,24 +353,21 @@ class IntervalProgram:
                 r = -regs[arg]
             elif op == "pow":
                 r = regs[arg[0]] ** arg[1]
-            elif op == "sqrt":
-                r = isqrt(regs[arg])
-            elif op == "rsqrt":
-                r = isqrt(regs[arg]).reciprocal()
-            elif op == "sin":
-                r = isin(regs[arg])
-            elif op == "cos":
-                r = icos(regs[arg])
-            elif op == "abs":
-                r = regs[arg].abs()
-            elif op == "exp":
-                r = iexp(regs[arg])
-            elif op == "log":
-                r = ilog(regs[arg])
-            else:  # pragma: no cover - compile_intervals emits only the ops above
-                raise AssertionError(op)
+            else:  # compile_intervals emits only these and the ops of the tables below
+                r = unary[op](regs[arg])
             regs.append(r)
         return regs
+
+
+#: The one-argument ops of a program, on intervals (enclosures) and on floats (values).
+_INTERVAL_UNARY: dict[str, Any] = {
+    "sqrt": isqrt, "rsqrt": lambda x: isqrt(x).reciprocal(), "sin": isin, "cos": icos,
+    "abs": lambda x: x.abs(), "exp": iexp, "log": ilog,
+}
+_FLOAT_UNARY: dict[str, Any] = {
+    "sqrt": lambda x: np.sqrt(np.maximum(x, 0.0)), "rsqrt": lambda x: 1.0 / np.sqrt(np.maximum(x, 0.0)),
+    "sin": np.sin, "cos": np.cos, "abs": np.abs, "exp": np.exp, "log": np.log,
+}
 
 
 def compile_intervals(
