@@ -633,10 +633,20 @@ def _poly(e: sympy.Expr, gens: Sequence[sympy.Expr]) -> tuple[sympy.Poly, dict[s
                    key=sympy.default_sort_key)
     if surds:  # (tried first: building the EX polynomial only to discard it costs as much again)
         sub = {a: sympy.Dummy() for a in surds}
-        alt = sympy.Poly(e.xreplace(sub), *gens, *sub.values())
+        alt = _expanded_poly(e.xreplace(sub), (*gens, *sub.values()))
         if not alt.domain.is_EX:
             return alt, {d: a for a, d in sub.items()}
-    return sympy.Poly(e, *gens), {}
+    return _expanded_poly(e, tuple(gens)), {}
+
+
+def _expanded_poly(e: sympy.Expr, gens: tuple[sympy.Expr, ...]) -> sympy.Poly:
+    """``sympy.Poly(e, *gens)``, read term by term first: the entries here are mostly sums of
+    monomials already, and sympy's expansion of them took 1.8 s of Jaco's 4.5 s preparation
+    (0.1 s read as they are, the same polynomials); an entry that is not such a sum is expanded."""
+    try:
+        return sympy.Poly(e, *gens, expand=False)
+    except sympy.PolynomialError:
+        return sympy.Poly(e, *gens)
 
 
 @lru_cache(maxsize=4096)
