@@ -181,3 +181,25 @@ def test_second_order_bound_holds_over_samples_and_tightens_small_boxes(builder,
     # the second-order bound is active: the box's bound (its largest over the sign vectors) is tighter
     # on every small box
     assert tighter == 120
+
+
+def test_polynomials_read_term_by_term_equal_the_expanded_ones():
+    # _poly reads sums of monomials as they are and expands anything else: the same polynomial
+    # and domain as sympy.Poly with its expansion, with and without surds taken as generators
+    x, y, d = sympy.symbols("x y d")
+    c, s = sympy.cos(x), sympy.sin(x)
+    gens = (c, s, sympy.cos(y), sympy.sin(y), d)
+    exprs = [
+        3 * c**2 * d - sympy.Rational(7, 5) * s * sympy.cos(y) + 2,  # a sum of monomials
+        (c + 2 * s) * (d - sympy.sin(y)) ** 2,  # products of sums: expanded
+        sympy.sqrt(3) * c * s + sympy.sqrt(2) / 2 * d,  # surds
+        (sympy.sqrt(3) * c + 1) * (s - sympy.sqrt(3) * d),  # surds in products
+    ]
+    for e in exprs:
+        P, surds = G._poly(e, gens)
+        assert P.as_expr().xreplace(surds).expand() == e.expand()
+        if not surds:
+            ref = sympy.Poly(e, *gens)
+            assert P == ref and P.domain == ref.domain
+        else:
+            assert not P.domain.is_EX
