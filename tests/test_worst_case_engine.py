@@ -500,3 +500,25 @@ def test_local_search_float_values_lie_in_the_point_enclosures(builder, which):
     flo, fhi = b.point_lower(C)
     assert np.all(flo <= v) and np.all(v <= fhi)
     np.testing.assert_allclose(v, 0.5 * (flo + fhi), rtol=1e-9)
+
+
+def test_a_preparation_cut_short_by_its_deadline_is_not_kept():
+    # a call whose time cap cut the symbolic steps short must not leave that preparation for later
+    # calls (their results would depend on an earlier call's clock)
+    from kinsens.analysis.worstcase import gram
+
+    gram._PREP_CACHE.clear()
+    gram._GRAM_CACHE.clear()
+    chain = cs.stanford()
+    moving = tuple([True] * chain.n)
+    short = gram._prepare(chain, "p", moving, deadline=0.0)
+    assert short.hess_program is None
+    full = gram._prepare(chain, "p", moving)
+    assert full.method == "gram" and full.hess_program is not None and full is not short
+    assert gram._prepare(chain, "p", moving) is full
+    a = maximize_index(chain, "p", None, budget=200_000)
+    gram._PREP_CACHE.clear()
+    gram._GRAM_CACHE.clear()
+    worst_case(chain, None, budget=1e15, time_budget=0.3)
+    b = maximize_index(chain, "p", None, budget=200_000)
+    assert _strip(a) == _strip(b)

@@ -461,11 +461,11 @@ def _prepare_uncached(
                      column_hess_program=hess_program, column_hess_pairs=hess_pairs)
 
     if m > MAX_ENUMERATED:
-        return numeric("first-order"), True
+        return numeric("first-order"), time.perf_counter() <= deadline
     if sum(sympy.count_ops(e) for e in entries) > _gram_cap(entries):
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
-        return numeric("gram-numeric"), True
+        return numeric("gram-numeric"), time.perf_counter() <= deadline
     # the canonical Gram entries are formed once per kinematic form, parameters symbolic (cheap to
     # reuse across parameter sweeps), then the exact values are substituted
     struct = _structure_gram(chain, which, moving, block, deadline, column_stages, tag)
@@ -476,7 +476,7 @@ def _prepare_uncached(
     for a, b in pairs:
         g = sgram.get((cols[a], cols[b]))
         if g is None:
-            return numeric("gram-numeric"), True
+            return numeric("gram-numeric"), time.perf_counter() <= deadline
         g = g.xreplace(subs).xreplace(dropped)
         gram.append(sympy.expand(g) if _expanded_terms(g, MAX_CANONICAL_TERMS) <= MAX_CANONICAL_TERMS else g)
     gfree: set[sympy.Symbol] = set()
@@ -514,7 +514,9 @@ def _prepare_uncached(
                  tuple(symmetries), (), hess_program, hess_pairs,
                  tuple((chain.variables.index(v), tuple((chain.variables.index(w), sg) for w, sg in ws)) for v, ws in merged.items()),
                  **extra, convex=_convex_flags(entries, searched, syms, merged), **polygon)
-    return prep, True
+    # (a step past the deadline was skipped or cut short: such a preparation is not cached, so a
+    # later call with more time gets the whole one, whatever the earlier calls' clocks did)
+    return prep, time.perf_counter() <= deadline
 
 
 @lru_cache(maxsize=None)
@@ -715,7 +717,7 @@ def _dag_diff(exprs: Sequence[sympy.Expr], x: sympy.Symbol) -> list[sympy.Expr]:
         memo[e] = r
         return r
 
-    return [d(sympy.sympify(e)) for e in exprs]
+    return [d(e) for e in exprs]
 
 
 def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
