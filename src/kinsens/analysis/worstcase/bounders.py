@@ -71,7 +71,7 @@ class _GramBounder:
         self.taylor = getattr(prep, "hess_program", None) is not None or self.polygon is not None
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
-        self._hess_ops = len(prep.hess_program._ops) if getattr(prep, "hess_program", None) is not None else 0
+        self._hess_ops = _ops(getattr(prep, "hess_program", None))
         #: work units of one box and of one point (a box's centre, a seed): the sign vectors combined
         #: plus an eighth of the interval operations their program runs (read by the search's counter)
         self.box_unit = self.ns + _ops(prep.box_program) // 8
@@ -141,7 +141,6 @@ class _GramBounder:
         c = 0.5 * (lo + hi)
         c = np.minimum(np.maximum(c, lo), hi)
         h = np.maximum(_up(hi - c), _up(c - lo))
-        # one program call for the boxes and their centres (stacked; the derivatives at the centres are unused)
         X = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
         blocks = self._gram(self.prep.box_program, X, n)
         (glo, ghi) = blocks[0]
@@ -363,7 +362,7 @@ class _GramBounder:
 
 def _ops(program: IntervalProgram | None) -> int:
     """Interval operations a compiled program runs per row (0 for none)."""
-    return len(program._ops) if program is not None else 0
+    return program.size if program is not None else 0
 
 
 class _NumericGramBounder(_GramBounder):

@@ -282,9 +282,9 @@ class _Counter:
         self.unit = max(int(getattr(bounder, "unit", bounder.ns)), 1) + ops // 8
         #: per point (a box's centre, a seed, a step of a local search): the bounder's point program
         #: where it counts it apart (the Gram entries without their derivatives), else a box's unit
-        self.point_unit = max(int(getattr(bounder, "point_unit", 0)), 1) if hasattr(bounder, "point_unit") else self.unit
+        self.point_unit = max(int(getattr(bounder, "point_unit", self.unit)), 1)
         #: per float value at a point (a local search's comparisons), where the bounder has them
-        self.value_unit = max(int(getattr(bounder, "value_unit", 0)), 1) if hasattr(bounder, "value_unit") else self.point_unit
+        self.value_unit = max(int(getattr(bounder, "value_unit", self.point_unit)), 1)
         self.work = 0
         self.budget = budget
         self.deadline = deadline
