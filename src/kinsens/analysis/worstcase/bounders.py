@@ -220,7 +220,8 @@ class _GramBounder:
         #: per sign vector: sum over components of sum_b |T_b| (the rounding error's scale)
         self._polygon_mag = np.abs(Ts).sum(axis=(1, 2))
         self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
-        # work units per (box, sign vector): the contractions' multiplications over the cost of a unit
+        # work units per (box, sign vector): the contractions' multiplications (3 nv**(j+1) 3**(k-j-1)
+        # per component for the j-th vertex axis formed, in either order) over the cost of a unit
         nv = _polygon_arcs(k) + 2
         self.pair_cost = POLYGON_PAIR_UNITS + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
 

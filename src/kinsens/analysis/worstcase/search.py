@@ -944,6 +944,7 @@ class _KernelPoints:
         self.unit = self.COST * max(m, 1)
         self.prep = None
         self._kernel = kernels.load(chain)
+        self._params = dict(chain.parameters)
         self._rho = np.asarray(chain.rho(names), dtype=float)
         #: the Jacobian rows of the other index, zeroed (its columns then drop out at once)
         self._other = slice(0, 3) if which == "r" else slice(3, 6)
@@ -954,7 +955,7 @@ class _KernelPoints:
         Q = np.repeat(self.q0[None, :], C.shape[0], axis=0)
         Q[:, self.idx] = C
         # the exact sigma of :func:`kinsens.analysis.sensitivity.sigma`, for this index alone
-        J = np.array(self._kernel.jacobian(Q, dict(self.chain.parameters)), dtype=float)
+        J = np.array(self._kernel.jacobian(Q, self._params), dtype=float)
         J[:, self._other, :] = 0.0
         v = np.asarray(sigma_from_jacobian(J, self._rho)[:, self.col], dtype=float).reshape(-1)
         return v * (1 - 1e-12), v * (1 + 1e-12)
