@@ -108,29 +108,63 @@ def _tr(x=0.0, z=0.0):
     return m
 
 
+#: D-H rows as written (text), per chain structure: the oracle reads the rows, never the chain's model.
+_DH_TEXT: dict = {}
+
+
+def _dh_source(chain: Chain):
+    """``(rows, convention)`` of a D-H chain as its file or :func:`build` wrote them (text, not the model)."""
+    import tomllib
+    from pathlib import Path
+
+    from kinsens.model.chain import builtin_name, builtin_path
+
+    key = chain.structure_key()
+    if key in _DH_TEXT:
+        return _DH_TEXT[key]
+    if chain.source and Path(chain.source).is_file():
+        data = tomllib.loads(Path(chain.source).read_text(encoding="utf-8"))
+    elif builtin_name(chain.name):
+        data = tomllib.loads(builtin_path(chain.name).read_text(encoding="utf-8"))
+    else:
+        raise LookupError(f"no D-H text recorded for chain {chain.name}")
+    return data["stages"], data.get("convention", "standard")
+
+
 def row_functions(chain: Chain, params=None):
-    """Per stage, numeric functions ``q_i -> (a, alpha, d, theta)`` with the parameter values bound."""
+    """Per stage, numeric functions ``q_i -> (a, alpha, d, theta)`` with the parameter values bound.
+
+    The rows are read from the text the chain was written in (its file, or the
+    rows given to :func:`build`) and parsed entry by entry: independent of the
+    kinematic model kinsens builds from them.
+    """
+    from kinsens.model.expr import parse_expression
+
+    rows, _ = _dh_source(chain)
     values = dict(chain.parameters)
     values.update(params or {})
     env = {sympy.Symbol(k, real=True): v for k, v in values.items()}
-    return [
-        sympy.lambdify([s.symbol], [getattr(s, k).subs(env) for k in ("a", "alpha", "d", "theta")], "numpy")
-        for s in chain.stages
-    ]
+    out = []
+    for s, raw in zip(chain.stages, rows):
+        allowed = set(values) | {raw["variable"]}
+        exprs = [parse_expression(str(raw[k]), allowed) for k in ("a", "alpha", "d", "theta")]
+        out.append(sympy.lambdify([s.symbol], [e.subs(env) for e in exprs], "numpy"))
+    return out
 
 
 def forward(chain: Chain, q, params=None, funcs=None) -> np.ndarray:
-    """4x4 tool transform in D-H frame 0 at *q* (may be complex), from the rows directly.
+    """4x4 transform of the last D-H frame in D-H frame 0 at *q* (may be complex), from the rows directly.
 
-    Each row's entries are evaluated with their own lambdified sympy expression
-    (a single stage entry, not the derived model), so this is an independent
-    reference for :func:`kinsens.derive` and the kernels.
+    Each row's entries are evaluated with their own lambdified expression,
+    parsed from the row's text (not the derived model), so this is an
+    independent reference for :func:`kinsens.derive` and the kernels.
     """
     funcs = funcs or row_functions(chain, params)
+    _, convention = _dh_source(chain)
     t = np.eye(4, dtype=complex)
     for f, qi in zip(funcs, q):
         a, alpha, d, theta = (complex(x) + 0j for x in f(qi))
-        if chain.convention == "standard":
+        if convention == "standard":
             m = _rz(theta) @ _tr(z=d) @ _tr(x=a) @ _rx(alpha)
         else:
             m = _rx(alpha) @ _tr(x=a) @ _rz(theta) @ _tr(z=d)
@@ -200,7 +234,9 @@ def too_large(exc: Exception) -> bool:
 
 def build(rows, convention="standard", name="random", **kw) -> Chain:
     kw.setdefault("parameters", {"l1": "12 cm"})
-    return chain_from_rows(name, rows, convention=convention, **kw)
+    chain = chain_from_rows(name, rows, convention=convention, **kw)
+    _DH_TEXT[chain.structure_key()] = ([dict(r) for r in rows], convention)
+    return chain
 
 
 # ---------------------------------------------------------------------------

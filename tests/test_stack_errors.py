@@ -134,9 +134,16 @@ def test_the_component_along_the_axis_is_the_repeatability():
     assert chain.error_components == (("s0", "repeatability"), ("s0", "dz"), ("s0", "ry"))
 
 
-def test_errors_on_an_oblique_axis_are_refused():
-    with pytest.raises(ChainError, match=r"errors.*axis along x, y or z"):
-        parse_chain(_one_stage((1, 1, 0), [("dz", 1e-6)]), file="x.toml")
+def test_errors_on_an_oblique_axis_take_all_six_components():
+    # none of the six is along the oblique axis: all are allowed, beside the repeatability along it
+    chain = parse_chain(_one_stage((1, 1, 0), [("dx", 1e-6), ("dz", 2e-6), ("rz", 3e-6)]), file="x.toml")
+    assert chain.stages[0].error_slots == ("repeatability", "dx", "dy", "dz", "rx", "ry", "rz")
+    assert chain.error_components == (("s0", "repeatability"), ("s0", "dx"), ("s0", "dz"), ("s0", "rz"))
+    assert chain.error_width == 7 and chain.error_columns() == (0, 1, 3, 6)
+    # the repeatability is along the axis: (1, 1, 0)/sqrt(2); dx along the frame's x
+    C = kinsens.error_jacobian(chain, np.array([0.01]))
+    np.testing.assert_allclose(C[:, 0], [2**-0.5, 2**-0.5, 0, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(C[:, 1], [1, 0, 0, 0, 0, 0], atol=1e-15)
 
 
 def test_abbe_on_a_stack_linear_stage_with_pitch():

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, reject, settings
 import kinsens
 from kinsens import ChainError, derive, load_chain
 from kinsens.model.expr import symbol
-from kinsens.model.symbolic import dh_transform, vee
+from kinsens.model.transforms import dh_transform, vee
 
 d_x1, d_y, d_x2, d_z, theta_t, theta_z, l1, l2 = (
     symbol(n) for n in ("d_x1", "d_y", "d_x2", "d_z", "theta_t", "theta_z", "l1", "l2")

@@ -1192,7 +1192,7 @@ class ChainPose:
     q : tuple of float
         Joint values, stage order (m, rad).
     frames : tuple of ndarray
-        4 x 4 pose of each stage's own frame (stack stage frames; D-H frames of a D-H chain).
+        4 x 4 pose of each stage's frame after its motion (where its errors act).
     axes : tuple of (ndarray, ndarray)
         Per stage, a point on the joint axis and the unit direction of positive motion.
     tool : ndarray
@@ -1207,7 +1207,7 @@ class ChainPose:
 
 def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
     """Numeric frames of *chain* at *q* (default: mid-travel), in the user's base frame."""
-    from kinsens.model.stack import dh_transform, rot_x, translation
+    from kinsens.model.transforms import joint_transform
 
     if q is None:
         q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
@@ -1222,16 +1222,13 @@ def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
     rot[:3, :3] = np.array(chain.base_rotation, dtype=float)
     t = rot @ num(chain.base_transform)
     frames, axes = [], []
-    for k, st in enumerate(chain.stages):
-        if chain.convention == "standard":
-            before = t
-        else:
-            before = t @ num(rot_x(st.alpha) * translation((st.a, 0, 0)))
-        own = st.d if st.joint == "prismatic" else st.theta
-        rate = float(sympy.diff(own, st.symbol).xreplace(env).evalf())
-        axes.append((before[:3, 3].copy(), np.sign(rate) * before[:3, 2]))
-        t = t @ num(dh_transform(st.a, st.alpha, st.d, st.theta, chain.convention))
-        frames.append(t @ num(chain.stage_frames[k]) if chain.stage_frames else t.copy())
+    for st in chain.stages:
+        before = t @ num(st.placement)
+        rate = float(st.rate.xreplace(env).evalf())
+        direction = before[:3, :3] @ np.array([float(sympy.sympify(c).xreplace(env)) for c in st.axis])
+        axes.append((before[:3, 3].copy(), np.sign(rate) * direction))
+        t = before @ num(joint_transform(st.joint, st.axis, st.motion))
+        frames.append(t.copy())
     return ChainPose(tuple(q), tuple(frames), tuple(axes), t @ num(chain.tool_transform))
 
 

@@ -6,7 +6,7 @@ repeatability (along or about its own axis) and the components of its
 ``Trans(dx, dy, dz) Rot(rx, ry, rz)`` at the stage's joint frame).  To first
 order the tool error is linear, ``[dp; dphi] = sum_k e_k c_k(q)`` with ``c_k``
 the columns of the error Jacobian (:func:`kinsens.codegen.kernels.error_jacobian`,
-6 x m, D-H frame 0).  For each index (position ``dp``, rotation ``dphi``):
+6 x m, model frame).  For each index (position ``dp``, rotation ``dphi``):
 
 * **worst case** at ``q``: ``max ||sum_k e_k c_k||`` over the box ``|e_k| <= h_k``,
   exactly, by the zonotope method of :mod:`kinsens.analysis.sensitivity`
@@ -237,11 +237,6 @@ def budget_at(
 # over the workspace
 
 
-def _structure_key(chain: Chain) -> Any:
-    stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
-    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages)
-
-
 _COLUMNS_CACHE: dict[Any, Any] = {}
 
 
@@ -251,7 +246,7 @@ def _symbolic_columns(chain: Chain) -> Any:
 
     from kinsens.model.symbolic import derive, error_jacobian
 
-    key = (_structure_key(chain), chain.error_columns())
+    key = (chain.structure_key(), chain.error_columns())
     hit = _COLUMNS_CACHE.get(key)
     if hit is None:
         full = error_jacobian(derive(chain, simplify=False), simplify=False)
@@ -299,7 +294,7 @@ def _maximize(chain: Chain, which: str, h: np.ndarray, time_budget: float, value
     hm = _merge_constant_parallel(chain, cols, h)
     moving = tuple(bool(x > 0) for x in hm)
     stage_of = tuple(chain.stage_index(stage) for stage, _ in chain.error_components)
-    key = ("budget", _structure_key(chain), chain.error_columns(), which, moving)
+    key = ("budget", chain.structure_key(), chain.error_columns(), which, moving)
     labels = tuple(f"{stage}.{comp}" for stage, comp in chain.error_components)
     prep = prepare_columns(key, chain, which, cols, moving, stage_of, labels if len(labels) == len(cols) else ())
     return maximize_prepared(chain, prep, hm, value_at, time_budget=time_budget)

@@ -531,54 +531,38 @@ def _homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rz4(t: np.ndarray) -> np.ndarray:
-    c, s = np.cos(t), np.sin(t)
-    R = np.zeros((*t.shape, 3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
-    return R
-
-
-def _rx4(t: np.ndarray) -> np.ndarray:
-    c, s = np.cos(t), np.sin(t)
-    R = np.zeros((*t.shape, 3, 3))
-    R[..., 0, 0], R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = 1.0, c, -s, s, c
-    return R
-
-
 def pose_with_errors(kernel: Any, params: Mapping[str, float], Q: np.ndarray, twists: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tool position and orientation with an error transform inserted at every stage's joint frame.
+    """Tool position and orientation with an error transform inserted at every stage's frame.
 
     Parameters
     ----------
     kernel : Kernel
-        The chain's kernel (its ``dh_rows`` give the D-H entries).
+        The chain's kernel (its ``stage_transforms`` give the chain's factors,
+        its ``error_pivots`` the stages' pivots).
     params : Mapping[str, float]
     Q : ndarray, shape (N, n)
         Joint values, SI (the repeatability errors already added).
     twists : ndarray, shape (N, n, 6)
-        Per stage ``(dx, dy, dz, rx, ry, rz)``: ``E = Trans(dx, dy, dz) Rot(rx, ry, rz)``
-        with ``Rot`` the rotation of rotation vector ``(rx, ry, rz)``, at the joint
-        frame (standard D-H: after ``Rz(theta) Tz(d)``; modified: frame i).
+        Per stage ``(dx, dy, dz, rx, ry, rz)``: ``E = Trans(p) Trans(dx, dy, dz) Rot(rx, ry, rz) Trans(-p)``
+        with ``Rot`` the rotation of rotation vector ``(rx, ry, rz)`` and ``p``
+        the stage's error pivot, right after the stage's transform (in its frame).
 
     Returns
     -------
     p : ndarray, shape (N, 3)
-        Tool position, m, D-H frame 0.
+        Tool position, m, model frame.
     R : ndarray, shape (N, 3, 3)
     """
-    rows = np.asarray(kernel.module.dh_rows(Q, dict(params)))  # (N, n, 4)
-    a, alpha, d, theta = rows[..., 0], rows[..., 1], rows[..., 2], rows[..., 3]
-    zero = np.zeros_like(a)
-    joint = _homogeneous(_rz4(theta), np.stack([zero, zero, d], axis=-1))
-    link = _homogeneous(_rx4(alpha), np.stack([a, zero, zero], axis=-1))
-    err = _homogeneous(_rotation_matrices(twists[..., 3:6]), twists[..., 0:3])
-    if kernel.module.CONVENTION == "standard":
-        stage = joint @ err @ link
-    else:
-        stage = link @ joint @ err
-    T = stage[:, 0]
-    for i in range(1, stage.shape[1]):
-        T = T @ stage[:, i]
+    factors = np.asarray(kernel.module.stage_transforms(Q, dict(params)))  # (N, n + 2, 4, 4)
+    pivots = np.asarray(kernel.module.error_pivots(Q, dict(params)))  # (N, n, 3)
+    rot = _rotation_matrices(twists[..., 3:6])
+    # Trans(p) Trans(d) Rot Trans(-p) = [Rot, p + d - Rot p]
+    shift = pivots + twists[..., 0:3] - np.einsum("...ij,...j->...i", rot, pivots)
+    err = _homogeneous(rot, shift)
+    T = factors[:, 0]
+    for i in range(err.shape[1]):
+        T = T @ factors[:, i + 1] @ err[:, i]
+    T = T @ factors[:, -1]
     return T[:, :3, 3], T[:, :3, :3]
 
 
@@ -667,7 +651,7 @@ def monte_carlo_errors(
 
     Each component is uniform on its interval (repeatabilities as joint
     offsets, the others as the error transform ``Trans(dx, dy, dz) Rot(rx, ry, rz)``
-    at the stage's joint frame, :func:`pose_with_errors`), at the worst-case
+    at the stage's frame, :func:`pose_with_errors`), at the worst-case
     configurations of the error budget (:func:`kinsens.analysis.budget.budget`).
     Every sample must satisfy ``|p| <= budget_p(q) + allowance_p(q)`` (and the
     same for the rotation), :func:`error_allowance`.

@@ -15,9 +15,11 @@ from typing import Any
 
 import sympy
 
-from kinsens.model.chain import IDENTITY4, Chain
+from kinsens.core.errors import UsageError
+from kinsens.model.chain import Chain
+from kinsens.model.dh import DHTable, error_offsets, rpy_of
 from kinsens.model.expr import parse_expression
-from kinsens.model.stack import rpy_of, simp
+from kinsens.model.transforms import IDENTITY4, simp
 
 __all__ = ["expr_text", "number_text", "dh_chain_toml", "stack_chain_toml", "placement"]
 
@@ -124,28 +126,54 @@ def _table(title: str, matrix: sympy.Matrix, allowed: set[str]) -> list[str]:
     return ["", f"[{title}]", f"origin = {_array(origin)}", f"rpy = {_array(rpy)}"]
 
 
-def dh_chain_toml(chain: Chain, description: str = "") -> str:
-    """A D-H chain file of *chain* (its rows, with ``[base]`` and ``[tool]`` as needed).
+def _errors(stage: Any, pivot: Sequence[sympy.Expr], allowed: set[str]) -> list[str]:
+    """A stage's ``error_pivot`` and ``[stages.errors]`` lines (none when it has neither)."""
+    out = []
+    if any(sympy.sympify(c) != 0 for c in pivot):
+        out.append(f"error_pivot = {_array([expr_text(c, allowed) for c in pivot])}")  # bare numbers are SI
+    if stage.errors:
+        out += ["", "[stages.errors]"]
+        for key, value in stage.errors:
+            unit = "m" if key.startswith("d") else "rad"
+            out.append(f"{key} = {_s(f'{value!r} {unit}')}")
+    return out
 
-    A ``base_rotation`` is folded into ``[base]`` (the file may hold only one of them).
+
+def dh_chain_toml(chain: Chain, table: DHTable, description: str = "") -> str:
+    """A D-H chain file of *chain* from its equivalent table (rows, ``[base]``, ``[tool]``, errors).
+
+    A ``base_rotation`` is folded into ``[base]`` (the file may hold only one
+    of them).  Error tables and pivots are kept where the row's error frame
+    and the stage's frame coincide up to a translation (the pivot moves by
+    it); elsewhere the components would mix, and :class:`UsageError` says so.
     """
     params = set(chain.parameters)
-    lines = _head(chain, chain.convention, description or chain.description)
-    base = sympy.Matrix(chain.base_transform)
+    lines = _head(chain, table.convention, description or chain.description)
+    base = sympy.Matrix(table.base)
     rot = sympy.eye(4)
     rot[:3, :3] = sympy.Matrix([[sympy.nsimplify(x) for x in row] for row in chain.base_rotation])
     base = (rot * base).applyfunc(simp)
     lines += _parameters(chain)
-    for st in chain.stages:
+    offsets = error_offsets(table)
+    for st, row, offset in zip(chain.stages, table.rows, offsets):
         allowed = params | {st.variable}
         lines += ["", "[[stages]]", f"name = {_s(st.name)}", f"joint = {_s(st.joint)}", f"variable = {_s(st.variable)}"]
-        for key in ("a", "alpha", "d", "theta"):
-            lines.append(f"{key} = {_s(expr_text(getattr(st, key), allowed))}")
+        for key, value in zip(("a", "alpha", "d", "theta"), row):
+            lines.append(f"{key} = {_s(expr_text(value, allowed))}")
         lines += _travel(st)
+        if st.errors or any(sympy.sympify(c) != 0 for c in st.error_pivot):
+            if sympy.Matrix(offset)[:3, :3] != sympy.eye(3):
+                raise UsageError(
+                    f"stage {st.name}: its error frame is turned against the D-H row's joint frame, so its "
+                    f"[stages.errors] ({', '.join(k for k, _ in st.errors) or 'error_pivot'}) would mix components; "
+                    "a D-H file cannot keep them (keep the chain as it is)"
+                )
+            pivot = [simp(sympy.Matrix(offset)[k, 3] + st.error_pivot[k]) for k in range(3)]
+            lines += _errors(st, pivot, params)
     if base != sympy.eye(4):
         lines += _table("base", base, params)
-    if chain.tool_transform != IDENTITY4:
-        lines += _table("tool", chain.tool_transform, params)
+    if sympy.Matrix(table.tool) != IDENTITY4:
+        lines += _table("tool", table.tool, params)
     lines += _scenarios(chain)
     return "\n".join(lines) + "\n"
 

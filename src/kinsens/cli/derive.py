@@ -9,7 +9,8 @@ from typing import Any
 
 import sympy
 
-from kinsens.model.chain import IDENTITY4, load_chain
+from kinsens.model.chain import load_chain
+from kinsens.model.transforms import IDENTITY4
 from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive
 from kinsens.cli import json_text
 
@@ -136,17 +137,20 @@ def model_latex(model: Model) -> str:
 
 
 def composed_text(model: Model) -> str:
-    """Report of a model kept in composed form: why, and each stage's transform terms."""
+    """Report of a model kept in composed form: why, and each stage's placement, axis and motion."""
     chain = model.chain
     out = [
-        f"{chain.name}: {chain.n} stages, D-H frame 0, structured (composed) form: the closed-form",
+        f"{chain.name}: {chain.n} stages, model frame, structured (composed) form: the closed-form",
         f"kinematics would exceed {MAX_TRANSFORM_OPS} operations per frame, so the chain is kept as the",
-        "product of its stage transforms A_i = pre_i Rz(theta_i) Tz(d_i) post_i (the kernels evaluate it).",
+        "product of its stage transforms A_i = placement_i Motion(axis_i, motion_i) (the kernels evaluate it).",
     ]
-    for stage, terms in zip(chain.stages, model.stages):
+    for stage in chain.stages:
+        m = sympy.Matrix(stage.placement)
+        origin = ", ".join(sympy.sstr(m[k, 3]) for k in range(3))
+        rotation = "identity" if m[:3, :3] == sympy.eye(3) else sympy.sstr(m[:3, :3].tolist())
         out.append(
-            f"  {stage.name} ({stage.joint}, {stage.variable}): theta = {sympy.sstr(terms.theta)}, "
-            f"d = {sympy.sstr(terms.d)}, a = {sympy.sstr(stage.a)}, alpha = {sympy.sstr(stage.alpha)}"
+            f"  {stage.name} ({stage.joint}, {stage.variable}): motion = {sympy.sstr(stage.motion)}, "
+            f"axis = ({', '.join(sympy.sstr(c) for c in stage.axis)}), placement origin = ({origin}), rotation = {rotation}"
         )
     return "\n".join(out) + "\n"
 

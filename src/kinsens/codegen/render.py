@@ -58,9 +58,10 @@ from kinsens.codegen.printer import (
 from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output, read_regular, write_atomic
 from kinsens.core.resources import chains_dir, generated_dir, templates_dir
-from kinsens.model.chain import BUILTIN_FILES, Chain, error_slots, load_chain
+from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
 from kinsens.model.expr import is_identifier
-from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian, error_offset
+from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian
+from kinsens.model.transforms import joint_transform, translation
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -80,7 +81,7 @@ __all__ = [
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
-CODEGEN_VERSION = 2
+CODEGEN_VERSION = 3
 #: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
 TEMPLATES = ("header.py.j2", "kernel.py.j2", "kernel_composed.py.j2", "_helpers.py.j2", "_macros.py.j2")
 #: Names a chain may not use because the generated code needs them.
@@ -430,9 +431,8 @@ def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any
     rotation = [(f"{i}, {j}", model.rotation[i, j]) for i in range(3) for j in range(3)]
     jac = model.jacobian
     jacobian = [(f"{i}, {j}", jac[i, j]) for i in range(6) for j in range(n)]
-    dh_rows = _dh_row_outputs(chain)
     ejac = error_jacobian(model, simplify=simplify)
-    error_jac = [(f"{i}, {j}", ejac[i, j]) for i in range(6) for j in range(6 * n)]
+    error_jac = [(f"{i}, {j}", ejac[i, j]) for i in range(6) for j in range(chain.error_width)]
     blocks = [
         sigma_structure(chain, sympy.Matrix(model.jacobian_w), "sigma_r", 0),
         sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1),
@@ -471,9 +471,7 @@ def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any
         "rotation": _function(chain, printer, rotation),
         "jacobian": jacobian_fn,
         "error_jacobian": _function(chain, printer, error_jac),
-        "dh_rows": _function(chain, printer, dh_rows),
-        "convention": chain.convention,
-        "error_slots": [list(error_slots(s.joint, s.error_axis)) for s in chain.stages],
+        **_frame_functions(chain, printer),
         "sigma": sigma_fn,
         "cost": int(jacobian_fn["ops"]),
     }
@@ -515,8 +513,10 @@ def _stage_code(
     the factor (zero coefficients dropped symbolically), so the printed code is
     small and works on the three rows at once, and sympy cannot distribute a
     coefficient over a sum the next factor reuses.  The frame after the motion
-    step is the stage's joint frame (standard D-H: ``F_{i-1} Rz Tz``; modified:
-    frame i): its z is the joint axis, and the stage's error twist acts there.
+    step has the joint axis as z and a point of it as origin (the Jacobian's);
+    the frame after the last step is the stage's frame, where its errors act
+    (about its error pivot: ``eframe``, a translation step, when the pivot is
+    not the origin).
     """
     motion = sympy.Matrix(
         [
@@ -538,14 +538,13 @@ def _stage_code(
         steps.append(step)
         free |= f
         ops += o
-    # the frame the stage's error twist acts in, relative to its joint frame (identity for D-H stages)
-    offset = error_offset(chain, i)
+    # the frame the stage's errors act in is its frame after post; its angular errors turn about the pivot
+    stage = chain.stages[i]
     eframe = None
-    if offset != sympy.eye(4):
-        eframe, f, o = _factor_step(offset, printer, names)
+    if any(c != 0 for c in stage.error_pivot):
+        eframe, f, o = _factor_step(translation(stage.error_pivot), printer, names)
         free |= f
         ops += o
-    stage = chain.stages[i]
     return {"index": i, "name": stage.name, "joint": stage.joint, "steps": steps, "eframe": eframe}, free, ops
 
 
@@ -607,14 +606,34 @@ def _motion_code(
     return matrices, motions, free
 
 
-def _dh_row_outputs(chain: Chain) -> list[tuple[str, sympy.Expr]]:
-    """The D-H entries (a, alpha, d, theta) of every stage, as outputs of a generated function."""
-    return [(f"{i}, {k}", getattr(st, key)) for i, st in enumerate(chain.stages) for k, key in enumerate(("a", "alpha", "d", "theta"))]
+def _frame_functions(chain: Chain, printer: KernelPrinter) -> dict[str, Any]:
+    """The printed ``stage_transforms`` and ``error_pivots`` functions and the error columns' layout.
+
+    ``stage_transforms``: the base transform, every stage's ``placement
+    Motion(axis, motion)`` and the tool transform, (n + 2, 4, 4); the chain is
+    their product.  ``error_pivots``: every stage's error pivot in its frame (n, 3).
+    """
+    outputs: list[tuple[str, sympy.Expr]] = []
+    mats = [sympy.Matrix(chain.base_transform)]
+    mats += [sympy.Matrix(st.placement) * joint_transform(st.joint, st.axis, st.motion) for st in chain.stages]
+    mats.append(sympy.Matrix(chain.tool_transform))
+    for k, m in enumerate(mats):
+        outputs += [(f"{k}, {r}, {c}", m[r, c]) for r in range(4) for c in range(4)]
+    pivots = [(f"{i}, {k}", st.error_pivot[k]) for i, st in enumerate(chain.stages) for k in range(3)]
+    slots = [list(st.error_slots) for st in chain.stages]
+    offsets = [sum(len(x) for x in slots[:i]) for i in range(chain.n)]
+    return {
+        "stage_transforms": _function(chain, printer, outputs),
+        "error_pivots": _function(chain, printer, pivots),
+        "error_slots": slots,
+        "error_offsets": offsets,
+        "error_width": chain.error_width,
+    }
 
 
 def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
     """Context of the composed module: the recursion over column vectors, J and the error Jacobian
-    from the joint frames, and the D-H rows."""
+    from the stage frames, and the stage transforms."""
     printer = KernelPrinter(scalars=frozenset(chain.parameters))
     names = sympy.numbered_symbols("_x")
     stages = []
@@ -642,7 +661,6 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
         rates.append(printer.doprint(terms.rate))
     ops += 12 * chain.n
     jac = {
-        "slots": [list(error_slots(s.joint, s.error_axis)) for s in chain.stages],
         "stages": stages,
         "base_steps": ends["base"],
         "tool_steps": ends["tool"],
@@ -658,9 +676,7 @@ def _composed_context(chain: Chain, model: Model) -> dict[str, Any]:
     }
     return {
         "jacobian": jac,
-        "dh_rows": _function(chain, printer, _dh_row_outputs(chain)),
-        "convention": chain.convention,
-        "error_slots": jac["slots"],
+        **_frame_functions(chain, printer),
         "cost": int(ops),
     }
 

@@ -30,6 +30,7 @@ import sympy
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.core.fileio import read_regular
 from kinsens.model.expr import ANGLE, LENGTH, is_identifier, parse_expression, symbol
+from kinsens.model.transforms import IDENTITY4, rpy_matrix, simp, translation
 from kinsens.model.units import parse_any_quantity, parse_quantity
 
 __all__ = [
@@ -52,9 +53,7 @@ __all__ = [
 ]
 
 Joint = Literal["prismatic", "revolute"]
-Convention = Literal["standard", "modified"]
-#: The 4 x 4 identity: the default base and tool transforms.
-IDENTITY4 = sympy.ImmutableMatrix(sympy.eye(4))
+Convention = Literal["standard", "modified", "stack"]
 
 #: Built-in chain name -> file name in ``kinsens/chains``.
 BUILTIN_FILES: Mapping[str, str] = MappingProxyType(
@@ -71,35 +70,54 @@ MAX_FILE_BYTES = 1 << 20
 #: repeatability or a D-H entry evaluated over the travel: beyond it the
 #: numerics (squares of Jacobian entries) overflow.
 MAX_MAGNITUDE = 1e6
+#: Smallest norm of a joint axis as written (before it is normalized).
+MIN_AXIS_NORM = 1e-12
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
 _TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios", "tool", "base"}
 _STAGE_KEYS = ("name", "joint", "variable", "a", "alpha", "d", "theta", "range", "repeatability")
-_OPTIONAL_STAGE_KEYS = ("errors",)
+_OPTIONAL_STAGE_KEYS = ("errors", "error_pivot")
 #: Error components of a stage's ``errors`` table, in their canonical order: translations
 #: along and rotations about the x, y, z axes of the stage's joint frame.
 ERROR_KEYS = ("dx", "dy", "dz", "rx", "ry", "rz")
 
 
-def error_slots(joint: str, axis: str = "z") -> tuple[str, ...]:
-    """The six error components of a stage of kind *joint*, in column order.
+def error_slots(joint: str, axis: str | None = "z") -> tuple[str, ...]:
+    """The error components of a stage of kind *joint*, in the kernel's column order.
 
-    ``"repeatability"`` (the error along or about the joint's own axis *axis*
-    of its error frame: ``dz`` of a prismatic D-H stage, ``rz`` of a revolute
-    one; ``dx``/``rx`` of a stack stage moving along or about its frame's x)
-    first, then the other five of :data:`ERROR_KEYS` in their order.
+    ``"repeatability"`` (the error along or about the joint's own axis: the
+    stage's column of ``J``) first, then the components of :data:`ERROR_KEYS`
+    in their order, without the one along (prismatic) or about (revolute) the
+    coordinate axis *axis* of the stage's frame that the joint axis points
+    along (``dz`` of a prismatic D-H stage, ``rx`` of a stack stage turning
+    about its frame's x).  For an oblique joint axis (*axis* None) all six
+    follow the repeatability: none of them is the repeatability.
     """
+    if axis is None:
+        return ("repeatability", *ERROR_KEYS)
     own = ("d" if joint == "prismatic" else "r") + axis
     return ("repeatability", *(k for k in ERROR_KEYS if k != own))
-_STACK_KEYS = ("name", "joint", "variable", "origin", "rpy", "axis", "range", "repeatability", "errors")
-_STACK_OPTIONAL = ("origin", "rpy", "errors")
+
+
+_STACK_KEYS = ("name", "joint", "variable", "origin", "rpy", "axis", "range", "repeatability", "errors", "error_pivot")
+_STACK_OPTIONAL = ("origin", "rpy", "errors", "error_pivot")
 _PLACEMENT_KEYS = ("origin", "rpy")
 _DH_KEYS = ("a", "alpha", "d", "theta")
 
 
+_ZERO3 = (sympy.Integer(0), sympy.Integer(0), sympy.Integer(0))
+
+
 @dataclass(frozen=True)
 class Stage:
-    """One stage (one D-H row), base to tool.
+    """One stage of the one kinematic form, base to tool.
+
+    The stage's frame is ``F_i = F_{i-1} placement Motion(axis, motion)``
+    (``F_{-1}`` the chain's base frame), with ``Motion`` a translation
+    ``axis * motion`` (prismatic) or the rotation by ``motion`` about ``axis``
+    (revolute).  Its error motions act in ``F_i``.  Every reader (D-H rows,
+    stacks, URDF) fills these fields; nothing downstream knows how the file
+    described the stage.
 
     Attributes
     ----------
@@ -109,36 +127,58 @@ class Stage:
         Joint kind.
     variable : str
         Joint variable name (an identifier), e.g. ``"theta_t"``.
-    a, alpha, d, theta : sympy.Expr
-        D-H entries in SI (metres, radians), in real symbols of the chain's
-        parameters and this stage's variable.
+    placement : sympy.ImmutableMatrix
+        Exact 4 x 4 transform from the frame below (the previous stage's frame,
+        or the base frame) to this stage's frame before its motion, SI, in
+        real symbols of the chain's parameters.
+    axis : tuple of sympy.Expr
+        Exact unit joint axis in the placed frame (3 components).
+    motion : sympy.Expr
+        The joint's displacement (m) or angle (rad) along or about *axis*, in
+        the stage's variable and the parameters (``q``, ``q + pi/2``, ``q/40``).
     range : tuple of float
         ``(low, high)`` travel of the variable, SI (metres or radians).
     repeatability : float
-        Half-width of the stage's error box, SI (metres or radians).
+        Half-width of the stage's error along or about its axis, per unit of
+        its variable's rate (SI).
     errors : tuple of (str, float)
         The other error components given in the stage's ``errors`` table, as
         ``(key, half-width)`` pairs in the order of :data:`ERROR_KEYS` (SI:
-        metres for ``dx dy dz``, radians for ``rx ry rz``), in the stage's
-        joint frame.  Empty when the table is absent.
-    error_axis : {"x", "y", "z"}
-        The axis of the error frame the joint moves along or about: ``"z"`` for
-        D-H stages (their joint frame's z is the joint axis); for a stack stage,
-        the coordinate axis of its own frame that its ``axis`` points along.
-        The error component along it is the repeatability (:func:`error_slots`).
+        metres for ``dx dy dz``, radians for ``rx ry rz``), in the stage's frame.
+    error_pivot : tuple of sympy.Expr
+        The point of the stage's frame (m) about which its angular error
+        motions ``rx ry rz`` turn everything above it: the error transform is
+        ``Trans(p) E Trans(-p)``.  The frame's origin by default.
     """
 
     name: str
     joint: Joint
     variable: str
-    a: sympy.Expr
-    alpha: sympy.Expr
-    d: sympy.Expr
-    theta: sympy.Expr
+    placement: sympy.ImmutableMatrix
+    axis: tuple[sympy.Expr, sympy.Expr, sympy.Expr]
+    motion: sympy.Expr
     range: tuple[float, float]
     repeatability: float
     errors: tuple[tuple[str, float], ...] = ()
-    error_axis: str = "z"
+    error_pivot: tuple[sympy.Expr, sympy.Expr, sympy.Expr] = _ZERO3
+
+    @property
+    def error_axis(self) -> str | None:
+        """The coordinate axis (``"x"``, ``"y"``, ``"z"``) of the stage's frame along its joint axis, or None if oblique."""
+        nonzero = [k for k, c in enumerate(self.axis) if c != 0]
+        if len(nonzero) == 1 and abs(self.axis[nonzero[0]]) == 1:
+            return "xyz"[nonzero[0]]
+        return None
+
+    @property
+    def error_slots(self) -> tuple[str, ...]:
+        """The stage's error components in the kernel's column order (:func:`error_slots`)."""
+        return error_slots(self.joint, self.error_axis)
+
+    @property
+    def rate(self) -> sympy.Expr:
+        """``d motion / d variable``: the joint's rate (1 for most stages)."""
+        return sympy.diff(self.motion, self.symbol)
 
     @property
     def error_components(self) -> tuple[tuple[str, float], ...]:
@@ -170,25 +210,22 @@ class Chain:
         Geometry parameters in metres.
     scenarios : Mapping[str, tuple of str]
         Scenario name -> names of the stages that move.
-    convention : {"standard", "modified"}
-        D-H convention of the rows.
+    convention : {"standard", "modified", "stack"}
+        How the file described the stages (D-H rows of a convention, or a
+        stack); provenance only: every computation reads the one form.
     base_rotation : tuple of tuple of float
-        3x3 rotation from D-H frame 0 to the user's base frame.
+        3x3 rotation from the model frame to the user's base frame (a D-H
+        chain's ``base_rotation``; applied by ``derive --base``).
     description : str
         Free text.
     source : str or None
         The file the chain was read from (``None`` when built in memory).
     base_transform : sympy.ImmutableMatrix
-        4 x 4 exact pose of D-H frame 0 in the model frame (``[base]`` of a
-        D-H chain; for a stack chain, D-H frame 0 in the stack's base frame).
-        Identity by default.  :func:`~kinsens.model.symbolic.derive` multiplies it in.
+        4 x 4 exact pose of the frame the first stage is placed in, in the
+        model frame (``[base]``); identity by default.
     tool_transform : sympy.ImmutableMatrix
-        4 x 4 exact pose of the tool frame relative to the last D-H frame
-        (``[tool]``); identity by default.
-    stage_frames : tuple of sympy.ImmutableMatrix
-        For a stack chain, per stage the constant 4 x 4 pose of the stage's
-        own frame relative to the D-H frame that moves with it; empty for a
-        D-H chain (its stage frames are the D-H frames).
+        4 x 4 exact pose of the tool frame in the last stage's frame (``[tool]``;
+        for standard D-H rows the last row's ``Tx(a) Rx(alpha)`` too).
     parameter_exact : Mapping[str, sympy.Expr]
         Exact SI values of the parameters (``"25 mm"`` -> 1/40).
     parameter_dimensions : Mapping[str, str]
@@ -207,7 +244,6 @@ class Chain:
     source: str | None = None
     base_transform: sympy.ImmutableMatrix = IDENTITY4
     tool_transform: sympy.ImmutableMatrix = IDENTITY4
-    stage_frames: tuple[sympy.ImmutableMatrix, ...] = ()
     parameter_exact: Mapping[str, sympy.Expr] = field(default_factory=lambda: MappingProxyType({}))
     parameter_dimensions: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
     layout: Literal["dh", "stack"] = "dh"
@@ -225,7 +261,6 @@ class Chain:
                 self.source,
                 self.base_transform,
                 self.tool_transform,
-                self.stage_frames,
                 self.layout,
             )
         )
@@ -339,15 +374,23 @@ class Chain:
         names = set(self.resolve_active(active))
         return tuple(h if s.name in names else 0.0 for s in self.stages for _, h in s.error_components)
 
-    def error_columns(self) -> tuple[int, ...]:
-        """Index of every error component among the ``6 n`` columns of the generated error-Jacobian kernel.
+    @property
+    def error_width(self) -> int:
+        """Number of columns of the generated error-Jacobian kernel: the error slots of every stage."""
+        return sum(len(st.error_slots) for st in self.stages)
 
-        The kernel has six columns per stage, in the order of :func:`error_slots`.
+    def error_columns(self) -> tuple[int, ...]:
+        """Index of every error component among the columns of the generated error-Jacobian kernel.
+
+        The kernel has, per stage in order, the columns of :attr:`Stage.error_slots`
+        (six, or seven for an oblique axis).
         """
         out = []
-        for i, s in enumerate(self.stages):
-            slots = error_slots(s.joint, s.error_axis)
-            out.extend(6 * i + slots.index(comp) for comp, _ in s.error_components)
+        start = 0
+        for st in self.stages:
+            slots = st.error_slots
+            out.extend(start + slots.index(comp) for comp, _ in st.error_components)
+            start += len(slots)
         return tuple(out)
 
     def rho(self, active: str | Iterable[str] | None = None) -> tuple[float, ...]:
@@ -396,7 +439,7 @@ class Chain:
                 raise UsageError(f"error key {key!r} must be \"stage.component\" (e.g. \"tilt.rx\")")
             i = self.stage_index(stage_name)
             st = stages[i]
-            slots = error_slots(st.joint, st.error_axis)
+            slots = st.error_slots
             if comp not in slots:
                 raise UsageError(
                     f"error key {key!r}: unknown component {comp!r} of the {st.joint} stage {stage_name!r} "
@@ -419,31 +462,29 @@ class Chain:
         return dataclasses.replace(self, stages=tuple(stages))
 
     # ---- identity -----------------------------------------------------------
+    def structure_key(self) -> tuple[Any, ...]:
+        """The hashable key of everything that determines the kinematics' form: the one key of every cache.
+
+        The name, the parameter names, ``base_rotation``, the base and tool
+        transforms and every stage's joint, variable, placement, axis, motion
+        and error pivot; no values (parameter values, travels, half-widths).
+        """
+        return (
+            self.name,
+            self.base_rotation,
+            tuple(self.parameters),
+            tuple((st.name, st.joint, st.variable, st.placement, st.axis, st.motion, st.error_pivot) for st in self.stages),
+            self.base_transform,
+            self.tool_transform,
+        )
+
     def structure(self) -> dict[str, Any]:
-        """Canonical content that determines the kinematics' form (no values).
+        """Canonical content that determines the kinematics' form (no values), as JSON data.
 
         Parameter values, travels, repeatabilities, scenarios and the
         description are excluded: they are inputs of a generated kernel.
         """
-        key = (
-            self.name,
-            self.convention,
-            self.base_rotation,
-            tuple(self.parameters),
-            tuple((st.name, st.joint, st.variable, st.a, st.alpha, st.d, st.theta) for st in self.stages),
-        )
-        data = json.loads(_structure_text(key))
-        # recorded only when present, so D-H chains without them keep their hash
-        if self.base_transform != IDENTITY4:
-            data["base_transform"] = sympy.srepr(self.base_transform)
-        if self.tool_transform != IDENTITY4:
-            data["tool_transform"] = sympy.srepr(self.tool_transform)
-        # the frames the error twists act in (stack stages): part of the error Jacobian's form
-        if any(f != IDENTITY4 for f in self.stage_frames):
-            data["stage_frames"] = [sympy.srepr(f) for f in self.stage_frames]
-        if any(st.error_axis != "z" for st in self.stages):
-            data["error_axes"] = [st.error_axis for st in self.stages]
-        return data
+        return json.loads(_structure_text(self.structure_key()))
 
     def canonical(self) -> dict[str, Any]:
         """Canonical content of the whole chain (structure plus values)."""
@@ -468,20 +509,25 @@ class Chain:
 @lru_cache(maxsize=512)
 def _structure_text(key: tuple[Any, ...]) -> str:
     """JSON text of :meth:`Chain.structure` (cached: chains swept over values share it)."""
-    name, convention, base_rotation, parameters, stages = key
+    name, base_rotation, parameters, stages, base, tool = key
     data = {
         "name": name,
-        "convention": convention,
+        "form": "stages",
         "base_rotation": [[repr(float(x)) for x in row] for row in base_rotation],
         "parameters": list(parameters),
+        "base": sympy.srepr(base),
+        "tool": sympy.srepr(tool),
         "stages": [
             {
                 "name": sname,
                 "joint": joint,
                 "variable": variable,
-                **{k: sympy.srepr(e) for k, e in zip(_DH_KEYS, exprs)},
+                "placement": sympy.srepr(placement),
+                "axis": [sympy.srepr(c) for c in axis],
+                "motion": sympy.srepr(motion),
+                "error_pivot": [sympy.srepr(c) for c in pivot],
             }
-            for sname, joint, variable, *exprs in stages
+            for sname, joint, variable, placement, axis, motion, pivot in stages
         ],
     }
     return json.dumps(data, sort_keys=True)
@@ -644,9 +690,7 @@ class _Validator:
         if convention not in ("standard", "modified", "stack"):
             raise self.fail("convention", f'must be "standard", "modified" or "stack", got {convention!r}')
         if convention == "stack" and "base_rotation" in data:
-            raise self.fail("base_rotation", "a stack chain's frame 0 is its base frame: place the first stage with its origin and rpy")
-        if convention == "stack" and "base" in data:
-            raise self.fail("base", "a stack chain's frame 0 is its base frame: place the first stage with its origin and rpy")
+            raise self.fail("base_rotation", "a stack chain's frame 0 is its base frame: place the first stage with its origin and rpy, or give [base]")
         if "base_rotation" in data and "base" in data:
             raise self.fail("base", "give either [base] or base_rotation, not both")
         base_rotation = self.rotation(data.get("base_rotation"))
@@ -660,14 +704,14 @@ class _Validator:
             raise self.fail("stages", f"more than {MAX_STAGES} stages")
         names: set[str] = set()
         variables: set[str] = set()
-        placed: list[tuple[Any, ...]] = []
+        rows: list[tuple[Any, ...]] = []
         stages: list[Stage] = []
         for i, raw in enumerate(raw_stages):
             if convention == "stack":
-                stage, placement = self.stack_stage(raw, i, parameters, pdims, exact)
-                placed.append(placement)
+                stage = self.stack_stage(raw, i, parameters, pdims, exact)
             else:
-                stage = self.stage(raw, i, parameters, pdims)
+                stage, row = self.stage(raw, i, parameters, pdims, exact)
+                rows.append(row)
             if stage.name in names:
                 raise self.fail(f"{stage_path(i, stage.name)}.name", f"duplicate stage name {stage.name!r}")
             if stage.variable in variables:
@@ -677,10 +721,11 @@ class _Validator:
             stages.append(stage)
         tool = self.placement(data.get("tool"), "tool", parameters, pdims, exact) if "tool" in data else IDENTITY4
         base = self.placement(data.get("base"), "base", parameters, pdims, exact) if "base" in data else IDENTITY4
-        stage_frames: tuple[sympy.ImmutableMatrix, ...] = ()
-        if convention == "stack":
-            stages, base, tool, stage_frames = self.convert_stack(stages, placed, tool)
-            convention = "standard"
+        if rows:
+            problem = dh_numeric_problem(stages, rows, parameters)
+            if problem:
+                raise self.fail(*problem)
+            stages, tool = self.read_rows(stages, rows, convention, tool)
         scenarios = self.scenarios(data.get("scenarios", {}), [s.name for s in stages])
         problem = numeric_problem(stages, parameters)
         if problem:
@@ -700,10 +745,9 @@ class _Validator:
             source=self.file,
             base_transform=base,
             tool_transform=tool,
-            stage_frames=stage_frames,
             parameter_exact=MappingProxyType(exact),
             parameter_dimensions=MappingProxyType(pdims),
-            layout="stack" if placed else "dh",
+            layout="dh" if rows else "stack",
         )
 
     # ---- stacks, tool and base ---------------------------------------------
@@ -737,8 +781,6 @@ class _Validator:
         exact: Mapping[str, sympy.Expr],
     ) -> sympy.ImmutableMatrix:
         """``[tool]`` or ``[base]``: ``Trans(origin) * RPY(rpy)`` as an exact 4 x 4 matrix."""
-        from kinsens.model.stack import rpy_matrix, simp, translation
-
         table = self.expect(value, dict, where, "a table with origin and rpy")
         for key in table:
             if key not in _PLACEMENT_KEYS:
@@ -756,8 +798,8 @@ class _Validator:
         parameters: Mapping[str, float],
         pdims: Mapping[str, str],
         exact: Mapping[str, sympy.Expr],
-    ) -> tuple[Stage, tuple[Any, ...]]:
-        """One stage of a stack chain: a placeholder Stage (D-H rows filled in later) and its placement."""
+    ) -> Stage:
+        """One stage of a stack chain, read into the one form: placement ``Trans(origin) RPY(rpy)``, axis, motion ``q``."""
         at = f"stages[{i}]"
         raw = self.expect(raw, dict, at, "a table")
         for key in raw:
@@ -768,71 +810,68 @@ class _Validator:
                 raise self.fail(f"{at}.{key}", "missing required key")
         name, joint, variable = self.identity(raw, at, parameters)
         origin = self.vector(raw.get("origin", [0, 0, 0]), f"{at}.origin", "length", set(parameters), pdims)
-        # the rotations must be constant: which axes are parallel or intersect decides the D-H table
-        rpy = self.vector(raw.get("rpy", [0, 0, 0]), f"{at}.rpy", "angle", set(), {})
+        rpy = self.vector(raw.get("rpy", [0, 0, 0]), f"{at}.rpy", "angle", set(parameters), pdims)
         self.check_values(at, origin, rpy, exact)
-        axis = self.axis(raw["axis"], f"{at}.axis")
+        axis = self.axis(raw["axis"], f"{at}.axis", parameters, pdims, exact)
         lo, hi, rep = self.travel(raw, at, joint)
-        error_axis = "z"
-        errors: tuple[tuple[str, float], ...] = ()
-        if raw.get("errors") is not None:
-            # the error components are given in the stage's own frame after its motion; the one
-            # along (prismatic) or about (revolute) the joint axis is the repeatability
-            along = [k for k, c in zip("xyz", axis) if c != 0]
-            if len(along) != 1:
-                raise self.fail(
-                    f"{at}.errors",
-                    f"errors of stage {name} need its axis along x, y or z of its own frame (turn the frame "
-                    "with rpy so that it is): the component along an oblique axis would be the repeatability in part",
-                )
-            error_axis = along[0]
-            errors = self.errors(raw["errors"], at, name, joint, error_axis)
+        placement = sympy.ImmutableMatrix((translation(origin) * rpy_matrix(rpy)).applyfunc(simp))
         var = symbol(variable)
-        zero = sympy.Integer(0)
         stage = Stage(
-            name=name, joint=joint, variable=variable, range=(lo, hi), repeatability=rep,  # type: ignore[arg-type]
-            a=zero, alpha=zero, d=var if joint == "prismatic" else zero, theta=var if joint == "revolute" else zero,
-            errors=errors, error_axis=error_axis,
+            name=name, joint=joint, variable=variable, placement=placement, axis=axis, motion=var,  # type: ignore[arg-type]
+            range=(lo, hi), repeatability=rep,
         )
-        return stage, (joint, var, origin, rpy, axis)
+        errors = self.errors(raw.get("errors"), at, name, joint, stage.error_axis)
+        pivot = self.pivot(raw.get("error_pivot"), at, parameters, pdims, exact)
+        return dataclasses.replace(stage, errors=errors, error_pivot=pivot)
 
-    def axis(self, value: Any, where: str) -> tuple[sympy.Expr, ...]:
-        """A joint axis: 3 numbers (or pure-number expressions), not all zero; normalized exactly."""
+    def pivot(
+        self, value: Any, at: str, parameters: Mapping[str, float], pdims: Mapping[str, str], exact: Mapping[str, sympy.Expr]
+    ) -> tuple[sympy.Expr, sympy.Expr, sympy.Expr]:
+        """A stage's ``error_pivot``: three lengths (quantities or parameters), the origin when absent."""
+        if value is None:
+            return _ZERO3
+        where = f"{at}.error_pivot"
+        point = self.vector(value, where, "length", set(parameters), pdims)
+        for k, e in enumerate(point):
+            problem = _value_problem(e, exact)
+            if problem:
+                raise self.fail(f"{where}[{k}]", problem)
+        return tuple(simp(e) for e in point)  # type: ignore[return-value]
+
+    def axis(
+        self,
+        value: Any,
+        where: str,
+        parameters: Mapping[str, float] | None = None,
+        pdims: Mapping[str, str] | None = None,
+        exact: Mapping[str, sympy.Expr] | None = None,
+    ) -> tuple[sympy.Expr, sympy.Expr, sympy.Expr]:
+        """A joint axis: 3 pure numbers (numbers, expressions, dimensionless parameters), normalized exactly."""
         items = self.expect(value, list, where, "an array of 3 numbers")
         if len(items) != 3:
             raise self.fail(where, f"must hold 3 numbers, got {len(items)}")
+        allowed = {k for k, d in (pdims or {}).items() if d == "number"}
+        dims = _name_dims(pdims or {})
+        env = {symbol(k): v for k, v in (exact or {}).items()}
         comps = []
         for k, x in enumerate(items):
-            if isinstance(x, str):
-                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
-            else:
+            if not isinstance(x, str):
                 self.expect(x, (int, float), f"{where}[{k}]", "a number")
-                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
-            if abs(float(e)) > MAX_MAGNITUDE:
+            e = parse_expression(x, allowed, file=self.file, where=f"{where}[{k}]", dimension="number", dimensions=dims)
+            value_k = _finite_real(e.xreplace(env))
+            if value_k is None:
+                raise self.fail(f"{where}[{k}]", "not a finite real number with the parameter values")
+            if abs(value_k) > MAX_MAGNITUDE:
                 raise self.fail(f"{where}[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g}")
             comps.append(e)
         norm2 = sympy.expand(sum(c * c for c in comps))
-        if norm2 == 0 or float(norm2) < 1e-24:
+        size = _finite_real(norm2.xreplace(env))
+        if norm2 == 0 or size == 0:
             raise self.fail(where, "the axis is the zero vector")
+        if size is None or size < MIN_AXIS_NORM**2:
+            raise self.fail(where, f"the axis's norm is below the smallest accepted, {MIN_AXIS_NORM:g}")
         norm = sympy.sqrt(norm2)
-        return tuple(sympy.radsimp(c / norm) for c in comps)
-
-    def convert_stack(
-        self, stages: list[Stage], placed: list[tuple[Any, ...]], tool: sympy.ImmutableMatrix
-    ) -> tuple[list[Stage], sympy.ImmutableMatrix, sympy.ImmutableMatrix, tuple[sympy.ImmutableMatrix, ...]]:
-        """The equivalent standard D-H rows, base and tool transforms of a stack."""
-        from kinsens.model.stack import StackError, equivalent_dh, stack_links
-
-        links = stack_links(placed)
-        try:
-            table = equivalent_dh(links, sympy.Matrix(tool), "standard", [s.name for s in stages])
-        except StackError as exc:
-            raise self.fail("stages", str(exc)) from None
-        rows = [
-            dataclasses.replace(st, a=a, alpha=alpha, d=d, theta=theta)
-            for st, (a, alpha, d, theta) in zip(stages, table.rows)
-        ]
-        return rows, table.base, table.tool, table.stage_frames
+        return tuple(sympy.radsimp(c / norm) for c in comps)  # type: ignore[return-value]
 
     def identity(self, raw: Mapping[str, Any], at: str, parameters: Mapping[str, float]) -> tuple[str, str, str]:
         """Name, joint kind and variable of a stage, checked."""
@@ -918,7 +957,16 @@ class _Validator:
                 raise self.fail(where, f"magnitude larger than {MAX_MAGNITUDE:g} (SI)")
         return params, exact, dims
 
-    def stage(self, raw: Any, i: int, parameters: Mapping[str, float], pdims: Mapping[str, str] | None = None) -> Stage:
+    def stage(
+        self,
+        raw: Any,
+        i: int,
+        parameters: Mapping[str, float],
+        pdims: Mapping[str, str] | None = None,
+        exact: Mapping[str, sympy.Expr] | None = None,
+    ) -> tuple[Stage, tuple[Any, ...]]:
+        """One D-H row: the stage (placement and motion filled in by :meth:`read_rows`) and its row
+        ``(joint, variable symbol, a, alpha, d, theta)``."""
         at = f"stages[{i}]"
         raw = self.expect(raw, dict, at, "a table")
         if isinstance(raw.get("name"), str) and is_identifier(raw["name"]):
@@ -952,23 +1000,46 @@ class _Validator:
             raise self.fail(f"{at}.{own}", f"{own} does not depend on {variable!r}")
         lo, hi, rep = self.travel(raw, at, joint)
         errors = self.errors(raw.get("errors"), at, name, joint)
-        return Stage(
+        pivot = self.pivot(raw.get("error_pivot"), at, parameters, pdims or {}, exact or {})
+        stage = Stage(
             name=name,
             joint=joint,  # type: ignore[arg-type]
             variable=variable,
+            placement=IDENTITY4,
+            axis=(sympy.Integer(0), sympy.Integer(0), sympy.Integer(1)),
+            motion=exprs[own],
             range=(lo, hi),
             repeatability=rep,
             errors=errors,
-            **exprs,
+            error_pivot=pivot,
         )
+        return stage, (joint, var, exprs["a"], exprs["alpha"], exprs["d"], exprs["theta"])
 
-    def errors(self, value: Any, at: str, name: str, joint: str, axis: str = "z") -> tuple[tuple[str, float], ...]:
-        """The stage's ``errors`` table: half-widths (SI) of the components other than the repeatability."""
+    def read_rows(
+        self, stages: list[Stage], rows: list[tuple[Any, ...]], convention: str, tool: sympy.ImmutableMatrix
+    ) -> tuple[list[Stage], sympy.ImmutableMatrix]:
+        """The D-H rows read into the one form (:func:`kinsens.model.dh.rows_to_stages`), and the tool transform."""
+        from kinsens.model.dh import rows_to_stages
+
+        placed, tool_t = rows_to_stages(rows, convention, sympy.Matrix(tool))
+        out = [
+            dataclasses.replace(st, placement=sympy.ImmutableMatrix(placement), motion=motion)
+            for st, (placement, motion) in zip(stages, placed)
+        ]
+        return out, sympy.ImmutableMatrix(tool_t)
+
+    def errors(self, value: Any, at: str, name: str, joint: str, axis: str | None = "z") -> tuple[tuple[str, float], ...]:
+        """The stage's ``errors`` table: half-widths (SI) of the components other than the repeatability.
+
+        *axis* is the coordinate axis of the stage's frame along its joint axis
+        (its component there is the repeatability, refused here), or None for
+        an oblique axis (all six components allowed).
+        """
         if value is None:
             return ()
         where = f"{at}.errors"
         table = self.expect(value, dict, f"{where} (stage {name})", "a table of half-widths ([stages.errors])")
-        own = ("d" if joint == "prismatic" else "r") + axis
+        own = ("d" if joint == "prismatic" else "r") + axis if axis is not None else None
         given: dict[str, float] = {}
         for key, text in table.items():
             w = f"{where}.{key} (stage {name})"
@@ -1046,52 +1117,80 @@ def key_values(values: Mapping[str, float]) -> str:
 
 
 def numeric_problem(stages: Sequence[Stage], parameters: Mapping[str, float]) -> tuple[str, str] | None:
-    """``(where, what)`` if a D-H entry is not a finite real number at the parameter values.
+    """``(where, what)`` if a stage's placement, axis, pivot or motion is not a finite real number at the parameter values.
 
-    Each entry is evaluated with the parameter values, the joint's own entry
-    (``d`` or ``theta``) at the low end, the middle and the high end of the
-    travel.  Catches what the grammar cannot: ``1/l1`` with ``l1 = 0``,
-    ``l1**(1/2)`` with ``l1 < 0``, ``theta_t**16`` over a huge travel.
+    The motion is evaluated at the low end, the middle and the high end of the
+    travel, proven finite over it by an interval enclosure, and so is its
+    derivative (the joint's rate).  Catches what the grammar cannot: ``1/l1``
+    with ``l1 = 0``, ``l1**(1/2)`` with ``l1 < 0``, ``theta_t**16`` over a huge travel.
     """
     env = {symbol(k): sympy.Rational(repr(float(v))) for k, v in parameters.items()}  # exact decimals
     for i, stage in enumerate(stages):
-        lo, hi = stage.range
-        points = (lo, 0.5 * (lo + hi), hi)
-        for key in _DH_KEYS:
-            expr = getattr(stage, key).xreplace(env)
-            depends = stage.symbol in expr.free_symbols
-            for q in points if depends else points[:1]:
-                value = expr.xreplace({stage.symbol: sympy.Float(q)}) if depends else expr
-                number = _finite_real(value)
-                at = f" at {stage.variable} = {q!r}" if depends else ""
+        at = stage_path(i, stage.name)
+        for key, entries in (("placement", tuple(stage.placement)), ("axis", stage.axis), ("error_pivot", stage.error_pivot)):
+            for e in entries:
+                number = _finite_real(sympy.sympify(e).xreplace(env))
                 if number is None:
-                    return f"{stage_path(i, stage.name)}.{key}", f"not a finite real number with the parameter values{at}"
+                    return f"{at}.{key}", "not a finite real number with the parameter values"
                 if abs(number) > MAX_MAGNITUDE:
-                    return f"{stage_path(i, stage.name)}.{key}", f"magnitude larger than {MAX_MAGNITUDE:g}{at}"
-            if depends and not _finite_over(expr, stage.variable, lo, hi):
-                return (
-                    f"{stage_path(i, stage.name)}.{key}",
-                    f"not provably finite over the travel {stage.variable} in [{lo!r}, {hi!r}] (a pole inside it?)",
-                )
-            if depends:
-                # the Jacobian column of the stage is this derivative times bounded
-                # geometry: prove it finite (and not huge) over the travel as well
-                slope = _slope(getattr(stage, key), stage.symbol).xreplace(env)
-                for q in points:
-                    number = _finite_real(slope.xreplace({stage.symbol: sympy.Float(q)}))
-                    if number is None or abs(number) > MAX_DERIVATIVE:
-                        return (
-                            f"{stage_path(i, stage.name)}.{key}",
-                            f"its derivative in {stage.variable} is not finite (or larger than {MAX_DERIVATIVE:g})"
-                            f" at {stage.variable} = {q!r}: the Jacobian would not be",
-                        )
-                bound = _enclosure_magnitude(slope, stage.variable, lo, hi)
-                if bound is not None and not bound <= MAX_DERIVATIVE:
-                    return (
-                        f"{stage_path(i, stage.name)}.{key}",
-                        f"its derivative in {stage.variable} is not provably finite (at most {MAX_DERIVATIVE:g}) over the travel"
-                        f" {stage.variable} in [{lo!r}, {hi!r}]: the Jacobian would not be",
-                    )
+                    return f"{at}.{key}", f"magnitude larger than {MAX_MAGNITUDE:g}"
+        problem = _own_entry_problem(stage, stage.motion, env)
+        if problem:
+            return f"{at}.motion", problem
+    return None
+
+
+def dh_numeric_problem(
+    stages: Sequence[Stage], rows: Sequence[tuple[Any, ...]], parameters: Mapping[str, float]
+) -> tuple[str, str] | None:
+    """``(where, what)`` if a D-H entry is not a finite real number at the parameter values (see :func:`numeric_problem`)."""
+    env = {symbol(k): sympy.Rational(repr(float(v))) for k, v in parameters.items()}
+    for i, (stage, row) in enumerate(zip(stages, rows)):
+        for key, entry in zip(_DH_KEYS, row[2:]):
+            where = f"{stage_path(i, stage.name)}.{key}"
+            if stage.symbol in entry.free_symbols:
+                problem = _own_entry_problem(stage, entry, env)
+            else:
+                number = _finite_real(entry.xreplace(env))
+                problem = None
+                if number is None:
+                    problem = "not a finite real number with the parameter values"
+                elif abs(number) > MAX_MAGNITUDE:
+                    problem = f"magnitude larger than {MAX_MAGNITUDE:g}"
+            if problem:
+                return where, problem
+    return None
+
+
+def _own_entry_problem(stage: Stage, entry: sympy.Expr, env: Mapping[sympy.Symbol, sympy.Expr]) -> str | None:
+    """What is wrong with a joint's own entry (its motion) over the travel, or None."""
+    lo, hi = stage.range
+    points = (lo, 0.5 * (lo + hi), hi)
+    expr = sympy.sympify(entry).xreplace(env)
+    for q in points:
+        number = _finite_real(expr.xreplace({stage.symbol: sympy.Float(q)}))
+        if number is None:
+            return f"not a finite real number with the parameter values at {stage.variable} = {q!r}"
+        if abs(number) > MAX_MAGNITUDE:
+            return f"magnitude larger than {MAX_MAGNITUDE:g} at {stage.variable} = {q!r}"
+    if not _finite_over(expr, stage.variable, lo, hi):
+        return f"not provably finite over the travel {stage.variable} in [{lo!r}, {hi!r}] (a pole inside it?)"
+    # the Jacobian column of the stage is this derivative times bounded
+    # geometry: prove it finite (and not huge) over the travel as well
+    slope = _slope(sympy.sympify(entry), stage.symbol).xreplace(env)
+    for q in points:
+        number = _finite_real(slope.xreplace({stage.symbol: sympy.Float(q)}))
+        if number is None or abs(number) > MAX_DERIVATIVE:
+            return (
+                f"its derivative in {stage.variable} is not finite (or larger than {MAX_DERIVATIVE:g})"
+                f" at {stage.variable} = {q!r}: the Jacobian would not be"
+            )
+    bound = _enclosure_magnitude(slope, stage.variable, lo, hi)
+    if bound is not None and not bound <= MAX_DERIVATIVE:
+        return (
+            f"its derivative in {stage.variable} is not provably finite (at most {MAX_DERIVATIVE:g}) over the travel"
+            f" {stage.variable} in [{lo!r}, {hi!r}]: the Jacobian would not be"
+        )
     return None
 
 

@@ -57,7 +57,7 @@ FUNCTIONS = {"sin": sympy.sin, "cos": sympy.cos, "sqrt": sympy.sqrt}
 Dim = tuple[Fraction, Fraction] | None
 LENGTH: Dim = (Fraction(1), Fraction(0))
 ANGLE: Dim = (Fraction(0), Fraction(1))
-_FIELD_DIMS: dict[str, Dim] = {"length": LENGTH, "angle": ANGLE}
+_FIELD_DIMS: dict[str, Dim] = {"length": LENGTH, "angle": ANGLE, "number": None}
 
 # a quantity inside an expression: a number (not part of a name) and one unit name
 _QUANTITY_IN_EXPR = re.compile(
@@ -120,8 +120,9 @@ def parse_expression(
         ``pi`` is always allowed.
     file, where : str, optional
         Used in error messages.
-    dimension : {"length", "angle"}, optional
-        The field's dimension: every term must have it (or be a pure number).
+    dimension : {"length", "angle", "number"}, optional
+        The field's dimension: every term must have it (or be a pure number);
+        ``"number"``: every term must be a pure number (no unit, no dimensioned name).
         Without it, quantities are read but terms are not checked.
     dimensions : mapping str -> Dim, optional
         Dimension of each allowed name (absent or ``None``: a pure number).

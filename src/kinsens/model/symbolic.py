@@ -1,8 +1,9 @@
 """Symbolic forward kinematics and Jacobian of a chain (sympy).
 
-:func:`derive` multiplies the D-H transforms of a :class:`~kinsens.model.chain.Chain`
-into the closed-form end-effector position ``d(q)`` and orientation ``R(q)``
-in D-H frame 0 and forms the Jacobian ``J = [J_v; J_w]``:
+:func:`derive` multiplies the stage transforms of a :class:`~kinsens.model.chain.Chain`
+(the one form: base, per stage ``placement Motion(axis, motion)``, tool) into
+the closed-form end-effector position ``d(q)`` and orientation ``R(q)`` in the
+model frame and forms the Jacobian ``J = [J_v; J_w]``:
 
 * ``J_v = d(position)/dq`` (3 x n),
 * ``J_w = vee(dR/dq_i R^T)`` column by column (3 x n).
@@ -17,12 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
 
 import sympy
 
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import Chain
+from kinsens.model.transforms import rot_z, translation, vee, z_to_axis
 
 __all__ = [
     "Model",
@@ -30,55 +31,10 @@ __all__ = [
     "derive",
     "stage_terms",
     "operation_count",
-    "dh_transform",
     "vee",
     "jacobian_dependencies",
-    "joint_frame",
-    "error_offset",
     "error_jacobian",
 ]
-
-
-def _rot_z(t: sympy.Expr) -> sympy.Matrix:
-    c, s = sympy.cos(t), sympy.sin(t)
-    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-
-
-def _rot_x(t: sympy.Expr) -> sympy.Matrix:
-    c, s = sympy.cos(t), sympy.sin(t)
-    return sympy.Matrix([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
-
-
-def _trans(x: sympy.Expr = 0, y: sympy.Expr = 0, z: sympy.Expr = 0) -> sympy.Matrix:
-    return sympy.Matrix([[1, 0, 0, x], [0, 1, 0, y], [0, 0, 1, z], [0, 0, 0, 1]])
-
-
-def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str = "standard") -> sympy.Matrix:
-    """Homogeneous transform of one D-H row.
-
-    Parameters
-    ----------
-    a, alpha, d, theta : sympy.Expr
-        Link length (m), twist (rad), offset (m), joint angle (rad).
-    convention : {"standard", "modified"}
-        ``standard``: ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``;
-        ``modified`` (Craig): ``Rx(alpha) Tx(a) Rz(theta) Tz(d)``.
-
-    Returns
-    -------
-    sympy.Matrix
-        4 x 4 transform from the frame before the row to the frame after it.
-    """
-    if convention == "standard":
-        return _rot_z(theta) * _trans(z=d) * _trans(x=a) * _rot_x(alpha)
-    if convention == "modified":
-        return _rot_x(alpha) * _trans(x=a) * _rot_z(theta) * _trans(z=d)
-    raise ValueError(f"unknown convention {convention!r}")
-
-
-def vee(omega_hat: sympy.Matrix) -> sympy.Matrix:
-    """Vector of a 3 x 3 skew-symmetric matrix: ``vee([w]x) = w`` (3 x 1)."""
-    return sympy.Matrix([omega_hat[2, 1], omega_hat[0, 2], omega_hat[1, 0]])
 
 
 @dataclass(frozen=True)
@@ -98,13 +54,11 @@ class Model:
     jacobian_w : sympy.ImmutableMatrix
         3 x n rotational Jacobian (rows wx wy wz; rad per joint unit).
     frame : {"dh0", "base"}
-        The frame the matrices are expressed in.
-    joint_frames : tuple of sympy.ImmutableMatrix
-        Per stage, the exact 4 x 4 transform from D-H frame 0 (or the base
-        frame) to the stage's joint frame: the frame right after the joint's
-        own motion, whose z is the joint axis (standard D-H:
-        ``F_{i-1} Rz(theta_i) Tz(d_i)``; modified D-H: frame ``i``).  The
-        stage's error twist acts there (:func:`error_jacobian`).
+        The frame the matrices are expressed in: ``"dh0"`` the model frame
+        (the chain's ``[base]`` applied), ``"base"`` with ``base_rotation`` too.
+    stage_frames : tuple of sympy.ImmutableMatrix
+        Per stage, the exact 4 x 4 pose of the stage's frame after its motion,
+        ``F_i = base A_0 ... A_i``: its error motions act there (:func:`error_jacobian`).
     form : {"closed", "composed"}
         ``"closed"``: the four matrices hold closed forms.  ``"composed"``: the
         closed form would exceed :data:`MAX_TRANSFORM_OPS` operations (long
@@ -122,7 +76,7 @@ class Model:
     jacobian_v: sympy.ImmutableMatrix | None
     jacobian_w: sympy.ImmutableMatrix | None
     frame: str = "dh0"
-    joint_frames: tuple[sympy.ImmutableMatrix, ...] = ()
+    stage_frames: tuple[sympy.ImmutableMatrix, ...] = ()
     form: str = "closed"
     stages: tuple[StageTerms, ...] = ()
 
@@ -164,8 +118,8 @@ class Model:
             jacobian_v=sympy.ImmutableMatrix(b * self.jacobian_v),
             jacobian_w=sympy.ImmutableMatrix(b * self.jacobian_w),
             frame="base",
-            joint_frames=tuple(
-                sympy.ImmutableMatrix(sympy.diag(b, 1) * sympy.Matrix(f)) for f in self.joint_frames
+            stage_frames=tuple(
+                sympy.ImmutableMatrix(sympy.diag(b, 1) * sympy.Matrix(f)) for f in self.stage_frames
             ),
             stages=self.stages,
         )
@@ -181,20 +135,26 @@ class Model:
 
 @dataclass(frozen=True)
 class StageTerms:
-    """One stage's transform in structured form: ``A = pre Rz(theta) Tz(d) post``.
+    """One stage's transform with its joint turned onto z: ``A = pre Rz(theta) Tz(d) post``.
+
+    ``pre = placement Z`` and ``post = Z^T``, with ``Z`` an exact rotation whose
+    z column is the joint axis (:func:`kinsens.model.transforms.z_to_axis`; the
+    identity for an axis along z), so ``Motion(axis, m) = Z Rz(m) Z^T`` (or
+    ``Z Tz(m) Z^T``).  The frame after ``post`` is the stage's frame, where its
+    errors act; the frame after the motion has the joint axis as z and a point
+    of it as origin, which the generated Jacobians use.
 
     Attributes
     ----------
     pre : sympy.ImmutableMatrix
-        4 x 4 fixed transform from the frame below to the joint frame before
-        the motion (identity for standard D-H; ``Rx(alpha) Tx(a)`` for modified).
+        4 x 4 fixed transform from the frame below to the joint frame before the motion.
     theta, d : sympy.Expr
-        The motion about and along the joint frame's z (rad, m).
+        The motion about and along the joint frame's z (rad, m): the stage's
+        ``motion`` in one of them, 0 in the other.
     post : sympy.ImmutableMatrix
-        4 x 4 fixed transform after the motion (``Tx(a) Rx(alpha)`` for
-        standard D-H; identity for modified).
+        4 x 4 fixed rotation from the joint frame to the stage's frame.
     rate : sympy.Expr
-        ``d theta / dq`` (revolute) or ``d d / dq`` (prismatic).
+        ``d motion / dq``.
     joint : {"revolute", "prismatic"}
     """
 
@@ -208,20 +168,19 @@ class StageTerms:
 
 def stage_terms(chain: Chain) -> tuple[StageTerms, ...]:
     """The structured form of *chain*: one :class:`StageTerms` per stage (exact, small)."""
+    env = {sympy.Symbol(k, real=True): sympy.Rational(repr(float(v))) for k, v in chain.parameters.items()}
     out = []
+    zero = sympy.Integer(0)
     for stage in chain.stages:
-        if chain.convention == "standard":
-            pre, post = sympy.eye(4), _trans(x=stage.a) * _rot_x(stage.alpha)
-        else:
-            pre, post = _rot_x(stage.alpha) * _trans(x=stage.a), sympy.eye(4)
-        moving = stage.theta if stage.joint == "revolute" else stage.d
+        hint = [float(sympy.sympify(c).xreplace(env)) for c in stage.axis]
+        z = z_to_axis(stage.axis, hint)
         out.append(
             StageTerms(
-                pre=sympy.ImmutableMatrix(pre),
-                theta=stage.theta,
-                d=stage.d,
-                post=sympy.ImmutableMatrix(post),
-                rate=sympy.diff(moving, stage.symbol),
+                pre=sympy.ImmutableMatrix(sympy.Matrix(stage.placement) * z),
+                theta=stage.motion if stage.joint == "revolute" else zero,
+                d=stage.motion if stage.joint == "prismatic" else zero,
+                post=sympy.ImmutableMatrix(z.T),
+                rate=stage.rate,
                 joint=stage.joint,
             )
         )
@@ -332,9 +291,9 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
     Returns
     -------
     Model
-        Matrices in D-H frame 0 moved by the chain's ``base_transform`` (the
-        base frame of a stack chain or of a D-H chain with ``[base]``), of the
-        tool frame (``tool_transform`` after the last D-H frame), in real
+        Matrices in the model frame (the chain's ``base_transform`` applied:
+        ``[base]``), of the tool frame (``tool_transform`` after the last
+        stage's frame), in real
         symbols named after the chain's variables and parameters.  Use
         :meth:`Model.in_base` to apply a ``base_rotation``.
     """
@@ -357,24 +316,22 @@ class _TooLarge(Exception):
 def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -> Model:
     t = sympy.Matrix(chain.base_transform)  # [base] (identity unless given)
     w_columns: list[sympy.Matrix] = []
-    prefixes: list[sympy.Matrix] = []  # transform from frame 0 to the frame before stage i
+    prefixes: list[sympy.Matrix] = []  # transform from the model frame to the frame below stage i
     transforms: list[sympy.Matrix] = []
     frames: list[sympy.ImmutableMatrix] = []
-    for stage in chain.stages:
-        frame_before = t
-        a_i = dh_transform(stage.a, stage.alpha, stage.d, stage.theta, chain.convention)
-        frames.append(sympy.ImmutableMatrix(frame_before * joint_frame(stage, chain.convention) * error_offset(chain, len(frames))))
-        prefixes.append(frame_before)
+    for stage, terms in zip(chain.stages, stages):
+        pre, post = sympy.Matrix(terms.pre), sympy.Matrix(terms.post)
+        before = t * pre  # the joint frame before the motion: z on the axis
+        a_i = pre * rot_z(terms.theta) * translation((0, 0, terms.d))
+        if post != sympy.eye(4):
+            a_i = a_i * post
+        prefixes.append(t)
         transforms.append(a_i)
         t = t * a_i
+        frames.append(sympy.ImmutableMatrix(t))
         _check_size(chain, len(prefixes) - 1, t)
         if stage.joint == "revolute":
-            rate = sympy.diff(stage.theta, stage.symbol)
-            if chain.convention == "standard":
-                axis = frame_before[:3, 2]
-            else:
-                axis = (frame_before * _rot_x(stage.alpha))[:3, 2]
-            w_columns.append(axis * rate)
+            w_columns.append(before[:3, 2] * terms.rate)
         else:
             w_columns.append(sympy.zeros(3, 1))
     # J_v by the chain rule through the product: q_i appears in A_i only (the
@@ -383,7 +340,7 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
     # the position, without differentiating the (exponentially large when
     # expanded) product expression.
     v_columns: list[sympy.Matrix] = [sympy.zeros(3, 1)] * chain.n
-    tail = sympy.Matrix(chain.tool_transform)[:, 3]  # tool origin in the frame after stage i ([tool])
+    tail = sympy.Matrix(chain.tool_transform)[:, 3]  # tool origin in the last stage's frame ([tool])
     t = t * sympy.Matrix(chain.tool_transform)
     for i in range(chain.n - 1, -1, -1):
         stage = chain.stages[i]
@@ -400,44 +357,18 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
         rotation=sympy.ImmutableMatrix(rotation),
         jacobian_v=sympy.ImmutableMatrix(jacobian_v),
         jacobian_w=sympy.ImmutableMatrix(jacobian_w),
-        joint_frames=tuple(frames),
+        stage_frames=tuple(frames),
         stages=stages,
     )
 
 
-def error_offset(chain: Chain, index: int) -> sympy.Matrix:
-    """Constant transform from stage *index*'s joint frame to the frame its errors act in (4 x 4, exact).
-
-    The identity for D-H stages.  A stack stage's errors are given in its own
-    frame after its motion, which is its D-H frame ``i`` times
-    ``chain.stage_frames[i]``: the joint frame times the rest of the row
-    (``Tx(a) Rx(alpha)`` in standard D-H) times that.
-    """
-    if not chain.stage_frames or chain.stage_frames[index] == sympy.eye(4):
-        return sympy.eye(4)
-    stage = chain.stages[index]
-    rest = _trans(x=stage.a) * _rot_x(stage.alpha) if chain.convention == "standard" else sympy.eye(4)
-    return rest * sympy.Matrix(chain.stage_frames[index])
-
-
-def joint_frame(stage: Any, convention: str) -> sympy.Matrix:
-    """Transform from the frame before *stage*'s D-H row to its joint frame (4 x 4, exact).
-
-    Standard D-H: ``Rz(theta) Tz(d)`` (before the link's ``a``, ``alpha``);
-    modified D-H: the whole row ``Rx(alpha) Tx(a) Rz(theta) Tz(d)`` (frame ``i``).
-    """
-    if convention == "standard":
-        return _rot_z(stage.theta) * _trans(z=stage.d)
-    return dh_transform(stage.a, stage.alpha, stage.d, stage.theta, "modified")
-
-
 def _axis_columns(frame: sympy.Matrix, arm: sympy.Matrix) -> list[sympy.Matrix]:
-    """Error-Jacobian columns of ``dx dy dz rx ry rz`` at a joint frame (6 x 1 each).
+    """Error-Jacobian columns of ``dx dy dz rx ry rz`` at a stage frame (6 x 1 each).
 
-    ``frame`` is the 4 x 4 joint frame (rotation ``R``, origin ``o``), ``arm``
-    the tool point minus ``o``.  A translation ``e`` along the frame's axis
-    ``k`` moves the tool by ``R[:, k] e``; a small rotation about it by
-    ``(R[:, k] x arm) e`` and turns it by ``R[:, k] e``.
+    ``frame`` is the 4 x 4 stage frame (rotation ``R``), ``arm`` the tool point
+    minus the error pivot.  A translation ``e`` along the frame's axis ``k``
+    moves the tool by ``R[:, k] e``; a small rotation about it (through the
+    pivot) by ``(R[:, k] x arm) e`` and turns it by ``R[:, k] e``.
     """
     zero = sympy.zeros(3, 1)
     cols = [sympy.Matrix.vstack(frame[:3, k], zero) for k in range(3)]
@@ -448,47 +379,46 @@ def _axis_columns(frame: sympy.Matrix, arm: sympy.Matrix) -> list[sympy.Matrix]:
 
 
 def error_jacobian(model: Model, simplify: bool = True) -> sympy.ImmutableMatrix:
-    """Error Jacobian of every stage's six error components, 6 x 6n, exact.
+    """Error Jacobian of every stage's error components, 6 x :attr:`Chain.error_width`, exact.
 
-    Columns: six per stage, in stage order, within a stage in the order of
-    :func:`kinsens.model.chain.error_slots`: the repeatability (the stage's
-    column of ``J``: the error along or about the joint's own axis, per unit of
-    the joint variable), then the other five of ``dx dy dz rx ry rz``.  Rows
-    ``[dp; dphi]`` in the model's frame (D-H frame 0 from :func:`derive`).
-    To first order, an error twist ``E = Trans(dx, dy, dz) Rot(rx, ry, rz)``
-    inserted at the joint frame ``F_j`` (rotation ``R_j``, origin ``o_j``)
-    gives ``dp = R_j e_d + (R_j e_r) x (p - o_j)``, ``dphi = R_j e_r``, ``p``
-    the tool point (:attr:`Model.position`).
+    Columns: per stage in stage order, the components of
+    :attr:`kinsens.model.chain.Stage.error_slots`: the repeatability (the
+    stage's column of ``J``: the error along or about the joint's own axis, per
+    unit of the joint variable), then the others of ``dx dy dz rx ry rz``.
+    Rows ``[dp; dphi]`` in the model's frame.  To first order, an error
+    transform ``Trans(p) Trans(dx, dy, dz) Rot(rx, ry, rz) Trans(-p)`` inserted
+    at the stage frame ``F_j`` (rotation ``R_j``, origin ``o_j``; ``p`` the
+    stage's ``error_pivot``) gives ``dp = R_j e_d + (R_j e_r) x (t - o_j - R_j p)``,
+    ``dphi = R_j e_r``, ``t`` the tool point (:attr:`Model.position`).
 
     Parameters
     ----------
     model : Model
-        From :func:`derive`, with :attr:`Model.joint_frames`.
+        From :func:`derive`, with :attr:`Model.stage_frames`.
     simplify : bool, default True
         Trigonometric simplification of the small entries (exact either way).
 
     Returns
     -------
-    sympy.ImmutableMatrix, shape (6, 6 n)
+    sympy.ImmutableMatrix, shape (6, error_width)
     """
     return _error_jacobian_cached(model, simplify)
 
 
 @lru_cache(maxsize=64)
 def _error_jacobian_cached(model: Model, simplify: bool) -> sympy.ImmutableMatrix:
-    from kinsens.model.chain import error_slots
-
     chain = model.chain
-    if len(model.joint_frames) != chain.n:
-        raise ValueError("the model has no joint frames (derive it with kinsens.model.symbolic.derive)")
+    if len(model.stage_frames) != chain.n:
+        raise ValueError("the model has no stage frames (derive it with kinsens.model.symbolic.derive)")
     position = sympy.Matrix(model.position)
     jac = model.jacobian
     columns: list[sympy.Matrix] = []
     for j, stage in enumerate(chain.stages):
-        frame = sympy.Matrix(model.joint_frames[j])
-        axis_cols = _axis_columns(frame, position - frame[:3, 3])
+        frame = sympy.Matrix(model.stage_frames[j])
+        pivot = (frame * sympy.Matrix([*stage.error_pivot, 1]))[:3, 0]
+        axis_cols = _axis_columns(frame, position - pivot)
         by_key = dict(zip(("dx", "dy", "dz", "rx", "ry", "rz"), axis_cols))
-        for slot in error_slots(stage.joint, stage.error_axis):
+        for slot in stage.error_slots:
             columns.append(sympy.Matrix(jac[:, j]) if slot == "repeatability" else by_key[slot])
     matrix = sympy.Matrix.hstack(*columns).applyfunc(lambda e: _tidy(e, simplify))
     return sympy.ImmutableMatrix(matrix)

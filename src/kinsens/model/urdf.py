@@ -21,7 +21,7 @@ import sympy
 
 from kinsens.core.errors import ChainError
 from kinsens.model.expr import is_identifier
-from kinsens.model.stack import rpy_matrix, simp, translation
+from kinsens.model.transforms import rpy_matrix, simp, translation
 
 __all__ = ["UrdfStage", "UrdfChain", "parse_urdf", "MAX_URDF_BYTES"]
 

@@ -589,15 +589,13 @@ class _BatchValidator:
 
     def error_dimension(self, chain: Chain, name: str, where: str) -> str:
         """The dimension of error component ``"stage.component"`` of *chain* (a one-line error if unknown)."""
-        from kinsens.model.chain import error_slots
-
         stage_name, dot, comp = name.partition(".")
         if not dot:
             raise self.fail(where, 'error keys are "stage.component", e.g. "tilt.rx"')
         if stage_name not in chain.stage_names:
             raise self.fail(where, f"unknown stage of chain {chain.name} (known: {', '.join(chain.stage_names)})")
         st = chain.stages[chain.stage_index(stage_name)]
-        slots = error_slots(st.joint, st.error_axis)
+        slots = st.error_slots
         if comp not in slots:
             raise self.fail(where, f"unknown component {comp!r} of the {st.joint} stage {stage_name} (allowed: {', '.join(slots)})")
         if comp == "repeatability":

@@ -282,7 +282,7 @@ def check_paper(chain: Chain | None = None) -> dict[str, Any]:
         signs = _column_signs(jw_paper, model.jacobian_w)
         if signs is not None:
             flipped = [chain.stages[j].name for j, sg in enumerate(signs) if sg == -1]
-            angles = {st.name: sympy.sstr(st.theta) for st in chain.stages if st.joint == "revolute"}
+            angles = {st.name: sympy.sstr(st.motion) for st in chain.stages if st.joint == "revolute"}
             checks["eq4_w"] = Check(
                 "match-up-to-signs",
                 f"Eq. 4's J_w equals the derived J_w = vee(dR/dq R^T) up to the sign of the columns of {', '.join(flipped)}: "

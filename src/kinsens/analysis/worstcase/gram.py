@@ -315,11 +315,8 @@ _PREP_CACHE: dict[Any, _Prep] = {}
 
 
 def _structure_hash(chain: Chain) -> Any:
-    """Key of the kinematic form (what :meth:`Chain.structure` holds), without printing expressions."""
-    stages = tuple((s.name, s.joint, s.variable, s.a, s.alpha, s.d, s.theta) for s in chain.stages)
-    # [base] and [tool] change the columns too
-    return (chain.name, chain.convention, chain.base_rotation, tuple(chain.parameters), stages,
-            chain.base_transform, chain.tool_transform)
+    """Key of the kinematic form (:meth:`Chain.structure_key`), with the error columns' layout."""
+    return (chain.structure_key(), tuple(st.error_slots for st in chain.stages))
 
 
 def _rigid_stages(chain: Chain, low: int) -> list[int]:
@@ -327,13 +324,12 @@ def _rigid_stages(chain: Chain, low: int) -> list[int]:
 
     A stage below *low* moves every frame those columns use rigidly, whatever
     its entries.  Stage *low* itself does too, unless its own column scales with
-    its variable: a rate ``d theta/dq`` or ``d d/dq`` that holds the variable
-    (``d = sqrt(d_x)``) makes the column's length depend on it.
+    its variable: a rate ``d motion/dq`` that holds the variable
+    (``motion = sqrt(d_x)``) makes the column's length depend on it.
     """
     out = list(range(low))
     st = chain.stages[low]
-    own = st.theta if st.joint == "revolute" else st.d
-    if st.symbol not in sympy.diff(sympy.sympify(own), st.symbol).free_symbols:
+    if st.symbol not in st.rate.free_symbols:
         out.append(low)
     return out
 
@@ -1048,27 +1044,20 @@ def _multiaffine_tensor(exprs: Sequence[sympy.Expr], searched: Sequence[str], an
 def _column_reach(chain: Chain, which: str, i: int) -> float:
     """A proven upper bound of ``max |J_i|`` over the travels from the link lengths (inf when it does not apply).
 
-    For a revolute stage whose ``a``, ``alpha``, ``d`` do not hold its variable,
-    ``|J_w,i| = |dtheta/dq|`` and ``|J_v,i| <= |dtheta/dq| |p - o|`` with ``o`` on
-    the axis, and ``|p - o| <= sum_{j >= i} max sqrt(a_j^2 + d_j^2) + |t|`` (each stage
-    translates by ``(a cos theta, a sin theta, d)`` or ``(a, -d sin alpha, d cos alpha)``,
-    standard or modified; ``t`` the origin of the ``[tool]`` transform).  For a prismatic stage whose ``a``, ``alpha``,
-    ``theta`` do not hold its variable, ``|J_v,i| = |dd/dq|`` and ``J_w,i = 0``.
+    For a revolute stage ``|J_w,i| = |dm/dq|`` (``m`` its motion) and
+    ``|J_v,i| <= |dm/dq| |p - o|`` with ``o`` the origin of its frame, on its
+    axis, and ``|p - o|`` bounded by :func:`_reach_from` of the stage above.
+    For a prismatic stage ``|J_v,i| = |dm/dq|`` and ``J_w,i = 0``.
     """
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
     st = chain.stages[i]
     try:
-        own = [x for x in (st.a, st.alpha, st.d, st.theta) if st.symbol in sympy.sympify(x).free_symbols]
+        rate = _max_abs_over_travel(st.rate, st, subs)
         if st.joint == "revolute":
-            if len(own) != 1 or st.symbol not in sympy.sympify(st.theta).free_symbols:
-                return math.inf
-            rate = _max_abs_over_travel(sympy.diff(st.theta, st.symbol), st, subs)
             if which == "r":
                 return rate
-            return float(np.nextafter(rate * _reach_from(chain, i) * (1 + 1e-12), np.inf))
-        if len(own) != 1 or st.symbol not in sympy.sympify(st.d).free_symbols:
-            return math.inf
-        return 0.0 if which == "r" else _max_abs_over_travel(sympy.diff(st.d, st.symbol), st, subs)
+            return float(np.nextafter(rate * _reach_from(chain, i + 1) * (1 + 1e-12), np.inf))
+        return 0.0 if which == "r" else rate
     except (ValueError, TypeError, ZeroDivisionError, OverflowError):
         return math.inf
 
@@ -1086,26 +1075,31 @@ def _max_abs_over_travel(expr: Any, stage: Any, subs: dict[sympy.Symbol, sympy.E
 
 
 def _reach_from(chain: Chain, i: int) -> float:
-    """A proven upper bound of the distance from D-H frame ``i - 1``'s origin (the base for ``i = 0``)
-    to the tool point over the travels: ``sum_{j >= i} max sqrt(a_j^2 + d_j^2) + |t|`` (inf when
-    an entry holds another stage's variable or is unbounded).
+    """A proven upper bound of the distance from the origin of stage ``i - 1``'s frame (the base
+    frame for ``i = 0``) to the tool point over the travels (inf when a term is unbounded).
 
-    Stage j moves the point by ``(a cos theta, a sin theta, d)`` (standard) or ``(a, -d sin alpha,
-    d cos alpha)`` (modified) in a rotating frame, ``t`` is the origin of the ``[tool]`` transform.
+    Each stage ``j >= i`` moves the point by its placement's translation ``t_j``
+    and, if prismatic, by its motion along a unit axis (rotations keep lengths):
+    ``sum_{j >= i} (|t_j| + max |m_j|) + |t|``, ``t`` the origin of the ``[tool]`` transform.
     """
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
+
+    def length(column: Any) -> float:
+        entries = [_rationalized(sympy.sympify(e), subs) for e in column]
+        if any(e.free_symbols for e in entries):
+            return math.inf
+        return float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in entries)) * (1 + 1e-15), np.inf))
+
     try:
         reach = 0.0
         for j in range(i, chain.n):
             sj = chain.stages[j]
-            reach += _max_abs_over_travel(sympy.sqrt(sympy.sympify(sj.a) ** 2 + sympy.sympify(sj.d) ** 2), sj, subs)
+            reach += length(sympy.Matrix(sj.placement)[:3, 3])
+            if sj.joint == "prismatic":
+                reach += _max_abs_over_travel(sj.motion, sj, subs)
+        reach += length(sympy.Matrix(chain.tool_transform)[:3, 3])
         if not math.isfinite(reach):
             return math.inf
-        # the tool origin's offset from the last D-H frame ([tool]) adds its length
-        tail = [_rationalized(sympy.sympify(e), subs) for e in sympy.Matrix(chain.tool_transform)[:3, 3]]
-        if any(e.free_symbols for e in tail):
-            return math.inf
-        reach += float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in tail)) * (1 + 1e-15), np.inf))
         return float(np.nextafter(reach * (1 + 1e-12), np.inf))
     except (ValueError, TypeError, ZeroDivisionError, OverflowError):
         return math.inf

@@ -99,7 +99,8 @@ from kinsens.analysis.worstcase.gram import (
     _reduce_range,
 )
 from kinsens.core.errors import KinsensError
-from kinsens.model.chain import IDENTITY4, Chain
+from kinsens.model.chain import Chain
+from kinsens.model.transforms import IDENTITY4
 
 __all__ = [
     "WorstCase",
@@ -1013,7 +1014,7 @@ def _maximize_composed(chain: Chain, which: str, names: tuple[str, ...], rho_all
     the generated kernels; the bound is the smaller of the triangle inequality
     over the whole box, ``sum_i rho_i b_i`` with ``b_i`` the column's
     link-length reach (:func:`kinsens.analysis.worstcase.gram._column_reach`),
-    proven from the D-H entries alone, and the grouped triangle inequality
+    proven from the link lengths alone, and the grouped triangle inequality
     (:func:`_group_floor`: groups of stages small enough for closed forms).
     No branch and bound refines it (there are no symbolic columns to bound
     over boxes), so the result is certified only when the value reaches that
@@ -1117,7 +1118,7 @@ GROUP_COLUMNS = {"r": (6,), "p": (3, 2)}
 
 
 def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) -> Chain:
-    """Stages ``a..b`` of *chain* as a chain of their own (base at D-H frame ``a - 1``), with the
+    """Stages ``a..b`` of *chain* as a chain of their own (base at stage ``a - 1``'s frame), with the
     half-widths *rho_all* (per stage of *chain*) as their repeatabilities.
 
     Its Jacobian columns are the chain's columns of those stages seen from
@@ -1128,7 +1129,7 @@ def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) ->
     return replace(
         chain, name=f"{chain.name}[{chain.stages[a].name}..{chain.stages[b].name}]", stages=stages,
         scenarios={}, base_transform=IDENTITY4, tool_transform=chain.tool_transform if tool else IDENTITY4,
-        stage_frames=chain.stage_frames[a : b + 1] if chain.stage_frames else (), source=None,
+        source=None,
     )
 
 

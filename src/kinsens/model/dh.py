@@ -1,189 +1,62 @@
-"""Stacks described as built, and their equivalent D-H tables.
+"""D-H tables: the reader of D-H rows into the one kinematic form, and the writer of an equivalent table.
 
-A stack stage is placed like a URDF joint, relative to the frame of the stage
-below it (the base frame for the first):
+The one form (:class:`kinsens.model.chain.Stage`) places each stage by a
+constant transform from the frame below, then moves it along or about a unit
+axis of that frame.  A D-H row is one way of writing it:
 
-``F_i = F_{i-1} * Trans(origin_i) * RPY(rpy_i) * Motion(axis_i, q_i)``
+* standard ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``: the stage's frame is the frame
+  after ``Rz(theta) Tz(d)``; the row's ``Tx(a) Rx(alpha)`` starts the next
+  stage's placement (or the tool's);
+* modified ``Rx(alpha) Tx(a) Rz(theta) Tz(d)``: the stage's frame is frame ``i``.
 
-with ``RPY(r, p, y) = Rz(y) Ry(p) Rx(r)`` and ``Motion`` a translation
-``axis * q`` (prismatic) or a rotation by ``q`` about ``axis`` through the
-frame's origin (revolute).  The tool frame is ``F_n * Trans(origin) * RPY(rpy)``.
-
-:func:`equivalent_dh` turns any serial chain given by its joint axis lines
-(:class:`JointLine`, from a stack or from a D-H table) into a D-H table of
-either convention by the standard construction: ``z`` of the frame before
-joint ``i`` on joint ``i``'s axis, ``x`` along the common normal of
-successive axes (intersecting axes: the normal of their plane; parallel
-axes: the perpendicular between them, along the previous ``x`` where it is
-free), and a base and a tool transform for what D-H cannot say.  Everything
-is exact sympy; the line geometry (directions) must be constant, positions
-may depend on parameters linearly.
+:func:`rows_to_stages` reads rows into placements and motions.  The writer,
+:func:`equivalent_dh`, goes the other way by the standard construction: ``z``
+of the frame before joint ``i`` on joint ``i``'s axis, ``x`` along the common
+normal of successive axes (intersecting axes: the normal of their plane;
+parallel axes: the perpendicular between them, along the previous ``x`` where
+it is free), and a base and a tool transform for what D-H cannot say.  Axes
+that are nearly but not exactly parallel put the common normal far away: the
+writer refuses them (:class:`StackError`) rather than write a table whose
+offsets are ill-conditioned.  Nothing on the computation path reads a D-H table.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import sympy
+
+from kinsens.model.transforms import (
+    dh_transform,
+    homogeneous,
+    inverse,
+    is_const_zero,
+    joint_transform,
+    rot_x,
+    rot_z,
+    simp,
+    translation,
+)
 
 __all__ = [
     "Link",
     "DHTable",
-    "rot_x",
-    "rot_y",
-    "rot_z",
-    "rpy_matrix",
-    "translation",
-    "axis_rotation",
-    "homogeneous",
-    "inverse",
-    "stack_links",
-    "dh_links",
-    "convert",
+    "StackError",
+    "rows_to_stages",
+    "chain_links",
+    "dh_table",
     "rpy_of",
     "equivalent_dh",
-    "dh_transform",
+    "MAX_DH_OFFSET",
+    "error_offsets",
+    "pose_difference",
 ]
 
 
 class StackError(ValueError):
     """A stack whose geometry the conversion cannot express (message names the stage)."""
-
-
-# ---------------------------------------------------------------------------
-# exact 4x4 transforms
-
-
-def rot_x(t: sympy.Expr) -> sympy.Matrix:
-    """4x4 rotation about x by *t* (rad)."""
-    c, s = sympy.cos(t), sympy.sin(t)
-    return sympy.Matrix([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
-
-
-def rot_y(t: sympy.Expr) -> sympy.Matrix:
-    """4x4 rotation about y by *t* (rad)."""
-    c, s = sympy.cos(t), sympy.sin(t)
-    return sympy.Matrix([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1]])
-
-
-def rot_z(t: sympy.Expr) -> sympy.Matrix:
-    """4x4 rotation about z by *t* (rad)."""
-    c, s = sympy.cos(t), sympy.sin(t)
-    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-
-
-def translation(v: Sequence[sympy.Expr]) -> sympy.Matrix:
-    """4x4 translation by the 3-vector *v* (m)."""
-    return sympy.Matrix([[1, 0, 0, v[0]], [0, 1, 0, v[1]], [0, 0, 1, v[2]], [0, 0, 0, 1]])
-
-
-def rpy_matrix(rpy: Sequence[sympy.Expr]) -> sympy.Matrix:
-    """4x4 ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy = (roll, pitch, yaw)`` (rad), URDF's order."""
-    return rot_z(rpy[2]) * rot_y(rpy[1]) * rot_x(rpy[0])
-
-
-def axis_rotation(axis: Sequence[sympy.Expr], q: sympy.Expr) -> sympy.Matrix:
-    """4x4 rotation by *q* about the unit vector *axis* through the origin (Rodrigues)."""
-    x, y, z = axis
-    c, s = sympy.cos(q), sympy.sin(q)
-    v = 1 - c
-    return sympy.Matrix(
-        [
-            [c + x * x * v, x * y * v - z * s, x * z * v + y * s, 0],
-            [y * x * v + z * s, c + y * y * v, y * z * v - x * s, 0],
-            [z * x * v - y * s, z * y * v + x * s, c + z * z * v, 0],
-            [0, 0, 0, 1],
-        ]
-    )
-
-
-def homogeneous(rotation: sympy.Matrix, position: Sequence[sympy.Expr]) -> sympy.Matrix:
-    """4x4 transform from a 3x3 rotation and a 3-vector."""
-    m = sympy.eye(4)
-    m[:3, :3] = rotation
-    m[:3, 3] = sympy.Matrix(list(position))
-    return m
-
-
-def inverse(t: sympy.Matrix) -> sympy.Matrix:
-    """Inverse of a rigid 4x4 transform (``R^T``, ``-R^T p``)."""
-    r = t[:3, :3].T
-    return homogeneous(r, list(-r * t[:3, 3]))
-
-
-def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str) -> sympy.Matrix:
-    """4x4 transform of one D-H row (``standard``: Rz Tz Tx Rx; ``modified``: Rx Tx Rz Tz)."""
-    if convention == "standard":
-        return rot_z(theta) * translation((0, 0, d)) * translation((a, 0, 0)) * rot_x(alpha)
-    return rot_x(alpha) * translation((a, 0, 0)) * rot_z(theta) * translation((0, 0, d))
-
-
-# ---------------------------------------------------------------------------
-# exact simplification and zero tests
-
-#: Digits of the numeric zero test of a constant.
-_DIGITS = 60
-#: Largest operation count of a constant kept in closed form (see :func:`simp`).
-MAX_CONSTANT_OPS = 40
-#: Magnitude below which a constant counts as zero (constants carry 40 digits).
-ZERO = sympy.Float(10) ** -30
-#: Significant digits of a constant beyond :data:`MAX_CONSTANT_OPS` (an exact decimal rational).
-CONSTANT_DIGITS = 40
-
-
-def _const_zero(c: sympy.Expr) -> bool:
-    if c == 0:
-        return True
-    value = sympy.N(c, _DIGITS)
-    return bool(abs(value) < ZERO)
-
-
-def _nice(c: sympy.Expr) -> bool:
-    """Whether a constant stays in closed form: small, only rationals, pi and square roots."""
-    if sympy.count_ops(c) > MAX_CONSTANT_OPS:
-        return False
-    for atom in c.atoms(sympy.Rational):
-        if max(abs(atom.p), atom.q) > 10**15:
-            return False
-    for sub in sympy.preorder_traversal(c):
-        if isinstance(sub, sympy.Function) or (sub.is_Pow and not (sub.exp.is_Rational and sub.exp.q in (1, 2))):
-            return False
-    return True
-
-
-def simp(e: sympy.Expr) -> sympy.Expr:
-    """Expand *e*, drop coefficients that are zero, keep constants compact.
-
-    A constant coefficient that is not small closed form (see :func:`_nice`:
-    e.g. the cosine of 0.4 rad about an oblique axis, whose exact form would
-    grow through every later product) becomes the exact decimal rational of
-    its first :data:`CONSTANT_DIGITS` significant digits.  Rationals, pi and
-    square roots (the geometry of multiples of 15 degrees and integer axes)
-    stay exact.
-    """
-    e = sympy.expand(sympy.sympify(e))
-    if e.is_number:
-        if _const_zero(e):
-            return sympy.Integer(0)
-        if e.is_Rational and max(abs(e.p), e.q) < 10 ** (CONSTANT_DIGITS + 5):
-            return e
-        if e == sympy.pi or _nice(e):
-            return e
-        return sympy.Rational(str(sympy.N(e, CONSTANT_DIGITS)))
-    syms = sorted(e.free_symbols, key=lambda s: s.name)
-    parts = sympy.collect(e, syms, evaluate=False)
-    out = sympy.Integer(0)
-    for mono, coeff in parts.items():
-        if coeff.free_symbols:
-            out += mono * coeff
-        elif not _const_zero(coeff):
-            out += mono * simp(coeff)
-    return out
-
-
-def _is_zero(e: sympy.Expr) -> bool:
-    return simp(e) == 0
 
 
 def _vec(v: Sequence[sympy.Expr]) -> sympy.Matrix:
@@ -236,49 +109,64 @@ class Link:
     stage: sympy.Matrix
 
 
-def stack_links(
-    stages: Sequence[tuple[str, sympy.Symbol, Sequence[sympy.Expr], Sequence[sympy.Expr], Sequence[sympy.Expr]]],
-) -> list[Link]:
-    """Links of a stack: per stage (kind, variable, origin, rpy, unit axis), base to top."""
-    return [
-        Link(kind, (translation(origin) * rpy_matrix(rpy)).applyfunc(simp), _vec(list(axis)), q, sympy.eye(4))
-        for kind, q, origin, rpy, axis in stages
-    ]
-
-
-def dh_links(
+def rows_to_stages(
     rows: Sequence[tuple[str, sympy.Symbol, sympy.Expr, sympy.Expr, sympy.Expr, sympy.Expr]],
     convention: str,
-    base: sympy.Matrix,
     tool: sympy.Matrix,
-) -> tuple[list[Link], sympy.Matrix]:
-    """Links of a D-H table and the tool pose in the last link's frame.
+) -> tuple[list[tuple[sympy.Matrix, sympy.Expr]], sympy.Matrix]:
+    """The one form of a D-H table: per row its placement and motion, and the tool transform.
 
     Parameters
     ----------
     rows : sequence of (kind, variable symbol, a, alpha, d, theta)
+        SI expressions; the variable appears in ``theta`` (revolute) or ``d`` (prismatic) only.
     convention : {"standard", "modified"}
-    base, tool : sympy.Matrix
-        4 x 4 base and tool transforms of the chain.
+    tool : sympy.Matrix
+        4 x 4 ``[tool]`` transform after the last D-H frame.
+
+    Returns
+    -------
+    stages : list of (placement, motion)
+        ``placement`` the exact 4 x 4 transform from the frame below (the
+        previous stage's frame; the chain's base for the first) to the joint's
+        frame before its motion, ``motion`` the row's ``theta`` (revolute) or
+        ``d`` (prismatic); the joint moves about or along that frame's z.
+        Standard rows: ``Tx(a_{i-1}) Rx(alpha_{i-1})`` of the row below, then
+        ``Tz(d)`` (revolute; it commutes with ``Rz(theta)``) or ``Rz(theta)``
+        (prismatic).  Modified rows: ``Rx(alpha) Tx(a)``, then the same.
+    tool : sympy.Matrix
+        The tool transform from the last stage's frame (standard rows: the last
+        row's ``Tx(a) Rx(alpha)`` times ``[tool]``).
+    """
+    out: list[tuple[sympy.Matrix, sympy.Expr]] = []
+    carry = sympy.eye(4)
+    for kind, _q, a, alpha, d, theta in rows:
+        rest = translation((0, 0, d)) if kind == "revolute" else rot_z(theta)
+        motion = theta if kind == "revolute" else d
+        if convention == "standard":
+            out.append((carry * rest, motion))
+            carry = translation((a, 0, 0)) * rot_x(alpha)
+        else:
+            out.append((rot_x(alpha) * translation((a, 0, 0)) * rest, motion))
+    return out, carry * sympy.Matrix(tool)
+
+
+def chain_links(chain: Any) -> tuple[list[Link], sympy.Matrix]:
+    """The links of a chain in the one form, and the tool pose in the last link's frame.
+
+    Link ``k``'s frame ``P_k`` is stage ``k``'s placement moved by its motion at
+    zero travel (the base transform folded into the first); its stage frame is
+    ``P_k`` itself, where the one form's stage frame is.
     """
     links: list[Link] = []
-    carry = sympy.Matrix(base)  # from P_{k-1} to the frame where row k starts
-    z = sympy.Matrix([0, 0, 1])
-    for kind, q, a, alpha, d, theta in rows:
-        own = d if kind == "prismatic" else theta
-        at0 = {q: 0}
-        motion = simp(own - own.xreplace(at0))
-        a0, al0, d0, th0 = (simp(x.xreplace(at0)) for x in (a, alpha, d, theta))
-        if convention == "standard":
-            # the joint moves about / along z of the frame before the row
-            links.append(Link(kind, carry.applyfunc(simp), z, motion, dh_transform(a0, al0, d0, th0, "standard").applyfunc(simp)))
-            carry = dh_transform(a0, al0, d0, th0, "standard")
-        else:
-            place = (carry * rot_x(al0) * translation((a0, 0, 0))).applyfunc(simp)
-            after = (rot_z(th0) * translation((0, 0, d0))).applyfunc(simp)
-            links.append(Link(kind, place, z, motion, after))
-            carry = after
-    return links, (carry * sympy.Matrix(tool)).applyfunc(simp)
+    for k, st in enumerate(chain.stages):
+        q = st.symbol
+        m0 = simp(st.motion.xreplace({q: 0}))
+        place = sympy.Matrix(st.placement) * joint_transform(st.joint, st.axis, m0)
+        if k == 0:
+            place = sympy.Matrix(chain.base_transform) * place
+        links.append(Link(st.joint, place.applyfunc(simp), _vec(list(st.axis)), simp(st.motion - m0), sympy.eye(4)))
+    return links, sympy.Matrix(chain.tool_transform).applyfunc(simp)
 
 
 # ---------------------------------------------------------------------------
@@ -331,20 +219,20 @@ def _along_one_direction(v: sympy.Matrix) -> sympy.Matrix | None:
     """A constant unit vector u with ``v = s u`` for a scalar expression s, if there is one."""
     syms = sorted(set().union(*(x.free_symbols for x in v)), key=lambda s: s.name)
     if not syms:
-        return None if _is_zero(sum(x * x for x in v)) else _unit(v)
+        return None if _zero(sum(x * x for x in v)) else _unit(v)
     parts = [sympy.collect(sympy.expand(x), syms, evaluate=False) for x in v]
     monomials = set().union(*(p.keys() for p in parts))
     direction = None
     for mono in sorted(monomials, key=sympy.default_sort_key):
         w = _vec([p.get(mono, 0) for p in parts])
-        if any(x.free_symbols for x in w) or all(_is_zero(x) for x in w):
+        if any(x.free_symbols for x in w) or all(_zero(x) for x in w):
             if any(x.free_symbols for x in w):
                 return None
             continue
         w = _unit(w)
         if direction is None:
             direction = w
-        elif not all(_is_zero(x) for x in _cross(direction, w)):
+        elif not all(_zero(x) for x in _cross(direction, w)):
             return None
     return direction
 
@@ -362,7 +250,7 @@ def _normal(
     c = _cross(z, z2)
     # parallel when the cross product's squared norm is zero (the test _unit's norm passes): axes
     # 1e-17 apart, as an angle written in decimals gives, count as parallel instead of dividing by 0
-    if not _is_zero(sum(x * x for x in c)):
+    if not _zero(sum(x * x for x in c)):
         x = _unit(c)
         zz = _dot(z, z2)
         wz, wz2 = _dot(w, z), _dot(w, z2)
@@ -374,13 +262,13 @@ def _normal(
     foot1 = prev_origin
     wq = _vec(list(p2 - foot1))
     perp = _vec(list(wq - _dot(wq, z) * z))
-    if all(_is_zero(v) for v in perp):
+    if all(_zero(v) for v in perp):
         return prev_x, foot1, foot1
     ref_y = _cross(z, prev_x)
     px, py = _dot(perp, prev_x), _dot(perp, ref_y)
-    if _is_zero(py):
+    if _zero(py):
         x = prev_x
-    elif _is_zero(px):
+    elif _zero(px):
         x = ref_y
     else:
         x = _along_one_direction(perp)
@@ -518,44 +406,90 @@ def _modified_row(rel: sympy.Matrix, link: Link) -> tuple[sympy.Expr, ...]:
 # whole chains
 
 
-def convert(chain, convention: str = "standard"):
-    """The same chain as a D-H table of *convention*, with base and tool transforms.
+#: Largest |a| or |d| (m) of a written D-H row at the parameter values: past it the common normal of
+#: two axes is so far away (nearly parallel axes) that the table would be ill-conditioned.
+MAX_DH_OFFSET = 1e3
+
+
+def dh_table(chain: Any, convention: str = "standard") -> DHTable:
+    """An equivalent D-H table of *chain* (any reader's), by common normals.
 
     Parameters
     ----------
     chain : Chain
-        Any validated chain (D-H or stack).
     convention : {"standard", "modified"}
 
     Returns
     -------
-    Chain
-        Same stages (names, variables, travels, repeatabilities), parameters,
-        scenarios and ``base_rotation``; new D-H rows, ``base_transform`` and
-        ``tool_transform``.  Its d, R, J equal the original's identically.
-    """
-    import dataclasses
+    DHTable
+        Rows, base and tool whose product equals the chain at every
+        configuration, and per stage the pose of its error frame in the D-H
+        frame that moves with it.
 
+    Raises
+    ------
+    StackError
+        When D-H cannot hold the chain: nearly parallel axes (a common normal
+        more than :data:`MAX_DH_OFFSET` away), or parallel axes offset in two
+        parameter-dependent directions.
+    """
     if convention not in ("standard", "modified"):
         raise ValueError(f"unknown convention {convention!r}")
-    rows = [(s.joint, s.symbol, s.a, s.alpha, s.d, s.theta) for s in chain.stages]
-    links, tool = dh_links(rows, chain.convention, sympy.Matrix(chain.base_transform), sympy.Matrix(chain.tool_transform))
+    links, tool = chain_links(chain)
     table = equivalent_dh(links, tool, convention, chain.stage_names)
-    stages = tuple(
-        dataclasses.replace(st, a=a, alpha=alpha, d=d, theta=theta) for st, (a, alpha, d, theta) in zip(chain.stages, table.rows)
-    )
-    frames = table.stage_frames
-    if chain.stage_frames:
-        frames = tuple(sympy.ImmutableMatrix((f * g).applyfunc(simp)) for f, g in zip(frames, chain.stage_frames))
-    return dataclasses.replace(
-        chain,
-        stages=stages,
-        convention=convention,
-        base_transform=table.base,
-        tool_transform=table.tool,
-        stage_frames=frames,
-        layout="dh",
-    )
+    env = {sympy.Symbol(k, real=True): sympy.Rational(repr(float(v))) for k, v in chain.parameters.items()}
+    for i, (row, st) in enumerate(zip(table.rows, chain.stages)):
+        for key, value in zip(("a", "d"), (row[0], row[2])):
+            at = value.xreplace(env).xreplace({st.symbol: 0})
+            try:
+                size = abs(float(sympy.N(at, 30)))
+            except (TypeError, ValueError):
+                continue
+            if size > MAX_DH_OFFSET:
+                j = max(i - 1, 0) if key == "d" else i
+                pair = f"{chain.stages[j].name} and {chain.stages[min(j + 1, chain.n - 1)].name}"
+                raise StackError(
+                    f"stage {st.name}: D-H {key} = {size:.4g} m: the axes of {pair} are nearly parallel, so their "
+                    f"common normal is far away and a D-H table cannot hold this chain well (its offsets would "
+                    f"exceed {MAX_DH_OFFSET:g} m); keep the chain as a stack"
+                )
+    return table
+
+
+def error_offsets(table: DHTable) -> tuple[sympy.Matrix, ...]:
+    """Per stage, the pose of the one form's stage frame in the written row's error frame (4 x 4, exact).
+
+    A D-H chain file's errors act in the row's joint frame: after
+    ``Rz(theta) Tz(d)`` (standard), frame ``i`` (modified).  The identity when
+    the two frames coincide; a pure translation ``o`` keeps the errors with
+    the pivot moved by ``o``.
+    """
+    out = []
+    for (a, alpha, _d, _theta), frame in zip(table.rows, table.stage_frames):
+        rest = translation((a, 0, 0)) * rot_x(alpha) if table.convention == "standard" else sympy.eye(4)
+        out.append((rest * sympy.Matrix(frame)).applyfunc(simp))
+    return tuple(out)
+
+
+def pose_difference(first: Any, second: Any, configurations: Sequence[Sequence[float]]) -> float:
+    """Largest entry of ``|T_1(q) - T_2(q)|`` (tool poses, m and unitless) over *configurations*.
+
+    Evaluated with 30 significant digits from the one form's exact products:
+    the check that a written table reproduces its chain.
+    """
+    worst = 0.0
+    for q in configurations:
+        poses = []
+        for chain in (first, second):
+            env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
+            env.update({st.symbol: sympy.Rational(repr(float(v))) for st, v in zip(chain.stages, q)})
+            t = sympy.Matrix(chain.base_transform)
+            for st in chain.stages:
+                t = t * sympy.Matrix(st.placement) * joint_transform(st.joint, st.axis, st.motion)
+            t = t * sympy.Matrix(chain.tool_transform)
+            poses.append(sympy.Matrix(t.xreplace(env)).evalf(30))
+        worst = max(worst, max(abs(float(x)) for x in (poses[0] - poses[1])))
+    return worst
 
 
 def rpy_of(rotation: sympy.Matrix) -> tuple[sympy.Expr, sympy.Expr, sympy.Expr]:
@@ -565,7 +499,7 @@ def rpy_of(rotation: sympy.Matrix) -> tuple[sympy.Expr, sympy.Expr, sympy.Expr]:
     """
     r = sympy.Matrix(rotation).applyfunc(simp)
     cp2 = simp(r[0, 0] ** 2 + r[1, 0] ** 2)
-    if _const_zero(cp2):
+    if is_const_zero(cp2):
         pitch = sympy.pi / 2 if float(sympy.N(-r[2, 0])) > 0 else -sympy.pi / 2
         return sympy.Integer(0), pitch, _angle(-r[0, 1], r[1, 1])
     pitch = simp(sympy.atan2(-r[2, 0], sympy.sqrt(cp2)))

@@ -1,0 +1,205 @@
+"""Exact 4 x 4 transforms: the one home of the transform builders and of exact constant tidying.
+
+Every builder returns a mutable :class:`sympy.Matrix` of exact entries.  The
+conventions, used by every reader and by the documentation:
+
+* ``rot_x``, ``rot_y``, ``rot_z``: right-handed rotations about the frame's axes;
+* ``rpy_matrix(r, p, y) = Rz(y) Ry(p) Rx(r)`` (URDF's order);
+* ``axis_rotation(u, q)``: the rotation by ``q`` about the unit vector ``u`` (Rodrigues);
+* ``joint_transform``: a joint's own motion, a translation ``u * m`` (prismatic)
+  or ``axis_rotation(u, m)`` (revolute);
+* ``dh_transform``: one D-H row, ``Rz Tz Tx Rx`` (standard) or ``Rx Tx Rz Tz`` (modified).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sympy
+
+__all__ = [
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "translation",
+    "rpy_matrix",
+    "axis_rotation",
+    "joint_transform",
+    "z_to_axis",
+    "homogeneous",
+    "inverse",
+    "dh_transform",
+    "vee",
+    "simp",
+    "is_const_zero",
+    "IDENTITY4",
+]
+
+#: The 4 x 4 identity: the default base and tool transforms.
+IDENTITY4 = sympy.ImmutableMatrix(sympy.eye(4))
+
+
+def rot_x(t: sympy.Expr) -> sympy.Matrix:
+    """4x4 rotation about x by *t* (rad)."""
+    c, s = sympy.cos(t), sympy.sin(t)
+    return sympy.Matrix([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+
+
+def rot_y(t: sympy.Expr) -> sympy.Matrix:
+    """4x4 rotation about y by *t* (rad)."""
+    c, s = sympy.cos(t), sympy.sin(t)
+    return sympy.Matrix([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1]])
+
+
+def rot_z(t: sympy.Expr) -> sympy.Matrix:
+    """4x4 rotation about z by *t* (rad)."""
+    c, s = sympy.cos(t), sympy.sin(t)
+    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+
+def translation(v: Sequence[sympy.Expr]) -> sympy.Matrix:
+    """4x4 translation by the 3-vector *v* (m)."""
+    return sympy.Matrix([[1, 0, 0, v[0]], [0, 1, 0, v[1]], [0, 0, 1, v[2]], [0, 0, 0, 1]])
+
+
+def rpy_matrix(rpy: Sequence[sympy.Expr]) -> sympy.Matrix:
+    """4x4 ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy = (roll, pitch, yaw)`` (rad), URDF's order."""
+    return rot_z(rpy[2]) * rot_y(rpy[1]) * rot_x(rpy[0])
+
+
+def axis_rotation(axis: Sequence[sympy.Expr], q: sympy.Expr) -> sympy.Matrix:
+    """4x4 rotation by *q* about the unit vector *axis* through the origin (Rodrigues)."""
+    x, y, z = axis
+    c, s = sympy.cos(q), sympy.sin(q)
+    v = 1 - c
+    return sympy.Matrix(
+        [
+            [c + x * x * v, x * y * v - z * s, x * z * v + y * s, 0],
+            [y * x * v + z * s, c + y * y * v, y * z * v - x * s, 0],
+            [z * x * v - y * s, z * y * v + x * s, c + z * z * v, 0],
+            [0, 0, 0, 1],
+        ]
+    )
+
+
+def homogeneous(rotation: sympy.Matrix, position: Sequence[sympy.Expr]) -> sympy.Matrix:
+    """4x4 transform from a 3x3 rotation and a 3-vector."""
+    m = sympy.eye(4)
+    m[:3, :3] = rotation
+    m[:3, 3] = sympy.Matrix(list(position))
+    return m
+
+
+def inverse(t: sympy.Matrix) -> sympy.Matrix:
+    """Inverse of a rigid 4x4 transform (``R^T``, ``-R^T p``)."""
+    r = t[:3, :3].T
+    return homogeneous(r, list(-r * t[:3, 3]))
+
+
+def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str) -> sympy.Matrix:
+    """4x4 transform of one D-H row (``standard``: Rz Tz Tx Rx; ``modified``: Rx Tx Rz Tz)."""
+    if convention == "standard":
+        return rot_z(theta) * translation((0, 0, d)) * translation((a, 0, 0)) * rot_x(alpha)
+    if convention == "modified":
+        return rot_x(alpha) * translation((a, 0, 0)) * rot_z(theta) * translation((0, 0, d))
+    raise ValueError(f"unknown convention {convention!r}")
+
+
+# ---------------------------------------------------------------------------
+# exact simplification and zero tests
+
+#: Digits of the numeric zero test of a constant.
+_DIGITS = 60
+#: Largest operation count of a constant kept in closed form (see :func:`simp`).
+MAX_CONSTANT_OPS = 40
+#: Magnitude below which a constant counts as zero (constants carry 40 digits).
+ZERO = sympy.Float(10) ** -30
+#: Significant digits of a constant beyond :data:`MAX_CONSTANT_OPS` (an exact decimal rational).
+CONSTANT_DIGITS = 40
+
+
+def is_const_zero(c: sympy.Expr) -> bool:
+    """Whether the constant *c* is zero to :data:`_DIGITS` digits (below :data:`ZERO` in magnitude)."""
+    if c == 0:
+        return True
+    value = sympy.N(c, _DIGITS)
+    return bool(abs(value) < ZERO)
+
+
+def _nice(c: sympy.Expr) -> bool:
+    """Whether a constant stays in closed form: small, only rationals, pi and square roots."""
+    if sympy.count_ops(c) > MAX_CONSTANT_OPS:
+        return False
+    for atom in c.atoms(sympy.Rational):
+        if max(abs(atom.p), atom.q) > 10**15:
+            return False
+    for sub in sympy.preorder_traversal(c):
+        if isinstance(sub, sympy.Function) or (sub.is_Pow and not (sub.exp.is_Rational and sub.exp.q in (1, 2))):
+            return False
+    return True
+
+
+def simp(e: sympy.Expr) -> sympy.Expr:
+    """Expand *e*, drop coefficients that are zero, keep constants compact.
+
+    A constant coefficient that is not small closed form (see :func:`_nice`:
+    e.g. the cosine of 0.4 rad about an oblique axis, whose exact form would
+    grow through every later product) becomes the exact decimal rational of
+    its first :data:`CONSTANT_DIGITS` significant digits.  Rationals, pi and
+    square roots (the geometry of multiples of 15 degrees and integer axes)
+    stay exact.
+    """
+    e = sympy.expand(sympy.sympify(e))
+    if e.is_number:
+        if is_const_zero(e):
+            return sympy.Integer(0)
+        if e.is_Rational and max(abs(e.p), e.q) < 10 ** (CONSTANT_DIGITS + 5):
+            return e
+        if e == sympy.pi or _nice(e):
+            return e
+        return sympy.Rational(str(sympy.N(e, CONSTANT_DIGITS)))
+    syms = sorted(e.free_symbols, key=lambda s: s.name)
+    parts = sympy.collect(e, syms, evaluate=False)
+    out = sympy.Integer(0)
+    for mono, coeff in parts.items():
+        if coeff.free_symbols:
+            out += mono * coeff
+        elif not is_const_zero(coeff):
+            out += mono * simp(coeff)
+    return out
+
+
+def joint_transform(joint: str, axis: Sequence[sympy.Expr], motion: sympy.Expr) -> sympy.Matrix:
+    """4x4 motion of a joint: a translation ``axis * motion`` (prismatic, m) or a rotation by *motion* (rad) about *axis*."""
+    if joint == "prismatic":
+        return translation([c * motion for c in axis])
+    return axis_rotation(axis, motion)
+
+
+def z_to_axis(axis: Sequence[sympy.Expr], hint: Sequence[float] | None = None) -> sympy.Matrix:
+    """An exact 4x4 rotation whose z column is the unit vector *axis* (identity for ``+z``).
+
+    Its x column is ``e x axis`` normalized, ``e`` the coordinate axis least
+    aligned with *axis* (from the numeric *hint* of its components when they
+    hold parameters), so the construction never divides by a small number.
+    """
+    u = [sympy.sympify(c) for c in axis]
+    if u == [0, 0, 1]:
+        return sympy.eye(4)
+    values = [abs(float(h)) for h in hint] if hint is not None else [abs(float(c)) for c in u]
+    k = min(range(3), key=lambda i: (values[i], i))
+    e = [sympy.Integer(1) if i == k else sympy.Integer(0) for i in range(3)]
+    cross = [e[1] * u[2] - e[2] * u[1], e[2] * u[0] - e[0] * u[2], e[0] * u[1] - e[1] * u[0]]
+    norm = sympy.sqrt(sympy.expand(sum(c * c for c in cross)))
+    x = [sympy.radsimp(c / norm) for c in cross]
+    y = [u[1] * x[2] - u[2] * x[1], u[2] * x[0] - u[0] * x[2], u[0] * x[1] - u[1] * x[0]]
+    y = [sympy.radsimp(sympy.expand(c)) for c in y]
+    m = sympy.eye(4)
+    for r in range(3):
+        m[r, 0], m[r, 1], m[r, 2] = x[r], y[r], u[r]
+    return m
+
+
+def vee(omega_hat: sympy.Matrix) -> sympy.Matrix:
+    """Vector of a 3 x 3 skew-symmetric matrix: ``vee([w]x) = w`` (3 x 1)."""
+    return sympy.Matrix([omega_hat[2, 1], omega_hat[0, 2], omega_hat[1, 0]])
