@@ -1,4 +1,4 @@
-"""Stack chains: the stack format, [tool] and [base], and the stack -> D-H conversion.
+"""Stack chains: the stack format, [tool] and [base], and the D-H tables written of any chain.
 
 References are written here: a product of numpy 4x4 transforms straight from
 the stack's origins, rpy and axes (URDF semantics), and Jacobians by complex
@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import chain_from_rows, load_chain, parse_chain
-from kinsens.model.stack import convert
+from kinsens.cli.chainfile import dh_chain_toml
+from kinsens.model.dh import StackError, dh_table
 from kinsens.model.symbolic import derive
 
 DATA = Path(__file__).parent / "data"
@@ -111,7 +112,7 @@ def model_functions(chain, simplify=True):
 
 def test_the_newcomer_example_loads_and_matches_the_product():
     chain = load_chain(EXAMPLES / "xyz_tilt_rot.toml")
-    assert chain.layout == "stack" and chain.convention == "standard"
+    assert chain.layout == "stack" and chain.convention == "stack"
     h_c, h_r = 0.035, 0.025
     stages = [
         ("prismatic", (0, 0, 0.02), (0, 0, 0), (1, 0, 0)),
@@ -200,12 +201,18 @@ def random_stacks(draw, max_stages=4):
 
 
 def _random_chain(rows, tool):
+    return chain_from_rows("random-stack", rows, parameters={"l1": "12 cm"}, convention="stack", tool=tool)
+
+
+def _written_table(chain, convention):
+    """The D-H chain file ``kinsens dh`` writes of *chain*, loaded back (rejecting the documented refusals)."""
     try:
-        return chain_from_rows("random-stack", rows, parameters={"l1": "12 cm"}, convention="stack", tool=tool)
-    except ChainError as exc:
-        # the one documented refusal: parallel axes offset by parameters in two directions
+        table = dh_table(chain, convention)
+    except StackError as exc:
+        # the documented refusals: parallel axes offset by parameters in two directions
         assert "parallel axes" in str(exc) and "depend on parameters" in str(exc), str(exc)
         reject()
+    return table, parse_chain(dh_chain_toml(chain, table), file="written.toml")
 
 
 def _check_against_product(chain, ref, tool_ref, seed=0):
@@ -233,12 +240,12 @@ def test_random_stacks_equal_the_product_of_transforms(case):
 def test_converted_tables_of_either_convention_equal_the_product(case, convention):
     rows, tool, ref, tool_ref = case
     chain = _random_chain(rows, tool)
-    table = convert(chain, convention)
-    assert table.convention == convention
-    for st_ in table.stages:
-        own = st_.d if st_.joint == "prismatic" else st_.theta
+    table, written = _written_table(chain, convention)
+    assert table.convention == convention and written.convention == convention
+    for st_, row in zip(chain.stages, table.rows):
+        own = row[2] if st_.joint == "prismatic" else row[3]
         assert st_.symbol in own.free_symbols
-    _check_against_product(table, ref, tool_ref, seed=3)
+    _check_against_product(written, ref, tool_ref, seed=3)
 
 
 def test_parallel_intersecting_and_coincident_axes():
@@ -256,24 +263,28 @@ def test_parallel_intersecting_and_coincident_axes():
              range=["-1 cm", "1 cm"], repeatability="1 um"),
     ]
     chain = chain_from_rows("special", rows, parameters={"l1": "12 cm"}, convention="stack")
-    (a0, al0, d0, th0), (a1, al1, d1, th1) = ((s.a, s.alpha, s.d, s.theta) for s in chain.stages[:2])
+    table = dh_table(chain, "standard")
+    (a0, al0, d0, th0), (a1, al1, d1, th1), (a2, al2, _, _) = table.rows[:3]
     l1 = sympy.Symbol("l1", real=True)
     assert (a0, al0) == (l1, 0)  # parallel axes: a is the signed offset, no twist
-    assert chain.stages[1].a == 0 and chain.stages[1].alpha == 0  # coincident
-    assert chain.stages[2].a == 0 and chain.stages[2].alpha in (sympy.pi / 2, -sympy.pi / 2)  # intersecting
+    assert a1 == 0 and al1 == 0  # coincident
+    assert a2 == 0 and al2 in (sympy.pi / 2, -sympy.pi / 2)  # intersecting
     ref = [(r["joint"], [float(sympy.sympify(x.replace(" mm", "/1000").replace(" cm", "/100")).subs("l1", 0.12))
                          for x in r["origin"]], [0, 0, 0], r["axis"]) for r in rows]
     _check_against_product(chain, ref, ([0, 0, 0], [0, 0, 0]))
 
 
-def test_parallel_axes_offset_by_parameters_in_two_directions_is_refused():
+def test_parallel_axes_offset_by_parameters_in_two_directions_load_but_have_no_dh_table():
     rows = [
         dict(name="a", joint="revolute", variable="q0", axis=[0, 0, 1], range=["-1 rad", "1 rad"], repeatability="1 urad"),
         dict(name="b", joint="revolute", variable="q1", origin=["l1", "l2", "0"], axis=[0, 0, 1],
              range=["-1 rad", "1 rad"], repeatability="1 urad"),
     ]
-    with pytest.raises(ChainError, match="parallel axes of a and b"):
-        chain_from_rows("bad", rows, parameters={"l1": "1 cm", "l2": "2 cm"}, convention="stack")
+    chain = chain_from_rows("bad", rows, parameters={"l1": "1 cm", "l2": "2 cm"}, convention="stack")
+    ref = [("revolute", [0, 0, 0], [0, 0, 0], (0, 0, 1)), ("revolute", [0.01, 0.02, 0], [0, 0, 0], (0, 0, 1))]
+    _check_against_product(chain, ref, ([0, 0, 0], [0, 0, 0]))  # the one form holds it
+    with pytest.raises(StackError, match="parallel axes of a and b"):
+        dh_table(chain)  # a D-H row cannot
 
 
 def test_tool_and_base_on_dh_chains():
@@ -292,6 +303,28 @@ def test_tool_and_base_on_dh_chains():
     # J_v of a revolute about the base z (turned): z x (p - axis point)
     np.testing.assert_allclose(j[:3, 0], np.cross([0, 0, 1], p - [1, 0, 0]), atol=1e-15)
     assert chain.structure_hash() != chain_from_rows("bt", rows).structure_hash()
+
+
+def test_stacks_take_a_base_and_parameters_in_rpy_origin_and_tool():
+    """[base] before the first stage; angle parameters in rpy and length parameters in origin and [tool]."""
+    rows = [
+        dict(name="x", joint="prismatic", variable="d_x", origin=["0", "0", "h"], axis=[1, 0, 0],
+             range=["0 mm", "50 mm"], repeatability="1 um"),
+        dict(name="t", joint="revolute", variable="q", origin=["0", "0", "h/2"], rpy=["0", "tilt0", "0"], axis=[0, 1, 0],
+             range=["-20 deg", "20 deg"], repeatability="20 urad"),
+    ]
+    base = {"origin": ["1 cm", "0", "0"], "rpy": ["0", "0", "tilt0"]}
+    tool = {"origin": ["0", "0", "h"], "rpy": ["0", "0", "0"]}
+    chain = chain_from_rows("b", rows, parameters={"h": "30 mm", "tilt0": "7 deg"}, convention="stack", base=base, tool=tool)
+    t7 = 7 * np.pi / 180
+    f = model_functions(chain)
+    for q in ([0.01, 0.1], [0.04, -0.3]):
+        ref = _tr([0.01, 0, 0]) @ _rz(t7) @ stack_forward(
+            [("prismatic", (0, 0, 0.03), (0, 0, 0), (1, 0, 0)), ("revolute", (0, 0, 0.015), (0, t7, 0), (0, 1, 0))],
+            ((0, 0, 0.03), (0, 0, 0)), q)
+        p, r, j = f(q)
+        np.testing.assert_allclose(p, ref.real[:3, 3], atol=1e-15)
+        np.testing.assert_allclose(r, ref.real[:3, :3], atol=1e-15)
 
 
 def test_base_and_base_rotation_together_are_refused():
@@ -334,8 +367,9 @@ def test_a_quantity_in_any_unit_gives_the_same_kinematics(lunit, aunit, mm, n):
     written = _two_stage(f"{_decimal(x_si * per_metre)} {lname}", f"{y_text} {aname}")
     ref = _two_stage(_decimal(x_si), y_ref)
     for s, r in zip(written.stages, ref.stages):
-        for key in ("a", "alpha", "d", "theta"):
+        for key in ("placement", "axis", "motion"):
             assert getattr(s, key) == getattr(r, key), (key, getattr(s, key), getattr(r, key))
+    assert written.tool_transform == ref.tool_transform
     env = {sympy.Symbol("l1", real=True): sympy.Rational(1, 10)}
     ours, theirs = (sympy.Matrix(derive(c, simplify=False).position).xreplace(env) for c in (written, ref))
     assert (ours - theirs).applyfunc(sympy.expand) == sympy.zeros(3, 1)
@@ -360,8 +394,9 @@ def test_degrees_are_exact_multiples_of_pi():
                  range=["-1 rad", "1 rad"], repeatability="10 urad")]
     chain = chain_from_rows("deg", rows)
     s = chain.stages[0]
-    assert s.alpha == sympy.pi / 2 and s.d == sympy.Rational(1, 40)
-    assert s.theta == sympy.Symbol("q", real=True) - sympy.pi / 6
+    assert sympy.Matrix(s.placement) == sympy.Matrix([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, sympy.Rational(1, 40)], [0, 0, 0, 1]])
+    assert s.motion == sympy.Symbol("q", real=True) - sympy.pi / 6
+    assert chain.tool_transform[2, 1] == 1 and chain.tool_transform[1, 2] == -1  # alpha = pi/2 exactly
     assert s.repeatability == 1e-5  # exactly the double nearest to 1/100000
 
 
@@ -370,7 +405,7 @@ def test_exact_parameters_cancel():
     rows = [dict(name="t", joint="revolute", variable="q", a="0", alpha="0", d="25 mm - 35 mm + 10 mm", theta="q",
                  range=["-1 rad", "1 rad"], repeatability="10 urad")]
     chain = chain_from_rows("cancel", rows, parameters={"h_g": "25 mm", "h_c": "35 mm", "L": "10 mm"})
-    assert chain.stages[0].d == 0
+    assert chain.stages[0].placement == sympy.eye(4)  # d cancels: nothing before the joint
     env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
     assert (sympy.Symbol("h_g", real=True) - sympy.Symbol("h_c", real=True) + sympy.Symbol("L", real=True)).xreplace(env) == 0
     assert chain.parameter_dimensions == {"h_g": "length", "h_c": "length", "L": "length"}
@@ -408,7 +443,10 @@ def test_angle_and_number_parameters_in_expressions():
     chain = chain_from_rows("p", [row], parameters={"l1": "1 cm", "t0": "30 deg", "k": "2"})
     s = chain.stages[0]
     l1, t0, k = (sympy.Symbol(n, real=True) for n in ("l1", "t0", "k"))
-    assert s.a == l1 * sympy.cos(t0) + sympy.Rational(127, 10000)
+    # standard rows: the row's Tx(a) Rx(alpha) follows the stage (here, into the tool); d before the motion
+    assert sympy.simplify(chain.tool_transform[0, 3] - (l1 * sympy.cos(t0) + sympy.Rational(127, 10000))) == 0
+    assert chain.tool_transform[1, 1] == sympy.cos(t0) and sympy.Matrix(s.placement)[2, 3] == k * l1
+    assert s.motion == sympy.Symbol("q", real=True) + t0 / 2
     assert chain.exact_parameter("t0") == sympy.pi / 6 and chain.parameter_dimensions["k"] == "number"
     assert chain.parameters["t0"] == pytest.approx(np.pi / 6, rel=1e-16)
 
@@ -454,7 +492,7 @@ HOSTILE_STACK = [
     ("axis-bool", _mutate(("stages", 1, "axis"), [0, True, 0]), "stages[1].axis[1]", "boolean"),
     ("axis-huge", _mutate(("stages", 1, "axis"), [0, 1e300, 0]), "stages[1].axis[1]", "larger than"),
     ("axis-name", _mutate(("stages", 1, "axis"), [0, "h", 0]), "stages[1].axis[1]", "unknown name 'h'"),
-    ("rpy-parameter", _mutate(("stages", 1, "rpy"), ["0", "h", "0"]), "stages[1].rpy[1]", "unknown name 'h'"),
+    ("rpy-length-parameter", _mutate(("stages", 1, "rpy"), ["0", "h", "0"]), "stages[1].rpy[1]", "term 'h' is a length, but this field needs an angle"),
     ("rpy-length", _mutate(("stages", 1, "rpy"), ["0", "0", "5 mm"]), "stages[1].rpy[2]", "is a length"),
     ("origin-angle", _mutate(("stages", 1, "origin"), ["0", "0", "5 deg"]), "stages[1].origin[2]", "is an angle"),
     ("origin-variable", _mutate(("stages", 1, "origin"), ["0", "0", "q"]), "stages[1].origin[2]", "unknown name 'q'"),
@@ -465,7 +503,6 @@ HOSTILE_STACK = [
     ("tool-type", _mutate(("tool",), "up"), "tool", "expected a table"),
     ("tool-nan", _mutate(("tool", "rpy"), [0, float("nan"), 0]), "tool.rpy[1]", "not finite"),
     ("tool-huge", _mutate(("tool", "origin"), ["0", "0", "5000 km"]), "tool.origin[2]", "magnitude larger"),
-    ("base-in-stack", _mutate(("base",), {"origin": ["0", "0", "0"]}), "base", "frame 0 is its base frame"),
     ("base-rotation-in-stack", _mutate(("base_rotation",), [[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "base_rotation",
      "frame 0 is its base frame"),
 ]

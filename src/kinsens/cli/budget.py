@@ -8,6 +8,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import sympy
+
 from kinsens.analysis.budget import Budget, IndexBudget, budget
 from kinsens.core.convert import RAD_TO_MDEG
 from kinsens.core.errors import ChainError, UsageError
@@ -73,8 +75,29 @@ def _index_json(ix: IndexBudget, unit: str, factor: float) -> dict[str, Any]:
     }
 
 
-def to_json(b: Budget) -> dict[str, Any]:
-    """The pinned JSON document of a budget."""
+def error_pivots(chain: Chain, active: tuple[str, ...]) -> dict[str, list[float]]:
+    """Per active stage with angular error components (rx ry rz), the pivot they turn about (m, in its frame)."""
+    out = {}
+    for st in chain.stages:
+        if st.name in active and any(k.startswith("r") for k, _ in st.errors):
+            env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
+            out[st.name] = [float(sympy.sympify(c).xreplace(env)) for c in st.error_pivot]
+    return out
+
+
+def _pivot_line(pivots: Mapping[str, list[float]]) -> list[str]:
+    if not pivots:
+        return []
+    parts = [
+        f"{name} at its frame's origin" if not any(p) else f"{name} at ({', '.join(f'{x * 1e3:.6g}' for x in p)}) mm in its frame"
+        for name, p in pivots.items()
+    ]
+    return ["angular errors turn about: " + "; ".join(parts)]
+
+
+def to_json(b: Budget, chain: Chain | None = None) -> dict[str, Any]:
+    """The pinned JSON document of a budget (with ``error_pivots_m`` when *chain* is given)."""
+    extra = {"error_pivots_m": error_pivots(chain, b.active)} if chain is not None else {}
     return {
         "chain": b.chain,
         "scenario": b.scenario,
@@ -85,6 +108,7 @@ def to_json(b: Budget) -> dict[str, Any]:
         "sigmas": b.sigmas,
         "samples": b.samples,
         "seed": b.seed,
+        **extra,
     }
 
 
@@ -140,12 +164,13 @@ def run(args: argparse.Namespace) -> int:
 
         save_png(plot_budget(b, chain), out)
     if getattr(args, "json", False):
-        print(json.dumps(to_json(b), indent=2))
+        print(json.dumps(to_json(b, chain), indent=2))
         return status
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(b.active))
     where = "at the given configuration" if b.at else "worst over the workspace"
     dist = "uniform" if b.sigmas is None else f"normal, half-width = {b.sigmas:g} sigma"
     lines = [f"{chain.name}, {label}: error budget, {where}"]
+    lines += _pivot_line(error_pivots(chain, b.active))
     lines += _table(chain, "position error at the tool", b.position, "um", 1e6, b.active)
     lines += _table(chain, "rotation error of the tool", b.rotation, "mdeg", RAD_TO_MDEG, b.active)
     lines.append(

@@ -59,6 +59,11 @@ class StackError(ValueError):
     """A stack whose geometry the conversion cannot express (message names the stage)."""
 
 
+def _zero(e: sympy.Expr) -> bool:
+    """Whether *e* is zero once expanded with its negligible constants dropped (:func:`simp`)."""
+    return simp(e) == 0
+
+
 def _vec(v: Sequence[sympy.Expr]) -> sympy.Matrix:
     return sympy.Matrix([simp(x) for x in v])
 
@@ -472,7 +477,7 @@ def error_offsets(table: DHTable) -> tuple[sympy.Matrix, ...]:
 
 
 def pose_difference(first: Any, second: Any, configurations: Sequence[Sequence[float]]) -> float:
-    """Largest entry of ``|T_1(q) - T_2(q)|`` (tool poses, m and unitless) over *configurations*.
+    """Largest entry of ``|T_1(q) - T_2(q)|`` (tool poses in the base frames, m and unitless) over *configurations*.
 
     Evaluated with 30 significant digits from the one form's exact products:
     the check that a written table reproduces its chain.
@@ -483,7 +488,9 @@ def pose_difference(first: Any, second: Any, configurations: Sequence[Sequence[f
         for chain in (first, second):
             env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
             env.update({st.symbol: sympy.Rational(repr(float(v))) for st, v in zip(chain.stages, q)})
-            t = sympy.Matrix(chain.base_transform)
+            t = sympy.eye(4)
+            t[:3, :3] = sympy.Matrix([[sympy.nsimplify(x) for x in row] for row in chain.base_rotation])
+            t = t * sympy.Matrix(chain.base_transform)
             for st in chain.stages:
                 t = t * sympy.Matrix(st.placement) * joint_transform(st.joint, st.axis, st.motion)
             t = t * sympy.Matrix(chain.tool_transform)
