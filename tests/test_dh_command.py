@@ -58,3 +58,54 @@ def test_bad_out_suffix_is_a_usage_error(tmp_path, capsys):
     assert main(["dh", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.txt")]) == 2
     assert "must name a .toml file" in capsys.readouterr().err
     assert not (tmp_path / "x.txt").exists()
+
+
+def test_nearly_parallel_axes_are_refused_in_one_line_and_nothing_is_written(tmp_path, capsys):
+    """SO-101's pitch axes are parallel to about 1e-5 rad: D-H cannot hold it well, and says why."""
+    chain = tmp_path / "so101.toml"
+    urdf = DATA / "urdf" / "so101_new_calib.urdf"
+    assert main(["import-urdf", str(urdf), "--tip", "gripper_frame_link", "--out", str(chain)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "dh.toml"
+    for convention in ("standard", "modified"):
+        assert main(["dh", str(chain), "--convention", convention, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith(f"error: {chain}: stages: "), err
+        assert "nearly parallel" in err and "keep the chain as a stack" in err, err
+        assert not out.exists()
+
+
+def test_a_slight_tilt_is_written_when_the_table_reproduces_the_chain(tmp_path, capsys):
+    """Axes 1e-3 rad from parallel, 10 mm apart: the common normal is 10 m away, within reach; the table
+    is written only because it reproduces the chain to 1e-9 (checked against the reloaded file here)."""
+    text = """name = "tilted"
+convention = "stack"
+[[stages]]
+name = "a"
+joint = "revolute"
+variable = "q0"
+axis = [0, 0, 1]
+range = ["-1 rad", "1 rad"]
+repeatability = "1 urad"
+[[stages]]
+name = "b"
+joint = "revolute"
+variable = "q1"
+origin = ["10 mm", "0", "0"]
+rpy = ["1 mrad", "0", "0"]
+axis = [0, 0, 1]
+range = ["-1 rad", "1 rad"]
+repeatability = "1 urad"
+[tool]
+origin = ["20 mm", "0", "5 mm"]
+"""
+    src = tmp_path / "tilted.toml"
+    src.write_text(text)
+    out = tmp_path / "dh.toml"
+    assert main(["dh", str(src), "--out", str(out)]) == 0
+    capsys.readouterr()
+    a, b = load_chain(src), load_chain(out)
+    fa, fb = numeric(a), numeric(b)
+    for q in ([0.0, 0.0], [0.7, -0.9], [-1.0, 1.0]):
+        for x, y in zip(fa(q), fb(q)):
+            np.testing.assert_allclose(x, y, atol=1e-9)
