@@ -11,7 +11,19 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from kinsens.model.chain import Chain, chain_from_rows
+from kinsens.model.chain import Chain
+from kinsens.model.chain import chain_from_rows as _from_rows
+
+#: The D-H rows of every chain built here, as written (text), per chain structure: the tests' oracles
+#: read these, not the model kinsens builds from them.
+ROWS_TEXT: dict[Any, tuple[list[dict[str, Any]], str]] = {}
+
+
+def chain_from_rows(name: str, rows: Sequence[dict[str, Any]], **kw: Any) -> Chain:
+    """:func:`kinsens.model.chain.chain_from_rows`, recording the rows' text in :data:`ROWS_TEXT`."""
+    chain = _from_rows(name, rows, **kw)
+    ROWS_TEXT[chain.structure_key()] = ([dict(r) for r in rows], kw.get("convention", "standard"))
+    return chain
 
 REV_RHO = "10 urad"
 

@@ -119,9 +119,12 @@ def _dh_source(chain: Chain):
 
     from kinsens.model.chain import builtin_name, builtin_path
 
+    import chains_suite
+
     key = chain.structure_key()
-    if key in _DH_TEXT:
-        return _DH_TEXT[key]
+    for known in (_DH_TEXT, chains_suite.ROWS_TEXT):
+        if key in known:
+            return known[key]
     if chain.source and Path(chain.source).is_file():
         data = tomllib.loads(Path(chain.source).read_text(encoding="utf-8"))
     elif builtin_name(chain.name):

@@ -219,18 +219,18 @@ def test_composed_worst_case_and_derive_say_why(tmp_path, monkeypatch, capsys):
     path = tmp_path / "g12.toml"
     from kinsens.cli import main
 
+    spec = _general(12)
     rows = "\n".join(
-        f'[[stages]]\nname = "{s.name}"\njoint = "{s.joint}"\nvariable = "{s.variable}"\na = "{s.a}"\nalpha = "{s.alpha}"\n'
-        f'd = "{s.d}"\ntheta = "{s.theta}"\nrange = ["-1 rad", "1 rad"]\nrepeatability = "1 urad"\n'
-        if s.joint == "revolute"
-        else f'[[stages]]\nname = "{s.name}"\njoint = "{s.joint}"\nvariable = "{s.variable}"\na = "{s.a}"\nalpha = "{s.alpha}"\n'
-        f'd = "{s.d}"\ntheta = "{s.theta}"\nrange = ["0 m", "0.2 m"]\nrepeatability = "1 um"\n'
-        for s in chain.stages
+        f'[[stages]]\nname = "s{i}"\njoint = "{joint}"\nvariable = "q{i}"\na = "{a!r}"\nalpha = "{alpha!r}"\n'
+        + (f'd = "{d!r}"\ntheta = "q{i} + {theta!r}"\nrange = ["-1 rad", "1 rad"]\nrepeatability = "1 urad"\n'
+           if joint == "revolute"
+           else f'd = "q{i} + {d!r}"\ntheta = "{theta!r}"\nrange = ["0 m", "0.2 m"]\nrepeatability = "1 um"\n')
+        for i, (joint, a, alpha, d, theta) in enumerate(spec["rows"])
     )
     path.write_text(f'name = "general12"\n{rows}', encoding="utf-8")
     assert main(["derive", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "structured (composed) form" in out and out.count("theta =") == 12
+    assert "structured (composed) form" in out and out.count("motion =") == 12
     assert main(["sigma", str(path), "--budget", "200000"]) == 1
     out = capsys.readouterr().out
     assert "no closed form: the bound is the triangle inequality" in out
@@ -255,15 +255,16 @@ def test_printer_moves_a_sign_onto_a_scalar_factor_without_changing_the_value(te
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(spec=st.fixed_dictionaries({"convention": st.sampled_from(["standard", "modified"]), "rows": st.lists(_ROW, min_size=1, max_size=5)}), seed=st.integers(0, 2**31 - 1))
-def test_composed_error_jacobian_and_dh_rows_equal_the_closed_form(spec, seed):
+def test_composed_error_jacobian_and_stage_transforms_equal_the_closed_form(spec, seed):
     chain = _chain(spec)
     closed = _module(codegen.render(chain, form="closed"))
     composed = _module(codegen.render(chain, form="composed"))
-    assert composed["ERROR_SLOTS"] == closed["ERROR_SLOTS"] and composed["CONVENTION"] == closed["CONVENTION"]
+    assert composed["ERROR_SLOTS"] == closed["ERROR_SLOTS"] and composed["ERROR_WIDTH"] == closed["ERROR_WIDTH"]
     Q = np.random.default_rng(seed).uniform(-1.0, 1.0, (5, chain.n))
     np.testing.assert_allclose(composed["error_jacobian"](Q), closed["error_jacobian"](Q), atol=1e-12)
     np.testing.assert_allclose(composed["error_jacobian"](Q[0]), closed["error_jacobian"](Q[0]), atol=1e-12)
-    np.testing.assert_allclose(composed["dh_rows"](Q), closed["dh_rows"](Q), atol=1e-15)
+    np.testing.assert_allclose(composed["stage_transforms"](Q), closed["stage_transforms"](Q), atol=1e-15)
+    np.testing.assert_allclose(composed["error_pivots"](Q), closed["error_pivots"](Q), atol=1e-15)
 
 
 def _joint_frame(spec, q, j):
@@ -312,7 +313,7 @@ def test_composed_kernels_carry_the_base_and_tool_transforms(name):
     closed = _module(codegen.render(chain, form="closed"))
     composed = _module(codegen.render(chain, form="composed"))
     Q = np.random.default_rng(4).uniform(-0.5, 0.5, (16, chain.n))
-    for fn in ("position", "rotation", "jacobian", "error_jacobian", "dh_rows"):
+    for fn in ("position", "rotation", "jacobian", "error_jacobian", "stage_transforms"):
         np.testing.assert_allclose(composed[fn](Q), closed[fn](Q), atol=1e-14)
 
 

@@ -16,6 +16,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import chains_suite as cs
 from conftest import (
+    _rz,
+    _tr,
     build,
     chain_rows,
     complex_step_jacobian,
@@ -29,6 +31,26 @@ from kinsens.analysis.worstcase import search
 from kinsens.analysis.worstcase.gram import _reach_from
 from kinsens.analysis.worstcase.search import RTOL, maximize_index
 from kinsens.core.errors import ChainError
+
+
+def _stage_frame(q, k, funcs, convention):
+    """The frame of stage k after its motion, from the D-H rows (identity for k = -1): standard rows
+    after ``Rz(theta) Tz(d)`` (before the row's ``Tx(a) Rx(alpha)``), modified rows frame k."""
+    t = np.eye(4, dtype=complex)
+    for j in range(k + 1):
+        a, alpha, d, theta = (complex(x) for x in funcs[j](q[j]))
+        if convention == "standard" and j == k:
+            return (t @ _rz(theta) @ _tr(z=d)).real
+        t = t @ forward_row(a, alpha, d, theta, convention)
+    return t.real
+
+
+def forward_row(a, alpha, d, theta, convention):
+    from conftest import _rx
+
+    if convention == "standard":
+        return _rz(theta) @ _tr(z=d) @ _tr(x=a) @ _rx(alpha)
+    return _rx(alpha) @ _tr(x=a) @ _rz(theta) @ _tr(z=d)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -54,9 +76,9 @@ def test_a_groups_columns_are_the_chains_seen_from_its_base(rows_conv, data):
     for _ in range(3):
         q = np.array([rng.uniform(lo, hi) for lo, hi in chain.ranges])
         J = complex_step_jacobian(chain, q)  # (6, n) at the last D-H frame's origin (no tool here)
-        base = forward(chain, q[:a], funcs=funcs[:a]).real  # frame a - 1 in frame 0
+        base = _stage_frame(q, a - 1, funcs, convention)  # stage a - 1's frame in frame 0: the group's base
         R = base[:3, :3]
-        Js = np.asarray(kinsens.jacobian(sub, q[a : b + 1]))  # (6, b - a + 1), in frame a - 1
+        Js = np.asarray(kinsens.jacobian(sub, q[a : b + 1]))  # (6, b - a + 1), in the group's base
         for j, i in enumerate(range(a, b + 1)):
             w = R @ Js[3:, j]
             assert np.allclose(J[3:, i], w, atol=1e-9)
@@ -65,7 +87,7 @@ def test_a_groups_columns_are_the_chains_seen_from_its_base(rows_conv, data):
             else:
                 # z_i x (p - o_i) = z_i x (o_b - o_i) + z_i x (p - o_b)
                 p = forward(chain, q, funcs=funcs).real[:3, 3]
-                o_b = forward(chain, q[: b + 1], funcs=funcs[: b + 1]).real[:3, 3]
+                o_b = _stage_frame(q, b, funcs, convention)[:3, 3]  # the group's end: stage b's frame
                 assert np.allclose(J[:3, i], R @ Js[:3, j] + np.cross(w, p - o_b), atol=1e-9)
                 assert np.linalg.norm(p - o_b) <= reach * (1 + 1e-12)
 

@@ -50,6 +50,7 @@ __all__ = [
     "type_name",
     "ERROR_KEYS",
     "error_slots",
+    "load_dh_rows",
 ]
 
 Joint = Literal["prismatic", "revolute"]
@@ -603,6 +604,21 @@ def load_chain(name_or_path: str | Path) -> Chain:
     return parse_chain(text, file=label)
 
 
+def load_dh_rows(chain: Chain) -> tuple[str, tuple[tuple[sympy.Expr, sympy.Expr, sympy.Expr, sympy.Expr], ...]]:
+    """The convention and the ``(a, alpha, d, theta)`` rows of a D-H chain's file, as its reader read them.
+
+    For the paper study only, which compares a built-in chain with the paper's
+    printed table; every computation reads the one form instead.  *chain* must
+    have been loaded from a D-H file (a built-in, or a path in ``chain.source``).
+    """
+    if chain.layout != "dh" or not chain.source:
+        raise UsageError(f"chain {chain.name} was not read from a D-H chain file")
+    text = read_text_file(Path(chain.source), chain.source, "chain file")
+    validator = _Validator(chain.source)
+    validator.chain(loads_toml(text, chain.source))
+    return validator.convention, tuple(tuple(row[2:]) for row in validator.rows)
+
+
 def read_text_file(path: Path, label: str, kind: str, hint: str = "") -> str:
     """Read a small UTF-8 input file, every failure a one-line :class:`ChainError`.
 
@@ -721,6 +737,7 @@ class _Validator:
             stages.append(stage)
         tool = self.placement(data.get("tool"), "tool", parameters, pdims, exact) if "tool" in data else IDENTITY4
         base = self.placement(data.get("base"), "base", parameters, pdims, exact) if "base" in data else IDENTITY4
+        self.rows, self.convention = rows, convention
         if rows:
             problem = dh_numeric_problem(stages, rows, parameters)
             if problem:

@@ -17,7 +17,8 @@ from typing import Any, Literal
 
 import sympy
 
-from kinsens.model.chain import Chain, chain_from_rows, load_chain
+from kinsens.core.errors import ChainError, UsageError
+from kinsens.model.chain import Chain, chain_from_rows, load_chain, load_dh_rows
 from kinsens.model.expr import symbol
 from kinsens.model.symbolic import derive, vee
 
@@ -105,6 +106,17 @@ def table2_printed_chain(reference: Chain) -> Chain:
         )
     params = {k: f"{v!r} m" for k, v in reference.parameters.items()}
     return chain_from_rows("PPPP-Rt-Rz-table2-printed", rows, parameters=params)
+
+
+def _printed_rows(printed: Chain) -> tuple[tuple[sympy.Expr, ...], ...]:
+    """Table 2's rows as printed, parsed with the chain's parameters and variables (exact)."""
+    from kinsens.model.expr import parse_expression
+
+    names = set(printed.parameters)
+    return tuple(
+        tuple(parse_expression(text, names | {st.variable}) for text in row)
+        for st, row in zip(printed.stages, TABLE2_PRINTED, strict=True)
+    )
 
 
 @dataclass(frozen=True)
@@ -296,10 +308,18 @@ def check_paper(chain: Chain | None = None) -> dict[str, Any]:
     printed = table2_printed_chain(chain)
     printed_model = derive(printed)
     diff_rows = []
-    for i, (stage, row) in enumerate(zip(chain.stages, TABLE2_PRINTED, strict=True)):
-        for key, text in zip(("a", "alpha", "d", "theta"), row, strict=True):
-            if sympy.simplify(getattr(printed.stages[i], key) - getattr(stage, key)) != 0:
-                diff_rows.append(f"link {i + 1} {key} printed {text}, built-in {sympy.sstr(getattr(stage, key))}")
+    # the paper's table against the built-in's rows as its file writes them (the one study that reads D-H rows)
+    try:
+        _, ours = load_dh_rows(chain)
+    except (UsageError, ChainError):  # a chain built in memory: its rows are not at hand
+        ours = _printed_rows(printed) if chain.structure_key()[3:] == printed.structure_key()[3:] else None
+    theirs = _printed_rows(printed)
+    if ours is None:
+        diff_rows.append("(the chain was not read from a D-H file: its rows cannot be compared)")
+    for i, (row_ours, row_printed, texts) in enumerate(zip(ours or (), theirs, TABLE2_PRINTED)):
+        for key, mine, paper, text in zip(("a", "alpha", "d", "theta"), row_ours, row_printed, texts, strict=True):
+            if sympy.simplify(paper - mine) != 0:
+                diff_rows.append(f"link {i + 1} {key} printed {text}, built-in {sympy.sstr(mine)}")
     pos_check = _compare_position(eqs["eq1"], printed_model.position, "Eq. 1")
     if pos_check.status == "match":
         checks["table2_printed"] = Check("match", "Table 2 as printed (standard D-H) reproduces Eq. 1.")
