@@ -20,6 +20,8 @@ Main entry points
   parameter or a repeatability changes.
 * :func:`reproduce_chart` -- the paper's figures beside the computed ones.
 * :func:`plot_budget` -- the error-budget bar chart of ``kinsens budget --plot``.
+* :func:`draw_chain` / :func:`chain_pose` -- the drawing of ``kinsens draw``
+  (in :mod:`kinsens.plots_frames`, re-exported here).
 * :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
 """
 
@@ -44,6 +46,7 @@ from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
+from kinsens.plots_frames import ChainPose, chain_pose, draw_chain
 
 if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.worstcase.search import WorstCase
@@ -1177,174 +1180,7 @@ save_png = save_figure
 
 
 # ---------------------------------------------------------------------------
-# drawing a chain: frames, joint axes, links, tool (kinsens draw)
+# drawing a chain (kinsens draw): in kinsens.plots_frames, re-exported here
 
 #: Output formats of :func:`save_figure` (the :data:`FIGURE_SUFFIXES` without their dots).
 FIGURE_FORMATS = tuple(s.lstrip(".") for s in FIGURE_SUFFIXES)
-
-
-@dataclass(frozen=True)
-class ChainPose:
-    """Frames of a chain at one configuration, in the base frame (numbers, SI).
-
-    Attributes
-    ----------
-    q : tuple of float
-        Joint values, stage order (m, rad).
-    frames : tuple of ndarray
-        4 x 4 pose of each stage's frame after its motion (where its errors act).
-    axes : tuple of (ndarray, ndarray)
-        Per stage, a point on the joint axis and the unit direction of positive motion.
-    tool : ndarray
-        4 x 4 pose of the tool frame.
-    """
-
-    q: tuple[float, ...]
-    frames: tuple[np.ndarray, ...]
-    axes: tuple[tuple[np.ndarray, np.ndarray], ...]
-    tool: np.ndarray
-
-
-def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
-    """Numeric frames of *chain* at *q* (default: mid-travel), in the user's base frame."""
-    from kinsens.model.transforms import joint_transform
-
-    if q is None:
-        q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
-    q = [float(v) for v in q]
-    env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
-    env.update({s.symbol: sympy.Float(v, 30) for s, v in zip(chain.stages, q)})
-
-    def num(m: sympy.Matrix) -> np.ndarray:
-        return np.array(sympy.Matrix(m).xreplace(env).evalf(20), dtype=float)
-
-    rot = np.eye(4)
-    rot[:3, :3] = np.array(chain.base_rotation, dtype=float)
-    t = rot @ num(chain.base_transform)
-    frames, axes = [], []
-    for st in chain.stages:
-        before = t @ num(st.placement)
-        rate = float(st.rate.xreplace(env).evalf())
-        direction = before[:3, :3] @ np.array([float(sympy.sympify(c).xreplace(env)) for c in st.axis])
-        axes.append((before[:3, 3].copy(), np.sign(rate) * direction))
-        t = before @ num(joint_transform(st.joint, st.axis, st.motion))
-        frames.append(t.copy())
-    return ChainPose(tuple(q), tuple(frames), tuple(axes), t @ num(chain.tool_transform))
-
-
-def _triad(ax: Any, pose: np.ndarray, size: float, label: str, *, width: float = 1.6, fontsize: float = 8) -> None:
-    o = pose[:3, 3]
-    for i, color in enumerate(("#d62728", "#2ca02c", "#1f77b4")):
-        e = pose[:3, i] * size
-        ax.plot(*zip(o, o + e), color=color, lw=width, solid_capstyle="round")
-    if label:
-        ax.text(*(o + 0.18 * size * (pose[:3, 0] + pose[:3, 1] + pose[:3, 2])), label, fontsize=fontsize, color="black")
-
-
-def _perpendiculars(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(d, u)
-
-
-def _joint_symbol(ax: Any, point: np.ndarray, d: np.ndarray, kind: str, size: float, color: str) -> np.ndarray:
-    """An arrow (prismatic) or a circular arrow about the axis (revolute); returns where to put the label."""
-    if kind == "prismatic":
-        start = point - 0.6 * size * d
-        end = point + 0.9 * size * d
-        ax.plot(*zip(start, end), color=color, lw=2.6)
-        u, _ = _perpendiculars(d)
-        for side in (1, -1):
-            barb = end - 0.22 * size * d + side * 0.1 * size * u
-            ax.plot(*zip(end, barb), color=color, lw=2.6)
-        return end + 0.1 * size * d
-    # revolute: the axis as a dash-dotted line, a 300-degree arc about it with an arrowhead
-    ax.plot(*zip(point - 1.1 * size * d, point + 1.1 * size * d), color=color, lw=1.2, ls="-.")
-    u, v = _perpendiculars(d)
-    r = 0.35 * size
-    centre = point + 0.55 * size * d
-    phi = np.linspace(0.0, np.radians(300), 60)
-    arc = centre + r * (np.outer(np.cos(phi), u) + np.outer(np.sin(phi), v))
-    ax.plot(arc[:, 0], arc[:, 1], arc[:, 2], color=color, lw=2.4)
-    tip = arc[-1]
-    tangent = -np.sin(phi[-1]) * u + np.cos(phi[-1]) * v
-    radial = np.cos(phi[-1]) * u + np.sin(phi[-1]) * v
-    for side in (1, -1):
-        barb = tip - 0.18 * size * tangent + side * 0.09 * size * radial
-        ax.plot(*zip(tip, barb), color=color, lw=2.4)
-    return centre + 1.25 * r * u
-
-
-def draw_chain(chain: Chain, q: Sequence[float] | None = None) -> Figure:
-    """A 3-D drawing of *chain*: base frame, stage frames, joint axes, links and the tool frame.
-
-    Two panels with equal scale on all axes: an oblique view and an orthographic
-    view along the base y axis (the x-z plane, where stacked stages are best seen).
-    Triads: x red, y green, z blue.  Prismatic joints are drawn as arrows along
-    their axis, revolute joints as circular arrows about it (right-hand rule),
-    each labelled with the stage name and variable.
-
-    Parameters
-    ----------
-    chain : Chain
-    q : sequence of float, optional
-        Joint values, stage order (m, rad); default mid-travel.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    pose = chain_pose(chain, q)
-    origins = [np.zeros(3)] + [f[:3, 3] for f in pose.frames] + [pose.tool[:3, 3]]
-    # each joint is drawn where its stage is: at its frame's origin, moved onto the axis for a revolute joint
-    spots = [
-        f[:3, 3] if st.joint == "prismatic" else p + np.dot(f[:3, 3] - p, d) * d
-        for st, f, (p, d) in zip(chain.stages, pose.frames, pose.axes)
-    ]
-    points = np.array(origins + spots)
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    span = float(max(np.max(hi - lo), 1e-3))
-    size = 0.13 * span
-    centre = 0.5 * (lo + hi)
-    half = 0.5 * span + 1.6 * size
-    fig = _new_figure((13.0, 6.6))
-    colors = ("#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2", "#bcbd22", "#7f7f7f")
-    views = (("oblique view", 22, -58, "persp"), ("seen along the base y axis (x-z plane)", 0, -90, "ortho"))
-    for col, (title, elev, azim, proj) in enumerate(views):
-        ax = fig.add_subplot(1, 2, col + 1, projection="3d", proj_type=proj)
-        # links between successive frame origins
-        link = np.array(origins)
-        ax.plot(link[:, 0], link[:, 1], link[:, 2], color="#555555", lw=3.0, alpha=0.55, solid_capstyle="round")
-        _triad(ax, np.eye(4), 1.3 * size, "base", width=2.4, fontsize=9)
-        for k, (st, frame, (_, d), at) in enumerate(zip(chain.stages, pose.frames, pose.axes, spots)):
-            color = colors[k % len(colors)]
-            where = _joint_symbol(ax, at, d, st.joint, size, color)
-            side = 1.0 if k % 2 == 0 else -1.0
-            lift = (0.25 + 0.45 * ((k // 2) % 2)) * size  # staggered, so neighbouring joints' names do not overlap
-            label = where + side * 0.9 * size * np.array([1.0, 0.0, 0.0]) + lift * np.array([0.0, 0.0, 1.0])
-            ax.plot(*zip(where, label), color=color, lw=0.6, alpha=0.7)
-            ax.text(*label, f"{st.name} ({st.variable})", color=color, fontsize=9, fontweight="bold",
-                    ha="left" if side > 0 else "right", va="bottom")
-            _triad(ax, frame, 0.75 * size, "", width=1.4)
-        _triad(ax, pose.tool, 1.0 * size, "tool", width=2.4, fontsize=9)
-        ax.scatter(*pose.tool[:3, 3], color="black", s=18)
-        ax.set_xlim(centre[0] - half, centre[0] + half)
-        ax.set_ylim(centre[1] - half, centre[1] + half)
-        ax.set_zlim(centre[2] - half, centre[2] + half)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_xlabel("x (m)")
-        ax.set_zlabel("z (m)")
-        if col == 1:  # seen along y: the y ticks would pile up on one point
-            ax.set_yticks([])
-        else:
-            ax.set_ylabel("y (m)")
-        ax.tick_params(labelsize=7)
-        ax.set_title(title, fontsize=10)
-    values = ", ".join(_fmt_var(st, v) for st, v in zip(chain.stages, pose.q))
-    fig.suptitle(
-        f"{chain.name}: {values}\nframes x red, y green, z blue; arrows: prismatic axes; circular arrows: revolute axes (right hand)",
-        fontsize=10,
-    )
-    return fig
