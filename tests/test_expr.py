@@ -187,3 +187,35 @@ def test_messages_show_quantities_as_written():
     with pytest.raises(ChainError) as info:
         parse_expression("l1 + 3 deg", ["l1"], dimension="length", dimensions={"l1": (1, 0)})
     assert "3 deg" in str(info.value) and "__kq" not in str(info.value)
+
+
+# ---------------------------------------------------------------------------
+# issue 32: a number's size judged from its text, before its exact value is built
+
+
+@pytest.mark.parametrize("text", ["1e-999999999", "1e-999999999 mm", "2 * 1e-500000", "1e5000000 um", "0.5e+0999999999 mm"])
+def test_huge_exponents_are_refused_at_once(text):
+    """The exact value of 1e-999999999 has a billion digits: the text's exponent is read first."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import kinsens
+
+    code = (
+        "import sys; from kinsens.model.expr import parse_expression\n"
+        "try:\n    parse_expression(sys.argv[1], set(), dimension='length')\n"
+        "except Exception as exc:\n    print(type(exc).__name__, exc)\n"
+    )
+    src = str(Path(kinsens.__file__).resolve().parent.parent)
+    proc = subprocess.run([sys.executable, "-c", code, text], capture_output=True, text=True, timeout=20,
+                          env={"PYTHONPATH": src, "PATH": ""})
+    assert proc.stdout.startswith("ChainError "), (proc.stdout, proc.stderr[-500:])
+    assert "too small" in proc.stdout or "too large" in proc.stdout or "larger than" in proc.stdout, proc.stdout
+
+
+@pytest.mark.parametrize("text", ["\uff11\uff12 mm", "1\u0662 mm", "\U0001d7cf mm + l1"])
+def test_look_alike_digits_in_quantities_are_refused(text):
+    """Digits are plain ASCII, as names are: a full-width 12 is not 12."""
+    with pytest.raises(ChainError, match=r"is not plain ASCII \(character .*U\+"):
+        parse(text)

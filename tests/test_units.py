@@ -79,3 +79,22 @@ def test_rejected(text, dimension, what):
 @pytest.mark.parametrize("value, dimension", [(3e-6, "length"), (-0.7853981633974483, "angle"), (0.0, "angle")])
 def test_format_round_trip(value, dimension):
     assert parse_quantity(format_quantity(value, dimension), dimension) == value
+
+
+# ---------------------------------------------------------------------------
+# issue 32: the rule of every typed number
+
+
+@pytest.mark.parametrize(
+    "text, what",
+    [
+        ("\uff11\uff12 mm", r"is not plain ASCII \(character '\uff11', U\+FF11\)"),
+        ("1\u0662 deg", r"is not plain ASCII \(character .*U\+0662\)"),
+        ("1e-400 mm", r"too small \(its exact value needs more than 40 digits\)"),
+        ("1e-999999999 m", r"too small"),
+    ],
+)
+def test_numbers_follow_the_one_rule(text, what):
+    """Look-alike digits are refused by name, as in expressions; tiny values are refused, not zeroed."""
+    with pytest.raises(ChainError, match=what):
+        parse_quantity(text, "angle" if "deg" in text else "length", file="c.toml", where="stages[0].range[0]")

@@ -33,6 +33,7 @@ from fractions import Fraction
 import sympy
 
 from kinsens.core.errors import ChainError
+from kinsens.core.numtext import MAX_DIGITS, NumberError, ascii_problem, exact_decimal, size_problem
 from kinsens.model.units import unit_factor
 
 __all__ = ["parse_expression", "symbol", "is_identifier", "MAX_LENGTH", "MAX_DEPTH", "FUNCTIONS", "Dim", "LENGTH", "ANGLE"]
@@ -45,6 +46,9 @@ MAX_DEPTH = 24
 MAX_EXPONENT = 16
 #: Largest magnitude of a numeric literal.
 MAX_LITERAL = 1e12
+#: Most digits of a literal's exact value inside an expression (cheap to build); the value of
+#: the whole expression then needs at most 40 (``1/1e-400`` is too large, not too small).
+LITERAL_DIGITS = 1000
 
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}\Z")
 _RESERVED = {"pi", "e", "E", "I", "oo", "nan", "zoo", "inf", "sin", "cos", "sqrt"}
@@ -211,7 +215,7 @@ def parse_expression(
                 raise fail("number is not finite")
             if abs(value) > MAX_LITERAL:
                 raise fail(f"number larger than {MAX_LITERAL:g}")
-            frac = Fraction(value) if isinstance(value, int) else _decimal_fraction(node, source, value)
+            frac = Fraction(value) if isinstance(value, int) else _decimal_fraction(node, source, value, fail)
             return sympy.Rational(frac.numerator, frac.denominator)
         if isinstance(node, ast.Name):
             raw = ast.get_source_segment(source, node)
@@ -219,8 +223,8 @@ def parse_expression(
                 # Python's parser NFKC-normalises identifiers (fullwidth "ｌ1", "ℓ1" and
                 # mathematical "𝐥1" all become "l1"): names are plain ASCII, as written
                 shown = raw if raw is not None else node.id
-                odd = next((c for c in shown if not c.isascii()), "?")
-                raise fail(f"name {shown!r} is not plain ASCII (character {odd!r}, U+{ord(odd):04X}); write names in ASCII letters, digits and _")
+                problem = ascii_problem(shown, "name") or f"name {shown!r} is not plain ASCII"
+                raise fail(f"{problem}; write names in ASCII letters, digits and _")
             if node.id in quantities:
                 value, qdim, _ = quantities[node.id]
                 node_dims[node] = qdim
@@ -383,12 +387,10 @@ def _substitute_quantities(
         if kind == "other":
             raise fail(f"unit {unit!r} is neither a length nor an angle")
         number = match["number"].replace("_", "")
-        try:
-            value = Fraction(number)
-        except (ValueError, ZeroDivisionError):
-            raise fail(f"not a number: {number!r}") from None
-        if abs(value) > MAX_LITERAL:
-            raise fail(f"number larger than {MAX_LITERAL:g}")
+        try:  # the text's exponent read first: "1e-999999999 mm" never builds its exact value
+            exact_decimal(number, MAX_LITERAL, digits=LITERAL_DIGITS)
+        except NumberError as exc:
+            raise fail(f"number larger than {MAX_LITERAL:g}" if exc.kind == "large" else str(exc)) from None
         name = f"{_PLACEHOLDER}{len(found)}"
         found[name] = (factor, LENGTH if kind == "length" else ANGLE, unit)
         substituted = f"{number}*{name}"
@@ -403,7 +405,7 @@ def _substitute_quantities(
 def _check_size(value: sympy.Expr, fail) -> None:
     """Reject powers whose result would grow without bound when nested."""
     for number in (value,) if value.is_Rational else value.atoms(sympy.Rational):
-        if max(abs(number.p), number.q) > 10**40:
+        if max(abs(number.p), number.q) > 10**MAX_DIGITS:
             raise fail(_size_problem(number))
     if value.is_Rational:
         return
@@ -415,21 +417,22 @@ def _check_size(value: sympy.Expr, fail) -> None:
 
 def _size_problem(number: sympy.Rational) -> str:
     """Why an exact number needs more than 40 digits: too large, too small or too precise."""
-    if abs(number.p) >= number.q:
-        return "number in expression too large"
-    if abs(number) < sympy.Rational(1, 10**12):
-        return "number in expression too small (its exact value needs more than 40 digits)"
-    return "number in expression has too many digits (more than 40)"
+    return "number in expression " + (size_problem(Fraction(int(number.p), int(number.q))) or "too large")
 
 
-def _decimal_fraction(node: ast.Constant, text: str, value: float) -> Fraction:
-    """The exact decimal value of a float literal as written (``0.1`` -> 1/10)."""
+def _decimal_fraction(node: ast.Constant, text: str, value: float, fail) -> Fraction:
+    """The exact decimal value of a float literal as written (``0.1`` -> 1/10).
+
+    Read by the rule of every typed number, its exponent first: ``1e-999999999``
+    is refused at once, never built.
+    """
     segment = ast.get_source_segment(text.strip(), node)
     if segment is not None:
         try:
-            return Fraction(segment.replace("_", ""))
-        except (ValueError, ZeroDivisionError):
-            pass
+            return exact_decimal(segment.replace("_", ""), digits=LITERAL_DIGITS)
+        except NumberError as exc:
+            if exc.kind != "syntax":
+                raise fail(str(exc)) from None
     return Fraction(repr(value))
 
 

@@ -2,7 +2,9 @@
 
 The text is split by a strict pattern (a decimal number, then a product or
 quotient of unit names) before pint sees the unit part, so no expression of
-arbitrary shape (``2**2**2**99 m``) is ever evaluated.
+arbitrary shape (``2**2**2**99 m``) is ever evaluated.  The number is read by
+the rule of every typed number (:func:`kinsens.core.numtext.exact_decimal`):
+plain ASCII digits, its size judged from the text before its value is built.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import pint
 import sympy
 
 from kinsens.core.errors import ChainError
+from kinsens.core.numtext import NumberError, exact_decimal
 
 __all__ = [
     "registry",
@@ -30,7 +33,8 @@ __all__ = [
 
 Dimension = Literal["length", "angle"]
 
-_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,3})?"
+# \d also matches look-alike digits (a full-width 12): captured here, refused by name in _decimal
+_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _UNIT_NAME = r"[A-Za-zµμΩ°][A-Za-z0-9_µμ]{0,30}"
 _QUANTITY = re.compile(
     rf"\s*(?P<value>{_NUMBER})\s*(?P<unit>{_UNIT_NAME}(?:\s*[*/]\s*{_UNIT_NAME}){{0,3}})?\s*\Z"
@@ -124,9 +128,7 @@ def parse_quantity_exact(
     match = _QUANTITY.match(text)
     if match is None:
         raise fail(f'not a quantity of the form "value unit": {text!r}')
-    if not math.isfinite(float(match["value"])):
-        raise fail(f"value is not finite: {text!r}")
-    value = Fraction(match["value"])
+    value = _decimal(match["value"], text, fail)
     exact_value = sympy.Rational(value.numerator, value.denominator)
     unit_text = match["unit"]
     if unit_text is None:
@@ -143,6 +145,16 @@ def parse_quantity_exact(
     if not math.isfinite(float(si)):
         raise fail(f"value is not finite: {text!r}")
     return si
+
+
+def _decimal(number: str, text: str, fail) -> Fraction:
+    """The exact value of a quantity's number, by the rule of every typed number."""
+    try:
+        return exact_decimal(number)
+    except NumberError as exc:
+        if exc.kind == "large" and not math.isfinite(float(number)):
+            raise fail(f"value is not finite: {text!r}") from None
+        raise fail(str(exc)) from None
 
 
 def parse_any_quantity(
@@ -179,9 +191,7 @@ def parse_any_quantity(
     if match is None:
         raise fail(f'not a quantity of the form "value unit": {text!r}')
     if match["unit"] is None:
-        if not math.isfinite(float(match["value"])):
-            raise fail(f"value is not finite: {text!r}")
-        value = Fraction(match["value"])
+        value = _decimal(match["value"], text, fail)
         return sympy.Rational(value.numerator, value.denominator), "number"
     try:
         _, kind = unit_factor(match["unit"])

@@ -5,7 +5,8 @@ external entities) after a size check; nothing else of the file is trusted.
 The chain from the base link (default: the root) to the tip link becomes one
 stack stage per movable joint (revolute, continuous, prismatic), named after
 the joint; fixed joints fold into the next stage's placement or into the
-tool.  Numbers are read as exact decimals; an rpy angle within 1e-12 of a
+tool.  Numbers are read as exact decimals by the rule of every number a
+user types (:func:`kinsens.core.numtext.exact_decimal`); an rpy angle within 1e-12 of a
 multiple of pi/4 (URDF files write pi/2 as 1.5707963267948966) is taken as
 that multiple, so axes meant to be parallel or perpendicular are exactly so.
 """
@@ -15,11 +16,10 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from fractions import Fraction
-
 import sympy
 
 from kinsens.core.errors import ChainError
+from kinsens.core.numtext import NumberError, exact_decimal
 from kinsens.model.expr import is_identifier
 from kinsens.model.stack import rpy_matrix, simp, translation
 
@@ -89,13 +89,14 @@ def _numbers(text: str | None, count: int, default: str, fail, where: str) -> li
         raise fail(f"{where}: expected {count} numbers, got {text!r}")
     out = []
     for item in raw:
+        # the rule of every typed number (chain files too): its size judged from the text
+        # before the exact value is built, tiny ones refused rather than zeroed
         try:
-            value = float(item)
-            frac = Fraction(item)
-        except (ValueError, ZeroDivisionError):
-            raise fail(f"{where}: not a number: {item!r}") from None
-        if not math.isfinite(value) or abs(value) > MAX_VALUE:
-            raise fail(f"{where}: {item!r} is not a finite number of magnitude at most {MAX_VALUE:g}")
+            frac = exact_decimal(item, MAX_VALUE)
+        except NumberError as exc:
+            if exc.kind == "large":
+                raise fail(f"{where}: {item!r} is not a finite number of magnitude at most {MAX_VALUE:g}") from None
+            raise fail(f"{where}: {exc}") from None
         out.append(sympy.Rational(frac.numerator, frac.denominator))
     return out
 
