@@ -251,3 +251,87 @@ def test_tip_not_below_base_and_size_limit(tmp_path):
         parse_urdf(data, "c", "b", file="f.urdf")
     with pytest.raises(ChainError, match="file larger than"):
         parse_urdf(b" " * (5 << 20), "c", file="f.urdf")
+
+
+# ---------------------------------------------------------------------------
+# issue 32: numbers judged from their text first, special files, tiny numbers
+
+
+def _run_import(path, *extra, timeout=20):
+    import os
+    import subprocess
+    import sys
+
+    import kinsens
+
+    src = str(Path(kinsens.__file__).resolve().parent.parent)  # the kinsens under test, installed or not
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
+    return subprocess.run(
+        [sys.executable, "-m", "kinsens.cli", "import-urdf", path.name, "--tip", "b", *extra],
+        cwd=path.parent, env=env, capture_output=True, text=True, timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize("number", ["1e-999999999", "1e-500000", "1e5000000", "-1e+0999999999"])
+def test_huge_exponents_are_refused_from_the_text(tmp_path, number):
+    """The exponent is read before the exact value is built: no billion-digit power of ten."""
+    import time
+
+    data = _urdf(j("j1", "revolute", "a", "b", f'<origin xyz="0 0 {number}"/>'))
+    path = tmp_path / "bad.urdf"
+    path.write_bytes(data)
+    proc = _run_import(path, "--out", "out.toml")  # a hang fails here, after 20 s
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("error: bad.urdf: joint 'j1' origin xyz: ")
+    assert not (tmp_path / "out.toml").exists()
+    t0 = time.perf_counter()
+    with pytest.raises(ChainError, match="too (small|large)|magnitude at most"):
+        parse_urdf(data, "b", file="f.urdf")
+    assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    import os
+
+    fifo = tmp_path / "robot.urdf"
+    os.mkfifo(fifo)
+    proc = _run_import(fifo, "--out", "out.toml")  # blocked on open before: fails after 20 s
+    assert proc.returncode == 2 and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith("error: robot.urdf: ") and "FIFO" in proc.stderr, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.urdf"]
+
+
+@pytest.mark.parametrize("attr, value", [("xyz", "0 0 1e-400"), ("xyz", "0 1e-41 0"), ("rpy", "0 0 -1e-60")])
+def test_tiny_numbers_are_refused_as_in_a_chain_file(tmp_path, capsys, attr, value):
+    """One rule: a number a chain file refuses as too small is refused in a URDF too, never zeroed."""
+    path = tmp_path / "tiny.urdf"
+    path.write_bytes(_urdf(j("j1", "revolute", "a", "b", f'<origin {attr}="{value}"/>')))
+    out = tmp_path / "out.toml"
+    assert main(["import-urdf", str(path), "--tip", "b", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: joint 'j1' origin {attr}: ") and err.count("\n") == 1, err
+    assert "too small (its exact value needs more than 40 digits)" in err, err
+    assert not out.exists()
+    tiny = value.split()[[i for i, x in enumerate(value.split()) if x != "0"][0]]
+    with pytest.raises(ChainError, match=r"too small \(its exact value needs more than 40 digits\)"):
+        parse_chain(dumps_origin(tiny), "c.toml")
+
+
+def dumps_origin(number: str) -> str:
+    return (
+        'name = "c"\nconvention = "stack"\n[[stages]]\nname = "x"\njoint = "prismatic"\nvariable = "d"\n'
+        f'origin = ["0", "0", "{number}"]\naxis = [1, 0, 0]\nrange = ["0 mm", "1 mm"]\nrepeatability = "1 um"\n'
+    )
+
+
+@pytest.mark.parametrize("value", ["0 0 \uff11", "0 0 1\u0662", "0 0 0x10", "0 0 1_0", "0 0 inf"])
+def test_urdf_numbers_are_plain_ascii_decimals(value):
+    data = _urdf(j("j1", "revolute", "a", "b", f'<origin xyz="{value}"/>'))
+    with pytest.raises(ChainError, match="not plain ASCII|not a number"):
+        parse_urdf(data, "b", file="f.urdf")
+
+
+def test_ordinary_urdf_numbers_stay_exact():
+    data = _urdf(j("j1", "revolute", "a", "b", '<origin xyz="0.1 -2.5E-3 1e-20" rpy="0 0 1.5707963267948966"/>'))
+    stage = parse_urdf(data, "b", file="f.urdf").stages[0]
+    assert stage.placement[:3, 3].T.tolist() == [[sympy.Rational(1, 10), sympy.Rational(-1, 400), sympy.Rational(1, 10**20)]]

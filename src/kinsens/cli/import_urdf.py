@@ -7,8 +7,8 @@ import re
 from pathlib import Path
 
 from kinsens.cli.chainfile import stack_chain_toml
-from kinsens.core.errors import ChainError, UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.errors import UsageError
+from kinsens.core.fileio import read_input, write_atomic
 from kinsens.model.chain import parse_chain
 from kinsens.model.units import parse_quantity
 from kinsens.model.urdf import MAX_URDF_BYTES, parse_urdf
@@ -52,16 +52,7 @@ def run(args: argparse.Namespace) -> int:
     for flag, value in (("--repeatability-prismatic", rep_p), ("--repeatability-revolute", rep_r)):
         if not value > 0:
             raise UsageError(f"{flag} must be positive")
-    path = Path(args.file)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_URDF_BYTES + 1)
-    except FileNotFoundError:
-        raise ChainError("no such URDF file", args.file) from None
-    except IsADirectoryError:
-        raise ChainError("is a directory, not a URDF file", args.file) from None
-    except OSError as exc:
-        raise ChainError(f"cannot read file ({exc.strerror or exc})", args.file) from None
+    data = read_input(args.file, args.file, "URDF file", MAX_URDF_BYTES)  # chain files' reader: a FIFO never blocks
     text = urdf_to_toml(data, args.tip, args.base, rep_p, rep_r, args.file)
     if args.out is None:
         print(text, end="")

@@ -18,10 +18,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-from kinsens.core.errors import UsageError
+from kinsens.core.errors import ChainError, UsageError
 from kinsens.core.resources import package_dir
 
-__all__ = ["write_atomic", "default_file_mode", "check_output", "read_regular", "file_kind"]
+__all__ = ["write_atomic", "default_file_mode", "check_output", "read_regular", "read_input", "file_kind"]
 
 _UMASK_LOCK = threading.Lock()
 
@@ -138,6 +138,48 @@ def read_regular(path: str | os.PathLike[str], limit: int) -> bytes:
         return b"".join(chunks)
     finally:
         os.close(fd)
+
+
+def read_input(path: str | os.PathLike[str], label: str, kind: str, limit: int, hint: str = "") -> bytes:
+    """The bytes of an input file (chain, batch, design, URDF), every failure one line.
+
+    The one reader of user input files: a folder, a FIFO, a device or a socket
+    is refused without being opened blocking (:func:`read_regular`).
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    label : str
+        How the file is named in messages.
+    kind : str
+        What the file is ("chain file", "URDF file", ...).
+    limit : int
+        Largest size accepted (bytes).
+    hint : str, optional
+        Added to the message of a missing file.
+
+    Raises
+    ------
+    ChainError
+        Naming *label*: no such file, a folder, not a regular file, unreadable,
+        larger than *limit*, or a path that is not valid.
+    """
+    try:
+        if os.path.isdir(path):
+            raise ChainError(f"is a directory, not a {kind}", label)
+        raw = read_regular(path, limit)
+    except ChainError:
+        raise
+    except FileNotFoundError:
+        raise ChainError(f"no such {kind}" + (f" ({hint})" if hint else ""), label) from None
+    except OSError as exc:
+        raise ChainError(f"cannot read file ({exc.strerror or exc})", label) from None
+    except ValueError:  # e.g. a NUL character in the path
+        raise ChainError("not a valid file path", label) from None
+    if len(raw) > limit:
+        raise ChainError(f"file larger than {limit} bytes", label)
+    return raw
 
 
 def write_atomic(

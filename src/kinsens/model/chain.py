@@ -28,7 +28,7 @@ from typing import Any, Literal
 import sympy
 
 from kinsens.core.errors import ChainError, UsageError
-from kinsens.core.fileio import read_regular
+from kinsens.core.fileio import read_input
 from kinsens.model.expr import ANGLE, LENGTH, is_identifier, parse_expression, symbol
 from kinsens.model.units import parse_any_quantity, parse_quantity
 
@@ -571,20 +571,7 @@ def read_text_file(path: Path, label: str, kind: str, hint: str = "") -> str:
     hint : str, optional
         Added to the message of a missing file.
     """
-    try:
-        if path.is_dir():
-            raise ChainError(f"is a directory, not a {kind}", label)
-        raw = read_regular(path, MAX_FILE_BYTES)  # a FIFO or a device is refused, never opened blocking
-    except ChainError:
-        raise
-    except FileNotFoundError:
-        raise ChainError(f"no such {kind}" + (f" ({hint})" if hint else ""), label) from None
-    except OSError as exc:
-        raise ChainError(f"cannot read file ({exc.strerror or exc})", label) from None
-    except ValueError:  # e.g. a NUL character in the path
-        raise ChainError("not a valid file path", label) from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ChainError(f"file larger than {MAX_FILE_BYTES} bytes", label)
+    raw = read_input(path, label, kind, MAX_FILE_BYTES, hint)  # a FIFO or a device is refused, never opened blocking
     if raw.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark, as some editors write
         raw = raw[3:]
     try:
