@@ -203,3 +203,55 @@ def test_pole_between_the_sampled_points_is_refused():
         chain_from_rows("pole", rows)
     rows[0]["range"] = ["0.04 m", "0.1 m"]  # the same entry away from the pole is fine
     assert chain_from_rows("pole", rows).n == 1
+
+
+# ---------------------------------------------------------------------------
+# issue 32: a joint axis is dimensionless and exact
+
+
+def _stack_with_axis(axis: str) -> str:
+    return (
+        'name = "s"\nconvention = "stack"\n[parameters]\nh = "35 mm"\n'
+        '[[stages]]\nname = "x"\njoint = "prismatic"\nvariable = "d"\norigin = ["0", "0", "h"]\n'
+        f'axis = {axis}\nrange = ["0 mm", "1 mm"]\nrepeatability = "1 um"\n'
+    )
+
+
+@pytest.mark.parametrize(
+    "axis, where, what",
+    [
+        ('["1 m", "0", "1000 mm"]', "stages[0].axis[0]", "'1 m' has a unit"),
+        ('["0", "1", "1 deg"]', "stages[0].axis[2]", "'1 deg' has a unit"),
+        ('["0", "1", "sin(30 deg)"]', "stages[0].axis[2]", "'30 deg' has a unit"),
+        ('["0", "1 m/1 mm", "0"]', "stages[0].axis[1]", "has a unit"),
+    ],
+)
+def test_units_in_an_axis_are_refused(axis, where, what):
+    with pytest.raises(ChainError) as info:
+        parse_chain(_stack_with_axis(axis), "s.toml")
+    message = str(info.value)
+    assert message.startswith(f"s.toml: {where}: ") and what in message, message
+    assert "pure number" in message, message
+
+
+def test_an_axis_stays_exact():
+    import sympy
+
+    chain = parse_chain(_stack_with_axis('["1", 0, 1.0]'), "s.toml")
+    frame = chain.stage_frames[0] if chain.stage_frames else None
+    assert frame is not None
+    for matrix in (frame, chain.base_transform, chain.tool_transform):
+        assert not sympy.Matrix(matrix).atoms(sympy.Float), matrix
+    for st in chain.stages:
+        for e in (st.a, st.alpha, st.d, st.theta):
+            assert not sympy.sympify(e).atoms(sympy.Float), e
+
+
+def test_a_tiny_axis_is_below_the_smallest_accepted_norm():
+    with pytest.raises(ChainError) as info:
+        parse_chain(_stack_with_axis("[0, 1e-20, 0]"), "s.toml")
+    message = str(info.value)
+    assert message.startswith("s.toml: stages[0].axis: ") and "below the smallest accepted norm" in message, message
+    assert "zero vector" not in message
+    with pytest.raises(ChainError, match=r"stages\[0\].axis: the axis is the zero vector"):
+        parse_chain(_stack_with_axis("[0, 0, 0]"), "s.toml")

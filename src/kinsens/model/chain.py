@@ -71,6 +71,8 @@ MAX_FILE_BYTES = 1 << 20
 #: repeatability or a D-H entry evaluated over the travel: beyond it the
 #: numerics (squares of Jacobian entries) overflow.
 MAX_MAGNITUDE = 1e6
+#: Smallest norm of a joint axis (its components are normalized exactly).
+MIN_AXIS_NORM = 1e-12
 _CHAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}\Z")
 _SCENARIO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")
 _TOP_KEYS = {"name", "description", "convention", "base_rotation", "parameters", "stages", "scenarios", "tool", "base"}
@@ -790,17 +792,18 @@ class _Validator:
             raise self.fail(where, f"must hold 3 numbers, got {len(items)}")
         comps = []
         for k, x in enumerate(items):
-            if isinstance(x, str):
-                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
-            else:
+            if not isinstance(x, str):
                 self.expect(x, (int, float), f"{where}[{k}]", "a number")
-                e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]")
+            # dimensionless: a quantity ("1 m", "1 deg") is refused, the value stays exact
+            e = parse_expression(x, set(), file=self.file, where=f"{where}[{k}]", dimension="number")
             if abs(float(e)) > MAX_MAGNITUDE:
                 raise self.fail(f"{where}[{k}]", f"magnitude larger than {MAX_MAGNITUDE:g}")
             comps.append(e)
         norm2 = sympy.expand(sum(c * c for c in comps))
-        if norm2 == 0 or float(norm2) < 1e-24:
+        if norm2 == 0:
             raise self.fail(where, "the axis is the zero vector")
+        if float(norm2) < MIN_AXIS_NORM**2:
+            raise self.fail(where, f"the axis's norm {math.sqrt(float(norm2)):.3g} is below the smallest accepted norm {MIN_AXIS_NORM:g}")
         norm = sympy.sqrt(norm2)
         return tuple(sympy.radsimp(c / norm) for c in comps)
 

@@ -61,7 +61,7 @@ FUNCTIONS = {"sin": sympy.sin, "cos": sympy.cos, "sqrt": sympy.sqrt}
 Dim = tuple[Fraction, Fraction] | None
 LENGTH: Dim = (Fraction(1), Fraction(0))
 ANGLE: Dim = (Fraction(0), Fraction(1))
-_FIELD_DIMS: dict[str, Dim] = {"length": LENGTH, "angle": ANGLE}
+_FIELD_DIMS: dict[str, Dim] = {"length": LENGTH, "angle": ANGLE, "number": None}
 
 # a quantity inside an expression: a number (not part of a name) and one unit name
 _QUANTITY_IN_EXPR = re.compile(
@@ -124,9 +124,11 @@ def parse_expression(
         ``pi`` is always allowed.
     file, where : str, optional
         Used in error messages.
-    dimension : {"length", "angle"}, optional
+    dimension : {"length", "angle", "number"}, optional
         The field's dimension: every term must have it (or be a pure number).
-        Without it, quantities are read but terms are not checked.
+        ``"number"`` (a joint axis): no quantity at all, even one whose units
+        cancel, and every name a pure number.  Without it, quantities are
+        read but terms are not checked.
     dimensions : mapping str -> Dim, optional
         Dimension of each allowed name (absent or ``None``: a pure number).
 
@@ -166,6 +168,9 @@ def parse_expression(
     allowed = set(allowed)
     dims: dict[str, Dim] = {k: _norm(v) for k, v in (dimensions or {}).items()}
     source, quantities, spelled = _substitute_quantities(text.strip(), allowed, fail)
+    if dimension == "number" and spelled:
+        written = next(iter(spelled.values()))
+        raise fail(f"{written!r} has a unit, but this field is a pure number (write it without units)")
     source = source.strip()
     try:
         with warnings.catch_warnings():
