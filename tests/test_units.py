@@ -90,7 +90,8 @@ def test_format_round_trip(value, dimension):
     [
         ("\uff11\uff12 mm", r"is not plain ASCII \(character '\uff11', U\+FF11\)"),
         ("1\u0662 deg", r"is not plain ASCII \(character .*U\+0662\)"),
-        ("1e-400 mm", r"too small \(its exact value needs more than 40 digits\)"),
+        ("1e-400 mm", r"too small"),
+        ("1e-320 nm", r"too small"),
         ("1e-999999999 m", r"too small"),
     ],
 )

@@ -14,10 +14,13 @@ from __future__ import annotations
 import re
 from fractions import Fraction
 
-__all__ = ["MAX_DIGITS", "NumberError", "ascii_problem", "size_problem", "exact_decimal"]
+__all__ = ["MAX_DIGITS", "FLOAT_DIGITS", "NumberError", "ascii_problem", "size_problem", "exact_decimal"]
 
 #: Most digits the exact value of a number may need (numerator and denominator).
 MAX_DIGITS = 40
+#: The same bound for a number that becomes a float (a travel, a repeatability): a double's
+#: decimal range, 5e-324 .. 1.8e308.
+FLOAT_DIGITS = 324
 _DECIMAL = re.compile(r"(?P<sign>[+-]?)(?P<int>[0-9]*)(?:\.(?P<frac>[0-9]*))?(?:[eE](?P<exp>[+-]?[0-9]+))?\Z")
 
 
@@ -55,16 +58,15 @@ def size_problem(value: Fraction, digits: int = MAX_DIGITS) -> str | None:
     limit = 10**digits
     if max(abs(value.numerator), value.denominator) <= limit:
         return None
-    return _size_words(abs(value) > limit, abs(value) < Fraction(1, 10**12))
+    return _size_words(abs(value) > limit, abs(value) < Fraction(1, 10**12), digits)
 
 
-def _size_words(large: bool, small: bool) -> str:
-    """The words of a size problem; a value refused with more *digits* also needs more than MAX_DIGITS."""
+def _size_words(large: bool, small: bool, digits: int) -> str:
     if large:
         return "too large"
     if small:
-        return f"too small (its exact value needs more than {MAX_DIGITS} digits)"
-    return f"has too many digits (more than {MAX_DIGITS})"
+        return f"too small (its exact value needs more than {digits} digits)"
+    return f"has too many digits (more than {digits})"
 
 
 def exact_decimal(text: str, largest: float | None = None, *, digits: int = MAX_DIGITS) -> Fraction:
@@ -79,7 +81,8 @@ def exact_decimal(text: str, largest: float | None = None, *, digits: int = MAX_
     digits : int, default MAX_DIGITS
         Most digits the exact value may need.  An expression passes more for
         its literals (cheap to build), then checks its value as a whole with
-        :func:`size_problem`: ``1/1e-400`` is too large, not too small.
+        :func:`size_problem`: ``1/1e-400`` is too large, not too small.  A
+        quantity that becomes a float passes :data:`FLOAT_DIGITS`.
 
     Raises
     ------
@@ -113,16 +116,16 @@ def exact_decimal(text: str, largest: float | None = None, *, digits: int = MAX_
         order = shift + len(stripped) - 1  # 10**order <= |value| < 10**(order + 1)
     too_large = order > digits or (largest is not None and order > _order_of(largest))
     if too_large:
-        raise _large(text, largest)
+        raise _large(text, largest, digits)
     if order + 1 <= -digits:  # |value| < 10**-digits: its denominator has more digits
-        raise NumberError("small", f"number {text!r} {_size_words(False, True)}")
+        raise NumberError("small", f"number {text!r} {_size_words(False, True, digits)}")
     if len(stripped) > 3 * digits + 20:  # never fits: 1/2**132, the most digits of a 40-digit fraction, has 132
-        raise NumberError("digits", f"number {text!r} {_size_words(False, order < -12)}")
+        raise NumberError("digits", f"number {text!r} {_size_words(False, order < -12, digits)}")
     value = Fraction(int(stripped)) * Fraction(10) ** shift
     if match["sign"] == "-":
         value = -value
     if largest is not None and abs(value) > Fraction(largest):
-        raise _large(text, largest)
+        raise _large(text, largest, digits)
     problem = size_problem(value, digits)
     if problem:
         raise NumberError("large" if problem == "too large" else "small" if problem.startswith("too small") else "digits",
@@ -135,7 +138,7 @@ def _order_of(largest: float) -> int:
     return len(str(int(largest))) - 1 if largest >= 1 else 0
 
 
-def _large(text: str, largest: float | None) -> NumberError:
+def _large(text: str, largest: float | None, digits: int) -> NumberError:
     if largest is None:
-        return NumberError("large", f"number {text!r} too large (a magnitude larger than 1e{MAX_DIGITS})")
+        return NumberError("large", f"number {text!r} too large (a magnitude larger than 1e{digits})")
     return NumberError("large", f"number {text!r} is larger than {largest:g} in magnitude")

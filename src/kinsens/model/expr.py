@@ -436,8 +436,9 @@ def _decimal_fraction(node: ast.Constant, text: str, value: float, fail) -> Frac
         try:
             return exact_decimal(segment.replace("_", ""), digits=LITERAL_DIGITS)
         except NumberError as exc:
-            if exc.kind != "syntax":
-                raise fail(str(exc)) from None
+            if exc.kind != "syntax":  # beyond LITERAL_DIGITS: beyond the 40 digits of any value
+                raise fail(f"number {segment!r} " + ("too large" if exc.kind == "large" else
+                           f"too small (its exact value needs more than {MAX_DIGITS} digits)")) from None
     return Fraction(repr(value))
 
 

@@ -19,7 +19,7 @@ import pint
 import sympy
 
 from kinsens.core.errors import ChainError
-from kinsens.core.numtext import NumberError, exact_decimal
+from kinsens.core.numtext import FLOAT_DIGITS, NumberError, exact_decimal
 
 __all__ = [
     "registry",
@@ -144,13 +144,20 @@ def parse_quantity_exact(
     si = exact_value * factor
     if not math.isfinite(float(si)):
         raise fail(f"value is not finite: {text!r}")
+    if si != 0 and float(si) == 0:
+        raise fail(f"value {text!r} too small (a float holds none so small: it would be read as 0)")
     return si
 
 
 def _decimal(number: str, text: str, fail) -> Fraction:
-    """The exact value of a quantity's number, by the rule of every typed number."""
+    """The exact value of a quantity's number, by the rule of every typed number.
+
+    Within a double's range (:data:`~kinsens.core.numtext.FLOAT_DIGITS`): the SI
+    value becomes a float, so ``"1e-300 m"`` is a travel's end, ``"1e-400 mm"``
+    (a float's 0) is refused.
+    """
     try:
-        return exact_decimal(number)
+        return exact_decimal(number, digits=FLOAT_DIGITS)
     except NumberError as exc:
         if exc.kind == "large" and not math.isfinite(float(number)):
             raise fail(f"value is not finite: {text!r}") from None
