@@ -58,3 +58,21 @@ def test_bad_out_suffix_is_a_usage_error(tmp_path, capsys):
     assert main(["dh", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.txt")]) == 2
     assert "must name a .toml file" in capsys.readouterr().err
     assert not (tmp_path / "x.txt").exists()
+
+
+def test_out_under_a_regular_file_says_the_folder_is_a_file(tmp_path, capsys, monkeypatch):
+    """Not the raw OSError ("error: file: File exists"): the output folder is named as a file."""
+    monkeypatch.chdir(tmp_path)
+    Path("file").write_text("x\n")
+    assert main(["dh", "PPPP-Rt-Rz", "--out", "file/x.toml"]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: --out 'file/x.toml': the output folder 'file' is a regular file, not a folder\n", err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_out_needs_an_existing_folder_and_takes_any_letter_case(tmp_path, capsys):
+    assert main(["dh", "PPPP-Rt-Rz", "--out", str(tmp_path / "nodir" / "x.toml")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    assert not (tmp_path / "nodir").exists()
+    assert main(["dh", "PPPP-Rt-Rz", "--out", str(tmp_path / "X.TOML")]) == 0
+    assert load_chain(tmp_path / "X.TOML").n == 6

@@ -99,4 +99,4 @@ def test_bad_at_is_one_line(tmp_path, capsys, at, words):
 
 def test_bad_suffix(tmp_path, capsys):
     assert main(["draw", str(EXAMPLE), "--out", str(tmp_path / "x.jpg")]) == 2
-    assert "must be a .png, .svg or .pdf file" in capsys.readouterr().err
+    assert "must name a .png, .svg or .pdf file" in capsys.readouterr().err

@@ -339,3 +339,61 @@ def test_long_general_chain_is_composed_in_bounded_time(run_cli, sandbox):
     assert time.perf_counter() - t0 < 60
     assert sandbox("long.toml") == ["work/out/long.py"]
     assert "# kernel-form: composed" in Path("out/long.py").read_text()
+
+
+# ---------------------------------------------------------------------------
+# issue 32: one output-path rule for every command
+
+_URDF = str(Path(__file__).parent / "data" / "xyz_goniometer.urdf")
+_BATCH = '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n'
+
+#: command -> argv writing OUT (a file) or, for generate, into the folder OUT
+OUTPUT_COMMANDS = {
+    "dh": (["dh", "PPPP-Rt-Rz", "--out", "{out}.toml"], ".toml"),
+    "import-urdf": (["import-urdf", _URDF, "--tip", "sample", "--out", "{out}.toml"], ".toml"),
+    "draw": (["draw", "PPPP-Rt-Rz", "--out", "{out}.png"], ".png"),
+    "plot": (["plot", "PPPP-Rt-Rz", "--out", "{out}.png"], ".png"),
+    "budget": (["budget", "PPPP-Rt-Rz", "--scenario", "tilt", "--at", "theta_t=1deg", "--plot", "{out}.png"], ".png"),
+    "compare": (["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt", "--plot", "{out}.png"], ".png"),
+    "reproduce": (["reproduce", "--plot", "{out}.png"], ".png"),
+    "batch": (["batch", "b.toml", "--out", "{out}.csv"], ".csv"),
+    "generate": (["generate", "PPPP-Rt-Rz", "--out", "{out}"], ""),
+}
+
+
+def _output_argv(command: str, out: str) -> list[str]:
+    argv, _ = OUTPUT_COMMANDS[command]
+    return [a.format(out=out) for a in argv]
+
+
+@pytest.mark.parametrize("command", list(OUTPUT_COMMANDS))
+def test_a_missing_output_folder_is_refused_by_every_command(command, run_cli, sandbox):
+    """dh --out nodir/x.toml created nodir while draw refused nodir2/x.png: one rule, refused, nothing made."""
+    Path("b.toml").write_text(_BATCH)
+    status, out, err = run_cli(*_output_argv(command, "nodir/x"))
+    assert status == 2, (status, out, err)
+    assert len(err.splitlines()) == 1 and err.startswith("error: ") and "Traceback" not in err, err
+    assert "no such folder 'nodir'" in err, err
+    assert not Path("nodir").exists()
+    assert sandbox("b.toml") == []
+
+
+@pytest.mark.parametrize("command", list(OUTPUT_COMMANDS))
+def test_an_output_folder_that_is_a_file_is_named_so(command, run_cli, sandbox):
+    Path("b.toml").write_text(_BATCH)
+    Path("a-file").write_text("not a folder\n")
+    status, out, err = run_cli(*_output_argv(command, "a-file/x"))
+    assert status == 2, (status, out, err)
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "the output folder 'a-file' is a regular file, not a folder" in err, err
+    assert sandbox("b.toml", "a-file") == []
+
+
+@pytest.mark.parametrize("command", ["dh", "import-urdf", "draw", "batch"])
+def test_output_extensions_in_any_letter_case(command, run_cli, sandbox):
+    Path("b.toml").write_text(_BATCH)
+    argv = _output_argv(command, "out/x")
+    argv[-1] = argv[-1][:-4] + argv[-1][-4:].upper()  # x.TOML, x.PNG, x.CSV
+    status, out, err = run_cli(*argv)
+    assert status == 0, err
+    assert Path(argv[-1]).is_file()

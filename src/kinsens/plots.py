@@ -41,7 +41,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import check_output, write_atomic
+from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
 
@@ -1115,28 +1115,21 @@ def plot_budget(b: Any, chain: Chain | None = None, *, bars: int = BUDGET_BARS) 
 # files and the command
 
 
-def check_figure_path(path: str | os.PathLike[str]) -> Path:
+def check_figure_path(path: str | os.PathLike[str], what: str = "output") -> Path:
     """Validate an output path for a figure: a suffix of :data:`FIGURE_SUFFIXES`, an existing writable folder.
+
+    The rule of every output (:func:`kinsens.core.fileio.check_output_path`),
+    with the figure formats; *what* names the path in messages (``"--plot"``).
 
     Raises
     ------
     UsageError
-        When the name does not end in ``.png``, ``.svg`` or ``.pdf``, names a
-        folder, or its folder does not exist or is not writable, or the path
-        exists and is not a regular file, or lies inside the installed package
-        (:func:`kinsens.core.fileio.check_output`).
+        When the name does not end in ``.png``, ``.svg`` or ``.pdf`` (any letter
+        case), names a folder, or its folder does not exist or is not writable,
+        or the path exists and is not a regular file, or lies inside the
+        installed package (:func:`kinsens.core.fileio.check_output`).
     """
-    p = Path(os.fspath(path))
-    if p.suffix.lower() not in FIGURE_SUFFIXES:
-        raise UsageError(f"output {str(p)!r} must be a {', '.join(FIGURE_SUFFIXES[:-1])} or {FIGURE_SUFFIXES[-1]} file")
-    if p.is_dir():
-        raise UsageError(f"output {str(p)!r} is a folder, not a {p.suffix.lower()} file")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"output folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UsageError(f"output folder {str(parent)!r} is not writable")
-    return check_output(p)
+    return check_output_path(path, FIGURE_SUFFIXES, what=what)
 
 
 #: Kept for callers of earlier versions: the same check, for every figure format.

@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "plot", None):
         from kinsens.plots import check_png_path
 
-        out = check_png_path(args.plot)
+        out = check_png_path(args.plot, "--plot")
     chain = apply_overrides(load_chain(args.chain), args)
     scenario = getattr(args, "scenario", None)
     active = active_stages(chain, args)

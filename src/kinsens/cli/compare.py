@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     if plot is not None:
         from kinsens.plots import check_figure_path
 
-        check_figure_path(plot)  # before the computation: a bad name costs nothing
+        check_figure_path(plot, "--plot")  # before the computation: a bad name costs nothing
     if len(args.chains) < 2:
         raise UsageError(f"compare needs at least two chains, got {len(args.chains)}")
     chains = [load_chain(c) for c in args.chains]

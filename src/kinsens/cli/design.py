@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from kinsens.cli._options import ProgressBar
 from kinsens.core.errors import UsageError
@@ -21,17 +20,12 @@ def run(args: argparse.Namespace) -> int:
     if args.write is not None:
         if args.out is None:
             raise UsageError("--write needs --out FILE.toml (the chain file to write)")
-        out = Path(args.out)
-        if out.suffix.lower() != ".toml":
-            raise UsageError(f"--out {out}: the chain file of --write ends in .toml")
-        if not out.parent.is_dir():
-            raise UsageError(f"--out {out}: no such folder {out.parent}")
+        from kinsens.core.fileio import check_output_path, write_atomic
+
+        out = check_output_path(args.out, (".toml",), what="--out")  # the chain file of --write
         order = spec.check_order([x.strip() for x in args.write.split(">")])
         text = spec.chain_text(order)
         spec.chain(order)  # it loads: the file written is a valid chain
-        from kinsens.core.fileio import check_output, write_atomic
-
-        check_output(out)
         write_atomic(out, text)
         print(f"wrote {out} ({'>'.join(order)})")
         return 0

@@ -7,8 +7,7 @@ import argparse
 import sympy
 
 from kinsens.cli.chainfile import dh_chain_toml, placement
-from kinsens.core.errors import UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import load_chain
 from kinsens.model.stack import convert
 
@@ -42,8 +41,8 @@ def markdown(chain) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens dh CHAIN [--convention standard|modified] [--out FILE.toml]``."""
-    if args.out is not None and not str(args.out).endswith(".toml"):
-        raise UsageError(f"--out must name a .toml file, got {args.out!r}")
+    if args.out is not None:
+        check_output_path(args.out, (".toml",), what="--out")  # before any work; x.TOML is a .toml file
     chain = convert(load_chain(args.chain), args.convention)
     if args.out is None:
         print(markdown(chain))

@@ -41,7 +41,7 @@ def parse_at(chain: Chain, text: str | None) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens draw CHAIN [--at var=VALUE,...] --out FILE.png|svg|pdf``."""
-    out = check_figure_path(args.out)
+    out = check_figure_path(args.out, "--out")
     chain = load_chain(args.chain)
     q = parse_at(chain, args.at)
     path = save_figure(draw_chain(chain, q), out)

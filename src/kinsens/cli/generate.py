@@ -9,6 +9,7 @@ from pathlib import Path
 
 from kinsens.codegen.render import check_module, generate, module_path
 from kinsens.core.errors import UsageError
+from kinsens.core.fileio import check_output_folder
 from kinsens.model.chain import Chain, builtin_chains, load_chain
 
 
@@ -48,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
             return 1
         print(f"{len(chains)} kernel module(s) current in {out_dir}")
         return 0
+    check_output_folder(out_dir, what="--out")  # the rule of every output: what holds the folder exists
     for chain in chains:
         path = generate(chain, out_dir)
         print(f"{chain.name}: {path}")

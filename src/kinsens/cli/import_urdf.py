@@ -8,7 +8,7 @@ from pathlib import Path
 
 from kinsens.cli.chainfile import stack_chain_toml
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import read_input, write_atomic
+from kinsens.core.fileio import check_output_path, read_input, write_atomic
 from kinsens.model.chain import parse_chain
 from kinsens.model.units import parse_quantity
 from kinsens.model.urdf import MAX_URDF_BYTES, parse_urdf
@@ -45,8 +45,8 @@ def urdf_to_toml(data: bytes, tip: str, base: str | None, rep_prismatic: float, 
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens import-urdf FILE.urdf --tip LINK [--base LINK] [--out FILE.toml] [--repeatability-* Q]``."""
-    if args.out is not None and not str(args.out).endswith(".toml"):
-        raise UsageError(f"--out must name a .toml file, got {args.out!r}")
+    if args.out is not None:
+        check_output_path(args.out, (".toml",), what="--out")  # before any work; x.TOML is a .toml file
     rep_p = parse_quantity(args.repeatability_prismatic, "length", where="--repeatability-prismatic")
     rep_r = parse_quantity(args.repeatability_revolute, "angle", where="--repeatability-revolute")
     for flag, value in (("--repeatability-prismatic", rep_p), ("--repeatability-revolute", rep_r)):

@@ -11,7 +11,7 @@ from kinsens.plots import check_figure_path, plot_index, save_figure
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens plot CHAIN [--scenario NAME] [--index sigma_p|sigma_r] [--zero-based] [--set ...] [--repeatability ...] [--units ...] --out FILE``."""
-    out = check_figure_path(args.out)
+    out = check_figure_path(args.out, "--out")
     chain = apply_overrides(load_chain(args.chain), args)
     units = chosen_units(args)
     chain.resolve_active(args.scenario)

@@ -8,7 +8,7 @@ from typing import Any
 
 from kinsens.analysis.worstcase import RTOL
 from kinsens.core.errors import UsageError
-from kinsens.core.fileio import check_output
+from kinsens.core.fileio import check_output_path
 from kinsens.studies import reproduce as study
 from kinsens.cli import json_text
 
@@ -66,9 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if plot is not None:
         from kinsens.plots import FIGURE_SUFFIXES
 
-        if not str(plot).lower().endswith(FIGURE_SUFFIXES):
-            raise UsageError(f"--plot needs a file name ending in {', '.join(FIGURE_SUFFIXES)}, got {plot!r}")
-        check_output(plot)
+        check_output_path(plot, FIGURE_SUFFIXES, what="--plot")
         try:
             from kinsens.plots import reproduce_chart as chart
         except ImportError:

@@ -14,14 +14,23 @@ import os
 import stat
 import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO
 
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.core.resources import package_dir
 
-__all__ = ["write_atomic", "default_file_mode", "check_output", "read_regular", "read_input", "file_kind"]
+__all__ = [
+    "write_atomic",
+    "default_file_mode",
+    "check_output",
+    "check_output_path",
+    "check_output_folder",
+    "read_regular",
+    "read_input",
+    "file_kind",
+]
 
 _UMASK_LOCK = threading.Lock()
 
@@ -105,6 +114,92 @@ def check_output(path: str | os.PathLike[str], *, inside_package: bool = False) 
     return target
 
 
+def _alternatives(suffixes: Sequence[str]) -> str:
+    return suffixes[0] if len(suffixes) == 1 else f"{', '.join(suffixes[:-1])} or {suffixes[-1]}"
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why *folder* cannot hold a new file (missing, a file, not writable), or None."""
+    if folder.is_dir():
+        if not os.access(folder, os.W_OK | os.X_OK):
+            return f"the output folder {str(folder)!r} is not writable"
+        return None
+    # the nearest part of the path that exists: a regular file there is named as such
+    for above in (folder, *folder.parents):
+        try:
+            st = os.stat(above)
+        except (OSError, ValueError):
+            continue
+        if not stat.S_ISDIR(st.st_mode):
+            return f"the output folder {str(above)!r} is {file_kind(st.st_mode)}, not a folder"
+        break
+    return f"no such folder {str(folder)!r} (the output folder does not exist; kinsens creates none)"
+
+
+def check_output_path(
+    path: str | os.PathLike[str],
+    suffixes: Sequence[str] | None = None,
+    *,
+    what: str = "output",
+    inside_package: bool = False,
+) -> Path:
+    """The one rule for a file a command writes, checked before any work is done.
+
+    The file's extension is one of *suffixes* in any letter case (``x.TOML``
+    is a ``.toml`` file); its folder exists, is a folder and is writable (a
+    missing folder is refused, never created); and the file is not something
+    kinsens must not replace (:func:`check_output`).
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write.
+    suffixes : sequence of str, optional
+        The accepted extensions, lower case with the dot (``(".csv", ".json")``).
+    what : str
+        How the path is named in messages (``"--out"``, ``"--plot"``).
+    inside_package : bool
+        See :func:`check_output`.
+
+    Raises
+    ------
+    UsageError
+        One line naming the path and what is wrong.
+    """
+    p = check_output(path, inside_package=inside_package)
+    alts = _alternatives(suffixes) if suffixes else ""
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise UsageError(f"{what} {str(p)!r} must name a {alts} file (got {p.suffix or 'no extension'!r})")
+    if p.is_dir():
+        raise UsageError(f"{what} {str(p)!r} is a folder, not a {alts + ' ' if alts else ''}file")
+    problem = _folder_problem(p.parent if str(p.parent) else Path("."))
+    if problem:
+        raise UsageError(f"{what} {str(p)!r}: {problem}")
+    return p
+
+
+def check_output_folder(path: str | os.PathLike[str], *, what: str = "output") -> Path:
+    """The same rule for a folder a command writes into (``generate --out DIR``).
+
+    The folder may be new (it is created when written), but what holds it
+    must exist: ``--out nodir/sub`` is refused, and so is a path naming a file.
+    """
+    p = Path(os.fspath(path))
+    try:
+        st = os.stat(p)
+    except (OSError, ValueError):
+        problem = _folder_problem(p.parent if str(p.parent) else Path("."))
+        if problem:
+            raise UsageError(f"{what} {str(p)!r}: {problem}") from None
+        return p
+    if not stat.S_ISDIR(st.st_mode):
+        raise UsageError(f"{what} {str(p)!r} is {file_kind(st.st_mode)}, not a folder")
+    problem = _folder_problem(p)
+    if problem:
+        raise UsageError(f"{what} {str(p)!r}: {problem}")
+    return p
+
+
 def read_regular(path: str | os.PathLike[str], limit: int) -> bytes:
     """Read at most ``limit + 1`` bytes of a regular file, never blocking on a FIFO or a device.
 
@@ -186,7 +281,7 @@ def write_atomic(
     path: str | os.PathLike[str],
     data: str | bytes | Callable[[IO[bytes]], None],
     *,
-    mkdir: bool = True,
+    mkdir: bool = False,
     inside_package: bool = False,
 ) -> Path:
     """Write *data* to *path* atomically.
@@ -198,8 +293,10 @@ def write_atomic(
     data : str, bytes or callable
         Text (written as UTF-8 with ``\\n`` line ends kept as given), bytes, or
         a function that writes into the binary file object it is given.
-    mkdir : bool, default True
-        Create the target's folder (and its parents) first.
+    mkdir : bool, default False
+        Create the target's folder first (only it: the folder holding it must
+        exist, see :func:`check_output_folder`).  Without it a missing folder
+        is refused, as :func:`check_output_path` refuses it.
     inside_package : bool, default False
         Allow a target inside the installed package (see :func:`check_output`).
 
@@ -211,18 +308,22 @@ def write_atomic(
     Raises
     ------
     OSError
-        When the folder is missing or unwritable, or the disk is full; the
-        error names *path*, never the temporary file.
+        When the folder is unwritable or the disk is full; the error names
+        *path*, never the temporary file.
     UsageError
-        When *path* may not be replaced (see :func:`check_output`).
+        When *path* may not be replaced (see :func:`check_output`), or its
+        folder is missing (without *mkdir*) or is a file.
     """
     target = check_output(path, inside_package=inside_package)
     folder = target.parent if str(target.parent) else Path(".")
     if mkdir:
+        check_output_folder(folder)
         try:
-            folder.mkdir(parents=True, exist_ok=True)
+            folder.mkdir(exist_ok=True)
         except OSError as exc:
             raise OSError(exc.errno, exc.strerror, str(folder)) from None
+    elif not folder.is_dir():
+        raise UsageError(f"output {str(target)!r}: {_folder_problem(folder)}")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=str(folder))
     except OSError as exc:

@@ -84,7 +84,7 @@ from typing import IO, Any
 
 from kinsens.core.convert import ANGLE_UNITS, LENGTH_UNITS, to_mdeg, to_um
 from kinsens.core.errors import ChainError, KinsensError, UsageError
-from kinsens.core.fileio import check_output, file_kind, read_regular, write_atomic
+from kinsens.core.fileio import check_output, check_output_path, file_kind, read_regular, write_atomic
 from kinsens.model.chain import (
     Chain,
     builtin_name,
@@ -1483,19 +1483,10 @@ def run_batch(
     out_path = Path(out) if out is not None else default_output(batch.file)
     if units[0] not in LENGTH_UNITS or units[1] not in ANGLE_UNITS:
         raise UsageError(f"units {units!r}: lengths {', '.join(LENGTH_UNITS)}; angles {', '.join(ANGLE_UNITS)}")
-    if out_path.is_dir():
-        raise UsageError(f"--out {out_path} is a directory")
-    if not out_path.parent.is_dir():
-        raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
-    check_output(out_path)
     inputs = [Path(batch.file), *(Path(s.label) for s in batch.sources.values() if s.builtin is None)]
-    if any(out_path.exists() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
+    if any(out_path.is_file() and p.exists() and os.path.samefile(out_path, p) for p in inputs):
         raise UsageError(f"--out {out_path} is an input of the batch")
-    if out_path.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(
-            f"--out {out_path}: unknown output format {out_path.suffix or '(no extension)'!r} "
-            f"(supported: {', '.join(OUTPUT_SUFFIXES)})"
-        )
+    check_output_path(out_path, OUTPUT_SUFFIXES, what="--out")  # the rule of every output
     partial = partial_path(out_path)
     executed = execute_cases(
         batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress, _evaluator=_evaluator

@@ -870,21 +870,13 @@ def design(
 def _check_out(out_path: Path, spec: DesignSpec) -> None:
     import os
 
-    from kinsens.core.fileio import check_output
+    from kinsens.core.fileio import check_output_path
     from kinsens.studies.batch import OUTPUT_SUFFIXES
 
-    if out_path.is_dir():
-        raise UsageError(f"--out {out_path} is a directory")
-    if not out_path.parent.is_dir():
-        raise UsageError(f"--out {out_path}: no such folder {out_path.parent}")
-    check_output(out_path)
     src = Path(spec.file)
-    if out_path.exists() and src.exists() and os.path.samefile(out_path, src):
+    if out_path.is_file() and src.exists() and os.path.samefile(out_path, src):
         raise UsageError(f"--out {out_path} is the design file")
-    if out_path.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(
-            f"--out {out_path}: unknown output format {out_path.suffix or '(no extension)'!r} (supported: {', '.join(OUTPUT_SUFFIXES)})"
-        )
+    check_output_path(out_path, OUTPUT_SUFFIXES, what="--out")  # the rule of every output
 
 
 def _row_dict(row: DesignRow, columns: Sequence[str], units: tuple[str, str] = ("um", "mdeg")) -> dict[str, Any]:
