@@ -397,3 +397,17 @@ def test_output_extensions_in_any_letter_case(command, run_cli, sandbox):
     status, out, err = run_cli(*argv)
     assert status == 0, err
     assert Path(argv[-1]).is_file()
+
+
+def test_compare_unknown_scenario_lists_the_implicit_all(run_cli, sandbox):
+    """Chains without scenarios: 'known: none' was wrong, 'all' (every stage) works."""
+    data = valid_chain_data()
+    data.pop("scenarios", None)
+    Path("a.toml").write_text(dumps(data))
+    Path("b.toml").write_text(dumps(dict(data, name="other")))
+    status, out, err = run_cli("compare", "a.toml", "b.toml", "--scenario", "nope")
+    assert status == 2 and len(err.splitlines()) == 1, err
+    assert err == "error: scenario 'nope' is in none of the chains (known: all (every stage))\n", err
+    status, out, err = run_cli("compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "nope")
+    assert status == 2 and "known: all (every stage), all-coarse," in err, err
+    assert sandbox("a.toml", "b.toml") == []

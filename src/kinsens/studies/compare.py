@@ -225,8 +225,11 @@ def compare(
             raise UsageError("no scenario to compare")
         for s in order:
             if s is not None and not any(s in c.scenarios for c in chains):
-                known = list(dict.fromkeys(k for c in chains for k in c.scenarios))
-                raise UsageError(f"scenario {s!r} is in none of the chains (known: {', '.join(known) or 'none'})")
+                # the implicit "all" (every stage) is known too, even to chains without scenarios,
+                # unless a chain names a scenario so
+                named = list(dict.fromkeys(k for c in chains for k in c.scenarios))
+                known = named if ALL_STAGES in named else [f"{ALL_STAGES} (every stage)", *named]
+                raise UsageError(f"scenario {s!r} is in none of the chains (known: {', '.join(known)})")
     if worst_case is None:
         from kinsens.analysis.worstcase import worst_case as wc
 
