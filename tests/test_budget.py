@@ -564,3 +564,31 @@ def test_cli_mc_with_errors(tmp_path, run_cli):
     assert status == 0 and "7 error components" in out and "99.73 %" in out
     status, out, err = run_cli("mc", str(path), "--workspace")
     assert status == 2 and "--workspace" in err and err.count("\n") == 1
+
+
+# ---------------------------------------------------------------------------
+# issue 32: no quiet acceptances on the command line
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--at", ""], ["--at", "empty"]),
+        (["--at", " , "], ["--at", "variable=VALUE"]),
+        (["--at", "theta_t=\uff11\uff12deg"], ["--at theta_t", "not plain ASCII", "U+FF11"]),
+        (["--at", "theta_t=1\u0662deg"], ["not plain ASCII", "U+0662"]),
+        (["--sigmas", "\uff13"], ["--sigmas", "not plain ASCII", "U+FF13"]),
+    ],
+)
+def test_cli_refuses_empty_and_look_alike_values(args, words, run_cli, monkeypatch):
+    """budget --at "" ran the workspace worst case; full-width digits were read as 12."""
+    import kinsens.cli.budget as cli_budget
+
+    def no_run(*a, **k):  # the refusal must come before any computation
+        raise AssertionError("budget computed")
+
+    monkeypatch.setattr(cli_budget, "budget", no_run)
+    status, out, err = run_cli("budget", "PPPP-Rt-Rz", "--scenario", "tilt", *args)
+    assert status == 2 and out == "" and err.count("\n") == 1 and err.startswith("error: "), err
+    for w in words:
+        assert w in err, err

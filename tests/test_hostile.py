@@ -411,3 +411,26 @@ def test_compare_unknown_scenario_lists_the_implicit_all(run_cli, sandbox):
     status, out, err = run_cli("compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "nope")
     assert status == 2 and "known: all (every stage), all-coarse," in err, err
     assert sandbox("a.toml", "b.toml") == []
+
+
+@pytest.mark.parametrize(
+    "argv, what",
+    [
+        (["mc", "PPPP-Rt-Rz", "--samples", "\uff11\uff10"], "--samples"),
+        (["mc", "PPPP-Rt-Rz", "--seed", "\uff17", "--samples", "10"], "--seed"),
+        (["mc", "PPPP-Rt-Rz", "--samples", "10", "--vertex-fraction", "0.\uff15"], "--vertex-fraction"),
+        (["sigma", "PPPP-Rt-Rz", "--time-limit", "\uff15"], "--time-limit"),
+        (["batch", "b.toml", "--workers", "\uff12"], "--workers"),
+        (["draw", "PPPP-Rt-Rz", "--at", "theta_t=\uff11\uff10deg", "--out", "out/x.png"], "--at theta_t"),
+        (["draw", "PPPP-Rt-Rz", "--at", "", "--out", "out/x.png"], "--at"),
+        (["sigma", "PPPP-Rt-Rz", "--set", "l2=\uff18cm"], "--set"),
+    ],
+)
+def test_numbers_typed_on_the_command_line_are_plain_ascii(argv, what, run_cli, sandbox):
+    """One rule for every number a user types: int('１０') is 10 in Python, not in kinsens."""
+    Path("b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    status, out, err = run_cli(*argv)
+    assert status == 2 and len(err.splitlines()) == 1 and err.startswith("error: "), (status, err)
+    assert what in err, err
+    assert "empty" in err or "not plain ASCII" in err, err
+    assert sandbox("b.toml") == []

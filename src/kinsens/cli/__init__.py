@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--at", metavar="var=VALUE,...", default=None,
                    help="the budget at this configuration, values with units (theta_t=12deg,d_x1=150mm); "
                    "unnamed variables at mid-travel (default: the worst case over the workspace, certified)")
-    p.add_argument("--sigmas", metavar="K", type=float, default=None,
+    p.add_argument("--sigmas", metavar="K", type=_number, default=None,
                    help="quantiles with normal components, half-width = K standard deviations (default: uniform components)")
     opt.add_overrides(p)
     p.add_argument("--json", action="store_true", help="JSON output (keys in um and mdeg, as pinned; default: text tables)")
@@ -119,10 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("mc", help="Monte Carlo check through the nonlinear forward kinematics")
     p.add_argument("chain", metavar="CHAIN", help=chain_help)
     p.add_argument("--scenario", metavar="NAME", help="move only the stages of this scenario (default: every stage moves)")
-    p.add_argument("--samples", metavar="N", type=int, default=100_000, help="error samples per worst-case configuration (default 100000)")
+    p.add_argument("--samples", metavar="N", type=_integer, default=100_000, help="error samples per worst-case configuration (default 100000)")
     p.add_argument("--seed", metavar="K", type=_non_negative_int, default=0, help="seed of the random generator (default 0)")
     p.add_argument("--workspace", action="store_true", help="also sample configurations over the workspace (default: only the worst cases)")
-    p.add_argument("--vertex-fraction", metavar="F", type=float, default=0.0,
+    p.add_argument("--vertex-fraction", metavar="F", type=_number, default=0.0,
                    help="fraction of error samples put at random vertices of the box (default 0: uniform)")
     opt.add_overrides(p)
     opt.add_units(p)
@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
     p.add_argument("file", metavar="FILE", help="the batch file (TOML; README, 'Batch files')")
     p.add_argument("--out", metavar="PATH", default=None, help="output: .csv or .json (default: FILE's stem + .csv beside FILE)")
-    p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
+    p.add_argument("--workers", metavar="N", type=_integer, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     opt.add_units(p, "the result columns (their names carry the unit)", json_keys=False)
@@ -165,12 +165,39 @@ def _search_limits(p: argparse.ArgumentParser) -> None:
                         "says 'time limit reached'")
 
 
-def _non_negative_number(text: str) -> float:
-    """argparse type: a finite number >= 0."""
+def _plain(text: str) -> str:
+    """A number typed on the command line, in plain ASCII: the rule of every typed number.
+
+    Python's int() and float() read a full-width ``１２`` as 12; kinsens
+    refuses it, as it refuses look-alikes in chain files.
+    """
+    from kinsens.core.numtext import ascii_problem
+
+    problem = ascii_problem(text, "number")
+    if problem:
+        raise argparse.ArgumentTypeError(f"{problem}: write numbers in ASCII digits")
+    return text
+
+
+def _integer(text: str) -> int:
+    """argparse type: an integer, in ASCII digits."""
     try:
-        value = float(text)
+        return int(_plain(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+
+
+def _number(text: str) -> float:
+    """argparse type: a number, in ASCII digits."""
+    try:
+        return float(_plain(text))
     except ValueError:
         raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+
+
+def _non_negative_number(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    value = _number(text)
     if not (value >= 0 and value < float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return value
@@ -184,12 +211,12 @@ def _design_command(sub: argparse._SubParsersAction) -> None:
                    help="a scenario to evaluate; repeat for several (default: every scenario of SPEC, in file order)")
     p.add_argument("--objective", choices=("sigma_p", "sigma_r", "budget_p", "budget_r"), default="sigma_p",
                    help="what to rank by, smallest first; ties by the other index, then the order name (default sigma_p)")
-    p.add_argument("--workers", metavar="N", type=int, default=1, help="local worker processes (default 1: this process)")
+    p.add_argument("--workers", metavar="N", type=_integer, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
     p.add_argument("--out", metavar="PATH", default=None,
                    help="every row: .csv or .json (default: SPEC's stem + .csv beside SPEC); with --write: the chain file to write (required)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
-    p.add_argument("--top", metavar="K", type=int, default=10, help="orderings printed per scenario (default 10; the file gets every row)")
+    p.add_argument("--top", metavar="K", type=_integer, default=10, help="orderings printed per scenario (default 10; the file gets every row)")
     p.add_argument("--write", metavar="ORDER", default=None,
                    help='write the stack chain of one ordering, names bottom to top joined by ">" (default: run the search)')
 
@@ -288,10 +315,7 @@ def json_text(data: Any) -> str:
 
 def _non_negative_int(text: str) -> int:
     """argparse type: an integer >= 0 (a seed)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    value = _integer(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
     return value

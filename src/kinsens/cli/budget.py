@@ -26,6 +26,8 @@ def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
 
 def parse_at(chain: Chain, text: str) -> dict[str, float]:
     """``"theta_t=12deg,d_x1=150mm"`` -> ``{"theta_t": 0.2094..., "d_x1": 0.15}`` (SI)."""
+    if not text.strip():
+        raise UsageError("--at is empty: give variable=VALUE pairs (e.g. theta_t=12deg,d_x1=150mm) or leave --at out")
     values: dict[str, float] = {}
     for item in (t.strip() for t in text.split(",")):
         if not item:
@@ -129,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = getattr(args, "scenario", None)
     active = active_stages(chain, args)
     chain.resolve_active(active)
-    at = parse_at(chain, args.at) if getattr(args, "at", None) else None
+    at = parse_at(chain, args.at) if getattr(args, "at", None) is not None else None  # "" is refused, not the workspace
     sigmas = getattr(args, "sigmas", None)
     if sigmas is not None and not (math.isfinite(sigmas) and sigmas > 0):
         raise UsageError(f"--sigmas must be a positive number, got {sigmas!r}")

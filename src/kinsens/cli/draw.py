@@ -15,8 +15,10 @@ __all__ = ["run", "parse_at"]
 def parse_at(chain: Chain, text: str | None) -> list[float]:
     """Joint values from ``var=VALUE,...`` (quantities; the others at mid-travel), SI."""
     q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
-    if not text:
+    if text is None:
         return q
+    if not text.strip():
+        raise UsageError("--at is empty: give var=VALUE pairs (e.g. theta_t=10deg) or leave --at out")
     seen = set()
     for item in text.split(","):
         if "=" not in item:
