@@ -372,3 +372,54 @@ def test_exit_status_1_when_a_row_is_not_certified(tmp_path, monkeypatch, capsys
         rows = list(csv.DictReader(fh))
     assert len(rows) == 24 and all(r["certified"] == "false" for r in rows)
     assert "NO" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------
+# issue 32: the limit is on the orderings the constraints allow, not on the stage count
+
+
+def _linear_spec(n: int, search: str = "") -> str:
+    axes = ["[1, 0, 0]", "[0, 1, 0]", "[0, 0, 1]"]
+    stages = "".join(
+        f'[[stages]]\nname = "s{i}"\njoint = "prismatic"\nvariable = "d{i}"\naxis = {axes[i % 3]}\n'
+        f'height = "{10 + i} mm"\nrange = ["0 mm", "10 mm"]\nrepeatability = "1 um"\n\n'
+        for i in range(n)
+    )
+    return f'name = "long"\n\n{stages}[scenarios]\nall = [{", ".join(f"{chr(34)}s{i}{chr(34)}" for i in range(n))}]\n' + search
+
+
+def test_ten_stages_with_eight_fixed_leave_two_orderings():
+    import time
+
+    fixed = ", ".join(f"s{i} = {i + 1}" for i in range(8))
+    t0 = time.perf_counter()
+    spec = parse_design(_linear_spec(10, f"[search]\nfixed = {{ {fixed} }}\n"), file="d.toml")
+    assert spec.count() == 2
+    assert [o[8:] for o in spec.orderings()] == [("s8", "s9"), ("s9", "s8")]
+    assert time.perf_counter() - t0 < 10
+
+
+@pytest.mark.parametrize(
+    "n, search, count",
+    [
+        (10, "", 3628800),
+        (11, "[search]\nfixed = { s0 = 1 }\n", 3628800),
+        (12, '[search]\nfixed = { s0 = 1, s1 = 2 }\nabove = [["s2", "s3"]]\n', 1814400),
+    ],
+)
+def test_too_many_orderings_one_line_with_the_count(tmp_path, capsys, n, search, count):
+    p = _write(tmp_path, _linear_spec(n, search))
+    assert main(["design", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "d.toml" in err, err
+    assert f"{count} orderings" in err and "at most 362880" in err, err
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["d.toml"]
+
+
+def test_constraint_counts_match_itertools_on_six_stages():
+    search = '[search]\nfixed = { s1 = 3 }\nabove = [["s0", "s4"], ["s5", "s0"]]\n'
+    spec = parse_design(_linear_spec(6, search), file="d.toml")
+    names = [f"s{i}" for i in range(6)]
+    expected = [o for o in itertools.permutations(names)
+                if o[2] == "s1" and o.index("s0") > o.index("s4") and o.index("s5") > o.index("s0")]
+    assert list(spec.orderings()) == expected and spec.count() == len(expected)

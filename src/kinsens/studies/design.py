@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import csv
 import io
-import itertools
 import json
 import math
 import re
@@ -51,6 +50,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from kinsens.core.errors import ChainError, UsageError
+from kinsens.studies.orderings import Orderings
 from kinsens.model.chain import (
     Chain,
     loads_toml,
@@ -84,8 +84,10 @@ _STAGE_KEYS = ("name", "joint", "variable", "axis", "height", "axis_height", "ra
 _STAGE_REQUIRED = ("name", "joint", "variable", "axis", "height", "range", "repeatability")
 _SEARCH_KEYS = ("fixed", "above")
 _TOOL_KEYS = ("origin", "rpy")
-#: At most this many stages (9! = 362,880 orderings).
-MAX_STAGES = 9
+#: At most this many orderings allowed by ``[search]`` (9!: every ordering of 9 stages).
+MAX_ORDERINGS = 362_880
+#: At most this many stages (the orderings are counted over sets of stages: 2**16 of them at most).
+MAX_STAGES = 16
 _SIMPLE = re.compile(r"\s*(?:[0-9.]+(?:[eE][+-]?[0-9]+)?\s*[A-Za-zµμ]*|[A-Za-z_][A-Za-z0-9_]*)\s*\Z")
 
 
@@ -165,28 +167,24 @@ class DesignSpec:
         """The stage called *name*."""
         return self.stages[self.names.index(name)]
 
+    def _allowed(self) -> Orderings:
+        names = self.names
+        fixed = [(names.index(n), p - 1) for n, p in self.fixed]
+        return Orderings(len(names), fixed, [(names.index(u), names.index(lo)) for u, lo in self.above])
+
     def orderings(self) -> Iterator[tuple[str, ...]]:
         """Every ordering allowed by ``[search]`` (names bottom to top), made one at a time.
 
-        Lexicographic in file order (``itertools.permutations`` filtered).
+        Lexicographic in file order (``itertools.permutations`` filtered, without
+        making the orderings the constraints exclude).
         """
         names = self.names
-        fixed = [(names.index(n), p - 1) for n, p in self.fixed]
-        above = [(names.index(u), names.index(lo)) for u, lo in self.above]
-        for perm in itertools.permutations(range(len(names))):
-            if fixed and any(perm[p] != i for i, p in fixed):
-                continue
-            if above:
-                pos = [0] * len(perm)
-                for k, i in enumerate(perm):
-                    pos[i] = k
-                if any(pos[u] <= pos[lo] for u, lo in above):
-                    continue
+        for perm in self._allowed():
             yield tuple(names[i] for i in perm)
 
     def count(self) -> int:
-        """Number of allowed orderings."""
-        return sum(1 for _ in self.orderings())
+        """Number of allowed orderings (exact, without listing them)."""
+        return self._allowed().count()
 
     def check_order(self, order: Sequence[str], where: str = "--write") -> tuple[str, ...]:
         """*order* as a tuple after checking it names every stage once and honours ``[search]``."""
@@ -462,7 +460,7 @@ class _Validator:
         if not stages_raw:
             raise self.fail("stages", "empty: at least one stage is needed")
         if len(stages_raw) > MAX_STAGES:
-            raise self.fail("stages", f"{len(stages_raw)} stages: at most {MAX_STAGES} ({math.factorial(MAX_STAGES)} orderings)")
+            raise self.fail("stages", f"{len(stages_raw)} stages: at most {MAX_STAGES}")
         names: list[str] = []
         for i, st in enumerate(stages_raw):
             at = f"stages[{i}]"
@@ -547,8 +545,15 @@ class _Validator:
         fixed, above = self.search(data.get("search", {}), names)
         spec = DesignSpec(self.file, name, desc, tuple(stages), tuple(scen), fixed, above, raw, parameters=dict(chain.parameters))
         object.__setattr__(spec, "_tool", tool_xyz)
-        if next(spec.orderings(), None) is None:
+        count = spec.count()  # the limit is on what the constraints allow, not on the stage count
+        if count == 0:
             raise self.fail("search", "the constraints are contradictory: no ordering satisfies them all")
+        if count > MAX_ORDERINGS:
+            raise self.fail(
+                "search" if fixed or above else "stages",
+                f"{count} orderings of {len(names)} stages allowed by [search]: at most {MAX_ORDERINGS} "
+                "(fix positions or add above pairs in [search])",
+            )
         return spec
 
     def search(self, value: Any, names: list[str]) -> tuple[tuple[tuple[str, int], ...], tuple[tuple[str, str], ...]]:
