@@ -5,7 +5,7 @@ product of 4 x 4 transforms written from the documented conventions, with the
 error transform inserted where the documentation puts it, and differentiated
 by complex steps (exact to rounding: no finite-difference tolerances).
 
-The conventions (README, "Chain files"; ``kinsens.model.stack``):
+The conventions (docs/model.md):
 
 * stack stage i: ``F_i = F_{i-1} Trans(origin_i) RPY(rpy_i) Motion(axis_i, q_i)``,
   ``RPY(r, p, y) = Rz(y) Ry(p) Rx(r)``, the axis normalized, ``Motion`` the

@@ -7,8 +7,8 @@ import argparse
 import sympy
 
 from kinsens.cli.chainfile import dh_chain_toml, placement
-from kinsens.core.errors import ChainError, UsageError
-from kinsens.core.fileio import write_atomic
+from kinsens.core.errors import ChainError
+from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, load_chain, parse_chain
 from kinsens.model.dh import DHTable, StackError, dh_table, pose_difference
 
@@ -52,8 +52,8 @@ def _configurations(chain: Chain, count: int = 5) -> list[list[float]]:
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens dh CHAIN [--convention standard|modified] [--out FILE.toml]``."""
-    if args.out is not None and not str(args.out).endswith(".toml"):
-        raise UsageError(f"--out must name a .toml file, got {args.out!r}")
+    if args.out is not None:
+        check_output_path(args.out, (".toml",), what="--out")  # before any work; x.TOML is a .toml file
     chain = load_chain(args.chain)
     try:
         table = dh_table(chain, args.convention)

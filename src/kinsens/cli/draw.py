@@ -15,8 +15,10 @@ __all__ = ["run", "parse_at"]
 def parse_at(chain: Chain, text: str | None) -> list[float]:
     """Joint values from ``var=VALUE,...`` (quantities; the others at mid-travel), SI."""
     q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
-    if not text:
+    if text is None:
         return q
+    if not text.strip():
+        raise UsageError("--at is empty: give var=VALUE pairs (e.g. theta_t=10deg) or leave --at out")
     seen = set()
     for item in text.split(","):
         if "=" not in item:
@@ -41,7 +43,7 @@ def parse_at(chain: Chain, text: str | None) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     """``kinsens draw CHAIN [--at var=VALUE,...] --out FILE.png|svg|pdf``."""
-    out = check_figure_path(args.out)
+    out = check_figure_path(args.out, "--out")
     chain = load_chain(args.chain)
     q = parse_at(chain, args.at)
     path = save_figure(draw_chain(chain, q), out)
