@@ -238,13 +238,13 @@ def test_an_axis_stays_exact():
     import sympy
 
     chain = parse_chain(_stack_with_axis('["1", 0, 1.0]'), "s.toml")
-    frame = chain.stage_frames[0] if chain.stage_frames else None
-    assert frame is not None
-    for matrix in (frame, chain.base_transform, chain.tool_transform):
+    for matrix in (chain.base_transform, chain.tool_transform, *(st.placement for st in chain.stages)):
         assert not sympy.Matrix(matrix).atoms(sympy.Float), matrix
     for st in chain.stages:
-        for e in (st.a, st.alpha, st.d, st.theta):
+        for e in (*st.axis, st.motion):
             assert not sympy.sympify(e).atoms(sympy.Float), e
+    half = sympy.sqrt(2) / 2
+    assert any(st.axis == (half, 0, half) for st in chain.stages)  # (1, 0, 1.0) normalized exactly
 
 
 def test_a_tiny_axis_is_below_the_smallest_accepted_norm():
