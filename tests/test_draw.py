@@ -12,7 +12,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from kinsens.cli import main
 from kinsens.model.chain import load_chain, parse_chain
 from kinsens.plots import chain_pose, draw_chain
-from kinsens.plots_frames import stage_bodies
+from kinsens.plots.frames import stage_bodies
 
 EXAMPLE = Path(__file__).parent.parent / "examples" / "xyz_tilt_rot.toml"
 

@@ -127,6 +127,7 @@ def test_cache_dir_default(monkeypatch):
 
 def test_write_atomic_leaves_no_temporaries(tmp_path, monkeypatch):
     target = tmp_path / "sub" / "m.py"
+    target.parent.mkdir()  # kinsens creates no output folder
     codegen.write_atomic(target, "x = 1\n")
     assert target.read_text() == "x = 1\n"
 

@@ -21,7 +21,7 @@ Main entry points
 * :func:`reproduce_chart` -- the paper's figures beside the computed ones.
 * :func:`plot_budget` -- the error-budget bar chart of ``kinsens budget --plot``.
 * :func:`draw_chain` / :func:`chain_pose` -- the drawing of ``kinsens draw``
-  (in :mod:`kinsens.plots_frames`, re-exported here).
+  (in :mod:`kinsens.plots.frames`, re-exported here).
 * :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
 """
 
@@ -46,7 +46,7 @@ from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
-from kinsens.plots_frames import ChainPose, chain_pose, draw_chain
+from kinsens.plots.frames import ChainPose, chain_pose, draw_chain
 
 if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.worstcase.search import WorstCase
@@ -1173,7 +1173,7 @@ save_png = save_figure
 
 
 # ---------------------------------------------------------------------------
-# drawing a chain (kinsens draw): in kinsens.plots_frames, re-exported here
+# drawing a chain (kinsens draw): in kinsens.plots.frames, re-exported here
 
 #: Output formats of :func:`save_figure` (the :data:`FIGURE_SUFFIXES` without their dots).
 FIGURE_FORMATS = tuple(s.lstrip(".") for s in FIGURE_SUFFIXES)
