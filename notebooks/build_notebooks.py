@@ -48,6 +48,7 @@ import sympy
 from IPython.display import Markdown, Math, display
 import kinsens
 from kinsens import load_chain, derive
+from kinsens.model.chain import load_dh_rows
 print("kinsens", kinsens.__version__)
 '''
 
@@ -70,17 +71,19 @@ Eqs. 1-4, then changes the chain and regenerates its numeric kernel.
 chain = load_chain("PPPP-Rt-Rz")
 
 def dh_table(chain):
+    # the rows as the chain file writes them (kinsens computes with the one form these are read into)
+    convention, rows = load_dh_rows(chain)
     lines = ["| # | stage | joint | variable | a | α | d | θ | travel | repeatability |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for i, s in enumerate(chain.stages, 1):
+    for i, (s, row) in enumerate(zip(chain.stages, rows), 1):
         lo, hi = s.range
         if s.joint == "prismatic":
             travel, rep = f"{lo*1e3:g} to {hi*1e3:g} mm", f"{s.repeatability*1e6:g} µm"
         else:
             travel, rep = f"{math.degrees(lo):g} to {math.degrees(hi):g} deg", f"{s.repeatability*1e6:g} µrad"
-        cells = [f"${sympy.latex(getattr(s, k))}$" for k in ("a", "alpha", "d", "theta")]
+        cells = [f"${sympy.latex(e)}$" for e in row]
         lines.append(f"| {i} | {s.name} | {s.joint} | ${sympy.latex(s.symbol)}$ | " + " | ".join(cells) + f" | {travel} | {rep} |")
     params = ", ".join(f"{k} = {v*100:g} cm" for k, v in chain.parameters.items())
-    return "\n".join(lines) + f"\n\nParameters: {params}. Convention: {chain.convention} D-H."
+    return "\n".join(lines) + f"\n\nParameters: {params}. Convention: {convention} D-H."
 
 display(Markdown(dh_table(chain)))
 '''),

@@ -731,7 +731,8 @@ class _Validator:
                 raise self.fail(*problem)
             stages, tool = self.read_rows(stages, rows, convention, tool)
         scenarios = self.scenarios(data.get("scenarios", {}), [s.name for s in stages])
-        problem = numeric_problem(stages, parameters)
+        # D-H rows were checked entry by entry above (their messages name the D-H keys)
+        problem = None if rows else numeric_problem(stages, parameters)
         if problem:
             raise self.fail(*problem)
         for where, matrix in (("base", base), ("tool", tool)):
@@ -1264,6 +1265,9 @@ def _finite_over(expr: sympy.Expr, variable: str, lo: float, hi: float) -> bool:
 
 
 def _finite_real(value: sympy.Expr) -> float | None:
+    if isinstance(value, sympy.Rational):  # exact: finite and real (most entries; no evalf needed)
+        number = float(value)
+        return number if math.isfinite(number) else None
     try:
         z = complex(value.evalf(20))
     except (TypeError, ValueError, ZeroDivisionError, OverflowError):
