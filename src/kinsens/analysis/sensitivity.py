@@ -86,13 +86,15 @@ TOL = 1e-12
 _CHUNK_ELEMENTS = 1 << 20
 # configurations per block of sigma_from_jacobian (the column reductions are per block)
 _CONFIG_CHUNK = 1 << 15
+# configurations per call of a fused kernel by sigma (its (chunk, 2) output is 1 MiB)
+_FUSED_CHUNK = 1 << 16
 
 
 # ---------------------------------------------------------------------------
 # chain level
 
 
-def configurations(chain: Chain, Q: Any) -> np.ndarray:
+def configurations(chain: Chain, Q: Any, *, finite: bool = True) -> np.ndarray:
     """Configurations as a float array in stage order.
 
     Parameters
@@ -102,6 +104,9 @@ def configurations(chain: Chain, Q: Any) -> np.ndarray:
         Joint values in SI (metres, radians) in stage order, or a mapping
         variable name -> value (scalar or array of shape (N,)) naming every
         variable of the chain.
+    finite : bool, default True
+        Refuse NaN and infinities here; False leaves that to the kernel the
+        array is passed to (a mapping's values are always checked here).
 
     Returns
     -------
@@ -129,7 +134,7 @@ def configurations(chain: Chain, Q: Any) -> np.ndarray:
                 raise
             raise UsageError(f"configuration of chain {chain.name}: the variables' arrays do not broadcast together") from None
         return np.stack(cols, axis=-1)
-    arr = real_array(Q, f"configurations Q of chain {chain.name}")
+    arr = real_array(Q, f"configurations Q of chain {chain.name}", finite=finite)
     if arr.ndim not in (1, 2) or arr.shape[-1] != chain.n:
         raise UsageError(f"configurations of chain {chain.name} must have shape (N, {chain.n}) or ({chain.n},), got {arr.shape}")
     return arr
@@ -186,19 +191,43 @@ def sigma(
                              f"({', '.join(chain.stage_names)}), a scenario, or None for every stage")
     rho = np.asarray(chain.rho(active), dtype=float)
     values = _parameters(chain, params)
-    arr = configurations(chain, Q)
+    # the kernel's methods refuse NaN and infinities in Q (once, chunk by chunk): not here too
+    arr = configurations(chain, Q, finite=False)
     single = arr.ndim == 1
     Q2 = np.atleast_2d(arr)
     kernel = kernels.load(chain)
     enumerated = getattr(kernel, "SIGMA_ENUMERATED", None)
     fused = getattr(kernel, "sigma", None)
     if fused is not None and enumerated is not None and int(enumerated) <= FUSED_MAX:
-        out = np.asarray(fused(Q2, rho, values), dtype=float).reshape(Q2.shape[0], 2)
-    else:
-        out = sigma_from_jacobian(kernel.jacobian(Q2, values), rho)
+        if single:
+            out = fused(Q2, rho, values)
+            return float(out[0, 0]), float(out[0, 1])
+        return _fused_columns(fused, Q2, rho, values)
+    out = sigma_from_jacobian(kernel.jacobian(Q2, values), rho)
     if single:
         return float(out[0, 0]), float(out[0, 1])
     return out[:, 0].copy(), out[:, 1].copy()
+
+
+def _fused_columns(fused: Any, Q: np.ndarray, rho: np.ndarray, values: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """sigma_r and sigma_p of a fused kernel as two arrays, through one (chunk, 2) buffer.
+
+    The kernel writes rows (sigma_r, sigma_p); copying the columns of a buffer
+    that stays in cache costs less than writing an (N, 2) array and copying
+    its columns out of memory (two passes over N pairs, page faults included).
+    """
+    N = Q.shape[0]
+    if N <= _FUSED_CHUNK:
+        out = fused(Q, rho, values)
+        return out[:, 0].copy(), out[:, 1].copy()
+    sr, sp = np.empty(N), np.empty(N)
+    buf = np.empty((_FUSED_CHUNK, 2))
+    for start in range(0, N, _FUSED_CHUNK):
+        stop = min(start + _FUSED_CHUNK, N)
+        part = fused(Q[start:stop], rho, values, buf[: stop - start])
+        sr[start:stop] = part[:, 0]
+        sp[start:stop] = part[:, 1]
+    return sr, sp
 
 
 # ---------------------------------------------------------------------------

@@ -271,6 +271,7 @@ class Kernel:
         self.STRUCTURE_HASH: str = module.STRUCTURE_HASH
         self.KERNEL_HASH: str = module.KERNEL_HASH
         self.SIGMA_ENUMERATED: int = module.SIGMA_ENUMERATED
+        self._what = f"configurations Q of chain {chain.name}"  # formatted once, not per call
         defaults = dict(chain.parameters)
         self._defaults: dict[str, Any] | None = None if defaults == dict(module.PARAMETERS) else defaults
 
@@ -293,7 +294,7 @@ class Kernel:
         return values
 
     def _q(self, Q: Any) -> np.ndarray:
-        return real_array(Q, f"configurations Q of chain {self.chain.name}")
+        return real_array(Q, self._what)
 
     def position(self, Q: Any, params: Mapping[str, Any] | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """End-effector position, (N, 3) or (3,), metres, D-H frame 0."""

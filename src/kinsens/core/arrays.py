@@ -32,7 +32,7 @@ _KINDS = {
 }
 
 
-def real_array(value: Any, what: str) -> np.ndarray:
+def real_array(value: Any, what: str, *, finite: bool = True) -> np.ndarray:
     """*value* as a float64 array, refusing anything that is not real finite numbers.
 
     Parameters
@@ -41,6 +41,9 @@ def real_array(value: Any, what: str) -> np.ndarray:
         Numbers (int or float dtype).
     what : str
         How the argument is named in the message (``"Q"``, ``"rho"``).
+    finite : bool, default True
+        Check that every entry is finite; False leaves that to a later
+        ``real_array`` of the same values (a kernel's, chunk by chunk).
 
     Returns
     -------
@@ -61,10 +64,30 @@ def real_array(value: Any, what: str) -> np.ndarray:
     if kind not in "iuf":
         raise UsageError(f"{what} must hold real numbers (int or float), got {_KINDS.get(kind, arr.dtype.name)} (dtype {arr.dtype})")
     out = arr.astype(np.float64, copy=False)
-    if not np.all(np.isfinite(out)):
+    if finite and not _all_finite(out):
         bad = "NaN" if np.isnan(out).any() else "an infinity"
         raise UsageError(f"{what} must hold finite numbers, got {bad}")
     return out
+
+
+#: Arrays of at most this many entries are checked entry by entry in Python: for one
+#: configuration that takes a tenth of the time of numpy's ``isfinite`` and ``all`` calls.
+_SMALL = 64
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    """Whether every entry of the float64 array *arr* is finite.
+
+    A large array is summed first: the sum is finite only when every entry is
+    (a NaN or an infinity makes it NaN or infinite), and it reads the array once
+    without a temporary of its size.  A sum that is not finite (an entry that is
+    not, or finite entries whose sum overflows) falls back to the entrywise test.
+    """
+    if arr.size <= _SMALL:
+        return all(map(math.isfinite, arr.ravel().tolist()))
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.add.reduce(arr, axis=None))
+    return math.isfinite(total) or bool(np.isfinite(arr).all())
 
 
 def real_number(value: Any, what: str, *, positive: bool = False) -> float:
