@@ -382,7 +382,8 @@ def test_generate_builtins_into_out_dir(tmp_path, capsys):
 def test_blocks_cover_the_batch(name, monkeypatch):
     chain = load_chain(name)
     m = kernels.load_module(chain)
-    Q = random_configs(chain, 2 * m._BLOCK + 3, np.random.default_rng(4))
+    # functions evaluate blocks of up to 16 _BLOCK configurations (sigma's)
+    Q = random_configs(chain, 2 * 16 * m._BLOCK + 3, np.random.default_rng(4))
     rho = np.array(chain.rho(None))
     whole = [m.position(Q), m.rotation(Q), m.jacobian(Q), m.sigma(Q, rho)]
     monkeypatch.setattr(m, "_BLOCK", 7)

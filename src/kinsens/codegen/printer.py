@@ -8,6 +8,14 @@ never edited afterwards (no string replacement, no regular expressions):
   needs ``import numpy`` and nothing else;
 * ``Abs`` prints as ``numpy.absolute`` (not the built-in ``abs``, which a chain
   variable could shadow);
+* a product with a negative coefficient and a geometry parameter among its
+  factors negates the parameter: ``x*(-l2)``, not ``-x*l2``, which negates the
+  array first; a product ``-x*s`` with another scalar ``s`` computed once per
+  call (a half-width, a temporary of parameters) prints as ``x*(-s)``, the
+  factors in their order (exact: a minus passes through every rounded product);
+* a sum whose first term prints with a leading minus and whose second does
+  not prints those two exchanged: ``1 - x*y``, not ``-x*y + 1``, which negates
+  ``x`` first (exact: ``(-a) b = -(a b)`` and the first addition commutes);
 * negative integer powers print as a division (``1/x**2``) instead of sympy's
   default float power ``x**(-2.0)``;
 * :class:`CopySign1` (``+1`` or ``-1`` by the sign bit of its argument) prints
@@ -27,11 +35,12 @@ from typing import Any
 
 import sympy
 from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.precedence import PRECEDENCE, precedence
 
 __all__ = ["KernelPrinter", "CopySign1", "PRINTER_SETTINGS", "PRINTER_VERSION", "print_expr"]
 
 #: Bump when the printing rules below change (part of the source hash).
-PRINTER_VERSION = 2
+PRINTER_VERSION = 3
 
 #: Settings the kernel printer runs with (part of the source hash).
 PRINTER_SETTINGS: dict[str, Any] = {
@@ -63,13 +72,44 @@ class KernelPrinter(NumPyPrinter):
 
     printmethod = "_kinsens_kernel"
 
-    def __init__(self, settings: dict[str, Any] | None = None, scalars: frozenset[str] = frozenset()):
+    def __init__(
+        self,
+        settings: dict[str, Any] | None = None,
+        scalars: frozenset[str] = frozenset(),
+        once: frozenset[str] = frozenset(),
+    ):
         merged = dict(PRINTER_SETTINGS)
         if settings:
             merged.update(settings)
         super().__init__(settings=merged)
+        self._given = dict(settings or {})
         #: Names bound to scalars in the generated code (geometry parameters), not arrays.
         self.scalars = frozenset(scalars)
+        #: Other names bound to scalars: values computed once per call (half-widths, temporaries
+        #: of parameters); a minus is moved onto them in place (see _print_Mul).
+        self.once = frozenset(once)
+
+    def with_once(self, names: Any) -> KernelPrinter:
+        """This printer with *names* added to :attr:`once`."""
+        return KernelPrinter(self._given, scalars=self.scalars, once=self.once | frozenset(names))
+
+    def _print_Add(self, expr: sympy.Add, order: str | None = None) -> str:
+        # sympy's StrPrinter._print_Add, each term printed once, with one change: Python evaluates
+        # -x*y + 1 as ((-x)*y) + 1, one pass over an array more than 1 - x*y, so a leading term
+        # with a minus and a second one without are exchanged (exact: (-a) b = -(a b) and
+        # a + b = b + a in floating point; the later additions see the same values in the same order)
+        terms = self._as_ordered_terms(expr, order=order)
+        printed = [self._print(term) for term in terms]
+        negative = [t.startswith("-") and not term.is_Add for term, t in zip(terms, printed)]
+        if len(terms) > 1 and negative[0] and not negative[1]:
+            terms[:2], printed[:2], negative[:2] = terms[1::-1], printed[1::-1], negative[1::-1]
+        prec = precedence(expr)
+        parts: list[str] = []
+        for term, text, minus in zip(terms, printed, negative):
+            sign, text = ("-", text[1:]) if minus else ("+", text)
+            parts += [sign, f"({text})" if precedence(term) < prec or term.is_Add else text]
+        sign = parts.pop(0)
+        return ("" if sign == "+" else sign) + " ".join(parts)
 
     def _print_Mul(self, expr: sympy.Mul) -> str:
         # -x*l2 would negate the array x, then multiply: x*(-l2) negates the scalar instead,
@@ -84,6 +124,17 @@ class KernelPrinter(NumPyPrinter):
                     name = self._print(f)
                     scalar = f"-{name}" if coeff == -1 else f"{self._print(coeff)}*{name}"
                     return "*".join([*others, f"({scalar})"])
+        if coeff == -1 and self.once:
+            # -x*s is evaluated as (-x)*s: x*(-s) gives the same product with the minus on the
+            # scalar s, the factors in the same order (a minus passes exactly through every
+            # rounded product), so only where sympy prints the plain factors in that order
+            factors = rest.as_ordered_factors()
+            if all(f.is_Symbol or (f.is_Function and not f.is_Pow) for f in factors):
+                texts = [self.parenthesize(f, PRECEDENCE["Mul"]) for f in factors]
+                k = next((i for i, f in enumerate(factors) if f.is_Symbol and f.name in self.once), 0)
+                if k > 0 and super()._print_Mul(expr) == "-" + "*".join(texts):
+                    texts[k] = f"(-{texts[k]})"
+                    return "*".join(texts)
         return super()._print_Mul(expr)
 
     def _print_Symbol(self, expr: sympy.Symbol) -> str:

@@ -81,7 +81,7 @@ __all__ = [
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
-CODEGEN_VERSION = 3
+CODEGEN_VERSION = 4
 #: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
 TEMPLATES = ("header.py.j2", "kernel.py.j2", "kernel_composed.py.j2", "_helpers.py.j2", "_macros.py.j2")
 #: Names a chain may not use because the generated code needs them.
@@ -332,6 +332,25 @@ def _half_angle(exprs: list[sympy.Expr], variables: frozenset[sympy.Symbol]) -> 
     return [e.xreplace(mapping) for e in exprs]
 
 
+#: Most output entries per configuration times a function's block factor (see _block_factor).
+BLOCK_ENTRIES = 256
+
+
+def _block_factor(entries: int) -> int:
+    """Blocks of ``_BLOCK`` configurations (1024) a function evaluates at once: a power of two up to 8.
+
+    The largest with ``entries * factor <= BLOCK_ENTRIES``, i.e. a block of the
+    output of at most 2 MiB: the 6 x 6 Jacobian is evaluated 4096
+    configurations at a time (about 20 % less time than 1024 at a time, whose
+    numpy calls on short arrays cost more than their arithmetic), a 6 x 36
+    error Jacobian 1024 at a time (longer blocks no longer fit in cache).
+    """
+    factor = 1
+    while factor < 8 and 2 * factor * entries <= BLOCK_ENTRIES:
+        factor *= 2
+    return factor
+
+
 def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sympy.Expr]]) -> dict[str, Any]:
     """One cse pass over the outputs of one function, printed.
 
@@ -342,13 +361,17 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
     exprs = _half_angle([sympy.sympify(e) for _, e in outputs], frozenset(chain.symbols))
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_x"), order="canonical")
     varying: set[sympy.Basic] = set(chain.symbols)
+    for sym, value in temps:
+        if value.free_symbols & varying:
+            varying.add(sym)
+    # the temporaries evaluated once per call are scalars in the block code (see KernelPrinter.once)
+    printer = printer.with_once(sym.name for sym, _ in temps if sym not in varying)
     fixed_temps, block_temps = [], []
     free: set[sympy.Basic] = set()
     for sym, value in temps:
         free |= value.free_symbols
         printed = (printer.doprint(sym), printer.doprint(value))
-        if value.free_symbols & varying:
-            varying.add(sym)
+        if sym in varying:
             block_temps.append(printed)
         else:
             fixed_temps.append(printed)
@@ -368,6 +391,7 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
         "fixed_entries": fixed_entries,
         "block_entries": block_entries,
         "all_varying": len(block_entries) == len(outputs),
+        "blocks": _block_factor(len(outputs)),
         "entries": {index: printer.doprint(e) for (index, _), e in zip(outputs, reduced)},
     }
 
@@ -424,7 +448,8 @@ def _common(chain: Chain, simplify: bool) -> dict[str, Any]:
 
 def _closed_context(chain: Chain, model: Model, simplify: bool) -> dict[str, Any]:
     """Context of the closed-form module: one cse pass per function over its closed-form entries."""
-    printer = KernelPrinter(scalars=frozenset(chain.parameters))
+    # the half-widths of sigma are scalars computed once per call
+    printer = KernelPrinter(scalars=frozenset(chain.parameters), once=frozenset(s.name for s in rho_symbols(chain)))
     n = chain.n
     assert model.position is not None and model.rotation is not None
     position = [(f"{i}", model.position[i, 0]) for i in range(3)]
