@@ -60,14 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
     from kinsens.cli import _options as opt
 
     chain_help = "built-in chain name (PPPP-Rt-Rz, PPPP-Rz-Rt, PPP-Rz-P-Rt; any letter case) or path to a .toml chain file"
-    json_help = "print one JSON document instead of text (default: text; units: README, 'JSON output')"
+    json_help = "print one JSON document instead of text (default: text; units: docs/cli.md, 'JSON output')"
 
     p = sub.add_parser("derive", help="closed-form d, R, J_v, J_w of a chain")
     p.add_argument("chain", metavar="CHAIN", help=chain_help)
     fmt = p.add_mutually_exclusive_group()
     fmt.add_argument("--latex", action="store_true", help="LaTeX output: one align* environment, trigonometric terms collected (default: text)")
     fmt.add_argument("--json", action="store_true", help="JSON output, expressions as sympy strings (default: text)")
-    p.add_argument("--base", action="store_true", help="express in the base frame (base_rotation applied; default: D-H frame 0)")
+    p.add_argument("--base", action="store_true", help="express in the base frame (base_rotation applied; default: the model frame, D-H frame 0 of a D-H chain)")
 
     p = sub.add_parser("check-paper", help="compare the PPPP-Rt-Rz derivation with the paper's Eqs. 1-4")
     p.add_argument("--json", action="store_true", help=json_help)
@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_units(p, "the figure", json_keys=False)
 
     p = sub.add_parser("batch", help="run a batch file of sensitivity cases")
-    p.add_argument("file", metavar="FILE", help="the batch file (TOML; README, 'Batch files')")
+    p.add_argument("file", metavar="FILE", help="the batch file (TOML; docs/cli.md, 'kinsens batch')")
     p.add_argument("--out", metavar="PATH", default=None, help="output: .csv or .json (default: FILE's stem + .csv beside FILE)")
     p.add_argument("--workers", metavar="N", type=_integer, default=1, help="local worker processes (default 1: this process)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler (extra 'dask'; default: local)")
@@ -205,7 +205,7 @@ def _non_negative_number(text: str) -> float:
 
 def _design_command(sub: argparse._SubParsersAction) -> None:
     """``design``: every ordering of a set of stages, ranked by certified worst case."""
-    p = sub.add_parser("design", help="rank every ordering of a set of stages by certified worst case (README, 'Design search')")
+    p = sub.add_parser("design", help="rank every ordering of a set of stages by certified worst case (docs/cli.md, 'kinsens design')")
     p.add_argument("spec", metavar="SPEC.toml", help="the design file (stages as bought, [tool], [scenarios], [search])")
     p.add_argument("--scenario", metavar="NAME", action="append", default=None,
                    help="a scenario to evaluate; repeat for several (default: every scenario of SPEC, in file order)")

@@ -6,7 +6,7 @@ every name that reaches generated source has been checked here to be a plain
 identifier, every expression parsed by :mod:`kinsens.model.expr`, every quantity
 converted to SI by :mod:`kinsens.model.units`.
 
-The file format is documented in the README ("Chain files").
+The file format is documented in docs/chain-files.md; the one form it is read into in docs/model.md.
 """
 
 from __future__ import annotations

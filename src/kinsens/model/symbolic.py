@@ -408,6 +408,7 @@ def error_jacobian(model: Model, simplify: bool = True) -> sympy.ImmutableMatrix
 @lru_cache(maxsize=64)
 def _error_jacobian_cached(model: Model, simplify: bool) -> sympy.ImmutableMatrix:
     chain = model.chain
+    model.require_closed("the symbolic error Jacobian")  # one line: composed chains have their kernels' instead
     if len(model.stage_frames) != chain.n:
         raise ValueError("the model has no stage frames (derive it with kinsens.model.symbolic.derive)")
     position = sympy.Matrix(model.position)
