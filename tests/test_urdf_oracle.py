@@ -195,8 +195,9 @@ def test_kernel_equals_pinocchio_at_random_configurations(case, tmp_path, capsys
 @pytest.mark.parametrize("case", PARAMS)
 def test_imported_arm_derives_and_its_kernel_loads(case, tmp_path, capsys):
     chain = load_chain(_import(tmp_path, case, capsys))
-    model = derive(chain)
-    assert model.chain == chain
+    # unsimplified, as the kernels derive it (trigsimp of a 7-joint arm takes tens of seconds; exact either way)
+    model = derive(chain, simplify=False)
+    assert model.chain == chain and len(model.stage_frames) == chain.n
     kernel = kernels.load(chain)
     assert kernel.VARIABLES == tuple(chain.variables) and kernel.n == chain.n
     q = np.array([(lo + hi) / 2 for lo, hi in chain.ranges])
