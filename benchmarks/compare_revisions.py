@@ -273,6 +273,7 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds per tree (after one warm-up round)")
     ap.add_argument("--only", default=None, help="comma-separated groups: " + ", ".join(GROUPS))
     ap.add_argument("--keep-going", action="store_true", help="report a group that fails in one tree instead of stopping")
+    ap.add_argument("--results", action="store_true", help="also write the table into benchmarks/RESULTS.md")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -293,6 +294,7 @@ def main() -> int:
     print(f"new: {ROOT} at {new_commit[:12]}{' with uncommitted changes' if dirty else ''}")
     print(load_note())
 
+    load_start = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="kinsens-compare-"))
     old_tree = tmp / "old"
     trees = {"old": old_tree, "new": ROOT}
@@ -332,6 +334,8 @@ def main() -> int:
     print()
     print(f"{'benchmark (CPU time, median of ' + str(args.rounds) + ' rounds)':{width}s} {'old':>10s} {'new':>10s} {'new/old':>8s}")
     slower = []
+    table = [f"| benchmark (CPU time, median of {args.rounds} rounds) | old {old_commit[:7]} | new {new_commit[:7]} | new/old |",
+             "|---|---|---|---|"]
     for name in names:
         o, n = times["old"].get(name), times["new"].get(name)
         mo = statistics.median(o) if o else None
@@ -343,12 +347,22 @@ def main() -> int:
             slower.append(name)
         print(f"{name:{width}s} {_fmt(mo) if mo else '-':>10s} {_fmt(mn) if mn else '-':>10s} "
               f"{f'{ratio:.2f}' if ratio else '-':>8s}{flag}")
+        table.append(f"| {name} | {_fmt(mo) if mo else '-'} | {_fmt(mn) if mn else '-'} | "
+                     f"{f'{ratio:.2f}' if ratio else '-'}{' (over the goal)' if flag else ''} |")
     print()
     print(f"goal: none more than {100 * (GOAL - 1):.0f} % slower: "
           + ("met" if not slower else f"NOT met by {len(slower)}: {'; '.join(slower)}"))
     if failed:
         print(f"failed (not measured): {', '.join(failed)}")
     print(load_note())
+    if args.results:
+        from results import write_section
+
+        verdict = f"goal, none more than {100 * (GOAL - 1):.0f} % slower: " + (
+            "met" if not slower else f"not met by {len(slower)}: {'; '.join(slower)}")
+        path = write_section("compare_revisions", "Old against new, one run", table, load_start,
+                             notes=[verdict] + ([f"failed (not measured): {', '.join(failed)}"] if failed else []))
+        print(f"wrote {path}")
     return 0
 
 
