@@ -488,13 +488,15 @@ def pose_difference(first: Any, second: Any, configurations: Sequence[Sequence[f
         for chain in (first, second):
             env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
             env.update({st.symbol: sympy.Rational(repr(float(v))) for st, v in zip(chain.stages, q)})
+            def value(m: Any) -> sympy.Matrix:  # each factor at the values first: no symbolic product
+                return sympy.Matrix(m).xreplace(env).evalf(30)
+
             t = sympy.eye(4)
             t[:3, :3] = sympy.Matrix([[sympy.nsimplify(x) for x in row] for row in chain.base_rotation])
-            t = t * sympy.Matrix(chain.base_transform)
+            t = value(t * sympy.Matrix(chain.base_transform))
             for st in chain.stages:
-                t = t * sympy.Matrix(st.placement) * joint_transform(st.joint, st.axis, st.motion)
-            t = t * sympy.Matrix(chain.tool_transform)
-            poses.append(sympy.Matrix(t.xreplace(env)).evalf(30))
+                t = t * value(st.placement) * value(joint_transform(st.joint, st.axis, st.motion))
+            poses.append(t * value(chain.tool_transform))
         worst = max(worst, max(abs(float(x)) for x in (poses[0] - poses[1])))
     return worst
 
