@@ -79,6 +79,23 @@ class _GramBounder:
         #: per float value at a point (:meth:`point_value`): measured 6-19x cheaper than the interval
         #: point on the suite's arms (40 and 400 points), counted at a quarter
         self.value_unit = self.point_unit // 4 + 1
+        #: per sign vector, a proven bound of ``|F_s - F_s of the searched entries|`` (near identities,
+        #: :meth:`set_slack`); None: the searched entries are the exact ones
+        self.slack: np.ndarray | None = None
+
+    def set_slack(self, pair_slack: np.ndarray) -> None:
+        """Take per Gram pair a proven bound of ``|M_p - f_p|`` over the travels (the exact entry
+        against the searched one, :func:`~kinsens.analysis.worstcase.gram.near_slack`): every
+        upper bound of ``F_s`` then adds ``sum_p |coef_sp| slack_p`` and every lower one subtracts it."""
+        s = np.asarray(pair_slack, dtype=float) @ self.ca
+        # (sums of P products of non-negative doubles: within (P + 1) ulps; inf stays inf)
+        self.slack = _up(s * (1.0 + (self.P + 2) * 2.0 * _U) + 1e-300)
+
+    def _widen(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``[lo - slack, hi + slack]`` per sign vector (the last axis): enclosures of the exact F_s."""
+        if self.slack is None:
+            return lo, hi
+        return _down(lo - self.slack), _up(hi + self.slack)
 
     def _combine(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclosure of ``coef @ w`` for ``w`` in ``[lo, hi]`` (..., P) -> (..., nS)."""
@@ -108,7 +125,7 @@ class _GramBounder:
         if self.k == 0:
             X = []
         ((lo, hi),) = self._gram(self.prep.point_program, X, n)
-        flo, fhi = self._combine(lo, hi)
+        flo, fhi = self._widen(*self._combine(lo, hi))
         return flo.max(axis=1), fhi.max(axis=1)
 
     def point_value(self, C: np.ndarray) -> np.ndarray:
@@ -144,12 +161,15 @@ class _GramBounder:
         X = [Interval(lo[:, j], hi[:, j]) for j in range(self.k)]
         blocks = self._gram(self.prep.box_program, X, n)
         (glo, ghi) = blocks[0]
-        _, fb_hi = self._combine(glo, ghi)
+        _, fb_hi = self._widen(*self._combine(glo, ghi))
         # the centres by the point program (the Gram entries alone); the second-order bound's
         # gradients at the centres are evaluated below, for the boxes that need them
         Xc = [Interval.point(c[:, j]) for j in range(self.k)]
         ((clo, chi),) = self._gram(self.prep.point_program, Xc, n)
-        fc_lo, fc_hi = self._combine(clo, chi)
+        # (with near identities the centre's F_s is widened by the slack, so the mean-value and
+        # second-order forms built on fc_hi bound the exact F_s; their derivative terms bound the
+        # searched entries' variation, which is all they need)
+        fc_lo, fc_hi = self._widen(*self._combine(clo, chi))
         score = np.empty((n, self.ns, self.k))
         mono = np.zeros((n, self.ns, self.k), dtype=np.int8)
         for j in range(self.k):
@@ -174,7 +194,10 @@ class _GramBounder:
             need &= ((hi - lo) <= POLYGON_MAX_WIDTH)[:, self.polygon_angles].all(axis=1)[:, None]
             bi, si = np.nonzero(need)
             if bi.size:
-                ub[bi, si] = np.minimum(ub[bi, si], self._polygon(lo, hi, bi, si))
+                poly = self._polygon(lo, hi, bi, si)
+                if self.slack is not None:
+                    poly = _up(poly + self.slack[si])
+                ub[bi, si] = np.minimum(ub[bi, si], poly)
                 self.extra_work += bi.size * self.pair_cost
                 polygon = need
         if getattr(self.prep, "hess_program", None) is not None and self.k:

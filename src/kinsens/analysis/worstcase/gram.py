@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import sympy
 
+from kinsens.analysis.worstcase import near
 from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import derive
@@ -93,6 +94,13 @@ class _Prep:
     #: its coefficients, (rows, 3**k), and per searched variable whether it is an angle
     polygon_tensor: np.ndarray | None = field(default=None, compare=False, repr=False)
     polygon_angles: tuple[bool, ...] = ()
+    #: near identities (:mod:`.near`): the kept columns' entries (3 per active column) in the
+    #: variables near_vars, the bounds of each column's split-off entries, and per pair the slack
+    #: that does not depend on the travels (dropped Gram monomials, twice, and merge residuals)
+    near_program: IntervalProgram | None = field(default=None, compare=False, repr=False)
+    near_vars: tuple[str, ...] = ()
+    near_errors: tuple[tuple[float, float, float], ...] = ()
+    near_pairs: tuple[float, ...] = ()
 
     def stage_of(self, column: int) -> int:
         """The stage candidate column *column* belongs to."""
@@ -138,6 +146,17 @@ def _expandable(arg: sympy.Expr) -> bool:
         if c.is_Rational and not c.is_Integer and (abs(c.p) > MAX_TRIG_MULTIPLE or c.q > MAX_TRIG_MULTIPLE):
             return False
     return True
+
+
+def _count_exceeds(exprs: Iterable[sympy.Expr], factor: float, limit: float) -> bool:
+    """Whether ``sum(count_ops(e)) * factor > limit``, counted until it does (count_ops is slow on
+    long entries)."""
+    total = 0
+    for e in exprs:
+        total += sympy.count_ops(e)
+        if total * factor > limit:
+            return True
+    return False
 
 
 def _expanded_terms(e: sympy.Basic, cap: int) -> int:
@@ -458,7 +477,8 @@ def _prepare_uncached(
 
     if m > MAX_ENUMERATED:
         return numeric("first-order"), time.perf_counter() <= deadline
-    if sum(sympy.count_ops(e) for e in entries) > _gram_cap(entries):
+    if not near.has_long_rationals(entries) and sum(sympy.count_ops(e) for e in entries) > _gram_cap(entries):
+        # (columns with decimal constants are measured by _structure_gram, in monomials once cleaned)
         # large expressions: the Gram matrix and its derivatives are formed in interval arithmetic
         # from the columns and their derivatives (no symbolic expansion, looser in flat directions)
         return numeric("gram-numeric"), time.perf_counter() <= deadline
@@ -467,7 +487,7 @@ def _prepare_uncached(
     struct = _structure_gram(chain, which, moving, block, deadline, column_stages, tag)
     if struct is None:
         return numeric("gram-numeric"), time.perf_counter() <= deadline
-    sgram, ssym, smerge = struct
+    sgram, ssym, smerge, snear = struct
     gram = []
     for a, b in pairs:
         g = sgram.get((cols[a], cols[b]))
@@ -498,21 +518,66 @@ def _prepare_uncached(
     k = len(searched)
     # a second derivative is about as large as a first one (the estimate runs 5-10 % high on the
     # suite's arms): skip Hessians estimated past the cap before forming them (they would be dropped)
-    if k >= 3 and sum(sympy.count_ops(d) for d in derivs) * (k + 1) / 2 > 1.1 * MAX_HESSIAN_OPS:
+    if k >= 3 and _count_exceeds(derivs, (k + 1) / 2, 1.1 * MAX_HESSIAN_OPS):
         k = 0
     if k >= 3 and time.perf_counter() <= deadline:
         hp = tuple((j, l) for j in range(k) for l in range(j, k))
         hess = [_trig_diff(derivs[j * len(gram) + p], syms[searched[l]]) for j, l in hp for p in range(len(gram))]
         if sum(sympy.count_ops(h) for h in hess) <= MAX_HESSIAN_OPS:
             hess_program, hess_pairs = _compile_nested(hess, searched, chain, syms, deadline), hp
-    polygon = _polygon_form(gram, entries, searched, merged, chain, syms, deadline)
+    slack: dict[str, Any] = {}
+    polygon_columns = entries
+    if snear is not None:
+        # what the near identities split off (:mod:`.near`): the kept columns (their enclosure over
+        # the travels enters the slack) and the numbers that do not depend on the travels
+        ng, residuals = snear
+        kept = [[e.xreplace(subs).xreplace(dropped) for e in ng.columns[i]] for i in cols]
+        polygon_columns = [e for c in kept for e in c]
+        applied = [(u, w) for u, ws in merged.items() for w, _ in ws]
+        per_pair = []
+        for a, b in pairs:
+            gk = (cols[a], cols[b])
+            per_pair.append(2.0 * ng.dropped[gk] + sum(residuals[uw][gk] for uw in applied))
+        kvars = sorted({str(x) for e in polygon_columns for x in e.free_symbols})
+        slack = {"near_program": compile_intervals(polygon_columns, kvars), "near_vars": tuple(kvars),
+                 "near_errors": tuple(ng.column_errors[i] for i in cols),
+                 # (a sum of a few non-negative doubles: rounded up by a relative 1e-15, some 4 ulps)
+                 "near_pairs": tuple(float(np.nextafter(x * (1 + 1e-15), np.inf)) if x else 0.0 for x in per_pair)}
+    polygon = _polygon_form(gram, polygon_columns, searched, merged, chain, syms, deadline)
     prep = _Prep(which, cols, column_deps, searched, idx, "gram" if searched else "constant", pairs, box, point, (),
                  tuple(symmetries), (), hess_program, hess_pairs,
                  tuple((chain.variables.index(v), tuple((chain.variables.index(w), sg) for w, sg in ws)) for v, ws in merged.items()),
-                 **extra, convex=_convex_flags(entries, searched, syms, merged), **polygon)
+                 **extra, convex=_convex_flags(entries, searched, syms, merged), **polygon, **slack)
     # (a step past the deadline was skipped or cut short: such a preparation is not cached, so a
     # later call with more time gets the whole one, whatever the earlier calls' clocks did)
     return prep, time.perf_counter() <= deadline
+
+
+def near_slack(prep: _Prep, chain: Chain, box: np.ndarray) -> np.ndarray | None:
+    """Per pair of *prep*, a proven bound of ``|M_ij - f_ij|`` over the travels *box* (n, 2): the
+    exact Gram entry against the searched one (:mod:`.near`); None when nothing was split off.
+
+    ``M_ij = a_i.a_j + a_i.r_j + r_i.a_j + r_i.r_j`` with ``|r_i[k]| <= e_ik`` and
+    ``|a_i[k]| <= A_ik`` (the kept entries enclosed over the box), so the column part is at
+    most ``sum_k A_ik e_jk + e_ik A_jk + e_ik e_jk``; the Gram entries' dropped monomials and
+    the merge residuals are bounded by numbers (``near_pairs``).
+    """
+    if prep.near_program is None:
+        return None
+    m = len(prep.cols)
+    X = [Interval(np.array([box[chain.variables.index(v), 0]]), np.array([box[chain.variables.index(v), 1]]))
+         for v in prep.near_vars]
+    with np.errstate(all="ignore"):
+        out = prep.near_program(*X, shape=(1,))
+    A = np.array([max(abs(float(o.lo[0])), abs(float(o.hi[0]))) for o in out]).reshape(m, 3)
+    A = np.where(np.isnan(A), np.inf, A)
+    e = np.array(prep.near_errors, dtype=float).reshape(m, 3)
+    res = np.empty(len(prep.pairs))
+    for p, (a, b) in enumerate(prep.pairs):
+        col = float((A[a] * e[b] + e[a] * A[b] + e[a] * e[b]).sum())
+        # (nine products and sums of non-negative doubles, and one more sum: within 12 ulps)
+        res[p] = float(np.nextafter((col + prep.near_pairs[p]) * (1 + 16 * 2.0**-53), np.inf)) if col or prep.near_pairs[p] else 0.0
+    return res
 
 
 @lru_cache(maxsize=None)
@@ -869,21 +934,36 @@ def _structure_gram(
     low = min(column_stages[i] if column_stages else i for i in scols)
     dropped = {chain.stages[i].symbol: _fixed_value(*chain.stages[i].range) for i in _rigid_stages(chain, low)}
     columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}
-    if (len(scols) > MAX_ENUMERATED
-            or sum(sympy.count_ops(e) for c in columns.values() for e in c) > _gram_cap(e for c in columns.values() for e in c)):
-        _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
-        return None
-    gram: dict[tuple[int, int], sympy.Expr | None] = {}
-    for a in range(len(scols)):
-        for b in range(a, len(scols)):
-            if time.perf_counter() > deadline:
-                return None
-            i, j = scols[a], scols[b]
-            g = (columns[i].T * columns[j])[0, 0]
-            try:
-                gram[(i, j)] = None if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS else _canonical(g)
-            except _TooLarge:
-                gram[(i, j)] = None
+    flat = [e for c in columns.values() for e in c]
+    # constants held as 40-digit decimals (URDF angles, oblique rotations): the near identities'
+    # path, where residues of 1e-40 (orthogonality) or of the file's digits (nearly parallel axes)
+    # are split off with their bounds (:mod:`.near`); exact constants keep the path below
+    ng = None
+    if len(scols) <= MAX_ENUMERATED and near.has_long_rationals(flat):
+        ng = near.near_gram({i: tuple(columns[i]) for i in scols}, _expandable)
+        if ng is not None and not ng.changed:
+            ng = None
+    if ng is not None:
+        if ng.column_terms > _gram_cap(flat):
+            _GRAM_CACHE[key] = None  # (the cap in monomials of the kept columns)
+            return None
+        gram: dict[tuple[int, int], sympy.Expr | None] = dict(ng.gram)
+    else:
+        if (len(scols) > MAX_ENUMERATED
+                or sum(sympy.count_ops(e) for e in flat) > _gram_cap(flat)):
+            _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
+            return None
+        gram = {}
+        for a in range(len(scols)):
+            for b in range(a, len(scols)):
+                if time.perf_counter() > deadline:
+                    return None
+                i, j = scols[a], scols[b]
+                g = (columns[i].T * columns[j])[0, 0]
+                try:
+                    gram[(i, j)] = None if sympy.count_ops(g) > _SIMPLIFY_MAX_OPS else _canonical(g)
+                except _TooLarge:
+                    gram[(i, j)] = None
     pairs = tuple((a, b) for a in range(len(scols)) for b in range(a, len(scols)))
     entries = [gram[(scols[a], scols[b])] for a, b in pairs]
     memo: dict[str, tuple[bool, bool]] = {}
@@ -912,12 +992,24 @@ def _structure_gram(
             if (u, v) not in sums:
                 if time.perf_counter() > dl:
                     return 0
-                sums[(u, v)] = _sum_sign(ents, syms[u], syms[v])
+                if ng is None:
+                    sums[(u, v)] = _sum_sign(ents, syms[u], syms[v])
+                else:
+                    # nearly a sum or a difference: merged with the residual's bound (exact ones: 0)
+                    sums[(u, v)] = 0
+                    for sign in (1, -1):
+                        res = near.merge_residual(ng, syms[u], syms[v], sign)
+                        if res is not None:
+                            sums[(u, v)] = sign
+                            residuals[(u, v)] = res
+                            break
             return sums[(u, v)]
 
         return _merge_sums(vgram, searched, syms, chain, holds)
 
-    out = (gram, symmetry, merge)
+    #: (u, v) -> per global column pair, the bound of the merge's residual (near path)
+    residuals: dict[tuple[str, str], dict[tuple[int, int], float]] = {}
+    out = (gram, symmetry, merge, (ng, residuals) if ng is not None else None)
     _GRAM_CACHE[key] = out
     return out
 

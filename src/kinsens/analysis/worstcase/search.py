@@ -97,6 +97,7 @@ from kinsens.analysis.worstcase.gram import (
     _prepare,
     _reach_from,
     _reduce_range,
+    near_slack,
 )
 from kinsens.core.errors import KinsensError
 from kinsens.model.chain import Chain
@@ -819,6 +820,10 @@ def maximize_prepared(
             else _FirstOrderBounder(prep, rho, [])
         )
         sq = prep.method != "first-order"
+        # near identities: the exact Gram entries differ from the searched ones by a proven slack
+        pair_slack = near_slack(prep, chain, box)
+        if pair_slack is not None and isinstance(bounder, _GramBounder):
+            bounder.set_slack(pair_slack)
         if prep.method == "constant" or not prep.searched:
             lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
             lower, bound, boxes, work = float(lo_[0]), float(hi_[0]), 1, bounder.ns
