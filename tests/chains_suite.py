@@ -182,6 +182,40 @@ def gear(ratio: str, alpha: str = "pi/2", params: dict[str, str] | None = None) 
     return chain_from_rows("gear", rows, parameters=params)
 
 
+_NEAR_PARALLEL_STAGE = """
+[[stages]]
+name = "{name}"
+joint = "revolute"
+variable = "q_{name}"
+origin = [{origin}]
+rpy = [{rpy}]
+axis = ["0", "0", "1"]
+range = [{range}]
+repeatability = "{rho}"
+"""
+
+
+def near_parallel(tilt: str = "0", roll: bool = True) -> Chain:
+    """A desktop arm written as a URDF import writes one (a stack, every angle a decimal such as
+    ``1.5708``): a pan axis, three pitch axes parallel but for a roll of *tilt* rad on the elbow's,
+    and with *roll* a wrist roll, modelled on SO-101 (``tests/data/urdf/so101_new_calib.urdf``)."""
+    from kinsens.model.chain import parse_chain
+
+    stages = [
+        ("pan", '"0.03", "0", "0.06"', '"3.14159", "0", "-3.14159"', '"-1.9 rad", "1.9 rad"', "1e-05 rad"),
+        ("lift", '"-0.03", "-0.018", "-0.054"', '"1.5708", "-1.5708", "0"', '"-1.7 rad", "1.7 rad"', "1e-05 rad"),
+        ("elbow", '"-0.11", "-0.028", "0"', f'"{tilt}", "0", "1.5708"', '"-1.7 rad", "1.7 rad"', "2e-05 rad"),
+        ("wrist", '"-0.135", "0.005", "0"', '"0", "0", "-1.5708"', '"-1.65 rad", "1.65 rad"', "1e-05 rad"),
+    ]
+    if roll:
+        stages.append(("roll", '"0", "-0.061", "0.018"', '"1.5708", "0.05", "3.14159"', '"-2.7 rad", "2.8 rad"', "1e-05 rad"))
+    text = 'name = "near-parallel"\nconvention = "stack"\n'
+    for name, origin, rpy, rng, rho in stages:
+        text += _NEAR_PARALLEL_STAGE.format(name=name, origin=origin, rpy=rpy, range=rng, rho=rho)
+    text += '\n[tool]\norigin = ["-0.008", "0.002", "-0.098"]\n'
+    return parse_chain(text, f"<near-parallel {tilt}>")
+
+
 Builder = Callable[[], Chain]
 #: (label, builder, scenarios); a scenario None means every stage
 SUITE: list[tuple[str, Builder, list[Any]]] = [

@@ -203,3 +203,175 @@ def test_polynomials_read_term_by_term_equal_the_expanded_ones():
             assert P == ref and P.domain == ref.domain
         else:
             assert not P.domain.is_EX
+
+
+# ---------------------------------------------------------------------------
+# near identities (kinsens.analysis.worstcase.near): what is split off is bounded
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_ring_path_reduces_to_the_canonical_form(seed):
+    # read node by node into the ring and reduced there: the canonical form of _canonical, exactly
+    from kinsens.analysis.worstcase import near
+
+    e = random_poly(random.Random(seed))
+    rg = near.make_ring([e], G._expandable)
+    (p,) = near.to_ring(rg, [e])
+    assert sympy.expand(near.to_expr(rg, near.reduce(rg, p)) - G._canonical(e)) == 0
+
+
+def test_split_off_monomials_are_bounded_by_their_sum():
+    from fractions import Fraction
+
+    from kinsens.analysis.worstcase import near
+
+    rng = random.Random(5)
+    e = sum(sympy.Rational(rng.randint(-9, 9), 10 ** rng.randint(0, 14)) * sympy.Mul(*rng.choices(ATOMS[:6], k=3))
+            for _ in range(40)) + L * sympy.Rational(1, 10**15) * sympy.cos(x)
+    rg = near.make_ring([e], G._expandable)
+    (p,) = near.to_ring(rg, [e])
+    kept, total = near.split_small(rg, p, Fraction(1, 10**9))
+    gone = near.to_expr(rg, p - kept)
+    assert 0 < total <= Fraction(1, 10**9) and len(kept) < len(p)
+    # the monomial holding the parameter L is never split off, however small
+    assert L in near.to_expr(rg, kept).free_symbols and L not in gone.free_symbols
+    f = sympy.lambdify((x, y, z), gone, "numpy")
+    pts = np.random.default_rng(0).uniform(-4, 4, (200, 3))
+    assert np.all(np.abs(f(*pts.T)) <= float(total))
+    # long rationals rounded to 64 bits: the error is what the bound adds
+    c = sympy.Rational(10**45 + 7, 3 * 10**44)
+    r, err = near.round_long(rg, near.to_ring(rg, [c * sympy.cos(x)])[0])
+    assert 0 < err <= abs(Fraction(int(c.p), int(c.q))) * Fraction(1, 2**63)
+    assert max(int(a) for a in (abs(list(r.values())[0].numerator), list(r.values())[0].denominator)) < 2**70
+
+
+def _near_violations(chain, which, rng, slack=True, widths=(1e-9, 1e-3, 0.3), nbox=6, samples=5):
+    """Bounds of the near identities' path against F_s of the exact model: over boxes of the searched
+    variables, sampled configurations in the travels (a merged sum split at random among its
+    variables, the other variables anywhere) never exceed the box's bound, and the lower bound at a
+    centre never exceeds F_s at such configurations.  Returns (violations, the preparation)."""
+    import kinsens
+    from kinsens.analysis.worstcase.bounders import _GramBounder
+
+    rho_all = np.asarray(chain.rho(None), dtype=float)
+    prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
+    assert prep.method == "gram" and prep.near_program is not None
+    rho = rho_all[list(prep.cols)]
+    B = _GramBounder(prep, rho, [])
+    box = np.asarray(chain.ranges, dtype=float)
+    if slack:
+        B.set_slack(G.near_slack(prep, chain, box))
+    idx = list(prep.searched_idx)
+    merged = dict(prep.merged)
+    lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
+    for k, i in enumerate(idx):
+        for w, sg in merged.get(i, ()):
+            lo0[k] += min(sg * box[w, 0], sg * box[w, 1])
+            hi0[k] += max(sg * box[w, 0], sg * box[w, 1])
+
+    def configurations(X):
+        Q = box[:, 0] + rng.random((X.shape[0], chain.n)) * (box[:, 1] - box[:, 0])
+        for n, xv in enumerate(X):
+            for k, i in enumerate(idx):
+                terms = [(i, 1), *merged.get(i, ())]
+                spans = [sorted((sg * box[j, 0], sg * box[j, 1])) for j, sg in terms]
+                acc = 0.0
+                for t, ((j, sg), (a, b)) in enumerate(zip(terms, spans)):
+                    rest = spans[t + 1 :]
+                    if rest:
+                        lo_ = max(a, xv[k] - acc - sum(r[1] for r in rest))
+                        hi_ = min(b, xv[k] - acc - sum(r[0] for r in rest))
+                        c = lo_ + rng.random() * max(hi_ - lo_, 0.0)
+                    else:
+                        c = min(max(xv[k] - acc, a), b)
+                    Q[n, j] = sg * c
+                    acc += c
+        return Q
+
+    rows = slice(3, 6) if which == "r" else slice(0, 3)
+
+    def F(Q):
+        Jc = np.asarray(kinsens.jacobian(chain, Q))[:, rows, :][:, :, list(prep.cols)]
+        return (np.einsum("nim,sm->nsi", Jc, B.signs * rho) ** 2).sum(axis=2)  # (n, nS)
+
+    bad = 0
+    for width in widths:
+        c = lo0 + rng.random((nbox, len(idx))) * (hi0 - lo0)
+        lo, hi = np.maximum(c - width / 2, lo0), np.minimum(c + width / 2, hi0)
+        ub, low, cen, _ = B.boxes(lo, hi, np.ones((nbox, B.ns), dtype=bool), -np.inf)
+        for b in range(nbox):
+            Fs = F(configurations(lo[b] + rng.random((samples, len(idx))) * (hi[b] - lo[b])))
+            tol = 1e-12 * Fs.max()
+            bad += int((Fs > ub[b] + tol).sum())
+            Fc = F(configurations(np.repeat(cen[b][None, :], samples, axis=0))).max(axis=1)
+            bad += int((low[b] > Fc + tol).sum())
+    return bad, prep
+
+
+# looser tolerances than the engine's, so that what is split off is large enough to be seen:
+# columns' monomials (1e-4), Gram monomials (1e-4), a merge of three angles (residual 6e-3)
+NEAR_CASES = [("r", (4, 12, 10)), ("p", (4, 12, 10)), ("r", (12, 4, 10)), ("p", (12, 4, 10)), ("r", (12, 12, 2))]
+
+
+@pytest.fixture
+def near_tolerances(monkeypatch):
+    from fractions import Fraction
+
+    from kinsens.analysis.worstcase import near
+
+    def use(col, gram, merge):
+        monkeypatch.setattr(near, "COLUMN_RTOL", Fraction(1, 10**col))
+        monkeypatch.setattr(near, "GRAM_RTOL", Fraction(1, 10**gram))
+        monkeypatch.setattr(near, "MERGE_RTOL", Fraction(1, 10**merge))
+        monkeypatch.setattr(G, "_PREP_CACHE", {})
+        monkeypatch.setattr(G, "_GRAM_CACHE", {})
+
+    return use
+
+
+@pytest.mark.parametrize("which,tolerances", NEAR_CASES)
+def test_near_identities_slack_makes_the_bounds_hold_for_the_exact_model(near_tolerances, which, tolerances):
+    near_tolerances(*tolerances)
+    chain = cs.near_parallel("1e-3", roll=which == "r")
+    bad, prep = _near_violations(chain, which, np.random.default_rng(0))
+    assert bad == 0
+    if tolerances[2] == 2:
+        # the three pitch angles searched as one, 6e-3 apart from a function of their sum
+        assert prep.searched == ("q_lift",) and prep.merged == ((1, ((2, 1), (3, 1))),)
+        assert max(prep.near_pairs) > 1e-3
+
+
+@pytest.mark.parametrize("which,tolerances", NEAR_CASES)
+def test_without_its_slack_the_check_fails(near_tolerances, which, tolerances):
+    # the mutation check: the same bounder without the slack is caught on every case
+    near_tolerances(*tolerances)
+    chain = cs.near_parallel("1e-3", roll=which == "r")
+    bad, _ = _near_violations(chain, which, np.random.default_rng(0), slack=False)
+    assert bad > 0
+
+
+def test_near_identities_at_the_engines_tolerances():
+    # SO-101-like decimals: the pitch axes merge with a residual of rounding size, the slack
+    # is far below the certification tolerance, and the bounds hold
+    chain = cs.near_parallel("0")
+    bad, prep = _near_violations(chain, "r", np.random.default_rng(1))
+    assert bad == 0 and prep.searched == ("q_lift",) and len(prep.merged[0][1]) == 2
+    slack = G.near_slack(prep, chain, np.asarray(chain.ranges, dtype=float))
+    assert slack.max() <= 1e-11
+
+
+def test_harmonics_split_off_include_cancellations_the_monomials_hide():
+    # 1 - 2 (1 + eps) sin^2 is (1 + eps) cos(2x) - eps: its monomials are large, its constant
+    # harmonic tiny; dropped, with the bound eps, and what is kept equals the rest exactly
+    from fractions import Fraction
+
+    from kinsens.analysis.worstcase import near
+
+    eps = sympy.Rational(1, 10**20)
+    e = 1 - 2 * (1 + eps) * sympy.sin(x) ** 2 + sympy.Rational(3, 7) * sympy.sin(x) * sympy.cos(y)
+    rg = near.make_ring([e], G._expandable)
+    p = near.reduce(rg, near.to_ring(rg, [e])[0])
+    assert len(near.split_small(rg, p, Fraction(1, 10**12))[0]) == len(p)  # no monomial is small
+    kept, total = near.split_small_harmonics(rg, p, Fraction(1, 10**12))
+    assert total == Fraction(1, 10**20)
+    assert sympy.expand(near.to_expr(rg, kept) - e - eps) == 0

@@ -522,3 +522,46 @@ def test_a_preparation_cut_short_by_its_deadline_is_not_kept():
     worst_case(chain, None, budget=1e15, time_budget=0.3)
     b = maximize_index(chain, "p", None, budget=200_000)
     assert _strip(a) == _strip(b)
+
+
+def test_so101_nearly_parallel_axes_certify_with_the_default_budget(tmp_path, capsys):
+    """SO-101 as its URDF writes it: 40-digit decimals, three pitch axes parallel to 4e-15 rad. Its
+    sigma_r is searched in the one sum of the pitch angles, both indices certify in the default
+    budget, equal inputs give equal numbers, and samples never exceed the bounds."""
+    from kinsens.analysis.worstcase import gram
+    from kinsens.model.chain import load_chain
+
+    path = tmp_path / "so101.toml"
+    urdf = Path(__file__).resolve().parent / "data" / "urdf" / "so101_new_calib.urdf"
+    assert main(["import-urdf", str(urdf), "--tip", "gripper_frame_link", "--out", str(path)]) == 0
+    capsys.readouterr()
+    chain = load_chain(path)
+    runs = []
+    for _ in range(2):
+        gram._PREP_CACHE.clear()
+        gram._GRAM_CACHE.clear()
+        runs.append(worst_case(chain))
+    w = runs[0]
+    assert w.certified and w.stopped_by is None, (w.gap_r, w.gap_p)
+    assert w.r.method == w.p.method == "gram"
+    assert w.r.searched == ("q_shoulder_lift",) and len(w.p.searched) == 4
+    # the values the interval-formed Gram matrix found before, now with bounds that close on them
+    assert w.sigma_r == pytest.approx(3.6055543e-05, rel=1e-7) and w.sigma_p == pytest.approx(9.7776635e-06, rel=1e-7)
+    assert w.work < 0.2 * search.DEFAULT_WORK
+    assert _strip(runs[0].r) == _strip(runs[1].r) and _strip(runs[0].p) == _strip(runs[1].p)
+    lo = np.array([x[0] for x in chain.ranges])
+    hi = np.array([x[1] for x in chain.ranges])
+    Q = lo + np.random.default_rng(5).random((4000, chain.n)) * (hi - lo)
+    sr, sp = kinsens.sigma(chain, Q)
+    assert sr.max() <= w.bound_r and sp.max() <= w.bound_p
+    q = np.array([w.q_r[v] for v in chain.variables])
+    assert float(kinsens.sigma(chain, q)[0]) == pytest.approx(w.sigma_r, rel=1e-12)
+
+
+def test_a_slightly_tilted_axis_certifies_too():
+    # the elbow's axis 1e-5 rad off: no longer a sum to within the merge tolerance, searched as it is
+    chain = cs.near_parallel("1e-5")
+    r = maximize_index(chain, "r", None)
+    assert r.certified and r.searched == ("q_lift", "q_elbow"), (r.gap, r.searched)
+    p = maximize_index(cs.near_parallel("1e-5", roll=False), "p", None)
+    assert p.certified and len(p.searched) == 3, p.gap

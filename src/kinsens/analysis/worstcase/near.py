@@ -48,6 +48,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -245,6 +246,83 @@ def split_small(rg: Ring, p: PolyElement, budget: Fraction) -> tuple[PolyElement
     return rg.ring.from_dict({m: c for m, c in p.items() if m not in gone}), total
 
 
+@lru_cache(maxsize=None)
+def _harmonic_parts(a: int, b: int) -> tuple[tuple[tuple[int, int], Any], ...]:
+    """``cos^a sin^b`` of one angle as ``sum c_(h, kind) cos(h x) or sin(h x)`` (kind 0: cos, 1: sin):
+    the product-to-sum identities, exact (QQ).  The coefficients' absolute sum is at most 1."""
+    from kinsens.analysis.worstcase.gram import _harmonics
+
+    out = []
+    for h, C, S in _harmonics(a, b):
+        if C != 0:
+            out.append(((h, 0), QQ(int(C.p), int(C.q))))
+        if S != 0 and h != 0:
+            out.append(((h, 1), QQ(int(S.p), int(S.q))))
+    return tuple(out)
+
+
+def _harmonic_basis(rg: Ring, i: int, h: int, kind: int) -> PolyElement:
+    """``cos(h a_i)`` (kind 0) or ``sin(h a_i)`` (kind 1) in the ring (Chebyshev recurrences)."""
+    R = rg.ring
+    c, s = R.gens[i], R.gens[rg.n + i]
+    prev, cur = (R.one, c) if kind == 0 else (R.zero, s)
+    if h == 0:
+        return R.one if kind == 0 else R.zero
+    for _ in range(h - 1):
+        prev, cur = cur, 2 * c * cur - prev
+    return cur
+
+
+def split_small_harmonics(rg: Ring, p: PolyElement, budget: Fraction) -> tuple[PolyElement, Fraction]:
+    """*p* without its smallest trig-only harmonics, as many as sum to at most *budget* in absolute
+    coefficients, and that sum.
+
+    *p* is written in the basis of products of ``cos(h a_i)``, ``sin(h a_i)`` (exact product-to-sum
+    identities per monomial, every basis function at most 1 in magnitude); the smallest terms
+    whose monomials hold no displacement, parameter or square root are dropped, and the kept
+    polynomial is ``reduce(p - dropped)``, equal to *p* minus a function bounded by the sum.  A
+    cancellation the monomials hide (``c_1 cos^2 + c_2 sin^2`` with ``c_1 - c_2`` tiny: a tiny
+    ``cos 2a``) is dropped too, which the nested harmonic form would otherwise keep.
+    """
+    if budget <= 0 or not p:
+        return p, Fraction(0)
+    n = rg.n
+    H: dict[tuple[Any, ...], Any] = {}
+    for mon, c in p.items():
+        rest = mon[2 * n :]
+        if any(rest):
+            continue  # never dropped: not expanded
+        acc: list[tuple[tuple[Any, ...], Any]] = [((), c)]
+        for i in range(n):
+            parts = _harmonic_parts(mon[i], mon[n + i])
+            acc = [(key + (hk,), v * w) for key, v in acc for hk, w in parts]
+        for key, v in acc:
+            H[key] = H[key] + v if key in H else v
+    cand = sorted((abs(Fraction(int(v.numerator), int(v.denominator))), key) for key, v in H.items() if v)
+    total = Fraction(0)
+    drop: list[tuple[Any, ...]] = []
+    for v, key in cand:
+        if total + v > budget:
+            break
+        total += v
+        drop.append(key)
+    if not drop:
+        return p, Fraction(0)
+    R = rg.ring
+    basis: dict[tuple[int, int, int], PolyElement] = {}
+    dropped = R.zero
+    for key in drop:
+        term = R(H[key])
+        for i, (h, kind) in enumerate(key):
+            if h or kind:
+                b = basis.get((i, h, kind))
+                if b is None:
+                    b = basis[(i, h, kind)] = _harmonic_basis(rg, i, h, kind)
+                term = term * b
+        dropped = dropped + term
+    return reduce(rg, p - dropped), total
+
+
 #: Kept column coefficients with long rationals are rounded to this many significant bits (the
 #: rounding errors join the split-off part): their products then cost what short numbers do.
 ROUND_BITS = 64
@@ -314,10 +392,13 @@ class NearGram:
 
 
 def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any,
-              column_rtol: Fraction = COLUMN_RTOL, gram_rtol: Fraction = GRAM_RTOL) -> NearGram | None:
+              column_rtol: Fraction | None = None, gram_rtol: Fraction | None = None) -> NearGram | None:
     """Cleaned Gram entries of *columns* (index -> 3 exact entries), or None when they are not
     polynomials over their sines, cosines, square roots of integers and symbols (nested radicals,
-    negative powers: the exact path then)."""
+    negative powers: the exact path then).  The tolerances default to :data:`COLUMN_RTOL` and
+    :data:`GRAM_RTOL`."""
+    column_rtol = COLUMN_RTOL if column_rtol is None else column_rtol
+    gram_rtol = GRAM_RTOL if gram_rtol is None else gram_rtol
     idx = sorted(columns)
     flat = [e for i in idx for e in columns[i]]
     try:
@@ -349,7 +430,7 @@ def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any,
     for (i, j), g in list(red.items()):
         s = math.sqrt(float(diag.get(i, 0)) * float(diag.get(j, 0)))
         scale[(i, j)] = s
-        g2, d = split_small(rg, g, gram_rtol * Fraction(s))
+        g2, d = split_small_harmonics(rg, g, gram_rtol * Fraction(s))
         red[(i, j)] = g2
         dropped[(i, j)] = float_up(d)
         gram[(i, j)] = to_expr(rg, g2)
