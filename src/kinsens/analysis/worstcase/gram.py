@@ -940,7 +940,9 @@ def _structure_gram(
     # are split off with their bounds (:mod:`.near`); exact constants keep the path below
     ng = None
     if len(scols) <= MAX_ENUMERATED and near.has_long_rationals(flat):
-        ng = near.near_gram({i: tuple(columns[i]) for i in scols}, _expandable)
+        ng = near.near_gram({i: tuple(columns[i]) for i in scols}, _expandable, _expanded_terms, deadline=deadline)
+        if ng is None and time.perf_counter() > deadline:
+            return None  # (not cached: a later call with more time gets the whole preparation)
         if ng is not None and not ng.changed:
             ng = None
     if ng is not None:

@@ -45,6 +45,7 @@ variable, a parameter or a square root are never dropped, so every slack but
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -65,6 +66,9 @@ GRAM_RTOL = Fraction(1, 10**12)
 MERGE_RTOL = Fraction(1, 10**10)
 #: Most multiplications of column terms the ring forms per Gram entry.
 MAX_RING_PRODUCTS = 60_000
+#: Most terms the active columns may expand to (an upper bound estimated on their graph, before
+#: like terms are collected) for the ring to read them (SO-101's position columns: 6,231).
+MAX_RING_TERMS = 100_000
 #: A column coefficient with a numerator or denominator this large comes from a constant held
 #: as a 40-digit decimal (:func:`kinsens.model.transforms.simp`): the columns take this path.
 LONG_RATIONAL = 10**30
@@ -391,16 +395,24 @@ class NearGram:
         return any(any(e) for e in self.column_errors.values()) or any(self.dropped.values())
 
 
-def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any,
-              column_rtol: Fraction | None = None, gram_rtol: Fraction | None = None) -> NearGram | None:
+def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any, terms: Any = None,
+              column_rtol: Fraction | None = None, gram_rtol: Fraction | None = None,
+              deadline: float = math.inf) -> NearGram | None:
     """Cleaned Gram entries of *columns* (index -> 3 exact entries), or None when they are not
     polynomials over their sines, cosines, square roots of integers and symbols (nested radicals,
-    negative powers: the exact path then).  The tolerances default to :data:`COLUMN_RTOL` and
-    :data:`GRAM_RTOL`."""
+    negative powers: the exact path then), when *terms* (``(expr, cap) -> upper bound of its
+    expanded terms``) puts them past :data:`MAX_RING_TERMS`, or past *deadline*
+    (``time.perf_counter``).  The tolerances default to :data:`COLUMN_RTOL` and :data:`GRAM_RTOL`."""
     column_rtol = COLUMN_RTOL if column_rtol is None else column_rtol
     gram_rtol = GRAM_RTOL if gram_rtol is None else gram_rtol
     idx = sorted(columns)
     flat = [e for i in idx for e in columns[i]]
+    if terms is not None:
+        total = 0
+        for e in flat:
+            total += terms(e, MAX_RING_TERMS)
+            if total > MAX_RING_TERMS:
+                return None
     try:
         rg = make_ring(flat, expandable)
         polys = to_ring(rg, flat)
@@ -419,6 +431,8 @@ def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any,
     red: dict[tuple[int, int], PolyElement] = {}
     for a, i in enumerate(idx):
         for j in idx[a:]:
+            if time.perf_counter() > deadline:
+                return None
             if sum(len(kept[i][k]) * len(kept[j][k]) for k in range(3)) > MAX_RING_PRODUCTS:
                 gram[(i, j)] = None
                 continue
