@@ -22,7 +22,8 @@ ROWS_TEXT: dict[Any, tuple[list[dict[str, Any]], str]] = {}
 def chain_from_rows(name: str, rows: Sequence[dict[str, Any]], **kw: Any) -> Chain:
     """:func:`kinsens.model.chain.chain_from_rows`, recording the rows' text in :data:`ROWS_TEXT`."""
     chain = _from_rows(name, rows, **kw)
-    ROWS_TEXT[chain.structure_key()] = ([dict(r) for r in rows], kw.get("convention", "standard"))
+    if hasattr(chain, "structure_key"):  # benchmarks also load this file against earlier revisions
+        ROWS_TEXT[chain.structure_key()] = ([dict(r) for r in rows], kw.get("convention", "standard"))
     return chain
 
 REV_RHO = "10 urad"
