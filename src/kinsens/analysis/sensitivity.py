@@ -546,14 +546,22 @@ def _reduce(G: np.ndarray, tol: float) -> np.ndarray:
         na, nb = np.linalg.norm(a[rows], axis=1), np.linalg.norm(b[rows], axis=1)
         return bool(np.all(cross <= tol * na * nb))
 
+    # the probe test of every pair of the columns as given, at once (the same arithmetic as
+    # parallel(): a 64-column block took 0.2 s pair by pair, whatever its number of configurations)
+    probed = cols[keep][:, probe, :] if keep else np.zeros((0, 0, 3))
+    pn = np.linalg.norm(probed, axis=2)
+    candidate = np.zeros((len(keep), len(keep)), dtype=bool)
+    for i in range(len(keep)):
+        cross = np.linalg.norm(np.cross(probed[i][None, :, :], probed[i + 1 :]), axis=2)
+        candidate[i, i + 1 :] = np.all(cross <= tol * pn[i][None, :] * pn[i + 1 :], axis=1)
     merged: list[np.ndarray] = []
     used = set()
     for pos, a in enumerate(keep):
         if a in used:
             continue
-        ga = cols[a]
-        for b in keep[pos + 1 :]:
-            if b in used:
+        ga = original = cols[a]
+        for later, b in enumerate(keep[pos + 1 :], start=pos + 1):
+            if b in used or (ga is original and not candidate[pos, later]):
                 continue
             gb = cols[b]
             if parallel(ga, gb, probe) and parallel(ga, gb, slice(None)):
