@@ -1041,6 +1041,7 @@ def _multiaffine_tensor(exprs: Sequence[sympy.Expr], searched: Sequence[str], an
     return out
 
 
+@lru_cache(maxsize=4096)
 def _column_reach(chain: Chain, which: str, i: int) -> float:
     """A proven upper bound of ``max |J_i|`` over the travels from the link lengths (inf when it does not apply).
 
@@ -1082,6 +1083,22 @@ def _reach_from(chain: Chain, i: int) -> float:
     and, if prismatic, by its motion along a unit axis (rotations keep lengths):
     ``sum_{j >= i} (|t_j| + max |m_j|) + |t|``, ``t`` the origin of the ``[tool]`` transform.
     """
+    try:
+        reach = 0.0
+        for j in range(i, chain.n + 1):
+            for term in _reach_terms(chain, j):
+                reach += term
+        if not math.isfinite(reach):
+            return math.inf
+        return float(np.nextafter(reach * (1 + 1e-12), np.inf))
+    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
+        return math.inf
+
+
+@lru_cache(maxsize=4096)
+def _reach_terms(chain: Chain, j: int) -> tuple[float, ...]:
+    """The terms of stage *j* in :func:`_reach_from`, in order (``j = n``: the tool's); cached, since
+    every column's reach sums those above it (a 64-stage chain: 2,000 sympy evaluations otherwise)."""
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
 
     def length(column: Any) -> float:
@@ -1090,19 +1107,13 @@ def _reach_from(chain: Chain, i: int) -> float:
             return math.inf
         return float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in entries)) * (1 + 1e-15), np.inf))
 
-    try:
-        reach = 0.0
-        for j in range(i, chain.n):
-            sj = chain.stages[j]
-            reach += length(sympy.Matrix(sj.placement)[:3, 3])
-            if sj.joint == "prismatic":
-                reach += _max_abs_over_travel(sj.motion, sj, subs)
-        reach += length(sympy.Matrix(chain.tool_transform)[:3, 3])
-        if not math.isfinite(reach):
-            return math.inf
-        return float(np.nextafter(reach * (1 + 1e-12), np.inf))
-    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
-        return math.inf
+    if j == chain.n:
+        return (length(sympy.Matrix(chain.tool_transform)[:3, 3]),)
+    sj = chain.stages[j]
+    terms = [length(sympy.Matrix(sj.placement)[:3, 3])]
+    if sj.joint == "prismatic":
+        terms.append(_max_abs_over_travel(sj.motion, sj, subs))
+    return tuple(terms)
 
 
 _COLUMN_CACHE: dict[Any, _Prep] = {}
