@@ -16,6 +16,8 @@ the built-in chains and numerically on random ones.
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -28,6 +30,7 @@ from kinsens.model.transforms import rot_z, translation, vee, z_to_axis
 __all__ = [
     "Model",
     "StageTerms",
+    "OutOfTime",
     "derive",
     "stage_terms",
     "operation_count",
@@ -276,7 +279,20 @@ def _simplifiable(e: sympy.Expr) -> bool:
     return terms(e) <= cap
 
 
-def derive(chain: Chain, *, simplify: bool = True) -> Model:
+class OutOfTime(Exception):
+    """:func:`derive` did not finish the closed form before its deadline (nothing was cached)."""
+
+
+_LOCAL = threading.local()
+
+
+def _check_deadline() -> None:
+    deadline = getattr(_LOCAL, "deadline", None)
+    if deadline is not None and time.perf_counter() > deadline:
+        raise OutOfTime
+
+
+def derive(chain: Chain, *, simplify: bool = True, deadline: float | None = None) -> Model:
     """Derive position, orientation and Jacobian of *chain* symbolically.
 
     Parameters
@@ -296,8 +312,24 @@ def derive(chain: Chain, *, simplify: bool = True) -> Model:
         stage's frame), in real
         symbols named after the chain's variables and parameters.  Use
         :meth:`Model.in_base` to apply a ``base_rotation``.
+
+    Other Parameters
+    ----------------
+    deadline : float, optional
+        A :func:`time.perf_counter` value: the closed form is built stage by
+        stage (a 24-stage chain with right-angle twists takes seconds), and a
+        derivation not done by then raises :class:`OutOfTime` (a time-limited
+        caller goes without it).  What is returned, and cached, is the same
+        with or without a deadline.
     """
-    return _derive_cached(chain, simplify)
+    if deadline is None:
+        return _derive_cached(chain, simplify)
+    outer = getattr(_LOCAL, "deadline", None)
+    _LOCAL.deadline = deadline if outer is None else min(outer, deadline)
+    try:
+        return _derive_cached(chain, simplify)
+    finally:
+        _LOCAL.deadline = outer
 
 
 @lru_cache(maxsize=64)
@@ -330,6 +362,7 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
         t = t * a_i
         frames.append(sympy.ImmutableMatrix(t))
         _check_size(chain, len(prefixes) - 1, t)
+        _check_deadline()
         if stage.joint == "revolute":
             w_columns.append(before[:3, 2] * terms.rate)
         else:
@@ -347,6 +380,7 @@ def _closed_form(chain: Chain, simplify: bool, stages: tuple[StageTerms, ...]) -
         d_a = transforms[i].diff(stage.symbol)
         v_columns[i] = (prefixes[i] * (d_a * tail))[:3, 0]
         tail = transforms[i] * tail
+        _check_deadline()
     position = t[:3, 3].applyfunc(lambda e: _tidy(e, simplify))
     rotation = t[:3, :3].applyfunc(lambda e: _tidy(e, simplify))
     jacobian_v = sympy.Matrix.hstack(*v_columns).applyfunc(lambda e: _tidy(e, simplify))
