@@ -75,3 +75,70 @@ def test_general_twists_kept_composed_before_blowing_up():
     assert model.form == "composed" and model.position is None
     with pytest.raises(ChainError, match=f"would exceed {MAX_TRANSFORM_OPS} operations"):
         model.in_base()
+
+
+# ---------------------------------------------------------------------------
+# the time limit on the longest chains (issue: 64 joints from a URDF, --time-limit 20 took 52 s)
+
+
+def _urdf(n: int) -> bytes:
+    """A serial URDF of *n* joints (every fourth prismatic) with general (non right-angle) rpy offsets:
+    the closed form is refused after a few stages and the composed form is used."""
+    rng = np.random.default_rng(3)
+    links = "".join(f'<link name="l{i}"/>' for i in range(n + 1))
+    joints = []
+    for i in range(n):
+        kind = "prismatic" if i % 4 == 3 else "revolute"
+        xyz = " ".join(f"{v:.3f}" for v in rng.uniform(-0.05, 0.1, 3))
+        rpy = " ".join(f"{v:.3f}" for v in rng.uniform(-1.2, 1.2, 3))
+        limit = '<limit lower="0" upper="0.1"/>' if kind == "prismatic" else '<limit lower="-1" upper="1"/>'
+        joints.append(f'<joint name="j{i}" type="{kind}"><parent link="l{i}"/><child link="l{i + 1}"/>'
+                      f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="0 0 1"/>{limit}</joint>')
+    return f'<?xml version="1.0"?><robot name="long{n}">{links}{"".join(joints)}</robot>'.encode()
+
+
+def test_time_limit_holds_cold_on_a_64_joint_urdf_chain(tmp_path):
+    """``kinsens sigma CHAIN --time-limit T`` returns within 1.2 T + 0.5 s on the longest chain, cold.
+
+    Cold: a fresh kernel cache and a fresh interpreter (derivation, kernel generation, seeds, local
+    search all have to stop at the deadline).  The allowance on top of 1.2 T + 0.5 s is the start-up of
+    the interpreter and the imports of the command, measured here the same way (a command that does
+    nothing else), plus 0.3 s for the scheduling of two processes on a loaded 2-core runner.
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from kinsens.cli.import_urdf import urdf_to_toml
+
+    path = tmp_path / "long64.toml"
+    path.write_text(urdf_to_toml(_urdf(64), "l64", None, 1e-6, 1e-5, "long64.urdf"))
+    src = str(Path(kinsens.__file__).resolve().parent.parent)  # the kinsens under test, installed or not
+    env = dict(os.environ, KINSENS_CACHE=str(tmp_path / "cache"),
+               PYTHONPATH=os.pathsep.join(filter(None, [src, os.environ.get("PYTHONPATH")])))
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import kinsens.cli, kinsens.cli.sigma"], env=env, check=True, timeout=60)
+    startup = time.perf_counter() - t0
+    T = 3.0
+    limit = 1.2 * T + 0.5 + startup + 0.3
+    t0 = time.perf_counter()
+    try:
+        done = subprocess.run([sys.executable, "-m", "kinsens.cli", "sigma", str(path), "--time-limit", str(T), "--json"],
+                              env=env, capture_output=True, text=True, timeout=limit + 5)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"no answer after {limit + 5:.1f} s (the promise: {limit:.1f} s)")
+    elapsed = time.perf_counter() - t0
+    assert done.returncode == 1, done.stderr  # not certified
+    doc = json.loads(done.stdout)
+    assert elapsed <= limit, (elapsed, limit, startup)
+    assert doc["stopped_by"] == "time" and doc["certified"] is False
+    # a valid bound above an honest value at an in-range configuration
+    assert doc["bound_r_mdeg"] >= doc["sigma_r_mdeg"] > 0 and doc["bound_p_um"] >= doc["sigma_p_um"] > 0
+    chain = kinsens.load_chain(path)
+    for key in ("q_r", "q_p"):
+        for stage in chain.stages:
+            lo, hi = stage.range
+            assert lo <= doc[key][stage.variable] <= hi

@@ -201,9 +201,10 @@ def test_time_budget_gives_a_valid_bound_and_honest_flag():
     chain = load_chain("PPPP-Rz-Rt")
     r = maximize_index(chain, "p", "all-coarse", time_budget=0.0)
     # stopped before convergence: not certified, but the bound is still an upper bound
-    assert not r.certified
+    assert not r.certified and r.stopped_by == "time"
     assert r.gap > RTOL
-    G = grid(chain, r.searched, 121)
+    # (a derivation or preparation the limit cut leaves every variable searched: a coarser grid)
+    G = grid(chain, r.searched, min(121, int(20_000 ** (1 / max(len(r.searched), 1)))))
     _, sp = brute_sigma(chain, G, chain.resolve_active("all-coarse"))
     assert r.bound >= sp.max()
     assert r.value <= sp.max() * (1 + 1e-9) or r.value <= r.bound

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
@@ -13,7 +14,12 @@ from kinsens.cli import json_text
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens sigma CHAIN [--scenario NAME | --active a,b,...] [--set ...] [--repeatability ...] [--units ...] [--json]``."""
+    """``kinsens sigma CHAIN [--scenario NAME | --active a,b,...] [--set ...] [--repeatability ...] [--units ...] [--json]``.
+
+    ``--time-limit T`` counts from here: reading the chain (seconds for 64 stages) is part of it, so
+    the command returns within about 1.2 T + 0.5 s of its start (the interpreter's start-up aside).
+    """
+    start = time.perf_counter()
     chain = apply_overrides(load_chain(args.chain), args)
     units = chosen_units(args)
     L, A = units.length, units.angle
@@ -23,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "budget", None) is not None:
         kw["budget"] = args.budget
     if getattr(args, "time_limit", None) is not None:
-        kw["time_budget"] = args.time_limit
+        kw["time_budget"] = max(args.time_limit - (time.perf_counter() - start), 0.0)
     w = worst_case(chain, active, **kw)
     status = 0 if w.certified else 1
     if getattr(args, "json", False):

@@ -26,7 +26,7 @@ import sympy
 
 from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
-from kinsens.model.symbolic import derive
+from kinsens.model.symbolic import OutOfTime, derive
 
 __all__ = ["MAX_ENUMERATED", "trig_canonical"]
 
@@ -295,17 +295,20 @@ def _is_zero(e: sympy.Expr) -> bool:
     return False
 
 
-def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf) -> _Prep:
+def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf,
+             stop: float = math.inf) -> _Prep:
     """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form and values).
 
     The symbolic steps are capped by size; past *deadline* (``time.perf_counter``)
     the remaining symbolic work is skipped for the numeric path (not cached then).
+    Past *stop* even that is given up: :class:`~kinsens.model.symbolic.OutOfTime`
+    (the numeric path of a 16-stage chain takes seconds too).
     """
     key = (_structure_hash(chain), tuple(sorted((k, repr(v)) for k, v in chain.parameters.items())), which, moving)
     hit = _PREP_CACHE.get(key)
     if hit is not None:
         return hit
-    prep, complete = _prepare_uncached(chain, which, moving, deadline)
+    prep, complete = _prepare_uncached(chain, which, moving, deadline, stop=stop)
     if complete:
         _PREP_CACHE[key] = prep
     return prep
@@ -400,6 +403,7 @@ def _prepare_uncached(
     column_stages: tuple[int, ...] = (),
     tag: Any = None,
     labels: tuple[str, ...] = (),
+    stop: float = math.inf,
 ) -> tuple[_Prep, bool]:
     if block is None:
         # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
@@ -409,8 +413,8 @@ def _prepare_uncached(
     ncols = block.shape[1]
     stage_of = (lambda i: column_stages[i]) if column_stages else (lambda i: i)
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
-    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols)]
-    cols = tuple(i for i in range(ncols) if moving[i] and not all(_is_zero(e) for e in raw[i]))
+    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols) if _going(stop)]
+    cols = tuple(i for i in range(ncols) if _going(stop) and moving[i] and not all(_is_zero(e) for e in raw[i]))
     joint = {s.symbol: s.variable for s in chain.stages}
     syms = {v: s for s, v in joint.items()}
     col_free: set[sympy.Symbol] = set()
@@ -438,10 +442,11 @@ def _prepare_uncached(
     def numeric(method: str) -> _Prep:
         searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
-        derivs = [g for v in searched for g in _dag_diff(entries, syms[v])]
+        derivs = [g for v in searched if _going(stop) for g in _dag_diff(entries, syms[v])]
+        _going(stop)
         box = compile_intervals(entries + derivs, searched)
         point = compile_intervals(entries, searched)
-        convex = _convex_flags(entries, searched, syms)
+        convex = _convex_flags(entries, searched, syms, stop=stop)
         hess_program, hess_pairs = None, ()
         # the second-order bound of the first-order path: Hessians in the variables the boxes keep
         # open (the convex ones sit at the ends of their travels), for a few such variables
@@ -768,8 +773,15 @@ def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
     return True
 
 
+def _going(stop: float) -> bool:
+    """True, or :class:`~kinsens.model.symbolic.OutOfTime` past *stop* (``time.perf_counter``)."""
+    if time.perf_counter() > stop:
+        raise OutOfTime
+    return True
+
+
 def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: dict[str, sympy.Symbol],
-                  merged: Mapping[str, Any] | None = None) -> tuple[bool, ...]:
+                  merged: Mapping[str, Any] | None = None, stop: float = math.inf) -> tuple[bool, ...]:
     """Per searched variable, whether the index is convex in it.
 
     With every active column affine in a variable ``x`` (others fixed), each
@@ -779,10 +791,10 @@ def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: 
     give such variables (positions are affine in them, orientations do not
     depend on them).  A variable standing for a sum or difference is never flagged.
     """
-    if sum(sympy.count_ops(e) for e in entries) > MAX_AFFINE_OPS:
+    if sum(sympy.count_ops(e) for e in entries if _going(stop)) > MAX_AFFINE_OPS:
         return tuple(False for _ in searched)
     merged = merged or {}
-    return tuple(v not in merged and _affine_in(entries, syms[v]) for v in searched)
+    return tuple(_going(stop) and v not in merged and _affine_in(entries, syms[v]) for v in searched)
 
 
 def _surely_nonzero(e: sympy.Expr) -> bool:
