@@ -27,7 +27,7 @@ import sympy
 from kinsens.analysis.worstcase import near
 from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
-from kinsens.model.symbolic import derive
+from kinsens.model.symbolic import OutOfTime, derive
 
 __all__ = ["MAX_ENUMERATED", "trig_canonical"]
 
@@ -314,17 +314,20 @@ def _is_zero(e: sympy.Expr) -> bool:
     return False
 
 
-def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf) -> _Prep:
+def _prepare(chain: Chain, which: str, moving: tuple[bool, ...], deadline: float = math.inf,
+             stop: float = math.inf) -> _Prep:
     """Symbolic data of one index for the stages flagged *moving* (cached by kinematic form and values).
 
     The symbolic steps are capped by size; past *deadline* (``time.perf_counter``)
     the remaining symbolic work is skipped for the numeric path (not cached then).
+    Past *stop* even that is given up: :class:`~kinsens.model.symbolic.OutOfTime`
+    (the numeric path of a 16-stage chain takes seconds too).
     """
     key = (_structure_hash(chain), tuple(sorted((k, repr(v)) for k, v in chain.parameters.items())), which, moving)
     hit = _PREP_CACHE.get(key)
     if hit is not None:
         return hit
-    prep, complete = _prepare_uncached(chain, which, moving, deadline)
+    prep, complete = _prepare_uncached(chain, which, moving, deadline, stop=stop)
     if complete:
         _PREP_CACHE[key] = prep
     return prep
@@ -419,6 +422,7 @@ def _prepare_uncached(
     column_stages: tuple[int, ...] = (),
     tag: Any = None,
     labels: tuple[str, ...] = (),
+    stop: float = math.inf,
 ) -> tuple[_Prep, bool]:
     if block is None:
         # the unsimplified derivation is cheap (trigsimp is not); the Gram entries are canonicalized here
@@ -428,8 +432,8 @@ def _prepare_uncached(
     ncols = block.shape[1]
     stage_of = (lambda i: column_stages[i]) if column_stages else (lambda i: i)
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
-    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols)]
-    cols = tuple(i for i in range(ncols) if moving[i] and not all(_is_zero(e) for e in raw[i]))
+    raw = [[_rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols) if _going(stop)]
+    cols = tuple(i for i in range(ncols) if _going(stop) and moving[i] and not all(_is_zero(e) for e in raw[i]))
     joint = {s.symbol: s.variable for s in chain.stages}
     syms = {v: s for s, v in joint.items()}
     col_free: set[sympy.Symbol] = set()
@@ -457,10 +461,11 @@ def _prepare_uncached(
     def numeric(method: str) -> _Prep:
         searched = numeric_searched
         idx = tuple(chain.variables.index(v) for v in searched)
-        derivs = [g for v in searched for g in _dag_diff(entries, syms[v])]
+        derivs = [g for v in searched if _going(stop) for g in _dag_diff(entries, syms[v])]
+        _going(stop)
         box = compile_intervals(entries + derivs, searched)
         point = compile_intervals(entries, searched)
-        convex = _convex_flags(entries, searched, syms)
+        convex = _convex_flags(entries, searched, syms, stop=stop)
         hess_program, hess_pairs = None, ()
         # the second-order bound of the first-order path: Hessians in the variables the boxes keep
         # open (the convex ones sit at the ends of their travels), for a few such variables
@@ -833,8 +838,15 @@ def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
     return True
 
 
+def _going(stop: float) -> bool:
+    """True, or :class:`~kinsens.model.symbolic.OutOfTime` past *stop* (``time.perf_counter``)."""
+    if time.perf_counter() > stop:
+        raise OutOfTime
+    return True
+
+
 def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: dict[str, sympy.Symbol],
-                  merged: Mapping[str, Any] | None = None) -> tuple[bool, ...]:
+                  merged: Mapping[str, Any] | None = None, stop: float = math.inf) -> tuple[bool, ...]:
     """Per searched variable, whether the index is convex in it.
 
     With every active column affine in a variable ``x`` (others fixed), each
@@ -844,10 +856,10 @@ def _convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: 
     give such variables (positions are affine in them, orientations do not
     depend on them).  A variable standing for a sum or difference is never flagged.
     """
-    if sum(sympy.count_ops(e) for e in entries) > MAX_AFFINE_OPS:
+    if sum(sympy.count_ops(e) for e in entries if _going(stop)) > MAX_AFFINE_OPS:
         return tuple(False for _ in searched)
     merged = merged or {}
-    return tuple(v not in merged and _affine_in(entries, syms[v]) for v in searched)
+    return tuple(_going(stop) and v not in merged and _affine_in(entries, syms[v]) for v in searched)
 
 
 def _surely_nonzero(e: sympy.Expr) -> bool:
@@ -1135,6 +1147,7 @@ def _multiaffine_tensor(exprs: Sequence[sympy.Expr], searched: Sequence[str], an
     return out
 
 
+@lru_cache(maxsize=4096)
 def _column_reach(chain: Chain, which: str, i: int) -> float:
     """A proven upper bound of ``max |J_i|`` over the travels from the link lengths (inf when it does not apply).
 
@@ -1176,6 +1189,22 @@ def _reach_from(chain: Chain, i: int) -> float:
     and, if prismatic, by its motion along a unit axis (rotations keep lengths):
     ``sum_{j >= i} (|t_j| + max |m_j|) + |t|``, ``t`` the origin of the ``[tool]`` transform.
     """
+    try:
+        reach = 0.0
+        for j in range(i, chain.n + 1):
+            for term in _reach_terms(chain, j):
+                reach += term
+        if not math.isfinite(reach):
+            return math.inf
+        return float(np.nextafter(reach * (1 + 1e-12), np.inf))
+    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
+        return math.inf
+
+
+@lru_cache(maxsize=4096)
+def _reach_terms(chain: Chain, j: int) -> tuple[float, ...]:
+    """The terms of stage *j* in :func:`_reach_from`, in order (``j = n``: the tool's); cached, since
+    every column's reach sums those above it (a 64-stage chain: 2,000 sympy evaluations otherwise)."""
     subs = {sym: _exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
 
     def length(column: Any) -> float:
@@ -1184,19 +1213,13 @@ def _reach_from(chain: Chain, i: int) -> float:
             return math.inf
         return float(np.nextafter(math.sqrt(sum(float(e) ** 2 for e in entries)) * (1 + 1e-15), np.inf))
 
-    try:
-        reach = 0.0
-        for j in range(i, chain.n):
-            sj = chain.stages[j]
-            reach += length(sympy.Matrix(sj.placement)[:3, 3])
-            if sj.joint == "prismatic":
-                reach += _max_abs_over_travel(sj.motion, sj, subs)
-        reach += length(sympy.Matrix(chain.tool_transform)[:3, 3])
-        if not math.isfinite(reach):
-            return math.inf
-        return float(np.nextafter(reach * (1 + 1e-12), np.inf))
-    except (ValueError, TypeError, ZeroDivisionError, OverflowError):
-        return math.inf
+    if j == chain.n:
+        return (length(sympy.Matrix(chain.tool_transform)[:3, 3]),)
+    sj = chain.stages[j]
+    terms = [length(sympy.Matrix(sj.placement)[:3, 3])]
+    if sj.joint == "prismatic":
+        terms.append(_max_abs_over_travel(sj.motion, sj, subs))
+    return tuple(terms)
 
 
 _COLUMN_CACHE: dict[Any, _Prep] = {}
