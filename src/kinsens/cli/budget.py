@@ -80,9 +80,9 @@ def _index_json(ix: IndexBudget, unit: str, factor: float) -> dict[str, Any]:
 def error_pivots(chain: Chain, active: tuple[str, ...]) -> dict[str, list[float]]:
     """Per active stage with angular error components (rx ry rz), the pivot they turn about (m, in its frame)."""
     out = {}
+    env = chain.exact_values()
     for st in chain.stages:
         if st.name in active and any(k.startswith("r") for k, _ in st.errors):
-            env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
             out[st.name] = [float(sympy.sympify(c).xreplace(env)) for c in st.error_pivot]
     return out
 

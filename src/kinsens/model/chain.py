@@ -272,6 +272,10 @@ class Chain:
             return self.parameter_exact[name]
         return sympy.Rational(repr(float(self.parameters[name])))
 
+    def exact_values(self) -> dict[sympy.Symbol, sympy.Expr]:
+        """Every parameter's symbol -> its exact SI value (:meth:`exact_parameter`), for substitutions."""
+        return {symbol(k): self.exact_parameter(k) for k in self.parameters}
+
     # ---- lookups -------------------------------------------------------
     @property
     def n(self) -> int:

@@ -442,7 +442,7 @@ def dh_table(chain: Any, convention: str = "standard") -> DHTable:
         raise ValueError(f"unknown convention {convention!r}")
     links, tool = chain_links(chain)
     table = equivalent_dh(links, tool, convention, chain.stage_names)
-    env = {sympy.Symbol(k, real=True): sympy.Rational(repr(float(v))) for k, v in chain.parameters.items()}
+    env = chain.exact_values()
     for i, (row, st) in enumerate(zip(table.rows, chain.stages)):
         for key, value in zip(("a", "d"), (row[0], row[2])):
             at = value.xreplace(env).xreplace({st.symbol: 0})
@@ -486,7 +486,7 @@ def pose_difference(first: Any, second: Any, configurations: Sequence[Sequence[f
     for q in configurations:
         poses = []
         for chain in (first, second):
-            env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
+            env = chain.exact_values()
             env.update({st.symbol: sympy.Rational(repr(float(v))) for st, v in zip(chain.stages, q)})
             def value(m: Any) -> sympy.Matrix:  # each factor at the values first: no symbolic product
                 return sympy.Matrix(m).xreplace(env).evalf(30)

@@ -171,7 +171,7 @@ class StageTerms:
 
 def stage_terms(chain: Chain) -> tuple[StageTerms, ...]:
     """The structured form of *chain*: one :class:`StageTerms` per stage (exact, small)."""
-    env = {sympy.Symbol(k, real=True): sympy.Rational(repr(float(v))) for k, v in chain.parameters.items()}
+    env = chain.exact_values()
     out = []
     zero = sympy.Integer(0)
     for stage in chain.stages:

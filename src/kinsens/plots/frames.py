@@ -100,7 +100,7 @@ def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
     if q is None:
         q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
     q = [float(v) for v in q]
-    env = {sympy.Symbol(k, real=True): chain.exact_parameter(k) for k in chain.parameters}
+    env = chain.exact_values()
     env.update({s.symbol: sympy.Float(v, 30) for s, v in zip(chain.stages, q)})
 
     def num(m: sympy.Matrix) -> np.ndarray:
