@@ -170,3 +170,52 @@ def test_load_within_gives_up_at_the_deadline_and_generates_before_it(fresh):
     assert kernels.load_within(chain, t0 - 1.0) is k  # at hand: loaded whatever the deadline
     Q = np.array([[0.01, 0.3, 0.005]])
     np.testing.assert_array_equal(k.jacobian(Q), kernels.load(chain).jacobian(Q))
+
+
+EDGE_ANGLES = (0.0, 1e-300, 1e-9, np.pi / 2, np.pi - 1e-9, np.pi, -np.pi, 2 * np.pi, -3 * np.pi, 7.5)
+
+
+@pytest.mark.parametrize("name", ["PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt"])
+def test_closed_form_kernels_at_the_tangents_edges(name):
+    """Sines and cosines printed through tan(u / 2) hold where that tangent is 0, huge or infinite.
+
+    At u = pi the tangent is the largest finite float and at u = 2 pi it changes
+    sign.  The kernels must equal, at every pair of these angles:
+
+    * a product of 4x4 transforms evaluated with numpy's own sin and cos
+      (conftest.forward, read from the D-H rows' text; both sides carry rounding,
+      so 1e-15);
+    * the model's exact entries evaluated in 50-digit arithmetic and rounded, to
+      within 2e-16 (a cosine printed as 1 - 2 t^2 / (1 + t^2) or w - 1 is within
+      about one unit in the last place of 1; a lost digit would show here).
+    """
+    import mpmath
+    import sympy
+
+    from conftest import complex_step_jacobian, forward
+
+    chain = load_chain(name)
+    kernel = kernels.load(chain)
+    mid = np.array([(lo + hi) / 2 for lo, hi in chain.ranges])
+    angles = [i for i, s in enumerate(chain.stages) if s.joint == "revolute"]
+    configs = []
+    for u in EDGE_ANGLES:
+        for v in EDGE_ANGLES[::-1]:
+            q = mid.copy()
+            q[angles[0]], q[angles[1]] = u, v
+            configs.append(q)
+    Q = np.array(configs)
+    position, rotation, jacobian = kernel.position(Q), kernel.rotation(Q), kernel.jacobian(Q)
+    model = kinsens.derive(chain)
+    symbols = [*chain.symbols, *chain.parameter_symbols]
+    exact = sympy.lambdify(symbols, [model.position, model.rotation], "mpmath")
+    values = [mpmath.mpf(float(v)) for v in chain.parameters.values()]
+    with mpmath.workdps(50):
+        for q, p, r, j in zip(Q, position, rotation, jacobian):
+            t = forward(chain, q).real
+            assert np.abs(p - t[:3, 3]).max() <= 1e-15
+            assert np.abs(r - t[:3, :3]).max() <= 1e-15
+            assert np.abs(j - complex_step_jacobian(chain, q)).max() <= 1e-15
+            ep, er = exact(*[mpmath.mpf(x) for x in q], *values)
+            assert np.abs(p - np.array([float(x) for x in ep]).reshape(3)).max() <= 2e-16
+            assert np.abs(r - np.array([[float(x) for x in row] for row in er.tolist()])).max() <= 2e-16

@@ -81,7 +81,7 @@ __all__ = [
 ]
 
 #: Bump when this module's generation logic changes (part of every hash).
-CODEGEN_VERSION = 4
+CODEGEN_VERSION = 5
 #: Template files (in :func:`kinsens.core.resources.templates_dir`), all part of every hash.
 TEMPLATES = ("header.py.j2", "kernel.py.j2", "kernel_composed.py.j2", "_helpers.py.j2", "_macros.py.j2")
 #: Names a chain may not use because the generated code needs them.
@@ -305,31 +305,35 @@ def _check_names(chain: Chain) -> None:
     assert isinstance(chain.name, str) and '"' not in chain.name and "\\" not in chain.name and "\n" not in chain.name
 
 
-def _half_angle(exprs: list[sympy.Expr], variables: frozenset[sympy.Symbol]) -> list[sympy.Expr]:
-    """*exprs* with ``sin(u)``, ``cos(u)`` of joint-dependent angles written through ``t = tan(u / 2)``.
+def _half_angle(
+    exprs: list[sympy.Expr], variables: frozenset[sympy.Symbol]
+) -> tuple[list[sympy.Expr], list[tuple[sympy.Symbol, sympy.Expr]]]:
+    """*exprs* with ``sin(u)``, ``cos(u)`` of joint-dependent angles replaced by symbols, and their definitions.
 
-    ``sin u = 2 t / (1 + t^2)`` and ``cos u = 1 - 2 t^2 / (1 + t^2)`` are exact
+    Per angle ``u``, in order: ``_tK = tan(u / 2)``, ``_wK = 2 / (_tK**2 + 1)``,
+    ``_sK = _tK * _wK`` (the sine) and ``_cK = _wK - 1`` (the cosine): exact
     identities (u = pi, where t is the largest finite tangent, gives sin u of
-    order 1e-16 and cos u = -1, as the functions do); numpy's float64 tangent is
-    vectorized where its sine and cosine are scalar loops, so one tangent per
-    angle (shared by cse) costs less than a sine and a cosine.  Angles of
-    constants and parameters keep their sine and cosine (evaluated once per call).
+    order 1e-16 and cos u = -1, as the functions do).  numpy's float64 tangent
+    is vectorized where its sine and cosine are scalar loops, so one tangent and
+    four operations per angle cost less than a sine and a cosine.  The sine and
+    cosine enter cse as symbols, so products of them are not re-expanded into
+    the tangents.  Angles of constants and parameters keep their sine and
+    cosine (evaluated once per call).
     """
-    angles: dict[sympy.Expr, tuple[sympy.Expr, sympy.Expr]] = {}
+    angles: list[sympy.Expr] = []
     for e in exprs:
-        for atom in e.atoms(sympy.sin, sympy.cos):
+        for atom in sorted(e.atoms(sympy.sin, sympy.cos), key=sympy.default_sort_key):
             u = atom.args[0]
             if u.free_symbols & variables and u not in angles:
-                t = sympy.tan(u / 2)
-                w = 1 / (1 + t**2)
-                angles[u] = (2 * t * w, 1 - 2 * t**2 * w)
-    if not angles:
-        return exprs
+                angles.append(u)
     mapping: dict[sympy.Expr, sympy.Expr] = {}
-    for u, (sin_u, cos_u) in angles.items():
+    definitions: list[tuple[sympy.Symbol, sympy.Expr]] = []
+    for k, u in enumerate(angles):
+        t, w, sin_u, cos_u = sympy.symbols(f"_t{k} _w{k} _s{k} _c{k}")
+        definitions += [(t, sympy.tan(u / 2)), (w, 2 / (t**2 + 1)), (sin_u, t * w), (cos_u, w - 1)]
         mapping[sympy.sin(u)] = sin_u
         mapping[sympy.cos(u)] = cos_u
-    return [e.xreplace(mapping) for e in exprs]
+    return [e.xreplace(mapping) for e in exprs], definitions
 
 
 #: Most output entries per configuration times a function's block factor (see _block_factor).
@@ -358,8 +362,17 @@ def _function(chain: Chain, printer: KernelPrinter, outputs: list[tuple[str, sym
     variables (evaluated per block of configurations) and those that do not
     (evaluated once per call, from the parameters and half-widths).
     """
-    exprs = _half_angle([sympy.sympify(e) for _, e in outputs], frozenset(chain.symbols))
+    exprs, angles = _half_angle([sympy.sympify(e) for _, e in outputs], frozenset(chain.symbols))
     temps, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_x"), order="canonical")
+    temps = [*angles, *temps]
+    # drop the angle definitions nothing reads (a sine whose cosine is unused, say)
+    used: set[sympy.Basic] = set().union(*(e.free_symbols for e in reduced))
+    kept = []
+    for sym, value in reversed(temps):
+        if sym in used:
+            kept.append((sym, value))
+            used |= value.free_symbols
+    temps = kept[::-1]
     varying: set[sympy.Basic] = set(chain.symbols)
     for sym, value in temps:
         if value.free_symbols & varying:
