@@ -36,6 +36,7 @@ average is above 1.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import resource
@@ -61,10 +62,25 @@ def _cpu() -> float:
     return time.process_time()
 
 
+def _start() -> float:
+    """The CPU clock at the start of a timed section, after a full garbage collection.
+
+    Without it, a generation-2 collection (tens of ms on the heap of a sympy
+    session) falls into whichever section happens to cross the collector's
+    threshold, and that depends on what ran before: in one tree it fell into
+    RRPR's worst case and made it look 14 % slower than the other tree, where
+    it fell elsewhere (measured with ``gc.callbacks``).  ``timeit`` disables the
+    collector for the same reason; here it stays on inside the section, so the
+    section's own garbage is still paid for.
+    """
+    gc.collect()
+    return _cpu()
+
+
 def _best(func, repeat: int = 3) -> float:
     best = float("inf")
     for _ in range(repeat):
-        t0 = _cpu()
+        t0 = _start()
         func()
         best = min(best, _cpu() - t0)
     return best
@@ -128,7 +144,7 @@ def group_sigma() -> dict[str, float]:
 
 def group_reproduce() -> dict[str, float]:
     # bench_reproduce's cold and warm runs, on CPU time in this fresh interpreter
-    t0 = _cpu()
+    t0 = _start()
     from kinsens.studies.reproduce import reproduce_rows
 
     rows = reproduce_rows(notes=False)
@@ -153,7 +169,7 @@ def group_worst_case() -> dict[str, float]:
         if (label, sc) not in wanted:
             continue
         chain = builder()
-        t0 = _cpu()
+        t0 = _start()
         for which in ("r", "p"):
             r = maximize_index(chain, which, sc)
             assert r.certified, (label, sc, which)
@@ -161,7 +177,7 @@ def group_worst_case() -> dict[str, float]:
     chain = next(b for label, b, sc in cases() if label == "PPPP-Rz-Rt")()
     gram._PREP_CACHE.clear()
     gram._GRAM_CACHE.clear()
-    t0 = _cpu()
+    t0 = _start()
     w = worst_case(chain, "all-coarse")
     assert w.certified
     out["worst_case(PPPP-Rz-Rt, all-coarse), cold"] = _cpu() - t0
@@ -176,11 +192,11 @@ def group_budget() -> dict[str, float]:
     from kinsens.codegen import kernels
 
     chain = all_components(kinsens.load_chain("PPPP-Rt-Rz"))
-    t0 = _cpu()
+    t0 = _start()
     b = kinsens.budget(chain, samples=20_000)
     cold = _cpu() - t0
     assert b.certified
-    t0 = _cpu()
+    t0 = _start()
     kinsens.budget(chain, samples=20_000)
     warm = _cpu() - t0
     k = kernels.load(chain)
@@ -205,6 +221,7 @@ def group_design() -> dict[str, float]:
         path = Path(tmp) / "four.toml"
         path.write_text(text)
         spec = load_design(path)
+        gc.collect()
         me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         res = design(spec, workers=1)
         me2, kids2 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
