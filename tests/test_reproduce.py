@@ -93,7 +93,7 @@ def test_kinematic_identity_by_stage_name():
 def test_cli_reproduce_json_and_markdown(capsys):
     assert main(["reproduce", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert set(data) == {"rows"}
+    assert set(data) == {"rows", "units"}  # every JSON document has its units table
     assert len(data["rows"]) == 16
     for r in data["rows"]:
         assert ROW_KEYS <= set(r)

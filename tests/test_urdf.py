@@ -335,3 +335,21 @@ def test_ordinary_urdf_numbers_stay_exact():
     data = _urdf(j("j1", "revolute", "a", "b", '<origin xyz="0.1 -2.5E-3 1e-20" rpy="0 0 1.5707963267948966"/>'))
     stage = parse_urdf(data, "b", file="f.urdf").stages[0]
     assert stage.placement[:3, 3].T.tolist() == [[sympy.Rational(1, 10), sympy.Rational(-1, 400), sympy.Rational(1, 10**20)]]
+
+
+def test_import_description_says_which_repeatabilities_were_given(tmp_path, capsys):
+    """The written description names the repeatability each kind of stage got, and whether it was given."""
+    import tomllib
+
+    from kinsens.cli import main
+
+    urdf = str(Path(__file__).parent / "data" / "urdf" / "ur5_robot.urdf")
+    main(["import-urdf", urdf, "--tip", "tool0", "--repeatability-revolute", "3 urad"])
+    given = tomllib.loads(capsys.readouterr().out)
+    assert "3e-06 rad per revolute stage (given)" in given["description"]
+    assert "default" not in given["description"]
+    assert {st["repeatability"] for st in given["stages"]} == {"3e-06 rad"}
+    main(["import-urdf", urdf, "--tip", "tool0"])
+    default = tomllib.loads(capsys.readouterr().out)
+    assert "1e-05 rad per revolute stage (the default)" in default["description"]
+    assert "prismatic" not in default["description"]  # UR5 has no prismatic stage

@@ -108,10 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sigmas", metavar="K", type=_number, default=None,
                    help="quantiles with normal components, half-width = K standard deviations (default: uniform components)")
     opt.add_overrides(p)
-    p.add_argument("--json", action="store_true", help="JSON output (keys in um and mdeg, as pinned; default: text tables)")
+    opt.add_units(p, "the tables and JSON keys (the chart stays in um and mdeg)")
+    p.add_argument("--json", action="store_true", help="JSON output (keys carry the unit; default: text tables)")
     p.add_argument("--plot", metavar="FILE", default=None, help="also write the budget bar chart (.png, .svg or .pdf; default: none)")
 
     p = sub.add_parser("reproduce", help="the paper's Eqs. 11-16 and Table 3, paper beside computed")
+    opt.add_units(p, "the table and JSON keys, the paper's values converted too (the chart stays in um and mdeg)")
     p.add_argument("--json", action="store_true", help=json_help)
     p.add_argument("--markdown", action="store_true", help="print a Markdown table (default: text)")
     p.add_argument("--plot", metavar="FILE", default=None, help="also write a chart of paper vs computed (.png, .svg or .pdf; default: none)")
@@ -217,6 +219,9 @@ def _design_command(sub: argparse._SubParsersAction) -> None:
                    help="every row: .csv or .json (default: SPEC's stem + .csv beside SPEC); with --write: the chain file to write (required)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     p.add_argument("--top", metavar="K", type=_integer, default=10, help="orderings printed per scenario (default 10; the file gets every row)")
+    from kinsens.cli import _options as opt
+
+    opt.add_units(p, "the printed table (the file's column names carry their units)", json_keys=False)
     p.add_argument("--write", metavar="ORDER", default=None,
                    help='write the stack chain of one ordering, names bottom to top joined by ">" (default: run the search)')
 
@@ -242,9 +247,9 @@ def _stack_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tip", metavar="LINK", required=True, help="the last link of the chain (required)")
     p.add_argument("--base", metavar="LINK", default=None, help="the first link of the chain (default: the root link)")
     p.add_argument("--out", metavar="FILE.toml", default=None, help="write the chain file here (default: print it)")
-    p.add_argument("--repeatability-prismatic", metavar="Q", default="1 um",
+    p.add_argument("--repeatability-prismatic", metavar="Q", default=None,
                    help="repeatability given to every prismatic stage (default 1 um)")
-    p.add_argument("--repeatability-revolute", metavar="Q", default="10 urad",
+    p.add_argument("--repeatability-revolute", metavar="Q", default=None,
                    help="repeatability given to every revolute and continuous stage (default 10 urad)")
 
 

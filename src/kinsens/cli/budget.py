@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -11,11 +10,11 @@ from typing import Any
 import sympy
 
 from kinsens.analysis.budget import Budget, IndexBudget, budget
-from kinsens.core.convert import RAD_TO_MDEG
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import Chain, load_chain
 from kinsens.model.units import parse_quantity
-from kinsens.cli._options import active_stages, apply_overrides
+from kinsens.cli import json_text
+from kinsens.cli._options import Units, active_stages, apply_overrides, chosen_units, q_units
 
 
 def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:
@@ -97,20 +96,39 @@ def _pivot_line(pivots: Mapping[str, list[float]]) -> list[str]:
     return ["angular errors turn about: " + "; ".join(parts)]
 
 
-def to_json(b: Budget, chain: Chain | None = None) -> dict[str, Any]:
-    """The pinned JSON document of a budget (with ``error_pivots_m`` when *chain* is given)."""
+#: Units of the budget document's numbers without a unit suffix (``q`` is added per chain).
+UNITS_TABLE = {
+    "half_width_si": "SI: m for dx, dy, dz and a prismatic stage's repeatability; rad for rx, ry, rz and a revolute stage's",
+    "rss_share": "1",
+    "sigmas": "1",
+    "samples": "count",
+    "seed": "1",
+}
+
+
+def to_json(b: Budget, chain: Chain | None = None, units: Units | None = None) -> dict[str, Any]:
+    """The pinned JSON document of a budget (with ``error_pivots_m`` when *chain* is given).
+
+    Figures carry the display unit in their keys (``worst_case_um``, ``bound_mdeg`` by
+    default; ``worst_case_nm`` ... with ``units``); the ``units`` table gives the rest.
+    """
+    units = units or Units()
     extra = {"error_pivots_m": error_pivots(chain, b.active)} if chain is not None else {}
+    table: dict[str, Any] = dict(UNITS_TABLE)
+    if chain is not None:
+        table["q"] = q_units(chain)
     return {
         "chain": b.chain,
         "scenario": b.scenario,
         "active": list(b.active),
-        "position": _index_json(b.position, "um", 1e6),
-        "rotation": _index_json(b.rotation, "mdeg", RAD_TO_MDEG),
+        "position": _index_json(b.position, units.length, units.length_factor),
+        "rotation": _index_json(b.rotation, units.angle, units.angle_factor),
         "distribution": b.distribution,
         "sigmas": b.sigmas,
         "samples": b.samples,
         "seed": b.seed,
         **extra,
+        "units": table,
     }
 
 
@@ -128,7 +146,7 @@ def _table(chain: Chain, title: str, ix: IndexBudget, unit: str, factor: float, 
         share = c.contribution / total * 100 if total > 0 else 0.0
         lines.append(
             f"  {c.stage:<14}{c.component:<15}{_half_width_text(chain, c.stage, c.component, c.half_width):>12}"
-            f"{c.contribution * factor:>12.4g} {unit:<4}{share:>8.1f}%{c.rss_share * 100:>10.1f}%"
+            f"{c.contribution * factor:>12.4g} {unit:<{max(4, len(unit))}}{share:>8.1f}%{c.rss_share * 100:>10.1f}%"
         )
     per_stage = ix.by_stage()
     lines.append("  per stage: " + ", ".join(f"{s} {per_stage.get(s, 0.0) * factor:.4g} {unit}" for s in active))
@@ -142,7 +160,7 @@ def _table(chain: Chain, title: str, ix: IndexBudget, unit: str, factor: float, 
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens budget CHAIN [--scenario NAME | --active a,b] [--at var=VALUE,...] [--sigmas K] [--json] [--plot FILE.png]``.
+    """``kinsens budget CHAIN [--scenario NAME | --active a,b] [--at var=VALUE,...] [--sigmas K] [--units U[,U]] [--json] [--plot FILE.png]``.
 
     Exit status 0 when certified (or ``--at`` given), 1 when computed but not certified.
     """
@@ -165,16 +183,17 @@ def run(args: argparse.Namespace) -> int:
         from kinsens.plots import plot_budget, save_png
 
         save_png(plot_budget(b, chain), out)
+    units = chosen_units(args)
     if getattr(args, "json", False):
-        print(json.dumps(to_json(b, chain), indent=2))
+        print(json_text(to_json(b, chain, units)))
         return status
     label = f"scenario {scenario}" if scenario else ("active " + ",".join(b.active))
     where = "at the given configuration" if b.at else "worst over the workspace"
     dist = "uniform" if b.sigmas is None else f"normal, half-width = {b.sigmas:g} sigma"
     lines = [f"{chain.name}, {label}: error budget, {where}"]
     lines += _pivot_line(error_pivots(chain, b.active))
-    lines += _table(chain, "position error at the tool", b.position, "um", 1e6, b.active)
-    lines += _table(chain, "rotation error of the tool", b.rotation, "mdeg", RAD_TO_MDEG, b.active)
+    lines += _table(chain, "position error at the tool", b.position, units.length, units.length_factor, b.active)
+    lines += _table(chain, "rotation error of the tool", b.rotation, units.angle, units.angle_factor, b.active)
     lines.append(
         f"quantiles: Monte Carlo on the linear model, {b.samples} samples, seed {b.seed}, each component {dist}"
     )

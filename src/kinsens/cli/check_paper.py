@@ -13,7 +13,7 @@ def run(args: argparse.Namespace) -> int:
     """``kinsens check-paper [--json]``."""
     result = check_paper()
     if args.json:
-        sys.stdout.write(json_text(result))
+        sys.stdout.write(json_text({**result, "units": {}}))  # no numbers: an empty table, as every document has one
         sys.stdout.write("\n")
         return 0
     out = [f"Paper check for {result['chain']} (symbolic, differences simplified):", ""]

@@ -8,9 +8,9 @@ Exit status as ``kinsens sigma``: 0 when every computed figure is certified,
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
+from kinsens.cli import json_text
 from kinsens.cli._options import Units, chosen_units
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import load_chain
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     scenarios = list(args.scenario) if getattr(args, "scenario", None) else None
     result = compare(chains, scenarios, given=list(args.chains))
     if getattr(args, "json", False):
-        print(json.dumps(document(result, units), indent=2))
+        print(json_text(document(result, units)))
     else:
         print(table(result, units))
     if plot is not None:

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import argparse
 
-from kinsens.cli._options import ProgressBar
+from kinsens.cli._options import ProgressBar, chosen_units
 from kinsens.core.errors import UsageError
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens design SPEC.toml [--scenario NAME]... [--objective O] [--workers N] [--scheduler A] [--out PATH] [--resume] [--top K]``.
+    """``kinsens design SPEC.toml [--scenario NAME]... [--objective O] [--workers N] [--scheduler A] [--out PATH] [--resume] [--top K] [--units U[,U]]``.
 
     Exit status 0 when every row is certified, 1 when computed but not all certified.
     """
-    from kinsens.core.convert import to_mdeg, to_um
     from kinsens.studies.design import default_output, design, load_design
 
+    units = chosen_units(args)
     spec = load_design(args.spec)
     if args.write is not None:
         if args.out is None:
@@ -46,9 +46,12 @@ def run(args: argparse.Namespace) -> int:
     certified = True
     for scen in result.scenarios:
         print(f"scenario {scen}: top {min(args.top, result.orderings)} of {result.orderings} orderings by {result.objective}")
-        print(f"  {'rank':>4}  {'group':>5}  {'sigma_p/um':>11}  {'sigma_r/mdeg':>12}  cert  order")
+        print(f"  {'rank':>4}  {'group':>5}  {'sigma_p/' + units.length:>11}  {'sigma_r/' + units.angle:>12}  cert  order")
         for row in result.rows(scen, top=args.top):
-            print(f"  {row.rank:>4}  {row.group:>5}  {to_um(row.sigma_p):>11.4f}  {to_mdeg(row.sigma_r):>12.4f}  {'yes' if row.certified else 'NO':>4}  {row.order}")
+            print(
+                f"  {row.rank:>4}  {row.group:>5}  {units.p(row.sigma_p):>11.4f}  {units.r(row.sigma_r):>12.4f}  "
+                f"{'yes' if row.certified else 'NO':>4}  {row.order}"
+            )
     certified = result.certified
     extra = f" ({result.computed} computed, {result.resumed} resumed)" if result.resumed else ""
     print(

@@ -908,7 +908,16 @@ def _writer(result: DesignResult, json_out: bool) -> Callable[[IO[bytes]], None]
 
     def write_json(fh: IO[bytes]) -> None:
         head = json.dumps(
-            {"file": result.spec.file, "objective": result.objective, "orderings": result.orderings, "groups": result.groups, "columns": list(columns), "rows": []},
+            {
+                "file": result.spec.file,
+                "objective": result.objective,
+                "orderings": result.orderings,
+                "groups": result.groups,
+                "columns": list(columns),
+                # the figures carry their unit in their names
+                "units": {"orderings": "count", "groups": "count", "rank": "1", "group": "1"},
+                "rows": [],
+            },
             indent=2,
         )
         fh.write(head[: -len("[]\n}")].encode("utf-8") + b"[\n")

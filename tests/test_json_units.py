@@ -1,0 +1,172 @@
+"""Every JSON document of every command states the unit of every number.
+
+The rule (docs/cli.md, "JSON output"): a number's unit is in its key's suffix
+(``sigma_p_um``), or in an enclosing key's suffix (``percentiles_p_um: {"95": ...}``),
+or in the document's ``units`` table, found by following the number's path of keys
+(list indices skipped) from some level down: a string there is the unit of everything
+below it.  The walk below applies that rule to the output of each command, run as a
+user would, so a new key without a unit fails here.  The set of commands is read from
+the parser: a command that gains ``--json`` without an entry here fails too.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from kinsens.cli import build_parser, main
+
+#: Unit suffixes of keys (the ``--units`` choices and SI).
+SUFFIXES = ("um", "nm", "mm", "m", "mdeg", "urad", "arcsec", "deg", "rad", "s")
+
+BATCH = '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n'
+
+DESIGN = """
+name = "two"
+[[stages]]
+name = "x"
+joint = "prismatic"
+variable = "d_x"
+axis = [1, 0, 0]
+height = "40 mm"
+range = ["0 mm", "300 mm"]
+repeatability = "3 um"
+[stages.errors]
+ry = "10 urad"
+
+[[stages]]
+name = "rot"
+joint = "revolute"
+variable = "theta_z"
+axis = [0, 0, 1]
+height = "20 mm"
+axis_height = "1 cm"
+range = ["-180 deg", "180 deg"]
+repeatability = "35 urad"
+
+[tool]
+origin = ["5 mm", "0", "60 mm"]
+
+[scenarios]
+all = ["x", "rot"]
+"""
+
+
+def _has_suffix(key: str, units: list[str]) -> bool:
+    return any(key.endswith("_" + u) for u in units)
+
+
+def _unit_in_table(table: object, path: list[str]) -> bool:
+    """Whether following *path* (or a tail of it) through *table* reaches a unit string."""
+    for start in range(len(path)):
+        node = table
+        for key in path[start:]:
+            if isinstance(node, str):
+                return True
+            if not isinstance(node, dict) or key not in node:
+                node = None
+                break
+            node = node[key]
+        if isinstance(node, str):
+            return True
+    return False
+
+
+def unitless_numbers(doc: dict, units: list[str]) -> list[str]:
+    """Paths of the numbers of *doc* whose unit the document does not state."""
+    table = doc.get("units", {})
+    missing: list[str] = []
+
+    def walk(node: object, path: list[str], covered: bool) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if path == [] and key == "units":
+                    continue
+                walk(value, [*path, str(key)], covered or _has_suffix(str(key), units))
+        elif isinstance(node, list):
+            for value in node:
+                walk(value, path, covered)
+        elif isinstance(node, (int, float)) and not isinstance(node, bool):
+            if not (covered or _unit_in_table(table, path)):
+                missing.append(".".join(path))
+
+    walk(doc, [], False)
+    return sorted(set(missing))
+
+
+def test_the_walk_finds_a_number_without_a_unit():
+    doc = {"sigma_p_um": 1.0, "q": {"x": 0.1}, "units": {"q": {"x": "m"}}, "rows": [{"work": 3, "ratio": 1.0}]}
+    assert unitless_numbers(doc, list(SUFFIXES)) == ["rows.ratio", "rows.work"]
+    doc["units"]["work"] = "work units"
+    doc["units"]["rows"] = {"ratio": "1"}
+    assert unitless_numbers(doc, list(SUFFIXES)) == []
+
+
+def _commands_with_json() -> set[str]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return {name for name, p in sub.choices.items() if any("--json" in a.option_strings for a in p._actions)}
+
+
+#: Per command with --json: the arguments of one run (the run adds --json).
+RUNS = {
+    "derive": ["derive", "PPPP-Rt-Rz"],
+    "check-paper": ["check-paper"],
+    "sigma": ["sigma", "PPPP-Rt-Rz", "--scenario", "all-fine"],
+    "compare": ["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt"],
+    "budget": ["budget", "PPPP-Rt-Rz", "--scenario", "tilt"],
+    "mc": ["mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "2000"],
+    "reproduce": ["reproduce"],
+}
+
+
+def test_every_command_with_json_is_walked():
+    assert _commands_with_json() == set(RUNS)
+
+
+@pytest.mark.parametrize("units", [None, "nm,arcsec"])
+@pytest.mark.parametrize("command", sorted(RUNS))
+def test_every_json_document_states_its_units(command, units, capsys):
+    argv = [*RUNS[command], "--json"]
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    takes_units = any("--units" in a.option_strings for a in sub.choices[command]._actions)
+    if units is not None:
+        if not takes_units:
+            pytest.skip(f"{command} prints no figures in a chosen unit")
+        argv += ["--units", units]
+    main(argv)
+    doc = json.loads(capsys.readouterr().out)
+    assert isinstance(doc.get("units"), dict), f"{command}: no units table"
+    assert unitless_numbers(doc, list(SUFFIXES)) == []
+    if units is not None:
+        text = json.dumps(doc)
+        assert "_nm" in text or "_arcsec" in text, f"{command} --units {units}: keys do not carry the chosen unit"
+        assert "_um\"" not in text and "_mdeg\"" not in text
+
+
+def test_batch_and_design_json_files_state_their_units(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text(BATCH, encoding="utf-8")
+    main(["batch", str(batch), "--out", str(tmp_path / "b.json")])
+    spec = tmp_path / "d.toml"
+    spec.write_text(DESIGN, encoding="utf-8")
+    main(["design", str(spec), "--out", str(tmp_path / "d.json"), "--objective", "budget_p"])
+    capsys.readouterr()
+    for name in ("b.json", "d.json"):
+        doc = json.loads(Path(tmp_path / name).read_text(encoding="utf-8"))
+        assert isinstance(doc, dict) and isinstance(doc.get("units"), dict), f"{name}: no units table"
+        assert unitless_numbers(doc, list(SUFFIXES)) == [], name
+
+
+#: Commands that print figures (numbers with a unit) on their text output: each takes --units.
+PRINTS_FIGURES = {"sigma", "compare", "budget", "mc", "plot", "batch", "design", "reproduce"}
+
+
+def test_every_command_that_prints_figures_takes_units():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    missing = [c for c in sorted(PRINTS_FIGURES) if not any("--units" in a.option_strings for a in sub.choices[c]._actions)]
+    assert missing == []
