@@ -107,6 +107,101 @@ def violations(root: Path, package: str = "kinsens") -> list[str]:
     return problems
 
 
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _is_module(root: Path, package: str, dotted: str) -> bool:
+    parts = dotted.split(".")
+    if parts[0] != package:
+        return False
+    rel = Path(*parts[1:]) if len(parts) > 1 else Path()
+    return (root / rel).with_suffix(".py").is_file() or (root / rel / "__init__.py").is_file()
+
+
+def private_uses(root: Path, package: str = "kinsens") -> list[str]:
+    """Every use of another module's underscore name: imported by name, or read as ``module._name``.
+
+    Dunder names (``__version__``) are public.  A module's own names are its own
+    business; an underscore module (``cli/_opt.py``) imported from elsewhere counts.
+    """
+    problems = []
+    for path in _modules(root):
+        name = module_name(path, root, package)
+        is_package = path.name == "__init__.py"
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        where = f"{path.relative_to(root)}"
+        modules: dict[str, str] = {}  # local name -> the package module it is bound to
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = name.split(".")
+                    drop = node.level - 1 if is_package else node.level
+                    base = base[: len(base) - drop] if drop else base
+                    mod = ".".join(base) + (f".{node.module}" if node.module else "")
+                else:
+                    mod = node.module or ""
+                if mod.split(".")[0] != package:
+                    continue
+                if any(_private(p) for p in mod.split(".")) and mod != name:
+                    problems.append(f"{where}:{node.lineno}: imports the private module {mod}")
+                for a in node.names:
+                    if _private(a.name) and (mod != name or _is_module(root, package, f"{mod}.{a.name}")):
+                        problems.append(f"{where}:{node.lineno}: imports {a.name} from {mod}")
+                    if _is_module(root, package, f"{mod}.{a.name}"):
+                        modules[a.asname or a.name] = f"{mod}.{a.name}"
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.split(".")[0] != package:
+                        continue
+                    if any(_private(p) for p in a.name.split(".")):
+                        problems.append(f"{where}:{node.lineno}: imports the private module {a.name}")
+                    if a.asname:
+                        modules[a.asname] = a.name
+        for node in ast.walk(tree):
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id in modules
+                and modules[node.value.id] != name
+                and _private(node.attr)
+            ):
+                problems.append(f"{where}:{node.lineno}: reads {node.attr} of {modules[node.value.id]}")
+    return sorted(set(problems))
+
+
+def test_no_module_uses_another_modules_underscore_names():
+    assert private_uses(PACKAGE_DIR) == []
+
+
+@pytest.mark.parametrize(
+    "files, expected",
+    [
+        ({"analysis/a.py": "_x = 1\n", "studies/b.py": "from kinsens.analysis.a import _x\n"}, "imports _x from kinsens.analysis.a"),
+        ({"cli/_opt.py": "x = 1\n", "cli/c.py": "from kinsens.cli import _opt\n"}, "imports _opt from kinsens.cli"),
+        ({"cli/_opt.py": "x = 1\n", "cli/c.py": "from kinsens.cli._opt import x\n"}, "imports the private module kinsens.cli._opt"),
+        ({"analysis/a.py": "_C = {}\n", "studies/b.py": "from kinsens.analysis import a\na._C.clear()\n"}, "reads _C of kinsens.analysis.a"),
+        ({"analysis/a.py": "_C = {}\n", "studies/b.py": "import kinsens.analysis.a as g\ng._C.clear()\n"}, "reads _C of kinsens.analysis.a"),
+        ({"analysis/a.py": "_C = {}\n", "analysis/b.py": "def f():\n    from .a import _C\n"}, "imports _C from kinsens.analysis.a"),
+    ],
+)
+def test_the_private_name_check_catches_uses(tmp_path, files, expected):
+    found = private_uses(_fake(tmp_path, files))
+    assert any(expected in v for v in found), found
+
+
+def test_the_private_name_check_accepts_own_names_dunders_and_public_names(tmp_path):
+    root = _fake(
+        tmp_path,
+        {
+            "core/version.py": "__version__ = '1'\n",
+            "analysis/a.py": "_x = 1\ny = _x\nfrom kinsens.core.version import __version__\n",
+            "studies/b.py": "from kinsens.analysis import a\nz = a.y\nimport numpy as np\nw = np._NoValue\n",
+        },
+    )
+    assert private_uses(root) == []
+
+
 def test_every_module_is_in_a_layer():
     for path in _modules(PACKAGE_DIR):
         layer_of(module_name(path, PACKAGE_DIR, "kinsens"))

@@ -402,7 +402,7 @@ def test_overrides_on_mc_and_plot(tmp_path, capsys):
 
     args = build_parser().parse_args(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", "x.png",
                                       "--set", "l2=8cm", "--repeatability", "tilt=50urad"])
-    from kinsens.cli._options import apply_overrides
+    from kinsens.cli.options import apply_overrides
 
     chain = apply_overrides(load_chain("PPPP-Rt-Rz"), args)
     fig = plots.plot_index(chain, "tilt", index="sigma_p")

@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"kinsens {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    from kinsens.cli import _options as opt
+    from kinsens.cli import options as opt
 
     chain_help = "built-in chain name (PPPP-Rt-Rz, PPPP-Rz-Rt, PPP-Rz-P-Rt; any letter case) or path to a .toml chain file"
     json_help = "print one JSON document instead of text (default: text; units: docs/cli.md, 'JSON output')"
@@ -219,7 +219,7 @@ def _design_command(sub: argparse._SubParsersAction) -> None:
                    help="every row: .csv or .json (default: SPEC's stem + .csv beside SPEC); with --write: the chain file to write (required)")
     p.add_argument("--resume", action="store_true", help="skip the cases finished by an interrupted run (PATH.partial.jsonl; default: refuse to overwrite it)")
     p.add_argument("--top", metavar="K", type=_integer, default=10, help="orderings printed per scenario (default 10; the file gets every row)")
-    from kinsens.cli import _options as opt
+    from kinsens.cli import options as opt
 
     opt.add_units(p, "the printed table (the file's column names carry their units)", json_keys=False)
     p.add_argument("--write", metavar="ORDER", default=None,

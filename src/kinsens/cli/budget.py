@@ -14,7 +14,7 @@ from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import Chain, load_chain
 from kinsens.model.units import parse_quantity
 from kinsens.cli import json_text
-from kinsens.cli._options import Units, active_stages, apply_overrides, chosen_units, q_units
+from kinsens.cli.options import Units, active_stages, apply_overrides, chosen_units, q_units
 
 
 def _fmt_q(chain: Chain, q: Mapping[str, float]) -> str:

@@ -11,7 +11,7 @@ import argparse
 from typing import Any
 
 from kinsens.cli import json_text
-from kinsens.cli._options import Units, chosen_units
+from kinsens.cli.options import Units, chosen_units
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import load_chain
 from kinsens.studies.compare import Comparison, compare, scenario_label

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from kinsens.cli._options import ProgressBar, chosen_units
+from kinsens.cli.options import ProgressBar, chosen_units
 from kinsens.core.errors import UsageError
 
 

@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from kinsens.analysis.montecarlo import MonteCarlo, monte_carlo
-from kinsens.cli._options import Units, apply_overrides, chosen_units, q_units
+from kinsens.cli.options import Units, apply_overrides, chosen_units, q_units
 from kinsens.model.chain import Chain, load_chain
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from kinsens.cli._options import apply_overrides, chosen_units
+from kinsens.cli.options import apply_overrides, chosen_units
 from kinsens.model.chain import load_chain
 from kinsens.plots import check_figure_path, plot_index, save_figure
 

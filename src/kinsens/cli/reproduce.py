@@ -13,7 +13,7 @@ from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output_path
 from kinsens.studies import reproduce as study
 from kinsens.cli import json_text
-from kinsens.cli._options import Units, chosen_units
+from kinsens.cli.options import Units, chosen_units
 
 
 def in_units(node: Any, units: Units) -> Any:
@@ -89,7 +89,7 @@ def _markdown(rows: list[dict[str, Any]], units: Units | None = None) -> str:
 
 def _with_units(row: dict[str, Any]) -> dict[str, Any]:
     """A ``--json`` row with a ``units`` table for its numbers that carry no unit suffix."""
-    from kinsens.cli._options import q_units
+    from kinsens.cli.options import q_units
     from kinsens.model.chain import load_chain
 
     q = q_units(load_chain(row["arrangement"]))

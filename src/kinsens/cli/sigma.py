@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 from kinsens.analysis.worstcase import RTOL, worst_case
-from kinsens.cli._options import active_stages, apply_overrides, chosen_units, fmt_where, q_units
+from kinsens.cli.options import active_stages, apply_overrides, chosen_units, fmt_where, q_units
 from kinsens.model.chain import load_chain
 from kinsens.cli import json_text
 
