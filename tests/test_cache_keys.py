@@ -4,10 +4,13 @@ The caches of the kinematic form (the kernel cache and registry, the budget's
 symbolic error columns, the worst case's preparations) key on
 :meth:`Chain.structure_key`, never on parameter values.  A chain that differs in
 anything the kernels or the error columns depend on must miss them: the
-``[tool]`` and ``[base]`` transforms.
+``[tool]`` and ``[base]`` transforms, and the reference axis the joint frame of
+an axis holding parameters is built from (chosen at the parameter values).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -15,9 +18,11 @@ import sympy
 
 import kinsens
 from kinsens.analysis import budget
+from kinsens.analysis.sensitivity import sigma_from_jacobian
 from kinsens.codegen import kernels
 from kinsens.codegen import render as codegen
 from kinsens.model.chain import parse_chain
+from kinsens.model.numeric import jacobian_at
 from kinsens.model.symbolic import derive, error_jacobian
 
 STACK = """name = "keyed"
@@ -97,3 +102,21 @@ def test_chains_differing_only_in_tool_or_base_get_their_own_error_columns_and_k
     assert kernels.load(first).module is not kernels.load(second).module
     assert not np.allclose(kinsens.error_jacobian(first, Q), kinsens.error_jacobian(second, Q))
 
+
+def test_an_axis_holding_parameters_keys_the_reference_axis_of_its_joint_frame(fresh):
+    # b = c = 5: the joint frame is built from x (the axis's smallest component); b = c = 0: the
+    # axis is x itself, so from y.  A kernel built from x divides by |x cross axis| = 0 there.
+    oblique, along_x = stack("5", "5"), stack("0", "0")
+    assert oblique.structure_key()[:4] == along_x.structure_key()[:4]
+    assert oblique.structure_key() != along_x.structure_key()
+    assert codegen.kernel_hash(oblique) != codegen.kernel_hash(along_x)
+    # values that keep the reference share the kernel
+    assert codegen.kernel_hash(stack("6", "4")) == codegen.kernel_hash(oblique)
+    for chain in (oblique, along_x):  # the oblique chain fills every cache first
+        rho = np.array(chain.rho())
+        got = np.array(kinsens.sigma(chain, Q))
+        assert np.all(np.isfinite(got))
+        np.testing.assert_allclose(got, sigma_from_jacobian(jacobian_at(chain, Q), rho), rtol=1e-12)
+        np.testing.assert_allclose(columns_at(chain, Q), exact_error_columns(chain, Q), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(kinsens.error_jacobian(chain, Q), exact_error_columns(chain, Q), rtol=1e-12, atol=1e-15)
+    assert math.isfinite(float(np.asarray(kinsens.sigma(along_x, Q)).max()))

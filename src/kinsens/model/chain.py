@@ -30,7 +30,7 @@ import sympy
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.core.fileio import read_input
 from kinsens.model.expr import ANGLE, LENGTH, is_identifier, parse_expression, symbol
-from kinsens.model.transforms import IDENTITY4, rpy_matrix, simp, translation
+from kinsens.model.transforms import IDENTITY4, reference_axis, rpy_matrix, simp, translation
 from kinsens.model.units import parse_any_quantity, parse_quantity
 
 __all__ = [
@@ -467,13 +467,28 @@ class Chain:
         return dataclasses.replace(self, stages=tuple(stages))
 
     # ---- identity -----------------------------------------------------------
+    def axis_references(self) -> tuple[int, ...]:
+        """Per stage, the coordinate axis (0 x, 1 y, 2 z) its joint frame is built from.
+
+        :func:`~kinsens.model.transforms.reference_axis` of the stage's axis at
+        the parameter values (:func:`~kinsens.model.transforms.z_to_axis`): the
+        one choice of the kinematic form that depends on values, for an axis
+        holding parameters.
+        """
+        env = self.exact_values()
+        return tuple(reference_axis([sympy.sympify(c).xreplace(env) for c in st.axis]) for st in self.stages)
+
     def structure_key(self) -> tuple[Any, ...]:
         """The hashable key of everything that determines the kinematics' form: the one key of every cache.
 
-        The name, the parameter names, ``base_rotation``, the base and tool
-        transforms and every stage's joint, variable, placement, axis, motion
-        and error pivot; no values (parameter values, travels, half-widths).
+        The name, the parameter names, ``base_rotation``, every stage's joint,
+        variable, placement, axis, motion and error pivot, the base and tool
+        transforms, and the :meth:`axis_references` of the axes that hold
+        parameters (``(stage index, reference)``); no other values (parameter
+        values, travels, half-widths).
         """
+        parametric = [i for i, st in enumerate(self.stages) if any(sympy.sympify(c).free_symbols for c in st.axis)]
+        references = self.axis_references() if parametric else ()
         return (
             self.name,
             self.base_rotation,
@@ -481,6 +496,7 @@ class Chain:
             tuple((st.name, st.joint, st.variable, st.placement, st.axis, st.motion, st.error_pivot) for st in self.stages),
             self.base_transform,
             self.tool_transform,
+            tuple((i, references[i]) for i in parametric),
         )
 
     def structure(self) -> dict[str, Any]:
@@ -514,8 +530,8 @@ class Chain:
 @lru_cache(maxsize=512)
 def _structure_text(key: tuple[Any, ...]) -> str:
     """JSON text of :meth:`Chain.structure` (cached: chains swept over values share it)."""
-    name, base_rotation, parameters, stages, base, tool = key
-    data = {
+    name, base_rotation, parameters, stages, base, tool, references = key
+    data: dict[str, Any] = {
         "name": name,
         "form": "stages",
         "base_rotation": [[repr(float(x)) for x in row] for row in base_rotation],
@@ -535,6 +551,8 @@ def _structure_text(key: tuple[Any, ...]) -> str:
             for sname, joint, variable, placement, axis, motion, pivot in stages
         ],
     }
+    if references:  # absent otherwise, so chains whose axes are numbers keep their hashes
+        data["axis_references"] = [list(r) for r in references]
     return json.dumps(data, sort_keys=True)
 
 

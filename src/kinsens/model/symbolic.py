@@ -171,12 +171,10 @@ class StageTerms:
 
 def stage_terms(chain: Chain) -> tuple[StageTerms, ...]:
     """The structured form of *chain*: one :class:`StageTerms` per stage (exact, small)."""
-    env = chain.exact_values()
     out = []
     zero = sympy.Integer(0)
-    for stage in chain.stages:
-        hint = [float(sympy.sympify(c).xreplace(env)) for c in stage.axis]
-        z = z_to_axis(stage.axis, hint)
+    for stage, reference in zip(chain.stages, chain.axis_references()):
+        z = z_to_axis(stage.axis, reference)
         out.append(
             StageTerms(
                 pre=sympy.ImmutableMatrix(sympy.Matrix(stage.placement) * z),

@@ -25,6 +25,7 @@ __all__ = [
     "rpy_matrix",
     "axis_rotation",
     "joint_transform",
+    "reference_axis",
     "z_to_axis",
     "homogeneous",
     "inverse",
@@ -176,18 +177,28 @@ def joint_transform(joint: str, axis: Sequence[sympy.Expr], motion: sympy.Expr) 
     return axis_rotation(axis, motion)
 
 
-def z_to_axis(axis: Sequence[sympy.Expr], hint: Sequence[float] | None = None) -> sympy.Matrix:
+def reference_axis(values: Sequence[float]) -> int:
+    """The coordinate axis (0 x, 1 y, 2 z) least aligned with the axis of components *values*.
+
+    The smallest ``|value|``, the first of equal ones: :func:`z_to_axis` builds
+    its x column from it, so it never divides by a small number.
+    """
+    size = [abs(float(v)) for v in values]
+    return min(range(3), key=lambda i: (size[i], i))
+
+
+def z_to_axis(axis: Sequence[sympy.Expr], reference: int | None = None) -> sympy.Matrix:
     """An exact 4x4 rotation whose z column is the unit vector *axis* (identity for ``+z``).
 
-    Its x column is ``e x axis`` normalized, ``e`` the coordinate axis least
-    aligned with *axis* (from the numeric *hint* of its components when they
-    hold parameters), so the construction never divides by a small number.
+    Its x column is ``e x axis`` normalized, ``e`` the coordinate axis
+    *reference* (default: :func:`reference_axis` of *axis*; an axis holding
+    parameters needs it from their values, see
+    :meth:`kinsens.model.chain.Chain.axis_references`).
     """
     u = [sympy.sympify(c) for c in axis]
     if u == [0, 0, 1]:
         return sympy.eye(4)
-    values = [abs(float(h)) for h in hint] if hint is not None else [abs(float(c)) for c in u]
-    k = min(range(3), key=lambda i: (values[i], i))
+    k = reference_axis([float(c) for c in u]) if reference is None else reference
     e = [sympy.Integer(1) if i == k else sympy.Integer(0) for i in range(3)]
     cross = [e[1] * u[2] - e[2] * u[1], e[2] * u[0] - e[0] * u[2], e[0] * u[1] - e[1] * u[0]]
     norm = sympy.sqrt(sympy.expand(sum(c * c for c in cross)))
