@@ -259,6 +259,8 @@ def _merge_constant_parallel(chain: Chain, cols: list[Any], h: np.ndarray) -> np
     """Half-widths after merging constant parallel columns into the first of each group (exact)."""
     import sympy
 
+    from kinsens.model.transforms import are_parallel
+
     qset = set(chain.symbols)
     env = {sym: sympy.Float(v) for sym, v in zip(chain.parameter_symbols, chain.parameters.values())}
     h = h.copy()
@@ -273,7 +275,7 @@ def _merge_constant_parallel(chain: Chain, cols: list[Any], h: np.ndarray) -> np
         for b in const[pos + 1 :]:
             if b in used:
                 continue
-            if all(sympy.simplify(e) == 0 for e in cols[a].cross(cols[b])):
+            if are_parallel(cols[a], cols[b], max_ops=None):
                 va, vb = values[a], values[b]
                 lam = float(va @ vb) / float(va @ va)
                 h[a] = float(np.nextafter(h[a] + abs(lam) * h[b] * (1 + 1e-15), np.inf))

@@ -39,7 +39,6 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -61,7 +60,7 @@ from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
 from kinsens.model.expr import is_identifier
 from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian
-from kinsens.model.transforms import joint_transform, translation
+from kinsens.model.transforms import are_parallel, is_structurally_zero, joint_transform, translation
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -176,24 +175,6 @@ def kernel_hash(chain: Chain, simplify: bool | None = None) -> str:
 # structure of the Jacobian for the fused sigma
 
 
-def _is_zero(e: sympy.Expr) -> bool:
-    """Provably zero (structurally; entries come simplified when it matters)."""
-    return bool(e == 0)
-
-
-def _proven_zero(e: sympy.Expr) -> bool:
-    if e == 0:
-        return True
-    if sympy.count_ops(e) > 200:
-        return False
-    return bool(sympy.simplify(e) == 0)
-
-
-def _parallel(a: Sequence[sympy.Expr], b: Sequence[sympy.Expr]) -> bool:
-    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-    return all(_proven_zero(c) for c in cross)
-
-
 @dataclass
 class SigmaBlock:
     """How the fused sigma evaluates one index (read off the symbolic J at generation time).
@@ -258,7 +239,7 @@ def sigma_structure(chain: Chain, block: sympy.Matrix, label: str, column: int) 
     box = [sympy.Integer(0)] * 3
     for i, stage in enumerate(chain.stages):
         col = [block[c, i] for c in range(3)]
-        nonzero = [c for c in range(3) if not _is_zero(col[c])]
+        nonzero = [c for c in range(3) if not is_structurally_zero(col[c])]
         if not nonzero:
             out.zero.append(stage.name)
         elif len(nonzero) == 1:
@@ -267,7 +248,7 @@ def sigma_structure(chain: Chain, block: sympy.Matrix, label: str, column: int) 
             out.box_columns.append(stage.name)
         elif not (set().union(*(e.free_symbols for e in col)) & qset):
             for group in groups:
-                if _parallel(group[0][1], col):
+                if are_parallel(group[0][1], col):
                     group.append((i, col))
                     break
             else:

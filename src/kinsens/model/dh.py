@@ -33,6 +33,7 @@ from kinsens.model.transforms import (
     homogeneous,
     inverse,
     is_const_zero,
+    is_negligible,
     joint_transform,
     rot_x,
     rot_z,
@@ -57,11 +58,6 @@ __all__ = [
 
 class StackError(ValueError):
     """A stack whose geometry the conversion cannot express (message names the stage)."""
-
-
-def _zero(e: sympy.Expr) -> bool:
-    """Whether *e* is zero once expanded with its negligible constants dropped (:func:`simp`)."""
-    return simp(e) == 0
 
 
 def _vec(v: Sequence[sympy.Expr]) -> sympy.Matrix:
@@ -224,20 +220,20 @@ def _along_one_direction(v: sympy.Matrix) -> sympy.Matrix | None:
     """A constant unit vector u with ``v = s u`` for a scalar expression s, if there is one."""
     syms = sorted(set().union(*(x.free_symbols for x in v)), key=lambda s: s.name)
     if not syms:
-        return None if _zero(sum(x * x for x in v)) else _unit(v)
+        return None if is_negligible(sum(x * x for x in v)) else _unit(v)
     parts = [sympy.collect(sympy.expand(x), syms, evaluate=False) for x in v]
     monomials = set().union(*(p.keys() for p in parts))
     direction = None
     for mono in sorted(monomials, key=sympy.default_sort_key):
         w = _vec([p.get(mono, 0) for p in parts])
-        if any(x.free_symbols for x in w) or all(_zero(x) for x in w):
+        if any(x.free_symbols for x in w) or all(is_negligible(x) for x in w):
             if any(x.free_symbols for x in w):
                 return None
             continue
         w = _unit(w)
         if direction is None:
             direction = w
-        elif not all(_zero(x) for x in _cross(direction, w)):
+        elif not all(is_negligible(x) for x in _cross(direction, w)):
             return None
     return direction
 
@@ -255,7 +251,7 @@ def _normal(
     c = _cross(z, z2)
     # parallel when the cross product's squared norm is zero (the test _unit's norm passes): axes
     # 1e-17 apart, as an angle written in decimals gives, count as parallel instead of dividing by 0
-    if not _zero(sum(x * x for x in c)):
+    if not is_negligible(sum(x * x for x in c)):
         x = _unit(c)
         zz = _dot(z, z2)
         wz, wz2 = _dot(w, z), _dot(w, z2)
@@ -267,13 +263,13 @@ def _normal(
     foot1 = prev_origin
     wq = _vec(list(p2 - foot1))
     perp = _vec(list(wq - _dot(wq, z) * z))
-    if all(_zero(v) for v in perp):
+    if all(is_negligible(v) for v in perp):
         return prev_x, foot1, foot1
     ref_y = _cross(z, prev_x)
     px, py = _dot(perp, prev_x), _dot(perp, ref_y)
-    if _zero(py):
+    if is_negligible(py):
         x = prev_x
-    elif _zero(px):
+    elif is_negligible(px):
         x = ref_y
     else:
         x = _along_one_direction(perp)

@@ -9,6 +9,11 @@ conventions, used by every reader and by the documentation:
 * ``joint_transform``: a joint's own motion, a translation ``u * m`` (prismatic)
   or ``axis_rotation(u, m)`` (revolute);
 * ``dh_transform``: one D-H row, ``Rz Tz Tx Rx`` (standard) or ``Rx Tx Rz Tz`` (modified).
+
+It is also the one home of the zero tests, each named by what it proves:
+:func:`is_structurally_zero` (sympy's literal zero), :func:`is_zero_by_simplification`
+(``sympy.simplify`` proves an identity), and :func:`is_negligible` / :func:`is_const_zero`
+(zero to 60 digits: not a proof); :func:`are_parallel` is the parallelism of two 3-vectors.
 """
 
 from __future__ import annotations
@@ -32,7 +37,11 @@ __all__ = [
     "dh_transform",
     "vee",
     "simp",
+    "is_structurally_zero",
+    "is_zero_by_simplification",
+    "are_parallel",
     "is_const_zero",
+    "is_negligible",
     "IDENTITY4",
 ]
 
@@ -119,12 +128,63 @@ ZERO = sympy.Float(10) ** -30
 CONSTANT_DIGITS = 40
 
 
+#: Largest operation count of an expression :func:`is_zero_by_simplification` simplifies by default.
+MAX_ZERO_TEST_OPS = 200
+
+
+def is_structurally_zero(e: sympy.Expr) -> bool:
+    """Whether *e* is sympy's literal zero.
+
+    Proves ``e == 0`` where sympy's automatic canonicalization (collecting
+    equal terms, multiplying by 0) already cancelled it; an identity that needs
+    a rewrite (``sin(q)**2 + cos(q)**2 - 1``) is not seen.  Free: the test for
+    entries that come simplified when it matters.
+    """
+    return bool(e == 0)
+
+
+def is_zero_by_simplification(e: sympy.Expr, max_ops: int | None = MAX_ZERO_TEST_OPS) -> bool:
+    """Whether ``sympy.simplify`` proves *e* identically zero.
+
+    True proves ``e = 0`` for every value of its symbols (simplify's rewrites,
+    trigonometric, radical and rational, preserve the value); False proves
+    nothing: no rewrite found, or *e* has more than *max_ops* operations
+    (``sympy.count_ops``; None: no cap) and is not tried.
+    """
+    if is_structurally_zero(e):
+        return True
+    if max_ops is not None and sympy.count_ops(e) > max_ops:
+        return False
+    return bool(sympy.simplify(e) == 0)
+
+
+def are_parallel(a: Sequence[sympy.Expr], b: Sequence[sympy.Expr], max_ops: int | None = MAX_ZERO_TEST_OPS) -> bool:
+    """Whether the 3-vectors *a* and *b* are proven parallel: every component of ``a x b`` is
+    :func:`is_zero_by_simplification` (a zero vector is parallel to every vector)."""
+    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return all(is_zero_by_simplification(c, max_ops) for c in cross)
+
+
 def is_const_zero(c: sympy.Expr) -> bool:
-    """Whether the constant *c* is zero to :data:`_DIGITS` digits (below :data:`ZERO` in magnitude)."""
+    """Whether the constant *c* is zero to :data:`_DIGITS` digits (below :data:`ZERO` in magnitude).
+
+    Not a proof: a 40-digit decimal constant (see :func:`simp`) that is not
+    exactly zero counts as zero below :data:`ZERO`.
+    """
     if c == 0:
         return True
     value = sympy.N(c, _DIGITS)
     return bool(abs(value) < ZERO)
+
+
+def is_negligible(e: sympy.Expr) -> bool:
+    """Whether every coefficient of *e*, expanded, is :func:`is_const_zero` (``simp(e) == 0``).
+
+    Exact for sums of products of rationals, pi, square roots and symbols;
+    not a proof otherwise (a coefficient below :data:`ZERO` counts as zero):
+    the geometric decisions of the D-H writer, whose constants are decimals.
+    """
+    return simp(e) == 0
 
 
 def _nice(c: sympy.Expr) -> bool:

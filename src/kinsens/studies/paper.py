@@ -21,6 +21,7 @@ from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import Chain, chain_from_rows, load_chain, load_dh_rows
 from kinsens.model.expr import symbol
 from kinsens.model.symbolic import derive, vee
+from kinsens.model.transforms import is_zero_by_simplification
 
 __all__ = ["paper_equations", "table2_printed_chain", "check_paper", "Check"]
 
@@ -131,7 +132,8 @@ class Check:
 
 
 def _is_zero(m: sympy.MatrixBase) -> bool:
-    return all(sympy.simplify(e) == 0 for e in m)
+    """Whether every entry of *m* is proven zero by ``sympy.simplify`` (no size cap)."""
+    return all(is_zero_by_simplification(e, max_ops=None) for e in m)
 
 
 def _fmt(m: sympy.MatrixBase) -> str:
