@@ -60,7 +60,7 @@ from kinsens.core.resources import chains_dir, generated_dir, templates_dir
 from kinsens.model.chain import BUILTIN_FILES, Chain, load_chain
 from kinsens.model.expr import is_identifier
 from kinsens.model.symbolic import MAX_TRANSFORM_OPS, Model, derive, error_jacobian
-from kinsens.model.transforms import are_parallel, is_structurally_zero, joint_transform, translation
+from kinsens.model.transforms import are_parallel, dh_joint, is_structurally_zero, joint_transform, translation
 
 __all__ = [
     "CODEGEN_VERSION",
@@ -537,14 +537,7 @@ def _stage_code(
     (about its error pivot: ``eframe``, a translation step, when the pivot is
     not the origin).
     """
-    motion = sympy.Matrix(
-        [
-            [sympy.cos(terms.theta), -sympy.sin(terms.theta), 0, 0],
-            [sympy.sin(terms.theta), sympy.cos(terms.theta), 0, 0],
-            [0, 0, 1, terms.d],
-            [0, 0, 0, 1],
-        ]
-    )
+    motion = dh_joint(terms.theta, terms.d)
     factors = [(sympy.Matrix(terms.pre), False), (motion, True), (sympy.Matrix(terms.post), False)]
     free: set[sympy.Basic] = set()
     ops = 0
@@ -584,16 +577,6 @@ def _motion_code(
     printed ``d_var``), and the free symbols used.
     """
     free: set[sympy.Basic] = set()
-
-    def rz(t: sympy.Expr) -> sympy.Matrix:
-        c, s = sympy.cos(t), sympy.sin(t)
-        return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-
-    def tz(d: sympy.Expr) -> sympy.Matrix:
-        m = sympy.eye(4)
-        m[2, 3] = d
-        return m
-
     fixed = [sympy.Matrix(chain.base_transform) * sympy.Matrix(model.stages[0].pre)]
     motions = []
     row = 0
@@ -603,13 +586,13 @@ def _motion_code(
         after = after * (sympy.Matrix(model.stages[i + 1].pre) if i + 1 < chain.n else sympy.Matrix(chain.tool_transform))
         if terms.joint == "revolute":
             rest, moving = terms.theta.as_independent(q, as_Add=True)
-            fixed.append(rz(rest) * tz(terms.d) * after)
+            fixed.append(dh_joint(rest, terms.d) * after)
             free |= moving.free_symbols
             motions.append({"index": i, "revolute": True, "row": row, "half": printer.doprint(moving / 2)})
             row += 1
         else:
             rest, moving = terms.d.as_independent(q, as_Add=True)
-            fixed.append(rz(terms.theta) * tz(rest) * after)
+            fixed.append(dh_joint(terms.theta, rest) * after)
             free |= moving.free_symbols
             motions.append({"index": i, "revolute": False, "shift": printer.doprint(moving)})
 

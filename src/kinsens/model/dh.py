@@ -29,16 +29,14 @@ from typing import Any
 import sympy
 
 from kinsens.model.transforms import (
-    dh_transform,
+    dh_joint,
+    dh_link,
     homogeneous,
     inverse,
     is_const_zero,
     is_negligible,
     joint_transform,
-    rot_x,
-    rot_z,
     simp,
-    translation,
 )
 
 __all__ = [
@@ -142,13 +140,14 @@ def rows_to_stages(
     out: list[tuple[sympy.Matrix, sympy.Expr]] = []
     carry = sympy.eye(4)
     for kind, _q, a, alpha, d, theta in rows:
-        rest = translation((0, 0, d)) if kind == "revolute" else rot_z(theta)
+        # the joint factor without its motion: Tz(d) (revolute) or Rz(theta) (prismatic)
+        rest = dh_joint(0, d) if kind == "revolute" else dh_joint(theta, 0)
         motion = theta if kind == "revolute" else d
         if convention == "standard":
             out.append((carry * rest, motion))
-            carry = translation((a, 0, 0)) * rot_x(alpha)
+            carry = dh_link(a, alpha)
         else:
-            out.append((rot_x(alpha) * translation((a, 0, 0)) * rest, motion))
+            out.append((dh_link(a, alpha) * rest, motion))
     return out, carry * sympy.Matrix(tool)
 
 
@@ -467,7 +466,7 @@ def error_offsets(table: DHTable) -> tuple[sympy.Matrix, ...]:
     """
     out = []
     for (a, alpha, _d, _theta), frame in zip(table.rows, table.stage_frames):
-        rest = translation((a, 0, 0)) * rot_x(alpha) if table.convention == "standard" else sympy.eye(4)
+        rest = dh_link(a, alpha) if table.convention == "standard" else sympy.eye(4)
         out.append((rest * sympy.Matrix(frame)).applyfunc(simp))
     return tuple(out)
 

@@ -8,7 +8,9 @@ conventions, used by every reader and by the documentation:
 * ``axis_rotation(u, q)``: the rotation by ``q`` about the unit vector ``u`` (Rodrigues);
 * ``joint_transform``: a joint's own motion, a translation ``u * m`` (prismatic)
   or ``axis_rotation(u, m)`` (revolute);
-* ``dh_transform``: one D-H row, ``Rz Tz Tx Rx`` (standard) or ``Rx Tx Rz Tz`` (modified).
+* ``dh_joint(theta, d) = Rz(theta) Tz(d)`` and ``dh_link(a, alpha) = Tx(a) Rx(alpha)``: the two
+  factors of a D-H row (each pair commutes); ``dh_transform``: one row, ``dh_joint dh_link``
+  (standard) or ``dh_link dh_joint`` (modified).
 
 It is also the one home of the zero tests, each named by what it proves:
 :func:`is_structurally_zero` (sympy's literal zero), :func:`is_zero_by_simplification`
@@ -34,6 +36,8 @@ __all__ = [
     "z_to_axis",
     "homogeneous",
     "inverse",
+    "dh_joint",
+    "dh_link",
     "dh_transform",
     "vee",
     "simp",
@@ -106,12 +110,24 @@ def inverse(t: sympy.Matrix) -> sympy.Matrix:
     return homogeneous(r, list(-r * t[:3, 3]))
 
 
+def dh_joint(theta: sympy.Expr, d: sympy.Expr) -> sympy.Matrix:
+    """4x4 ``Rz(theta) Tz(d)``: the joint factor of a D-H row, a screw motion along z (rad, m)."""
+    c, s = sympy.cos(theta), sympy.sin(theta)
+    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, d], [0, 0, 0, 1]])
+
+
+def dh_link(a: sympy.Expr, alpha: sympy.Expr) -> sympy.Matrix:
+    """4x4 ``Tx(a) Rx(alpha)``: the link factor of a D-H row, a screw motion along x (m, rad)."""
+    c, s = sympy.cos(alpha), sympy.sin(alpha)
+    return sympy.Matrix([[1, 0, 0, a], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+
+
 def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str) -> sympy.Matrix:
     """4x4 transform of one D-H row (``standard``: Rz Tz Tx Rx; ``modified``: Rx Tx Rz Tz)."""
     if convention == "standard":
-        return rot_z(theta) * translation((0, 0, d)) * translation((a, 0, 0)) * rot_x(alpha)
+        return dh_joint(theta, d) * dh_link(a, alpha)
     if convention == "modified":
-        return rot_x(alpha) * translation((a, 0, 0)) * rot_z(theta) * translation((0, 0, d))
+        return dh_link(a, alpha) * dh_joint(theta, d)
     raise ValueError(f"unknown convention {convention!r}")
 
 
