@@ -487,7 +487,7 @@ class Chain:
         parameters (``(stage index, reference)``); no other values (parameter
         values, travels, half-widths).
         """
-        parametric = [i for i, st in enumerate(self.stages) if any(sympy.sympify(c).free_symbols for c in st.axis)]
+        parametric = [i for i, st in enumerate(self.stages) if _holds_parameters(st.axis)]
         references = self.axis_references() if parametric else ()
         return (
             self.name,
@@ -525,6 +525,12 @@ class Chain:
     def content_hash(self) -> str:
         """sha256 hex digest of :meth:`canonical`."""
         return _digest(self.canonical())
+
+
+@lru_cache(maxsize=4096)
+def _holds_parameters(axis: tuple[sympy.Expr, ...]) -> bool:
+    """Whether a joint axis holds parameters (cached: the structure key asks per stage per call)."""
+    return any(sympy.sympify(c).free_symbols for c in axis)
 
 
 @lru_cache(maxsize=512)
