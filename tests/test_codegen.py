@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from kinsens.cli import main
 from kinsens.codegen import kernels
 from kinsens.codegen import render as codegen
+from kinsens.codegen.closed import sigma_blocks
 from kinsens.core.errors import UsageError
 from kinsens.core.resources import generated_dir
 from kinsens.model.chain import (
@@ -27,6 +28,7 @@ from kinsens.model.chain import (
     chain_from_rows,
     load_chain,
 )
+from kinsens.model.derivation import derivation
 from kinsens.model.symbolic import derive
 
 BUILTINS = builtin_chains()
@@ -170,11 +172,9 @@ def test_builtin_structure_in_sigma():
     chain = load_chain("PPPP-Rt-Rz")
     m = kernels.load_module(chain)
     assert m.SIGMA_ENUMERATED == 1
-    model = derive(chain)
-    r = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_w), "sigma_r", 0)
-    p = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1)
-    assert r.zero == ["x_coarse", "y", "x_fine", "z"] and r.box_columns == ["tilt"] and r.enumerated == ["rot"]
-    assert p.zero == ["rot"] and p.box_columns == ["x_coarse", "y", "x_fine", "z"] and p.enumerated == ["tilt"]
+    r, p = sigma_blocks(derivation(chain))
+    assert r.zero == ("x_coarse", "y", "x_fine", "z") and r.box_columns == ("tilt",) and r.enumerated == ("rot",)
+    assert p.zero == ("rot",) and p.box_columns == ("x_coarse", "y", "x_fine", "z") and p.enumerated == ("tilt",)
 
 
 def test_header_and_constants():
@@ -286,9 +286,8 @@ def test_parallel_constant_columns_merge_exactly():
              range=["-3 rad", "3 rad"], repeatability="10 urad"),
     ]
     chain = chain_from_rows("merge-test", rows)
-    model = derive(chain, simplify=False)
-    p = codegen.sigma_structure(chain, sympy.Matrix(model.jacobian_v), "sigma_p", 1)
-    assert p.merged == ["p1 + p2"]
+    _, p = sigma_blocks(derivation(chain, simplify=False))
+    assert p.merged == ("p1 + p2",)
     module = kernels.load_module(chain)
     rng = np.random.default_rng(5)
     Q = random_configs(chain, 500, rng)

@@ -37,7 +37,7 @@ import sympy
 from sympy.printing.numpy import NumPyPrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 
-__all__ = ["KernelPrinter", "CopySign1", "PRINTER_SETTINGS", "PRINTER_VERSION", "print_expr"]
+__all__ = ["KernelPrinter", "CopySign1", "PRINTER_SETTINGS", "PRINTER_VERSION", "is_printable_name", "print_expr"]
 
 #: Bump when the printing rules below change (part of the source hash).
 PRINTER_VERSION = 3
@@ -156,6 +156,17 @@ class KernelPrinter(NumPyPrinter):
                 return f"1/{self.parenthesize(base, sympy.printing.precedence.PRECEDENCE['Pow'])}"
             return f"1/{self._print(sympy.Pow(base, -exp, evaluate=False))}"
         return super()._print_Pow(expr, rational=rational)
+
+
+def is_printable_name(name: object) -> bool:
+    """Whether *name* may name a chain's variable, parameter or stage in generated code.
+
+    A plain ASCII identifier of at most 80 characters (what :class:`KernelPrinter`
+    prints as a symbol), not a Python keyword, and not starting with ``_``
+    (the generator's own names do).  Names the generated code itself needs
+    (``numpy``) are refused separately, with their own message.
+    """
+    return isinstance(name, str) and bool(_NAME.match(name)) and not name.startswith("_") and not keyword.iskeyword(name)
 
 
 def print_expr(expr: sympy.Expr, printer: KernelPrinter | None = None) -> str:
