@@ -196,11 +196,13 @@ def _exec_kernel(text: str, path: Path, expected: str) -> ModuleType | None:
 
 def candidates(chain: Chain) -> tuple[Path, Path]:
     """The committed-kernel path and the user-cache path for *chain*."""
-    kh = codegen.kernel_hash(chain)
-    return (
-        codegen.module_path(chain, generated_dir()),
-        cache_dir() / f"{chain.module_name}_{kh[:16]}.py",
-    )
+    return _candidates(chain, codegen.kernel_hash(chain))
+
+
+def _candidates(chain: Chain, kh: str) -> tuple[Path, Path]:
+    """:func:`candidates` for the kernel hash *kh* of *chain* (hashed once per load)."""
+    committed = codegen.module_path(chain, generated_dir())
+    return committed, cache_dir() / f"{committed.stem}_{kh[:16]}.py"
 
 
 def load_module(chain: Chain) -> ModuleType:
@@ -229,7 +231,7 @@ def load_module(chain: Chain) -> ModuleType:
         module = _MODULES.get(kh)
         if module is not None:
             return module
-        committed, cached = candidates(chain)
+        committed, cached = _candidates(chain, kh)
         text = _read_kernel(committed, in_cache=False)
         module = _exec_kernel(text, committed, kh) if text is not None else None
         if module is None:
@@ -364,9 +366,10 @@ def load(chain: Chain) -> Kernel:
 
 def _at_hand(chain: Chain) -> bool:
     """Whether *chain*'s module is loaded, committed or in the cache (no generation needed to load it)."""
-    if chain in _KERNELS or codegen.kernel_hash(chain) in _MODULES:
+    if chain in _KERNELS:
         return True
-    return any(os.path.lexists(path) for path in candidates(chain))
+    kh = codegen.kernel_hash(chain)
+    return kh in _MODULES or any(os.path.lexists(path) for path in _candidates(chain, kh))
 
 
 def load_within(chain: Chain, deadline: float, meanwhile: Callable[[], Any] | None = None) -> Kernel | None:
