@@ -20,6 +20,7 @@ from kinsens.cli import main
 from kinsens.codegen import kernels
 from kinsens.codegen import render as codegen
 from kinsens.codegen.closed import sigma_blocks
+from kinsens.codegen.spec import kernel_spec
 from kinsens.core.errors import UsageError
 from kinsens.core.resources import generated_dir
 from kinsens.model.chain import (
@@ -406,3 +407,36 @@ def test_one_stage_chain_without_parameters():
     rho = np.array([1e-5])
     assert_rel(m.sigma(Q, rho), brute_sigma(jac, rho))
     np.testing.assert_allclose(m.sigma(Q[0], rho), [1e-5, 0.1 * 1e-5], rtol=1e-15)
+
+
+@pytest.mark.parametrize("form", ["closed", "composed"])
+def test_render_spec_asks_nothing_of_the_chain_or_the_model(form):
+    """kernel_spec derives once; printing the spec makes no call into kinsens.model."""
+    import os
+
+    chain = chain_from_rows("spec-only", [
+        dict(name="lift", joint="prismatic", variable="h", a="0", alpha="pi/2", d="h", theta="0",
+             range=["0 mm", "50 mm"], repeatability="0.5 um"),
+        dict(name="turn", joint="revolute", variable="phi", a="r", alpha="0.4", d="0.02", theta="phi",
+             range=["-180 deg", "180 deg"], repeatability="30 urad"),
+    ], parameters={"r": "3 cm"})
+    model_dir = os.path.join("kinsens", "model") + os.sep
+
+    def model_calls(f, *args, **kwargs):
+        calls = []
+
+        def profile(frame, event, arg):
+            if event == "call" and model_dir in frame.f_code.co_filename:
+                calls.append(f"{os.path.basename(frame.f_code.co_filename)}:{frame.f_code.co_name}")
+
+        sys.setprofile(profile)
+        try:
+            return f(*args, **kwargs), calls
+        finally:
+            sys.setprofile(None)
+
+    spec, calls = model_calls(kernel_spec, chain)
+    assert calls  # (the profile sees the model's calls)
+    text, calls = model_calls(codegen.render_spec, spec, form=form)
+    assert calls == []
+    assert text == codegen.render(chain, form=form)

@@ -20,7 +20,16 @@ from hypothesis import HealthCheck, given, reject, settings
 import kinsens
 from kinsens import ChainError, derive, load_chain
 from kinsens.model.expr import symbol
-from kinsens.model.transforms import dh_transform, vee
+from kinsens.model.transforms import (
+    are_parallel,
+    dh_joint,
+    dh_link,
+    dh_transform,
+    is_negligible,
+    is_structurally_zero,
+    is_zero_by_simplification,
+    vee,
+)
 
 d_x1, d_y, d_x2, d_z, theta_t, theta_z, l1, l2 = (
     symbol(n) for n in ("d_x1", "d_y", "d_x2", "d_z", "theta_t", "theta_z", "l1", "l2")
@@ -134,6 +143,32 @@ def test_dh_transform_conventions():
     assert is_zero_matrix(mod[:3, 3] - sympy.Matrix([a, -d * sympy.sin(al), d * sympy.cos(al)]))
     with pytest.raises(ValueError):
         dh_transform(a, al, d, th, "craig")
+    # the two factors, each a screw motion along one axis (its rotation and translation commute)
+    assert dh_joint(th, d) == dh_transform(0, 0, d, th, "standard") == dh_transform(0, 0, d, th, "modified")
+    assert dh_link(a, al) == dh_transform(a, al, 0, 0, "standard") == dh_transform(a, al, 0, 0, "modified")
+    assert std == dh_joint(th, d) * dh_link(a, al) and mod == dh_link(a, al) * dh_joint(th, d)
+
+
+def test_zero_tests_prove_what_they_are_named_after():
+    q, p = sympy.symbols("q p", real=True)
+    identity = sympy.sin(q) ** 2 + sympy.cos(q) ** 2 - 1
+    # structural: only what sympy cancels when it builds the expression
+    assert is_structurally_zero(q - q) and is_structurally_zero(sympy.Integer(0))
+    assert is_structurally_zero(sympy.sqrt(2) ** 2 - 2) and not is_structurally_zero(identity)
+    # by simplification: identities too, within the operation cap (None: no cap)
+    assert is_zero_by_simplification(identity)
+    big = sum((sympy.sin(k * q) ** 2 + sympy.cos(k * q) ** 2 - 1) for k in range(1, 30))
+    assert not is_zero_by_simplification(big) and sympy.count_ops(big) > 200
+    assert is_zero_by_simplification(identity * p, max_ops=None)
+    assert not is_zero_by_simplification(sympy.sin(q))
+    # negligible: zero to 60 digits, so a decimal below 1e-30 counts, which no proof would accept
+    assert is_negligible(p * sympy.Rational(1, 10**35)) and not is_zero_by_simplification(p * sympy.Rational(1, 10**35))
+    assert not is_negligible(p * sympy.Rational(1, 10**20))
+    # parallel: the cross product proven zero; a zero vector is parallel to every vector
+    a = [sympy.cos(p), sympy.sin(p), 0]
+    assert are_parallel(a, [2 * e for e in a]) and are_parallel(a, [0, 0, 0])
+    assert are_parallel([sympy.sin(p) ** 2 + sympy.cos(p) ** 2, 0, 0], [1, 0, 0])
+    assert not are_parallel(a, [0, 0, 1])
 
 
 # ---------------------------------------------------------------------------
