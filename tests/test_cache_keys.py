@@ -1,7 +1,7 @@
 """Every cache keyed on a chain's structure sees everything its value depends on.
 
 The caches of the kinematic form (the kernel cache and registry, the budget's
-symbolic error columns, the worst case's preparations) key on
+symbolic error columns, the worst case's Gram preparations) key on
 :meth:`Chain.structure_key`, never on parameter values.  A chain that differs in
 anything the kernels or the error columns depend on must miss them: the
 ``[tool]`` and ``[base]`` transforms, and the reference axis the joint frame of
@@ -120,3 +120,18 @@ def test_an_axis_holding_parameters_keys_the_reference_axis_of_its_joint_frame(f
         np.testing.assert_allclose(columns_at(chain, Q), exact_error_columns(chain, Q), rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(kinsens.error_jacobian(chain, Q), exact_error_columns(chain, Q), rtol=1e-12, atol=1e-15)
     assert math.isfinite(float(np.asarray(kinsens.sigma(along_x, Q)).max()))
+
+
+def test_the_worst_case_preparation_of_one_reference_axis_is_not_reused_for_another(fresh, monkeypatch):
+    # the Gram preparations are symbolic in the parameters and keyed on the structure key: before the
+    # key held the reference axis, the second chain's preparation was the first's (NaN constants)
+    from kinsens.analysis.worstcase import gram
+
+    oblique, along_x = stack("5", "5"), stack("0", "0")
+    kinsens.worst_case(oblique)
+    after = kinsens.worst_case(along_x)
+    monkeypatch.setattr(gram, "_PREP_CACHE", {})
+    monkeypatch.setattr(gram, "_GRAM_CACHE", {})
+    alone = kinsens.worst_case(along_x)
+    assert after.certified and alone.certified
+    np.testing.assert_allclose([after.sigma_r, after.sigma_p], [alone.sigma_r, alone.sigma_p], rtol=1e-12)
