@@ -16,7 +16,7 @@ Where the module comes from:
 The file is read once; those bytes are checked and then compiled and
 executed (no import machinery, no bytecode cache, no second read).  A module
 is used only when its header's ``kernel-hash`` equals
-:func:`kinsens.codegen.render.kernel_hash` of the chain (the chain's structure, the
+:func:`kinsens.codegen.spec.kernel_hash` of the chain (the chain's structure key, the
 templates, the printer settings and the versions: everything that determines
 the code) and its body matches its ``body-hash``: a stale or edited kernel is
 never used.  Its body's ``KERNEL_HASH`` constant is checked in the parsed

@@ -173,9 +173,22 @@ def render(chain: Chain, simplify: bool | None = None, *, form: str = "auto") ->
 
 
 def render_spec(spec: KernelSpec, *, form: str = "auto") -> str:
-    """The full text of the kernel module of *spec* (header + body); see :func:`render`.
+    """The full text of the kernel module of *spec* (header + body).
 
-    Reads the spec only: nothing is asked of the chain or the model.
+    Reads the spec only: nothing is asked of the chain or the model (but the
+    wording of the refusal of a forced closed form the chain does not have).
+
+    Parameters
+    ----------
+    spec : KernelSpec
+        From :func:`~kinsens.codegen.spec.kernel_spec`.
+    form : {"auto", "closed", "composed"}, default "auto"
+        See :func:`render`.
+
+    Returns
+    -------
+    str
+        Python source importing numpy only.
     """
     ctx = _context(spec, form)
     env = _environment()
