@@ -8,7 +8,14 @@ conventions, used by every reader and by the documentation:
 * ``axis_rotation(u, q)``: the rotation by ``q`` about the unit vector ``u`` (Rodrigues);
 * ``joint_transform``: a joint's own motion, a translation ``u * m`` (prismatic)
   or ``axis_rotation(u, m)`` (revolute);
-* ``dh_transform``: one D-H row, ``Rz Tz Tx Rx`` (standard) or ``Rx Tx Rz Tz`` (modified).
+* ``dh_joint(theta, d) = Rz(theta) Tz(d)`` and ``dh_link(a, alpha) = Tx(a) Rx(alpha)``: the two
+  factors of a D-H row (each pair commutes); ``dh_transform``: one row, ``dh_joint dh_link``
+  (standard) or ``dh_link dh_joint`` (modified).
+
+It is also the one home of the zero tests, each named by what it proves:
+:func:`is_structurally_zero` (sympy's literal zero), :func:`is_zero_by_simplification`
+(``sympy.simplify`` proves an identity), and :func:`is_negligible` / :func:`is_const_zero`
+(zero to 60 digits: not a proof); :func:`are_parallel` is the parallelism of two 3-vectors.
 """
 
 from __future__ import annotations
@@ -25,13 +32,20 @@ __all__ = [
     "rpy_matrix",
     "axis_rotation",
     "joint_transform",
+    "reference_axis",
     "z_to_axis",
     "homogeneous",
     "inverse",
+    "dh_joint",
+    "dh_link",
     "dh_transform",
     "vee",
     "simp",
+    "is_structurally_zero",
+    "is_zero_by_simplification",
+    "are_parallel",
     "is_const_zero",
+    "is_negligible",
     "IDENTITY4",
 ]
 
@@ -96,12 +110,24 @@ def inverse(t: sympy.Matrix) -> sympy.Matrix:
     return homogeneous(r, list(-r * t[:3, 3]))
 
 
+def dh_joint(theta: sympy.Expr, d: sympy.Expr) -> sympy.Matrix:
+    """4x4 ``Rz(theta) Tz(d)``: the joint factor of a D-H row, a screw motion along z (rad, m)."""
+    c, s = sympy.cos(theta), sympy.sin(theta)
+    return sympy.Matrix([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, d], [0, 0, 0, 1]])
+
+
+def dh_link(a: sympy.Expr, alpha: sympy.Expr) -> sympy.Matrix:
+    """4x4 ``Tx(a) Rx(alpha)``: the link factor of a D-H row, a screw motion along x (m, rad)."""
+    c, s = sympy.cos(alpha), sympy.sin(alpha)
+    return sympy.Matrix([[1, 0, 0, a], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+
+
 def dh_transform(a: sympy.Expr, alpha: sympy.Expr, d: sympy.Expr, theta: sympy.Expr, convention: str) -> sympy.Matrix:
     """4x4 transform of one D-H row (``standard``: Rz Tz Tx Rx; ``modified``: Rx Tx Rz Tz)."""
     if convention == "standard":
-        return rot_z(theta) * translation((0, 0, d)) * translation((a, 0, 0)) * rot_x(alpha)
+        return dh_joint(theta, d) * dh_link(a, alpha)
     if convention == "modified":
-        return rot_x(alpha) * translation((a, 0, 0)) * rot_z(theta) * translation((0, 0, d))
+        return dh_link(a, alpha) * dh_joint(theta, d)
     raise ValueError(f"unknown convention {convention!r}")
 
 
@@ -118,12 +144,63 @@ ZERO = sympy.Float(10) ** -30
 CONSTANT_DIGITS = 40
 
 
+#: Largest operation count of an expression :func:`is_zero_by_simplification` simplifies by default.
+MAX_ZERO_TEST_OPS = 200
+
+
+def is_structurally_zero(e: sympy.Expr) -> bool:
+    """Whether *e* is sympy's literal zero.
+
+    Proves ``e == 0`` where sympy's automatic canonicalization (collecting
+    equal terms, multiplying by 0) already cancelled it; an identity that needs
+    a rewrite (``sin(q)**2 + cos(q)**2 - 1``) is not seen.  Free: the test for
+    entries that come simplified when it matters.
+    """
+    return bool(e == 0)
+
+
+def is_zero_by_simplification(e: sympy.Expr, max_ops: int | None = MAX_ZERO_TEST_OPS) -> bool:
+    """Whether ``sympy.simplify`` proves *e* identically zero.
+
+    True proves ``e = 0`` for every value of its symbols (simplify's rewrites,
+    trigonometric, radical and rational, preserve the value); False proves
+    nothing: no rewrite found, or *e* has more than *max_ops* operations
+    (``sympy.count_ops``; None: no cap) and is not tried.
+    """
+    if is_structurally_zero(e):
+        return True
+    if max_ops is not None and sympy.count_ops(e) > max_ops:
+        return False
+    return bool(sympy.simplify(e) == 0)
+
+
+def are_parallel(a: Sequence[sympy.Expr], b: Sequence[sympy.Expr], max_ops: int | None = MAX_ZERO_TEST_OPS) -> bool:
+    """Whether the 3-vectors *a* and *b* are proven parallel: every component of ``a x b`` is
+    :func:`is_zero_by_simplification` (a zero vector is parallel to every vector)."""
+    cross = (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return all(is_zero_by_simplification(c, max_ops) for c in cross)
+
+
 def is_const_zero(c: sympy.Expr) -> bool:
-    """Whether the constant *c* is zero to :data:`_DIGITS` digits (below :data:`ZERO` in magnitude)."""
+    """Whether the constant *c* is zero to :data:`_DIGITS` digits (below :data:`ZERO` in magnitude).
+
+    Not a proof: a 40-digit decimal constant (see :func:`simp`) that is not
+    exactly zero counts as zero below :data:`ZERO`.
+    """
     if c == 0:
         return True
     value = sympy.N(c, _DIGITS)
     return bool(abs(value) < ZERO)
+
+
+def is_negligible(e: sympy.Expr) -> bool:
+    """Whether every coefficient of *e*, expanded, is :func:`is_const_zero` (``simp(e) == 0``).
+
+    Exact for sums of products of rationals, pi, square roots and symbols;
+    not a proof otherwise (a coefficient below :data:`ZERO` counts as zero):
+    the geometric decisions of the D-H writer, whose constants are decimals.
+    """
+    return simp(e) == 0
 
 
 def _nice(c: sympy.Expr) -> bool:
@@ -176,18 +253,28 @@ def joint_transform(joint: str, axis: Sequence[sympy.Expr], motion: sympy.Expr) 
     return axis_rotation(axis, motion)
 
 
-def z_to_axis(axis: Sequence[sympy.Expr], hint: Sequence[float] | None = None) -> sympy.Matrix:
+def reference_axis(values: Sequence[float]) -> int:
+    """The coordinate axis (0 x, 1 y, 2 z) least aligned with the axis of components *values*.
+
+    The smallest ``|value|``, the first of equal ones: :func:`z_to_axis` builds
+    its x column from it, so it never divides by a small number.
+    """
+    size = [abs(float(v)) for v in values]
+    return min(range(3), key=lambda i: (size[i], i))
+
+
+def z_to_axis(axis: Sequence[sympy.Expr], reference: int | None = None) -> sympy.Matrix:
     """An exact 4x4 rotation whose z column is the unit vector *axis* (identity for ``+z``).
 
-    Its x column is ``e x axis`` normalized, ``e`` the coordinate axis least
-    aligned with *axis* (from the numeric *hint* of its components when they
-    hold parameters), so the construction never divides by a small number.
+    Its x column is ``e x axis`` normalized, ``e`` the coordinate axis
+    *reference* (default: :func:`reference_axis` of *axis*; an axis holding
+    parameters needs it from their values, see
+    :meth:`kinsens.model.chain.Chain.axis_references`).
     """
     u = [sympy.sympify(c) for c in axis]
     if u == [0, 0, 1]:
         return sympy.eye(4)
-    values = [abs(float(h)) for h in hint] if hint is not None else [abs(float(c)) for c in u]
-    k = min(range(3), key=lambda i: (values[i], i))
+    k = reference_axis([float(c) for c in u]) if reference is None else reference
     e = [sympy.Integer(1) if i == k else sympy.Integer(0) for i in range(3)]
     cross = [e[1] * u[2] - e[2] * u[1], e[2] * u[0] - e[0] * u[2], e[0] * u[1] - e[1] * u[0]]
     norm = sympy.sqrt(sympy.expand(sum(c * c for c in cross)))
