@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import chains_suite as cs  # noqa: E402
 
 import kinsens  # noqa: E402
-from kinsens.analysis.budget import _merge_constant_parallel, _symbolic_columns  # noqa: E402
+from kinsens.analysis.budget import _merge_constant_parallel, symbolic_columns  # noqa: E402
 from kinsens.analysis.sensitivity import max_norm_signs  # noqa: E402
 from kinsens.analysis.worstcase.bounders import _FirstOrderBounder  # noqa: E402
 from kinsens.analysis.worstcase.gram import _prepare, prepare_columns  # noqa: E402
@@ -118,7 +118,7 @@ def budget_prep():
 
     chain = _all_components(kinsens.load_chain("PPPP-Rt-Rz"))
     h = np.asarray(chain.error_half_widths(chain.resolve_active(None)), dtype=float)
-    full = _symbolic_columns(chain)
+    full = symbolic_columns(chain)
     cols = [sympy.Matrix([full[r, k] for r in range(3)]) for k in range(full.shape[1])]
     hm = _merge_constant_parallel(chain, cols, h)
     moving = tuple(bool(x > 0) for x in hm)

@@ -43,7 +43,7 @@ from kinsens.analysis.sensitivity import configurations, max_norm_signs
 from kinsens.core.errors import UsageError
 from kinsens.model.chain import Chain
 
-__all__ = ["Budget", "IndexBudget", "Contribution", "budget", "budget_at", "SAMPLES"]
+__all__ = ["Budget", "IndexBudget", "Contribution", "budget", "budget_at", "symbolic_columns", "SAMPLES"]
 
 #: Monte Carlo samples of the linear model for the quantiles.
 SAMPLES = 200_000
@@ -240,8 +240,20 @@ def budget_at(
 _COLUMNS_CACHE: dict[Any, Any] = {}
 
 
-def _symbolic_columns(chain: Chain) -> Any:
-    """The symbolic error-Jacobian columns of ``chain.error_components`` (6 x m), unsimplified (cached)."""
+def symbolic_columns(chain: Chain) -> Any:
+    """The symbolic error-Jacobian columns of ``chain.error_components``, unsimplified (cached).
+
+    Parameters
+    ----------
+    chain : Chain
+
+    Returns
+    -------
+    sympy.ImmutableMatrix, shape (6, m)
+        Column ``k`` is ``c_k``, the tool's error ``[dp; dphi]`` (model frame) per unit of
+        ``chain.error_components[k]`` (a length in m or an angle in rad), in the joint
+        variables' and the parameters' symbols; rows 0-2 position, rows 3-5 rotation.
+    """
     import sympy
 
     from kinsens.model.symbolic import derive, error_jacobian
@@ -288,7 +300,7 @@ def _maximize(chain: Chain, which: str, h: np.ndarray, time_budget: float, value
     from kinsens.analysis.worstcase.gram import prepare_columns
     from kinsens.analysis.worstcase.search import maximize_prepared
 
-    full = _symbolic_columns(chain)
+    full = symbolic_columns(chain)
     rows = range(0, 3) if which == "p" else range(3, 6)
     cols = [sympy.Matrix([full[r, k] for r in rows]) for k in range(full.shape[1])]
     hm = _merge_constant_parallel(chain, cols, h)

@@ -263,9 +263,9 @@ def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, 
     info = _info(index)
     names = set(chain.resolve_active(active))
     if info.name.startswith("budget"):
-        from kinsens.analysis.budget import _symbolic_columns
+        from kinsens.analysis.budget import symbolic_columns
 
-        cols = _symbolic_columns(chain)
+        cols = symbolic_columns(chain)
         rows = slice(0, 3) if info.half == "v" else slice(3, 6)
         free_b: set[sympy.Symbol] = set()
         for k, ((stage, _), h) in enumerate(zip(chain.error_components, chain.error_half_widths(active))):
