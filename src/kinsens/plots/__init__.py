@@ -20,8 +20,8 @@ Main entry points
   parameter or a repeatability changes.
 * :func:`reproduce_chart` -- the paper's figures beside the computed ones.
 * :func:`plot_budget` -- the error-budget bar chart of ``kinsens budget --plot``.
-* :func:`draw_chain` / :func:`chain_pose` -- the drawing of ``kinsens draw``
-  (in :mod:`kinsens.plots.frames`, re-exported here).
+* :func:`draw_chain` -- the drawing of ``kinsens draw`` (in :mod:`kinsens.plots.frames`,
+  re-exported here) of the frames :func:`chain_pose` computes (in :mod:`kinsens.model.numeric`).
 * :func:`save_png` -- atomic PNG writing; :func:`cli_plot` -- the command.
 """
 
@@ -46,7 +46,8 @@ from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, Stage
 from kinsens.model.symbolic import derive
-from kinsens.plots.frames import ChainPose, chain_pose, draw_chain
+from kinsens.model.numeric import ChainPose, chain_pose
+from kinsens.plots.frames import draw_chain
 
 if TYPE_CHECKING:  # pragma: no cover
     from kinsens.analysis.worstcase.search import WorstCase

@@ -11,8 +11,9 @@ both show.  Names are printed as written (plain text, never mathtext) and
 placed in screen space next to their solid, clear of each other and of the
 tick labels, and inside their panel.
 
-:func:`chain_pose` gives the numbers (frames in the base frame); the rest draws
-them on a :class:`matplotlib.figure.Figure` with the Agg canvas (nothing is
+The numbers (frames in the base frame) are :func:`kinsens.model.numeric.chain_pose`'s
+:class:`~kinsens.model.numeric.ChainPose`; this module sizes the solids from them and
+draws them on a :class:`matplotlib.figure.Figure` with the Agg canvas (nothing is
 written here: ``kinsens.cli.draw`` writes the file).
 """
 
@@ -20,11 +21,10 @@ from __future__ import annotations
 
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import sympy
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
@@ -34,16 +34,16 @@ from mpl_toolkits.mplot3d import proj3d
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from kinsens.model.chain import Chain, Stage
+from kinsens.model.numeric import ChainPose, chain_pose
 
 __all__ = [
-    "ChainPose",
-    "chain_pose",
     "StageBody",
     "drawing_scale",
     "stage_bodies",
     "stage_label",
     "place_labels",
     "draw_chain",
+    "draw_pose",
 ]
 
 #: Colours of the stages, in stage order (repeated for long chains).
@@ -57,74 +57,6 @@ _DPI = 100
 _FONT = 8.0
 #: What covering the drawing costs a label, in label heights of distance from its anchor (all of its box covered).
 INK_COST = 20.0
-
-
-# ---------------------------------------------------------------------------
-# the numbers: frames at one configuration
-
-
-@dataclass(frozen=True)
-class ChainPose:
-    """Frames of a chain at one configuration, in the base frame (numbers, SI).
-
-    Attributes
-    ----------
-    q : tuple of float
-        Joint values, stage order (m, rad).
-    frames : tuple of ndarray
-        4 x 4 pose of each stage's frame after its motion (where its errors act).
-    axes : tuple of (ndarray, ndarray)
-        Per stage, a point on the joint axis and the unit direction of positive motion.
-    tool : ndarray
-        4 x 4 pose of the tool frame.
-    base : ndarray
-        4 x 4 pose of the frame the first stage is placed in (the chain's base
-        transform, after its base rotation).
-    travel : tuple of (float, float)
-        Per stage, the displacement (m) or angle (rad) along or about the axis
-        direction from where the stage is to the two ends of its travel.
-    """
-
-    q: tuple[float, ...]
-    frames: tuple[np.ndarray, ...]
-    axes: tuple[tuple[np.ndarray, np.ndarray], ...]
-    tool: np.ndarray
-    base: np.ndarray = field(default_factory=lambda: np.eye(4))
-    travel: tuple[tuple[float, float], ...] = ()
-
-
-def chain_pose(chain: Chain, q: Sequence[float] | None = None) -> ChainPose:
-    """Numeric frames of *chain* at *q* (default: mid-travel), in the user's base frame."""
-    from kinsens.model.transforms import joint_transform
-
-    if q is None:
-        q = [0.5 * (lo + hi) for lo, hi in chain.ranges]
-    q = [float(v) for v in q]
-    env = chain.exact_values()
-    env.update({s.symbol: sympy.Float(v, 30) for s, v in zip(chain.stages, q)})
-
-    def num(m: sympy.Matrix) -> np.ndarray:
-        return np.array(sympy.Matrix(m).xreplace(env).evalf(20), dtype=float)
-
-    rot = np.eye(4)
-    rot[:3, :3] = np.array(chain.base_rotation, dtype=float)
-    t = rot @ num(chain.base_transform)
-    base = t.copy()
-    frames, axes, travel = [], [], []
-    for st, v in zip(chain.stages, q):
-        before = t @ num(st.placement)
-        sign = np.sign(float(st.rate.xreplace(env).evalf())) or 1.0
-        direction = before[:3, :3] @ np.array([float(sympy.sympify(c).xreplace(env)) for c in st.axis])
-        axes.append((before[:3, 3].copy(), sign * direction))
-        travel.append(tuple(sign * (_motion(st, env, end) - _motion(st, env, v)) for end in st.range))
-        t = before @ num(joint_transform(st.joint, st.axis, st.motion))
-        frames.append(t.copy())
-    return ChainPose(tuple(q), tuple(frames), tuple(axes), t @ num(chain.tool_transform), base, tuple(travel))
-
-
-def _motion(stage: Stage, env: dict[Any, Any], value: float) -> float:
-    """The stage's displacement or angle along its axis at variable *value* (the parameters from *env*)."""
-    return float(stage.motion.xreplace({**env, stage.symbol: sympy.Float(value, 30)}).evalf())
 
 
 # ---------------------------------------------------------------------------
@@ -594,7 +526,24 @@ def draw_chain(chain: Chain, q: Sequence[float] | None = None) -> Figure:
         Text artists of the names carry the gid ``"label"``; each stage's solid
         is a ``Poly3DCollection`` with the gid ``"body:<stage name>"``.
     """
-    pose = chain_pose(chain, q)
+    return draw_pose(chain, chain_pose(chain, q))
+
+
+def draw_pose(chain: Chain, pose: ChainPose) -> Figure:
+    """The drawing of :func:`draw_chain` from frames already computed.
+
+    Parameters
+    ----------
+    chain : Chain
+        The chain *pose* was computed for (its stages' names, joints and travels).
+    pose : ChainPose
+        From :func:`kinsens.model.numeric.chain_pose` (base frame, m, rad).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        As :func:`draw_chain` describes it.
+    """
     scale = drawing_scale(chain, pose)
     bodies = stage_bodies(chain, pose, scale)
     fig = Figure(figsize=_FIGSIZE, dpi=_DPI)
