@@ -42,11 +42,26 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
+from kinsens.analysis.indices import (
+    IndexLine,
+    IndexMap,
+    IndexWorst,
+    base_configuration,
+    column_dependencies,
+    constant_value,
+    index_dependencies,
+    index_line,
+    index_map,
+    index_values,
+    index_worst,
+    resolve_worst,
+    variable_stage,
+)
 from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, Stage
-from kinsens.model.symbolic import derive
 from kinsens.model.numeric import ChainPose, chain_pose
+from kinsens.studies.sweep import design_sweep
 from kinsens.plots.frames import draw_chain
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -137,39 +152,6 @@ INDICES: Mapping[str, IndexInfo] = {
 }
 
 
-@dataclass(frozen=True)
-class _BudgetPart:
-    certified: bool
-    column_dependencies: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class _BudgetWorst:
-    """A :class:`kinsens.analysis.budget.Budget` seen as a worst case (the fields the pictures read)."""
-
-    sigma_p: float
-    sigma_r: float
-    bound_p: float
-    bound_r: float
-    q_p: Mapping[str, float]
-    q_r: Mapping[str, float]
-    certified: bool
-    p: _BudgetPart
-    r: _BudgetPart
-
-
-def _budget_worst(chain: Chain, active: str | Iterable[str] | None) -> _BudgetWorst:
-    from kinsens.analysis.budget import budget
-
-    b = budget(chain, active, samples=1000)
-    return _BudgetWorst(
-        b.position.worst_case, b.rotation.worst_case, b.position.bound, b.rotation.bound,
-        dict(b.position.q), dict(b.rotation.q), b.certified,
-        _BudgetPart(b.position.certified, index_dependencies(chain, active, "budget_p")),
-        _BudgetPart(b.rotation.certified, index_dependencies(chain, active, "budget_r")),
-    )
-
-
 #: How display units are written on figures.
 _UNIT_TEXT = {"um": "µm", "nm": "nm", "mm": "mm", "mdeg": "mdeg", "urad": "µrad", "arcsec": "arcsec"}
 
@@ -226,147 +208,9 @@ def _var_label(stage: Stage) -> str:
     return f"{_var_tex(stage)} ({stage.name}) [{_var_unit(stage)}]"
 
 
-def _stage_of(chain: Chain, variable: str) -> Stage:
-    for s in chain.stages:
-        if s.variable == variable:
-            return s
-    raise UsageError(f"unknown variable {variable!r} of chain {chain.name} (known: {', '.join(chain.variables)})")
-
-
 def _fmt_var(stage: Stage, value_si: float) -> str:
     unit = "°" if stage.dimension == "angle" else " mm"
     return f"{_var_tex(stage)} = {value_si * _var_scale(stage):.1f}{unit}"
-
-
-# ---------------------------------------------------------------------------
-# numbers behind the pictures
-
-
-def index_dependencies(chain: Chain, active: str | Iterable[str] | None = None, index: str = "sigma_p") -> tuple[str, ...]:
-    """Joint variables the index can depend on.
-
-    Read off the symbolic Jacobian (unsimplified, as the worst-case search
-    reads them): the variables that appear in the half of ``J`` the index uses (``J_v`` for sigma_p, ``J_w`` for sigma_r),
-    restricted to the columns of the active stages.
-
-    Parameters
-    ----------
-    chain : Chain
-    active : None, str or iterable of str
-        Every stage, a scenario name or stage names.
-    index : {"sigma_p", "sigma_r"}
-
-    Returns
-    -------
-    tuple of str
-        Variable names in stage order.
-    """
-    info = _info(index)
-    names = set(chain.resolve_active(active))
-    if info.name.startswith("budget"):
-        from kinsens.analysis.budget import symbolic_columns
-
-        cols = symbolic_columns(chain)
-        rows = slice(0, 3) if info.half == "v" else slice(3, 6)
-        free_b: set[sympy.Symbol] = set()
-        for k, ((stage, _), h) in enumerate(zip(chain.error_components, chain.error_half_widths(active))):
-            if stage in names and h > 0:
-                free_b |= cols[rows, k].free_symbols
-        return tuple(s.variable for s in chain.stages if s.symbol in free_b)
-    # unsimplified, as kinsens.analysis.worstcase reads them (trigsimp of general chains is slow)
-    model = derive(chain, simplify=False)
-    if not model.is_closed:  # composed form: nothing to read off, every variable may matter
-        return model.dependencies()
-    half = model.jacobian_v if info.half == "v" else model.jacobian_w
-    free: set[sympy.Symbol] = set()
-    for j, stage in enumerate(chain.stages):
-        if stage.name in names:
-            free |= half[:, j].free_symbols
-    return tuple(s.variable for s in chain.stages if s.symbol in free)
-
-
-def index_values(
-    chain: Chain,
-    Q: Any,
-    active: str | Iterable[str] | None = None,
-    index: str = "sigma_p",
-    params: Mapping[str, float] | None = None,
-) -> np.ndarray:
-    """The index at configurations *Q* (through :func:`kinsens.analysis.sensitivity.sigma`).
-
-    Parameters
-    ----------
-    chain : Chain
-    Q : array_like, shape (N, n)
-        Joint values, SI, stage order.
-    active, index, params
-        As in :func:`kinsens.analysis.sensitivity.sigma`; *index* picks the output.
-
-    Returns
-    -------
-    ndarray, shape (N,)
-        sigma_p [m] or sigma_r [rad].
-    """
-    from kinsens.analysis.sensitivity import sigma, sigma_from_jacobian
-
-    info = _info(index)
-    if info.name.startswith("budget"):
-        from kinsens.codegen.kernels import error_jacobian
-
-        c = chain.with_parameters(params) if params else chain
-        h = np.asarray(c.error_half_widths(active), dtype=float)
-        # the error Jacobian with the half-widths: sigma_from_jacobian's exact zonotope maximum is the budget
-        out = np.atleast_2d(sigma_from_jacobian(error_jacobian(c, np.atleast_2d(np.asarray(Q, dtype=float))), h))
-        return np.asarray(out[:, 1] if info.half == "v" else out[:, 0], dtype=float)
-    sr, sp = sigma(chain, np.asarray(Q, dtype=float), active, params)
-    return np.asarray(sp if info.name == "sigma_p" else sr, dtype=float)
-
-
-@dataclass(frozen=True)
-class _Worst:
-    """The worst case of one index, in SI."""
-
-    value: float
-    bound: float
-    certified: bool
-    q: Mapping[str, float]
-    depends: tuple[str, ...]
-
-
-def _worst(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo, worst: Any = None) -> _Worst:
-    if worst is None and _info(index).name.startswith("budget"):
-        worst = _budget_worst(chain, active)
-    if worst is None:
-        from kinsens.analysis.worstcase.search import worst_case
-
-        worst = worst_case(chain, active)
-    # per-index certification and searched variables when the result carries them
-    # (WorstCase.p / .r), else the joint flag and the symbolic dependencies
-    name = _info(index).name
-    half = _info(index).half
-    part = getattr(worst, "p" if half == "v" else "r", None)
-    searched = getattr(part, "searched", None)
-    depends = tuple(searched) if searched is not None else index_dependencies(chain, active, name)
-    if half == "v":
-        cert = bool(getattr(part, "certified", worst.certified))
-        return _Worst(float(worst.sigma_p), float(worst.bound_p), cert, dict(worst.q_p), depends)
-    cert = bool(getattr(part, "certified", worst.certified))
-    return _Worst(float(worst.sigma_r), float(worst.bound_r), cert, dict(worst.q_r), depends)
-
-
-def _base_configuration(chain: Chain, q: Mapping[str, float] | None) -> np.ndarray:
-    """A configuration (n,) from *q* (variable -> SI), mid-range where *q* says nothing."""
-    base = np.array([0.5 * (lo + hi) for lo, hi in chain.ranges], dtype=float)
-    if q:
-        for i, v in enumerate(chain.variables):
-            if v in q:
-                base[i] = float(q[v])
-    return base
-
-
-def _grid_axis(stage: Stage, resolution: int) -> np.ndarray:
-    lo, hi = stage.range
-    return np.linspace(lo, hi, resolution)
 
 
 def _scenario_text(chain: Chain, active: str | Iterable[str] | None) -> str:
@@ -378,17 +222,17 @@ def _scenario_text(chain: Chain, active: str | Iterable[str] | None) -> str:
     return "active: " + ", ".join(names)
 
 
-def _worst_text(info: IndexInfo, chain: Chain, w: _Worst, variables: Sequence[str]) -> str:
+def _worst_text(info: IndexInfo, chain: Chain, w: IndexWorst, variables: Sequence[str]) -> str:
     """``★ worst case 9.93 µm (certified) at θt = 1.8°; any θz``.
 
     Only the variables the index depends on get a value; those of
     *variables* (the plotted ones) it does not depend on are "any".
     """
     dep = [v for v in chain.variables if v in w.depends and v in w.q]
-    where = ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in dep)
+    where = ", ".join(_fmt_var(variable_stage(chain, v), w.q[v]) for v in dep)
     free = [v for v in variables if v not in w.depends]
     if free:
-        anys = "any " + ", ".join(_var_tex(_stage_of(chain, v)) for v in free)
+        anys = "any " + ", ".join(_var_tex(variable_stage(chain, v)) for v in free)
         where = f"{where}; {anys}" if where else anys
     head = f"★ worst case {info.fmt(w.value)}"
     if w.certified:
@@ -449,26 +293,73 @@ def _color_limits(values: np.ndarray) -> tuple[float, float, bool]:
     return lo, hi, False
 
 
-def _map_values(
+def draw_map(
     chain: Chain,
-    variables: tuple[str, str],
-    active: str | Iterable[str] | None,
-    index: str,
-    base: np.ndarray,
-    resolution: int,
-    params: Mapping[str, float] | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Grid axes (SI) and index values (display units), shape (len(y), len(x))."""
-    info = _info(index)
-    sx, sy = _stage_of(chain, variables[0]), _stage_of(chain, variables[1])
-    ix, iy = chain.variables.index(sx.variable), chain.variables.index(sy.variable)
-    gx, gy = _grid_axis(sx, resolution), _grid_axis(sy, resolution)
-    X, Y = np.meshgrid(gx, gy)
-    Q = np.tile(base, (X.size, 1))
-    Q[:, ix] = X.ravel()
-    Q[:, iy] = Y.ravel()
-    Z = index_values(chain, Q, active, index, params).reshape(X.shape) * info.scale
-    return gx, gy, Z
+    m: IndexMap,
+    active: str | Iterable[str] | None = None,
+    *,
+    info: IndexInfo | None = None,
+    worst: IndexWorst | None = None,
+    ax: Axes | None = None,
+    norm: Normalize | None = None,
+    colorbar: bool = True,
+    title: str | None = None,
+    zero_based: bool = False,
+    notes: bool = True,
+) -> Figure:
+    """Draw a computed heat map (:func:`kinsens.analysis.indices.index_map`).
+
+    Parameters
+    ----------
+    chain : Chain
+        The chain *m* was computed for (names, units and travels of its variables).
+    m : IndexMap
+        The index over the grid, SI: ``m.values`` shape (len(m.y), len(m.x)).
+    active : None, str or iterable of str
+        The stages *m* was computed with (for the default title).
+    info : IndexInfo, optional
+        Display name and unit; default ``INDICES[m.index]``.
+    worst : IndexWorst, optional
+        The worst case to mark and state (:func:`kinsens.analysis.indices.index_worst`).
+    ax, norm, colorbar, title, zero_based, notes
+        As in :func:`plot_map`.
+
+    Returns
+    -------
+    Figure
+        The axes carry the mesh as ``ax._kinsens_mesh`` (for a shared colour bar).
+    """
+    info = info if info is not None else _info(m.index)
+    variables = m.variables
+    stages = [variable_stage(chain, v) for v in variables]
+    w = worst
+    fig = ax.figure if ax is not None else _new_figure()
+    if ax is None:
+        ax = fig.add_subplot()
+    gx, gy, Z = m.x, m.y, m.values * info.scale
+    if norm is None:
+        lo, hi, _ = _color_limits(Z)
+        norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
+    mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
+    ax.set_xlabel(_var_label(stages[0]))
+    ax.set_ylabel(_var_label(stages[1]))
+    lines = []
+    if notes:
+        if w is not None:
+            lines.append(_worst_text(info, chain, w, variables))
+        lines.append(_variation_text(Z, info, "over this map"))
+    _set_titles(ax, title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", lines)
+    if colorbar:
+        cb = fig.colorbar(mesh, ax=ax)
+        cb.set_label(f"{info.tex} [{info.unit}]")
+    ax.set_xlim(gx[0] * _var_scale(stages[0]), gx[-1] * _var_scale(stages[0]))
+    ax.set_ylim(gy[0] * _var_scale(stages[1]), gy[-1] * _var_scale(stages[1]))
+    if w is not None:
+        base = m.base
+        wx, wy = w.q.get(variables[0], base[chain.variables.index(variables[0])]), w.q.get(variables[1], base[chain.variables.index(variables[1])])
+        _mark_worst(ax, wx * _var_scale(stages[0]), wy * _var_scale(stages[1]))
+    ax._kinsens_mesh = mesh  # type: ignore[attr-defined]  # for callers sharing a colour bar
+    return fig
 
 
 def plot_map(
@@ -490,6 +381,9 @@ def plot_map(
 ) -> Figure:
     """Heat map of an index over two joint variables.
 
+    Computed by :func:`kinsens.analysis.indices.index_map` (the worst case by
+    :func:`kinsens.analysis.indices.index_worst`), drawn by :func:`draw_map`.
+
     Parameters
     ----------
     chain : Chain
@@ -497,7 +391,7 @@ def plot_map(
         The variables on the x and y axes (over their full travel).
     active : None, str or iterable of str
         Every stage, a scenario name or stage names.
-    index : {"sigma_p", "sigma_r"} or IndexInfo
+    index : {"sigma_p", "sigma_r", "budget_p", "budget_r"} or IndexInfo
         The index; an :func:`index_info` picks its display unit.
     worst : WorstCase, None or bool
         The worst case to mark: a :class:`~kinsens.analysis.worstcase.WorstCase`, or
@@ -530,79 +424,58 @@ def plot_map(
     info = _info(index)
     if len(variables) != 2:
         raise UsageError(f"a heat map needs two variables, got {len(variables)}")
-    stages = [_stage_of(chain, v) for v in variables]
-    w = _worst(chain, active, index, None if worst is True else worst) if worst is not False else None
-    base = _base_configuration(chain, w.q if w else None)
-    if fixed:
-        base = _base_configuration(chain, {**dict(zip(chain.variables, base)), **fixed})
-    fig = ax.figure if ax is not None else _new_figure()
-    if ax is None:
-        ax = fig.add_subplot()
-    gx, gy, Z = _map_values(chain, (variables[0], variables[1]), active, index, base, resolution, params)
-    if norm is None:
-        lo, hi, _ = _color_limits(Z)
-        norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
-    mesh = ax.pcolormesh(gx * _var_scale(stages[0]), gy * _var_scale(stages[1]), Z, shading="nearest", cmap="viridis", norm=norm, rasterized=True)
-    ax.set_xlabel(_var_label(stages[0]))
-    ax.set_ylabel(_var_label(stages[1]))
-    lines = []
-    if notes:
-        if w is not None:
-            lines.append(_worst_text(info, chain, w, variables))
-        lines.append(_variation_text(Z, info, "over this map"))
-    _set_titles(ax, title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", lines)
-    if colorbar:
-        cb = fig.colorbar(mesh, ax=ax)
-        cb.set_label(f"{info.tex} [{info.unit}]")
-    ax.set_xlim(gx[0] * _var_scale(stages[0]), gx[-1] * _var_scale(stages[0]))
-    ax.set_ylim(gy[0] * _var_scale(stages[1]), gy[-1] * _var_scale(stages[1]))
-    if w is not None:
-        wx, wy = w.q.get(variables[0], base[chain.variables.index(variables[0])]), w.q.get(variables[1], base[chain.variables.index(variables[1])])
-        _mark_worst(ax, wx * _var_scale(stages[0]), wy * _var_scale(stages[1]))
-    ax._kinsens_mesh = mesh  # type: ignore[attr-defined]  # for callers sharing a colour bar
-    return fig
+    for v in variables:
+        variable_stage(chain, v)
+    w = index_worst(chain, active, info.name, None if worst is True else worst) if worst is not False else None
+    base = base_configuration(chain, w.q if w else None, fixed)
+    m = index_map(chain, (variables[0], variables[1]), active, info.name, base, resolution, params)
+    return draw_map(chain, m, active, info=info, worst=w, ax=ax, norm=norm, colorbar=colorbar, title=title,
+                    zero_based=zero_based, notes=notes)
 
 
-def plot_line(
+def draw_line(
     chain: Chain,
-    variable: str,
+    line: IndexLine,
     active: str | Iterable[str] | None = None,
     *,
-    index: str | IndexInfo = "sigma_p",
-    worst: WorstCase | None | bool = None,
-    fixed: Mapping[str, float] | None = None,
-    params: Mapping[str, float] | None = None,
-    resolution: int = 401,
+    info: IndexInfo | None = None,
+    worst: IndexWorst | None = None,
     ax: Axes | None = None,
     title: str | None = None,
     zero_based: bool = False,
     notes: bool = True,
 ) -> Figure:
-    """An index along one joint variable (the others held at the worst case).
+    """Draw a computed line (:func:`kinsens.analysis.indices.index_line`).
 
-    Parameters are as in :func:`plot_map`, with one *variable*; *zero_based*
-    starts the value axis at 0 (default: zoomed to the curve, with its
-    relative variation stated above the axes).
+    Parameters
+    ----------
+    chain : Chain
+        The chain *line* was computed for.
+    line : IndexLine
+        The index along one variable, SI: ``line.values`` shape (len(line.x),).
+    active : None, str or iterable of str
+        The stages *line* was computed with (for the default title).
+    info : IndexInfo, optional
+        Display name and unit; default ``INDICES[line.index]``.
+    worst : IndexWorst, optional
+        The worst case to mark and state.
+    ax, title, zero_based, notes
+        As in :func:`plot_line`.
 
     Returns
     -------
     Figure
     """
-    info = _info(index)
-    stage = _stage_of(chain, variable)
-    w = _worst(chain, active, index, None if worst is True else worst) if worst is not False else None
-    base = _base_configuration(chain, w.q if w else None)
-    if fixed:
-        base = _base_configuration(chain, {**dict(zip(chain.variables, base)), **fixed})
+    info = info if info is not None else _info(line.index)
+    variable = line.variable
+    stage = variable_stage(chain, variable)
+    w = worst
     fig = ax.figure if ax is not None else _new_figure()
     if ax is None:
         ax = fig.add_subplot()
-    g = _grid_axis(stage, resolution)
     i = chain.variables.index(variable)
-    Q = np.tile(base, (g.size, 1))
-    Q[:, i] = g
-    y = index_values(chain, Q, active, index, params) * info.scale
-    x = g * _var_scale(stage)
+    y = line.values * info.scale
+    x = line.x * _var_scale(stage)
     ax.plot(x, y, color="tab:blue", linewidth=2)
     ax.set_xlabel(_var_label(stage))
     ax.set_ylabel(f"{info.tex} [{info.unit}]")
@@ -625,8 +498,42 @@ def plot_line(
         lines.append(_variation_text(y, info, f"over the travel of {_var_tex(stage)}"))
     _set_titles(ax, title if title is not None else f"{chain.name}, {_scenario_text(chain, active)}", lines)
     if w is not None:
-        _mark_worst(ax, w.q.get(variable, base[i]) * _var_scale(stage), w.value * info.scale)
+        _mark_worst(ax, w.q.get(variable, line.base[i]) * _var_scale(stage), w.value * info.scale)
     return fig
+
+
+def plot_line(
+    chain: Chain,
+    variable: str,
+    active: str | Iterable[str] | None = None,
+    *,
+    index: str | IndexInfo = "sigma_p",
+    worst: WorstCase | None | bool = None,
+    fixed: Mapping[str, float] | None = None,
+    params: Mapping[str, float] | None = None,
+    resolution: int = 401,
+    ax: Axes | None = None,
+    title: str | None = None,
+    zero_based: bool = False,
+    notes: bool = True,
+) -> Figure:
+    """An index along one joint variable (the others held at the worst case).
+
+    Parameters are as in :func:`plot_map`, with one *variable*; *zero_based*
+    starts the value axis at 0 (default: zoomed to the curve, with its
+    relative variation stated above the axes).  Computed by
+    :func:`kinsens.analysis.indices.index_line`, drawn by :func:`draw_line`.
+
+    Returns
+    -------
+    Figure
+    """
+    info = _info(index)
+    variable_stage(chain, variable)
+    w = index_worst(chain, active, info.name, None if worst is True else worst) if worst is not False else None
+    base = base_configuration(chain, w.q if w else None, fixed)
+    line = index_line(chain, variable, active, info.name, base, resolution, params)
+    return draw_line(chain, line, active, info=info, worst=w, ax=ax, title=title, zero_based=zero_based, notes=notes)
 
 
 def plot_maps(
@@ -667,19 +574,19 @@ def plot_maps(
         worsts = [False] * len(chains)
     else:
         worsts = list(worst)
+    ws = [index_worst(c, active, info.name, wc) if wc is not False else None for c, wc in zip(chains, worsts)]
+    maps = [index_map(c, (variables[0], variables[1]), active, info.name, base_configuration(c, w.q if w else None), resolution)
+            for c, w in zip(chains, ws)]
     # one colour scale: the range over all maps
-    zs = []
-    for c, wc in zip(chains, worsts):
-        base = _base_configuration(c, _worst(c, active, index, wc).q if wc is not False else None)
-        zs.append(_map_values(c, (variables[0], variables[1]), active, index, base, resolution, None)[2])
+    zs = [m.values * info.scale for m in maps]
     lo = min(float(z.min()) for z in zs)
     hi = max(float(z.max()) for z in zs)
     lo, hi, _ = _color_limits(np.array([lo, hi]))
     norm = Normalize(lo, hi)
     fig = _new_figure((5.2 * len(chains) + 1.2, 5.4))
     axes = fig.subplots(1, len(chains), squeeze=False)[0]
-    for ax, c, wc in zip(axes, chains, worsts):
-        plot_map(c, variables, active, index=index, worst=wc, resolution=resolution, ax=ax, norm=norm, colorbar=False, title=c.name)
+    for ax, c, m, w in zip(axes, chains, maps, ws):
+        draw_map(c, m, active, info=info, worst=w, ax=ax, norm=norm, colorbar=False, title=c.name)
     cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes), shrink=0.9)
     cb.set_label(f"{info.tex} [{info.unit}]")
     scen = _scenario_text(chains[0], active)
@@ -687,10 +594,8 @@ def plot_maps(
     return fig
 
 
-def _constant_figure(chain: Chain, active: str | Iterable[str] | None, index: str | IndexInfo) -> Figure:
-    info = _info(index)
-    base = _base_configuration(chain, None)
-    value = float(index_values(chain, base[None, :], active, index)[0])
+def _constant_figure(chain: Chain, active: str | Iterable[str] | None, info: IndexInfo, value: float) -> Figure:
+    """The statement of an index that depends on no joint variable: its *value* (SI) and why."""
     fig = _new_figure()
     ax = fig.add_subplot()
     ax.set_axis_off()
@@ -733,14 +638,15 @@ def plot_index(
       variables (up to four variables), or line slices (more than four).
 
     The worst case (from :func:`kinsens.analysis.worstcase.worst_case`) is marked and
-    labelled; figures are 900 x 600 pixels or larger.
+    labelled; figures are 900 x 600 pixels or larger.  The numbers come from
+    :mod:`kinsens.analysis.indices`.
 
     Parameters
     ----------
     chain : Chain
     active : None, str or iterable of str
         Every stage, a scenario name or stage names.
-    index : {"sigma_p", "sigma_r"}
+    index : {"sigma_p", "sigma_r", "budget_p", "budget_r"}
     worst : WorstCase, optional
         Precomputed worst case of (chain, active).
     resolution : int, optional
@@ -756,24 +662,19 @@ def plot_index(
     """
     info = index_info(index, length_unit, angle_unit)
     chain.resolve_active(active)
-    if worst is None and info.name.startswith("budget"):
-        worst = _budget_worst(chain, active)  # type: ignore[assignment]
-    if worst is None:
-        from kinsens.analysis.worstcase.search import worst_case
-
-        worst = worst_case(chain, active)
+    worst = resolve_worst(chain, active, info.name, worst)
     # the worst case has read the dependencies off the symbolic Jacobian already
-    part = getattr(worst, "p" if info.half == "v" else "r", None)
-    deps = tuple(getattr(part, "column_dependencies", None) or ()) if part is not None else index_dependencies(chain, active, index)
+    deps = column_dependencies(chain, active, info.name, worst)
     if not deps:
-        return _constant_figure(chain, active, info)
+        return _constant_figure(chain, active, info, constant_value(chain, active, info.name))
     title = f"{info.tex} of {chain.name}, {_scenario_text(chain, active)}"
     if len(deps) == 1:
         fig = plot_line(chain, deps[0], active, index=info, worst=worst, resolution=resolution or 401, title=title, zero_based=zero_based)
         return fig
     if len(deps) == 2:
         return plot_map(chain, deps, active, index=info, worst=worst, resolution=resolution or 161, title=title, zero_based=zero_based)
-    w = _worst(chain, active, info, worst)
+    w = index_worst(chain, active, info.name, worst)
+    base = base_configuration(chain, w.q)
     if len(deps) <= 4:
         pairs = list(itertools.combinations(deps, 2))
         ncols = min(3, len(pairs))
@@ -781,15 +682,15 @@ def plot_index(
         fig = _new_figure((4.6 * ncols + 1.4, 4.0 * nrows + 0.9))
         axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
         res = resolution or 81
-        base = _base_configuration(chain, w.q)
-        zs = [_map_values(chain, p, active, info, base, res, None)[2] for p in pairs]
+        maps = [index_map(chain, p, active, info.name, base, res) for p in pairs]
+        zs = [m.values * info.scale for m in maps]
         lo, hi, _ = _color_limits(np.array([min(z.min() for z in zs), max(z.max() for z in zs)]))
         norm = Normalize(0.0 if zero_based and lo > 0 else lo, hi)
-        for ax, pair in zip(axes, pairs):
-            others = [v for v in deps if v not in pair]
-            sub = "slice at " + ", ".join(_fmt_var(_stage_of(chain, v), w.q[v]) for v in others if v in w.q)
+        for ax, m in zip(axes, maps):
+            others = [v for v in deps if v not in m.variables]
+            sub = "slice at " + ", ".join(_fmt_var(variable_stage(chain, v), w.q[v]) for v in others if v in w.q)
             # one label for the whole figure is enough (the suptitle); the star stays on every panel
-            plot_map(chain, pair, active, index=info, worst=worst, resolution=res, ax=ax, norm=norm, colorbar=False, title=sub, notes=False)
+            draw_map(chain, m, active, info=info, worst=w, ax=ax, norm=norm, colorbar=False, title=sub, notes=False)
         for ax in axes[len(pairs):]:
             ax.set_axis_off()
         cb = fig.colorbar(axes[0]._kinsens_mesh, ax=list(axes[: len(pairs)]), shrink=0.9)
@@ -802,8 +703,8 @@ def plot_index(
     fig = _new_figure((4.4 * ncols, 3.3 * nrows + 0.9))
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, v in zip(axes, deps):
-        plot_line(chain, v, active, index=info, worst=worst, resolution=resolution or 201, ax=ax,
-                  title=f"slice along {_var_tex(_stage_of(chain, v))}", zero_based=zero_based, notes=False)
+        draw_line(chain, index_line(chain, v, active, info.name, base, resolution or 201), active, info=info, worst=w, ax=ax,
+                  title=f"slice along {_var_tex(variable_stage(chain, v))}", zero_based=zero_based, notes=False)
     for ax in axes[len(deps):]:
         ax.set_axis_off()
     fig.suptitle(f"{title}: slices through the worst case\n{_worst_text(info, chain, w, [])}", fontsize=11)
@@ -812,48 +713,6 @@ def plot_index(
 
 # ---------------------------------------------------------------------------
 # design sweeps
-
-
-def design_sweep(
-    chain: Chain,
-    values: Sequence[float],
-    *,
-    parameter: str | None = None,
-    stage: str | None = None,
-    active: str | Iterable[str] | None = None,
-) -> dict[str, np.ndarray]:
-    """Certified worst case as one parameter or one stage's repeatability changes.
-
-    Parameters
-    ----------
-    chain : Chain
-    values : sequence of float
-        SI values of the parameter (m) or repeatability (m or rad).
-    parameter : str, optional
-        Parameter name (e.g. ``"l2"``), varied with :meth:`Chain.with_parameters`.
-    stage : str, optional
-        Stage name (e.g. ``"tilt"``) whose repeatability varies
-        (:meth:`Chain.with_repeatabilities`).  Exactly one of the two.
-    active : None, str or iterable of str
-
-    Returns
-    -------
-    dict of ndarray, each shape (len(values),)
-        ``values`` (SI), ``sigma_p`` [m], ``sigma_r`` [rad], ``bound_p``,
-        ``bound_r`` and ``certified`` (bool).
-    """
-    from kinsens.analysis.worstcase.search import worst_case
-
-    if (parameter is None) == (stage is None):
-        raise UsageError("give exactly one of parameter= and stage=")
-    rows = []
-    for v in values:
-        c = chain.with_parameters({parameter: float(v)}) if parameter is not None else chain.with_repeatabilities({stage: float(v)})  # type: ignore[dict-item]
-        w = worst_case(c, active)
-        rows.append((float(v), w.sigma_p, w.sigma_r, w.bound_p, w.bound_r, bool(w.certified)))
-    arr = list(zip(*rows)) if rows else [[]] * 6
-    keys = ("values", "sigma_p", "sigma_r", "bound_p", "bound_r", "certified")
-    return {k: np.asarray(a, dtype=bool if k == "certified" else float) for k, a in zip(keys, arr)}
 
 
 def plot_sweep(
