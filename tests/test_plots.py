@@ -4,6 +4,7 @@ numbers against the worst case and closed forms, bad arguments -> ``error:`` and
 from __future__ import annotations
 
 import math
+import os
 import struct
 import subprocess
 import sys
@@ -125,7 +126,7 @@ def test_unwritable_folder(tmp_path, capsys):  # pragma: no cover - CI runs as a
 
 def test_check_png_path_rejects_unwritable_folder(tmp_path, monkeypatch):
     # os.access is what the check consults (root would pass a chmod test)
-    monkeypatch.setattr(plots.os, "access", lambda *a, **k: False)
+    monkeypatch.setattr(os, "access", lambda *a, **k: False)
     with pytest.raises(UsageError, match="not writable"):
         plots.check_png_path(tmp_path / "x.png")
 
