@@ -124,11 +124,11 @@ def test_unwritable_folder(tmp_path, capsys):  # pragma: no cover - CI runs as a
     assert code == 2 and "not writable" in err
 
 
-def test_check_png_path_rejects_unwritable_folder(tmp_path, monkeypatch):
+def test_check_figure_path_rejects_unwritable_folder(tmp_path, monkeypatch):
     # os.access is what the check consults (root would pass a chmod test)
     monkeypatch.setattr(os, "access", lambda *a, **k: False)
     with pytest.raises(UsageError, match="not writable"):
-        plots.check_png_path(tmp_path / "x.png")
+        plots.check_figure_path(tmp_path / "x.png")
 
 
 # ---------------------------------------------------------------------------
@@ -234,7 +234,7 @@ def test_more_than_two_variables_gives_slices(tmp_path):
     for ax in maps:
         assert ax.get_title().startswith("slice at")
         assert np.asarray(ax._kinsens_mesh.get_array()).max() <= w.bound_p * 1e6 * (1 + 1e-9)
-    out = plots.save_png(fig, tmp_path / "slices.png")
+    out = plots.save_figure(fig, tmp_path / "slices.png")
     width, height = png_size(out)
     assert width >= 600 and height >= 400
 
@@ -266,7 +266,7 @@ def test_many_variables_give_line_slices_through_the_point(tmp_path):
         assert sy == pytest.approx(sp * 1e6)
         assert np.interp(sx, x, y) == pytest.approx(sy, rel=1e-3)  # the slice passes through the point
     assert "not certified" in fig.get_suptitle()
-    width, height = png_size(plots.save_png(fig, tmp_path / "lines.png"))
+    width, height = png_size(plots.save_figure(fig, tmp_path / "lines.png"))
     assert width >= 600 and height >= 400
 
 
@@ -330,7 +330,7 @@ def test_plots_leave_pyplot_and_backend_alone(tmp_path):
         "before = dict.__getitem__(matplotlib.rcParams, 'backend')\n"
         "from kinsens import load_chain, plots\n"
         "fig = plots.plot_index(load_chain('PPPP-Rt-Rz'), 'tilt')\n"
-        f"plots.save_png(fig, {str(tmp_path / 'p.png')!r})\n"
+        f"plots.save_figure(fig, {str(tmp_path / 'p.png')!r})\n"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
         "assert dict.__getitem__(matplotlib.rcParams, 'backend') == before, 'backend changed'\n"
         "print('ok')\n"

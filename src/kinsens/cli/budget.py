@@ -142,15 +142,15 @@ def _table(chain: Chain, title: str, ix: IndexBudget, unit: str, factor: float, 
 
 
 def run(args: argparse.Namespace) -> int:
-    """``kinsens budget CHAIN [--scenario NAME | --active a,b] [--at var=VALUE,...] [--sigmas K] [--json] [--plot FILE.png]``.
+    """``kinsens budget CHAIN [--scenario NAME | --active a,b] [--at var=VALUE,...] [--sigmas K] [--json] [--plot FILE.png|.svg|.pdf]``.
 
     Exit status 0 when certified (or ``--at`` given), 1 when computed but not certified.
     """
     out = None
     if getattr(args, "plot", None):
-        from kinsens.plots import check_png_path
+        from kinsens.plots import check_figure_path
 
-        out = check_png_path(args.plot, "--plot")
+        out = check_figure_path(args.plot, "--plot")
     chain = apply_overrides(load_chain(args.chain), args)
     scenario = getattr(args, "scenario", None)
     active = active_stages(chain, args)
@@ -162,9 +162,9 @@ def run(args: argparse.Namespace) -> int:
     b = budget(chain, active, at=at, sigmas=sigmas)
     status = 0 if (b.at or b.certified) else 1
     if out is not None:
-        from kinsens.plots import plot_budget, save_png
+        from kinsens.plots import plot_budget, save_figure
 
-        save_png(plot_budget(b, chain), out)
+        save_figure(plot_budget(b, chain), out)
     if getattr(args, "json", False):
         print(json.dumps(to_json(b, chain), indent=2))
         return status

@@ -67,10 +67,4 @@ __all__ = [
     "reproduce_chart",
     "compare_chart",
     "plot_budget",
-    "check_png_path",
-    "save_png",
 ]
-
-# aliases of earlier versions, until the command calls the real names
-check_png_path = check_figure_path
-save_png = save_figure
