@@ -4,7 +4,7 @@ The package is layered; each folder is a layer and imports go only downward::
 
     cli/        the ``kinsens`` command: argument parsing, one module per command
                 (text tables, JSON, exit codes); the only layer that prints or exits
-    plots.py    figures (``kinsens.plots``), returned as matplotlib Figures
+    plots/      figures (``kinsens.plots``), returned as matplotlib Figures; only draws
     studies/    end-to-end jobs: the paper's equations and their reproduction, batch runs
     analysis/   numbers about a chain: sigma (zonotope), worstcase/ (Gram preparation,
                 interval bounders, branch and bound), Monte Carlo
