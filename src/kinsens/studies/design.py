@@ -440,8 +440,9 @@ class _Validator:
         return ChainError(msg, self.file, where)
 
     def spec(self, data: dict[str, Any]) -> DesignSpec:
-        from kinsens.model.chain import _name_dims
-        from kinsens.model.expr import parse_expression, symbol
+        from kinsens.model.chain.validate import read_parameters
+        from kinsens.model.expr import parse_expression
+        from kinsens.model.tables import Checker
 
         for key in data:
             if key not in _TOP_KEYS:
@@ -499,11 +500,10 @@ class _Validator:
             raise self.fail("scenarios", f"expected a table, got {type_name(scen)}")
 
         # parameters as chain files read them; then heights, which the chain only sees inside its origins
-        from kinsens.model.chain import _Validator as _ChainValidator
-
-        params, exact, pdims = _ChainValidator(self.file).parameters(data.get("parameters", {}))
-        dims = _name_dims(pdims)
-        subs = {symbol(k): v for k, v in exact.items()}
+        read = read_parameters(Checker(self.file), data.get("parameters", {}))
+        params = read.values
+        dims = read.expression_dimensions()
+        subs = read.substitutions()
 
         def length(text: Any, where: str, what: str) -> float:
             e = parse_expression(text, set(params), file=self.file, where=where, dimension="length", dimensions=dims)
