@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import chain_from_rows, load_chain, parse_chain
-from kinsens.cli.chainfile import dh_chain_toml
+from kinsens.model.chain.writer import dh_chain_toml
 from kinsens.model.dh import StackError, dh_table
 from kinsens.model.symbolic import derive
 

@@ -57,3 +57,70 @@ def test_values_round_trip():
     assert _loads(toml_value(float("inf"))) == math.inf and _loads(toml_value(-math.inf)) == -math.inf
     with pytest.raises(TypeError):
         toml_value(None)
+
+
+# ---------------------------------------------------------------------------
+# every chain file kinsens writes holds any description
+
+
+def _chain_text(description: str) -> str:
+    return (
+        f'name = "hostile"\ndescription = {toml_string(description)}\nconvention = "stack"\n'
+        '[parameters]\nh = "20 mm"\n'
+        '[[stages]]\nname = "x"\njoint = "prismatic"\nvariable = "d_x"\norigin = ["0", "0", "h"]\naxis = [1, 0, 0]\n'
+        'range = ["0 mm", "100 mm"]\nrepeatability = "1 um"\n'
+        '[[stages]]\nname = "rot"\njoint = "revolute"\nvariable = "theta"\naxis = [0, 0, 1]\n'
+        'range = ["-180 deg", "180 deg"]\nrepeatability = "10 urad"\n'
+        '[scenarios]\n"all-of-it" = ["x", "rot"]\n'
+    )
+
+
+def test_dh_out_writes_a_description_that_loads_back(tmp_path, run_cli):
+    src = tmp_path / "hostile.toml"
+    src.write_text(_chain_text(HOSTILE), encoding="utf-8")
+    status, out, err = run_cli("dh", str(src), "--out", str(tmp_path / "dh.toml"))
+    assert status == 0, err
+    written = (tmp_path / "dh.toml").read_text(encoding="utf-8")
+    assert "\x7f" not in written
+    assert tomllib.loads(written)["description"] == HOSTILE
+
+
+def test_the_chain_writer_writes_any_description(tmp_path):
+    from kinsens.model.chain import parse_chain
+    from kinsens.model.chain.writer import dh_chain_toml, stack_chain_toml
+    from kinsens.model.dh import dh_table
+
+    chain = parse_chain(_chain_text("plain"), file="hostile.toml")
+    text = dh_chain_toml(chain, dh_table(chain, "standard"), description=HOSTILE)
+    assert tomllib.loads(text)["description"] == HOSTILE
+    assert parse_chain(text, file="dh.toml").description == HOSTILE
+    stages = [
+        {"name": st.name, "joint": st.joint, "variable": st.variable, "axis": st.axis,
+         "placement": st.placement.xreplace(chain.exact_values()),  # a stack file of numbers, as import-urdf writes
+         "range": st.range, "repeatability": st.repeatability}
+        for st in chain.stages
+    ]
+    text = stack_chain_toml("hostile", HOSTILE, stages, None)
+    assert tomllib.loads(text)["description"] == HOSTILE
+    assert parse_chain(text, file="stack.toml").description == HOSTILE
+
+
+def test_import_urdf_writes_a_robot_name_of_any_characters(tmp_path, run_cli):
+    from kinsens.model.urdf import parse_urdf
+
+    # XML 1.0 holds DEL, C1 controls and any non-ASCII as they are; tab, newline and return as references
+    robot = 'r\x7fo&quot;b\\o&#9;t&#10;&#13; caf\u00e9 \u4e2d \U0001f600 \x85'
+    urdf = (
+        f'<?xml version="1.0"?>\n<robot name="{robot}">\n  <link name="base"/>\n  <link name="tip"/>\n'
+        '  <joint name="x" type="prismatic">\n    <parent link="base"/><child link="tip"/>\n'
+        '    <limit lower="0" upper="0.1" effort="1" velocity="1"/>\n  </joint>\n</robot>\n'
+    )
+    path = tmp_path / "hostile.urdf"
+    path.write_text(urdf, encoding="utf-8")
+    parsed = parse_urdf(path.read_bytes(), "tip", None, file=str(path))
+    assert "\x7f" in parsed.robot and "\t" in parsed.robot and '"' in parsed.robot
+    status, out, err = run_cli("import-urdf", str(path), "--tip", "tip", "--out", str(tmp_path / "r.toml"))
+    assert status == 0, err
+    written = (tmp_path / "r.toml").read_text(encoding="utf-8")
+    description = tomllib.loads(written)["description"]
+    assert description.startswith(f"Imported from hostile.urdf: robot {parsed.robot}, links base .. tip; ")

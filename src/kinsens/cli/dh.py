@@ -6,10 +6,10 @@ import argparse
 
 import sympy
 
-from kinsens.cli.chainfile import dh_chain_toml, placement
 from kinsens.core.errors import ChainError
 from kinsens.core.fileio import check_output_path, write_atomic
 from kinsens.model.chain import Chain, load_chain, parse_chain
+from kinsens.model.chain.writer import dh_chain_toml, placement
 from kinsens.model.dh import DHTable, StackError, dh_table, pose_difference
 
 __all__ = ["run", "markdown"]

@@ -3,44 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import re
-from pathlib import Path
 
-from kinsens.cli.chainfile import stack_chain_toml
 from kinsens.core.errors import UsageError
 from kinsens.core.fileio import check_output_path, read_input, write_atomic
-from kinsens.model.chain import parse_chain
+from kinsens.model.chain.writer import urdf_to_toml
 from kinsens.model.units import parse_quantity
-from kinsens.model.urdf import MAX_URDF_BYTES, parse_urdf
+from kinsens.model.urdf import MAX_URDF_BYTES
 
-__all__ = ["run", "urdf_to_toml"]
-
-
-def urdf_to_toml(data: bytes, tip: str, base: str | None, rep_prismatic: float, rep_revolute: float, file: str) -> str:
-    """The stack chain file text of a URDF's chain base..tip (validated by loading it)."""
-    urdf = parse_urdf(data, tip, base, file=file)
-    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", f"{urdf.robot}-{urdf.tip}")[:64].lstrip("_.+-") or "urdf"
-    stages = [
-        {
-            "name": st.name,
-            "joint": st.joint,
-            "variable": st.variable,
-            "placement": st.placement,
-            "axis": st.axis,
-            "range": st.range,
-            "repeatability": rep_prismatic if st.joint == "prismatic" else rep_revolute,
-        }
-        for st in urdf.stages
-    ]
-    renamed = [f"{s.joint_name} -> {s.name}" for s in urdf.stages if s.name != s.joint_name]
-    description = (
-        f"Imported from {Path(file).name}: robot {urdf.robot}, links {urdf.base} .. {urdf.tip}; "
-        f"repeatabilities are defaults ({rep_prismatic!r} m, {rep_revolute!r} rad)."
-        + (f" Renamed joints: {', '.join(renamed)}." if renamed else "")
-    )
-    text = stack_chain_toml(name, description, stages, urdf.tool)
-    parse_chain(text, file=f"{file} (imported)")  # what is written must load
-    return text
+__all__ = ["run", "urdf_to_toml"]  # urdf_to_toml: kinsens.model.chain.writer's, re-exported
 
 
 def run(args: argparse.Namespace) -> int:

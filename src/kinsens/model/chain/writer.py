@@ -1,27 +1,32 @@
-"""Writing chain files (TOML text) for ``kinsens dh`` and ``kinsens import-urdf``.
+"""Writing chain files (TOML text): the D-H file of ``kinsens dh``, the stack file of ``kinsens import-urdf``.
 
 Expressions are written with sympy's string printer and read back through the
 whitelist parser: a constant the whitelist cannot express (``atan2(...)``) is
 written as a 20-digit decimal.  Every written expression is re-parsed here, so
-a file this module writes always loads.
+a file this module writes always loads.  Strings, keys and arrays are written
+by the one TOML writer (:mod:`kinsens.core.tomltext`), so a description holding
+any character (a control character, U+007F, a quote) reads back as it was.
 """
 
 from __future__ import annotations
 
-import json
+import re
 from collections.abc import Mapping, Sequence
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import sympy
 
 from kinsens.core.errors import UsageError
-from kinsens.model.chain import Chain
+from kinsens.core.tomltext import toml_array, toml_key, toml_string
+from kinsens.model.chain.form import Chain, Stage
+from kinsens.model.chain.reader import parse_chain
 from kinsens.model.dh import DHTable, error_offsets, rpy_of
 from kinsens.model.expr import parse_expression
 from kinsens.model.transforms import IDENTITY4, simp
 
-__all__ = ["expr_text", "number_text", "dh_chain_toml", "stack_chain_toml", "placement"]
+__all__ = ["expr_text", "number_text", "dh_chain_toml", "stack_chain_toml", "placement", "urdf_to_toml"]
 
 
 def number_text(value: sympy.Expr) -> str:
@@ -67,14 +72,6 @@ def expr_text(expr: sympy.Expr, allowed: set[str]) -> str:
     return text
 
 
-def _s(text: str) -> str:
-    return json.dumps(text, ensure_ascii=False)
-
-
-def _array(items: Sequence[str]) -> str:
-    return "[" + ", ".join(_s(x) for x in items) + "]"
-
-
 def placement(matrix: sympy.Matrix, allowed: set[str]) -> tuple[list[str], list[str]]:
     """``origin`` and ``rpy`` texts of a 4 x 4 transform."""
     m = sympy.Matrix(matrix)
@@ -84,10 +81,10 @@ def placement(matrix: sympy.Matrix, allowed: set[str]) -> tuple[list[str], list[
 
 
 def _head(chain: Chain, convention: str, description: str) -> list[str]:
-    lines = [f"name = {_s(chain.name)}"]
+    lines = [f"name = {toml_string(chain.name)}"]
     if description:
-        lines.append(f"description = {_s(description)}")
-    lines.append(f"convention = {_s(convention)}")
+        lines.append(f"description = {toml_string(description)}")
+    lines.append(f"convention = {toml_string(convention)}")
     return lines
 
 
@@ -99,16 +96,16 @@ def _parameters(chain: Chain) -> list[str]:
         value = chain.exact_parameter(name)
         dim = chain.parameter_dimensions.get(name, "length")
         unit = {"length": " m", "angle": " rad"}.get(dim, "")
-        out.append(f"{name} = {_s(number_text(value) + unit)}")
+        out.append(f"{toml_key(name)} = {toml_string(number_text(value) + unit)}")
     return out
 
 
-def _travel(stage) -> list[str]:
+def _travel(stage: Stage) -> list[str]:
     unit = "m" if stage.joint == "prismatic" else "rad"
     lo, hi = stage.range
     return [
-        f"range = {_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
-        f"repeatability = {_s(f'{stage.repeatability!r} {unit}')}",
+        f"range = {toml_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
+        f"repeatability = {toml_string(f'{stage.repeatability!r} {unit}')}",
     ]
 
 
@@ -117,25 +114,25 @@ def _scenarios(chain: Chain) -> list[str]:
         return []
     out = ["", "[scenarios]"]
     for name, members in chain.scenarios.items():
-        out.append(f"{_s(name)} = {_array(list(members))}")
+        out.append(f"{toml_string(name)} = {toml_array(list(members))}")  # scenario names quoted, as always
     return out
 
 
 def _table(title: str, matrix: sympy.Matrix, allowed: set[str]) -> list[str]:
     origin, rpy = placement(matrix, allowed)
-    return ["", f"[{title}]", f"origin = {_array(origin)}", f"rpy = {_array(rpy)}"]
+    return ["", f"[{title}]", f"origin = {toml_array(origin)}", f"rpy = {toml_array(rpy)}"]
 
 
-def _errors(stage: Any, pivot: Sequence[sympy.Expr], allowed: set[str]) -> list[str]:
+def _errors(stage: Stage, pivot: Sequence[sympy.Expr], allowed: set[str]) -> list[str]:
     """A stage's ``error_pivot`` and ``[stages.errors]`` lines (none when it has neither)."""
     out = []
     if any(sympy.sympify(c) != 0 for c in pivot):
-        out.append(f"error_pivot = {_array([expr_text(c, allowed) for c in pivot])}")  # bare numbers are SI
+        out.append(f"error_pivot = {toml_array([expr_text(c, allowed) for c in pivot])}")  # bare numbers are SI
     if stage.errors:
         out += ["", "[stages.errors]"]
         for key, value in stage.errors:
             unit = "m" if key.startswith("d") else "rad"
-            out.append(f"{key} = {_s(f'{value!r} {unit}')}")
+            out.append(f"{toml_key(key)} = {toml_string(f'{value!r} {unit}')}")
     return out
 
 
@@ -157,9 +154,9 @@ def dh_chain_toml(chain: Chain, table: DHTable, description: str = "") -> str:
     offsets = error_offsets(table)
     for st, row, offset in zip(chain.stages, table.rows, offsets):
         allowed = params | {st.variable}
-        lines += ["", "[[stages]]", f"name = {_s(st.name)}", f"joint = {_s(st.joint)}", f"variable = {_s(st.variable)}"]
+        lines += ["", "[[stages]]", f"name = {toml_string(st.name)}", f"joint = {toml_string(st.joint)}", f"variable = {toml_string(st.variable)}"]
         for key, value in zip(("a", "alpha", "d", "theta"), row):
-            lines.append(f"{key} = {_s(expr_text(value, allowed))}")
+            lines.append(f"{key} = {toml_string(expr_text(value, allowed))}")
         lines += _travel(st)
         if st.errors or any(sympy.sympify(c) != 0 for c in st.error_pivot):
             if sympy.Matrix(offset)[:3, :3] != sympy.eye(3):
@@ -194,21 +191,62 @@ def stack_chain_toml(
     tool : sympy.Matrix or None
         4 x 4 tool transform, or None for none.
     """
-    lines = [f"name = {_s(name)}"]
+    lines = [f"name = {toml_string(name)}"]
     if description:
-        lines.append(f"description = {_s(description)}")
+        lines.append(f"description = {toml_string(description)}")
     lines.append('convention = "stack"')
     for st in stages:
         origin, rpy = placement(st["placement"], set())
         unit = "m" if st["joint"] == "prismatic" else "rad"
         lo, hi = st["range"]
         lines += [
-            "", "[[stages]]", f"name = {_s(st['name'])}", f"joint = {_s(st['joint'])}", f"variable = {_s(st['variable'])}",
-            f"origin = {_array(origin)}", f"rpy = {_array(rpy)}",
-            f"axis = {_array([expr_text(x, set()) for x in st['axis']])}",
-            f"range = {_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
-            f"repeatability = {_s(repr(st['repeatability']) + ' ' + unit)}",
+            "", "[[stages]]", f"name = {toml_string(st['name'])}", f"joint = {toml_string(st['joint'])}", f"variable = {toml_string(st['variable'])}",
+            f"origin = {toml_array(origin)}", f"rpy = {toml_array(rpy)}",
+            f"axis = {toml_array([expr_text(x, set()) for x in st['axis']])}",
+            f"range = {toml_array([f'{lo!r} {unit}', f'{hi!r} {unit}'])}",
+            f"repeatability = {toml_string(repr(st['repeatability']) + ' ' + unit)}",
         ]
     if tool is not None and sympy.Matrix(tool) != sympy.eye(4):
         lines += _table("tool", tool, set())
     return "\n".join(lines) + "\n"
+
+
+def urdf_to_toml(data: bytes, tip: str, base: str | None, rep_prismatic: float, rep_revolute: float, file: str) -> str:
+    """The stack chain file text of a URDF's chain base..tip (validated by loading it).
+
+    Parameters
+    ----------
+    data : bytes
+        The URDF document.
+    tip, base : str
+        The links the chain runs between (*base* None: the URDF's root link).
+    rep_prismatic, rep_revolute : float
+        The repeatability written for every prismatic (m) and revolute (rad) stage.
+    file : str
+        The URDF's name, in messages and in the chain's description.
+    """
+    from kinsens.model.urdf import parse_urdf
+
+    urdf = parse_urdf(data, tip, base, file=file)
+    name = re.sub(r"[^A-Za-z0-9_.+-]", "_", f"{urdf.robot}-{urdf.tip}")[:64].lstrip("_.+-") or "urdf"
+    stages = [
+        {
+            "name": st.name,
+            "joint": st.joint,
+            "variable": st.variable,
+            "placement": st.placement,
+            "axis": st.axis,
+            "range": st.range,
+            "repeatability": rep_prismatic if st.joint == "prismatic" else rep_revolute,
+        }
+        for st in urdf.stages
+    ]
+    renamed = [f"{s.joint_name} -> {s.name}" for s in urdf.stages if s.name != s.joint_name]
+    description = (
+        f"Imported from {Path(file).name}: robot {urdf.robot}, links {urdf.base} .. {urdf.tip}; "
+        f"repeatabilities are defaults ({rep_prismatic!r} m, {rep_revolute!r} rad)."
+        + (f" Renamed joints: {', '.join(renamed)}." if renamed else "")
+    )
+    text = stack_chain_toml(name, description, stages, urdf.tool)
+    parse_chain(text, file=f"{file} (imported)")  # what is written must load
+    return text
