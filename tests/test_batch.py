@@ -144,7 +144,7 @@ def test_bad_batch_file_exit_2_nothing_written(tmp_path, capsys, text, pattern, 
     path = _write(tmp_path, text)
     before = sorted(os.listdir(tmp_path))
     calls = []
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: calls.append(a) or [])
     status = cli.main(["batch", str(path)])
     err = capsys.readouterr().err
     assert status == 2
@@ -374,7 +374,8 @@ def test_resume_from_progress_file_in_any_order(tmp_path, monkeypatch, reference
     batch = load_batch(path)
     rows = list(csv.DictReader(reference.splitlines()))
     out = tmp_path / "batch.csv"
-    from kinsens.studies.batch import _partial_line
+    from kinsens.studies.batch import CaseResult
+    from kinsens.studies.batch.resume import partial_line
 
     keep = [batch.cases[i] for i in (5, 2)]
     with open(partial_path(out), "w", encoding="utf-8") as fh:
@@ -387,7 +388,7 @@ def test_resume_from_progress_file_in_any_order(tmp_path, monkeypatch, reference
                 "bound_p": float(r["bound_p_um"]) / 1e6,
                 "certified": r["certified"] == "true",
             }
-            fh.write(_partial_line(case.key, res))
+            fh.write(partial_line(case.key, CaseResult(**res)))
     calls = _counting(monkeypatch)
     summary = run_batch(batch, out, resume=True, progress=False)
     assert summary.resumed == 2 and summary.computed == 4 and len(calls) == 4

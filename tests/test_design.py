@@ -258,23 +258,23 @@ def test_two_workers_and_resume_give_identical_output(run_small, tmp_path):
 
     res = kinsens.design(load_design(q), ["rotary"])
     partial = tmp_path / "r2.csv.partial.jsonl"
-    from kinsens.studies import batch as batch_mod
+    from kinsens.studies.batch import execution as batch_mod
 
     # write a progress file of the first cases of a real run, as an interrupted run leaves it
     lines = []
-    orig = batch_mod._Recorder.add
+    orig = batch_mod.Recorder.add
 
     def add(self, items):
         orig(self, items)
         if self.fh is not None and len(self.results) >= 5:
             raise KeyboardInterrupt
 
-    batch_mod._Recorder.add = add
+    batch_mod.Recorder.add = add
     try:
         with pytest.raises(KeyboardInterrupt):
             design(load_design(q), out=tmp_path / "r2.csv")
     finally:
-        batch_mod._Recorder.add = orig
+        batch_mod.Recorder.add = orig
     lines = partial.read_text().splitlines()
     assert len(lines) >= 5 and not (tmp_path / "r2.csv").exists()
     assert main(["design", str(q), "--out", str(tmp_path / "r2.csv")]) == 2  # refuses without --resume
@@ -356,16 +356,17 @@ def test_dask_scheduler_gives_the_same_rows(run_small, tmp_path):
 
 
 def test_exit_status_1_when_a_row_is_not_certified(tmp_path, monkeypatch, capsys):
-    from kinsens.studies import batch as batch_mod
+    import dataclasses
 
-    real = batch_mod._result
+    from kinsens.studies.batch import worker as batch_mod
+
+    real = batch_mod.search_result
 
     def uncertified(w):
         out = real(w)
-        out["certified"] = out["certified"] and "tilt" not in w.active
-        return out
+        return dataclasses.replace(out, certified=out.certified and "tilt" not in w.active)
 
-    monkeypatch.setattr(batch_mod, "_result", uncertified)
+    monkeypatch.setattr(batch_mod, "search_result", uncertified)
     p = _write(tmp_path)
     assert main(["design", str(p), "--scenario", "rotary", "--top", "1"]) == 1
     with open(tmp_path / "d.csv", newline="") as fh:

@@ -222,10 +222,11 @@ def test_json_writer_refuses_non_finite_numbers():
 
 
 def test_progress_records_refuse_non_finite_numbers():
-    from kinsens.studies.batch import _partial_line
+    from kinsens.studies.batch import CaseResult
+    from kinsens.studies.batch.resume import partial_line
 
     with pytest.raises(ValueError):
-        _partial_line("k", {"sigma_r": float("nan"), "sigma_p": 0.0, "bound_r": 0.0, "bound_p": 0.0, "certified": True})
+        partial_line("k", CaseResult(**{"sigma_r": float("nan"), "sigma_p": 0.0, "bound_r": 0.0, "bound_p": 0.0, "certified": True}))
 # ---------------------------------------------------------------------------
 # 4. the kernel cache runs exactly the bytes it checked, from a folder only the user can write
 
@@ -436,7 +437,7 @@ def test_batch_out_onto_a_special_file_is_refused(sandbox, run_cli, kind, monkey
     before = _kind(target)
     (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
     calls = []
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: calls.append(a) or [])
     status, out, err = run_cli("batch", "b.toml", "--out", target.name)
     _one_line(status, err, f"output {target.name} exists and is", "not a regular file")
     assert calls == []
@@ -490,7 +491,7 @@ def test_outputs_inside_the_installed_package_are_refused(sandbox, run_cli, monk
     builtin = chains / "pppp_rt_rz.toml"
     before = builtin.read_bytes()
     (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: [])
     for argv in (
         ["batch", "b.toml", "--out", str(builtin)],
         ["batch", "b.toml", "--out", str(chains / "new.csv")],
@@ -615,7 +616,7 @@ def test_a_bad_progress_file_stops_with_one_line_saying_how_to_recover(sandbox, 
     partial = sandbox / "b.csv.partial.jsonl"
     partial.write_bytes(raw)
     calls = []
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: calls.append(a) or [])
     with _Deadline(30):
         status, out, err = run_cli("batch", "b.toml", *(["--resume"] if resume else []))
     msg = _one_line(status, err, "progress file b.csv.partial.jsonl", what)
@@ -630,7 +631,7 @@ def test_a_progress_file_that_is_a_fifo_or_a_link_to_dev_zero_is_refused(sandbox
 
     (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
     partial = sandbox / "b.csv.partial.jsonl"
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: [])
     for make, what in ((lambda: os.mkfifo(partial), "FIFO"), (lambda: partial.symlink_to("/dev/zero"), "symbolic link")):
         make()
         with _Deadline(30):
@@ -646,7 +647,7 @@ def test_a_progress_file_too_large_for_its_batch_is_refused(sandbox, run_cli, mo
     (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
     partial = sandbox / "b.csv.partial.jsonl"
     partial.write_bytes(b"\n" * (kb.PARTIAL_BYTES_PER_CASE + (1 << 16) + 1))
-    monkeypatch.setattr(kb, "_evaluate_chunk", lambda *a, **k: [])
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: [])
     status, out, err = run_cli("batch", "b.toml", "--resume")
     _one_line(status, err, "progress file b.csv.partial.jsonl", "too large", "delete it")
 
@@ -790,7 +791,7 @@ def test_a_million_case_batch_is_expanded_lazily(tmp_path, monkeypatch):
             assert case.index == k and case.scenario == "linear-fine"
             assert case.written == {"parameters.l1": "412 mm", "parameters.l2": "64 mm", "repeatability.tilt": "106 urad"}
             # run it: the first case fails at once; everything allocated before is bounded
-            monkeypatch.setattr(kb, "_evaluate_chunk", lambda tasks, evaluator=None: [(tasks[0][0], "error", "stop")])
+            monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda tasks, evaluator=None: [kb.Outcome(tasks[0].index, error="stop")])
             tracemalloc.reset_peak()
             with pytest.raises(KinsensError, match="case 0 .*stop"):
                 kb.run_batch(batch, tmp_path / "o.csv", progress=False)
@@ -821,7 +822,7 @@ def test_the_lazy_cases_equal_a_plain_expansion(tmp_path):
     assert [c.index for c in batch.cases] == list(range(13))
     assert len({c.key for c in batch.cases}) == 13
     # every case is sent once
-    sent = [t[0] for chunk in kb._chunks(batch, lambda i: False, 2) for t in chunk]
+    sent = [t.index for chunk in kb.execution.chunks(batch, lambda i: False, 2) for t in chunk]
     assert sorted(sent) == list(range(13))
 
 
@@ -1213,7 +1214,7 @@ def test_the_scheduler_probe_works_inside_a_running_event_loop():
         peer = _Peer(garbage)
         try:
             async def inside():
-                kb._probe(peer.address, 1.0)
+                kb.scheduler.probe(peer.address, 1.0)
 
             t0 = time.monotonic()
             with pytest.raises(UsageError, match=what) as info:

@@ -182,8 +182,7 @@ class Kind(Rule):
     what: str
 
     def __call__(self, c: Checker, value: Any, where: str) -> Any:
-        kinds = self.types if isinstance(self.types, tuple) else (self.types,)
-        if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+        if not _is(value, self.types if isinstance(self.types, tuple) else (self.types,)):
             raise c.fail(where, f"expected {self.what}, got {type_name(value)}")
         return value
 
@@ -257,34 +256,43 @@ class Array(Rule):
     ----------
     what : str
         ``expected <what>, got ...`` when the value is no array.
-    tables : bool
-        Every item must be a table (else the same message: an array of tables is one thing).
+    items : tuple of type, optional
+        Every item must be of these types (a boolean only if ``bool`` is named),
+        else the same message: an array of tables is one thing.
     length : int, optional
         The exact number of items; *problem* is the message of another count.
     empty : str, optional
         The message of an empty array (empty arrays pass without it).
     most : int, optional
         The largest number of items; *too_many* the message (``{n}`` and ``{most}`` filled in).
+    message : str, optional
+        One message for every way the value can fail the type, item and length checks.
     """
 
     what: str
-    tables: bool = False
+    items: tuple[type, ...] = ()
     length: int | None = None
     problem: str = ""
     empty: str | None = None
     most: int | None = None
     too_many: str = ""
+    message: str = ""
 
     def __call__(self, c: Checker, value: Any, where: str) -> list[Any]:
-        if not isinstance(value, list) or (self.tables and not all(isinstance(x, dict) for x in value)):
-            raise c.fail(where, f"expected {self.what}, got {type_name(value)}")
+        if not isinstance(value, list) or (self.items and not all(_is(x, self.items) for x in value)):
+            raise c.fail(where, self.message or f"expected {self.what}, got {type_name(value)}")
         if self.length is not None and len(value) != self.length:
-            raise c.fail(where, self.problem)
+            raise c.fail(where, self.message or self.problem)
         if self.empty is not None and not value:
             raise c.fail(where, self.empty)
         if self.most is not None and len(value) > self.most:
             raise c.fail(where, self.too_many.format(n=len(value), most=self.most))
         return value
+
+
+def _is(value: Any, types: tuple[type, ...]) -> bool:
+    """Whether *value* is of one of *types* (a boolean only if ``bool`` is one)."""
+    return isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
 
 
 # ---------------------------------------------------------------------------

@@ -35,29 +35,42 @@ case (and the error budget when its active stages have errors) through
 processes, a dask scheduler, a progress file and ``--resume``.
 """
 
+
 from __future__ import annotations
 
-import csv
-import io
-import json
 import math
+import os
 import re
-import textwrap
 from array import array
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import IO, Any
 
-from kinsens.core.errors import ChainError, UsageError
-from kinsens.studies.orderings import Orderings
-from kinsens.model.chain import (
-    Chain,
-    loads_toml,
-    parse_chain,
-    read_text_file,
-    type_name,
+from kinsens.core.errors import UsageError
+from kinsens.core.fileio import check_output_path, write_atomic
+from kinsens.core.tomltext import toml_string, toml_value
+from kinsens.model.chain import Chain, parse_chain
+from kinsens.model.chain.validate import read_parameters
+from kinsens.model.expr import parse_expression
+from kinsens.model.tables import Array, Checker, Key, Kind, Schema, Text, loads_toml, read_text_file
+from kinsens.studies.batch import (
+    OUTPUT_SUFFIXES,
+    Batch,
+    Case,
+    CaseResult,
+    ChainSource,
+    budget_columns,
+    case_key,
+    default_output,
+    execute_cases,
+    max_workers,
+    partial_path,
+    result_columns,
 )
+from kinsens.studies.batch.tables import ResultsByIndex, result_cells, table_writer
+from kinsens.studies.orderings import Orderings
 
 __all__ = [
     "OBJECTIVES",
@@ -79,16 +92,64 @@ OBJECTIVES: Mapping[str, tuple[str, str]] = {
     "budget_p": ("budget_p", "budget_r"),
     "budget_r": ("budget_r", "budget_p"),
 }
-_TOP_KEYS = ("name", "description", "parameters", "stages", "tool", "scenarios", "search")
-_STAGE_KEYS = ("name", "joint", "variable", "axis", "height", "axis_height", "range", "repeatability", "errors")
-_STAGE_REQUIRED = ("name", "joint", "variable", "axis", "height", "range", "repeatability")
-_SEARCH_KEYS = ("fixed", "above")
-_TOOL_KEYS = ("origin", "rpy")
 #: At most this many orderings allowed by ``[search]`` (9!: every ordering of 9 stages).
 MAX_ORDERINGS = 362_880
 #: At most this many stages (the orderings are counted over sets of stages: 2**16 of them at most).
 MAX_STAGES = 16
 _SIMPLE = re.compile(r"\s*(?:[0-9.]+(?:[eE][+-]?[0-9]+)?\s*[A-Za-zµμ]*|[A-Za-z_][A-Za-z0-9_]*)\s*\Z")
+
+#: The top level of a design file.
+TOP = Schema(
+    (
+        Key("name", Text("a non-empty string", nonempty=True), default="design"),
+        Key("description", Kind(str, "a string"), default=""),
+        Key("parameters", default={}),
+        Key(
+            "stages",
+            Array(
+                "an array of tables ([[stages]])", items=(dict,), empty="empty: at least one stage is needed",
+                most=MAX_STAGES, too_many="{n} stages: at most {most}",
+            ),
+            required=True,
+            missing="missing: a design file lists its stages as [[stages]] tables",
+        ),
+        Key("tool", Kind(dict, "a table"), default={}),
+        Key("scenarios", Kind(dict, "a table"), default={}),
+        Key("search", Kind(dict, "a table"), default={}),
+    )
+)
+#: A stage as bought: the keys of a stack stage, without its placement, plus its heights.
+STAGE = Schema(
+    (
+        Key("name", Kind(str, "a string"), required=True),
+        Key("joint", required=True),
+        Key("variable", required=True),
+        Key("axis", required=True),
+        Key("height", required=True),
+        Key("axis_height"),
+        Key("range", required=True),
+        Key("repeatability", required=True),
+        Key("errors"),
+    ),
+    context="a design stage",
+)
+#: ``[tool]``: relative to the top face of the top stage.
+TOOL = Schema(
+    (
+        Key(
+            "origin",
+            Array("an array of 3 lengths", items=(str, int, float), length=3, message="expected an array of 3 lengths"),
+        ),
+        Key("rpy"),
+    )
+)
+#: ``[search]``: constraints on the orderings.
+SEARCH = Schema(
+    (
+        Key("fixed", Kind(dict, "a table stage = position"), default={}),
+        Key("above", Array("an array of [upper, lower] pairs"), default=[]),
+    )
+)
 
 
 @dataclass(frozen=True)
@@ -109,6 +170,8 @@ class DesignStage:
         ``height`` and ``axis_height`` (0 for prismatic stages), metres.
     axis : tuple of float
         Unit axis in the stage's frame.
+    travel : (float, float)
+        ``range`` of the variable, SI (metres or radians).
     """
 
     name: str
@@ -120,6 +183,7 @@ class DesignStage:
     h: float
     a: float
     axis: tuple[float, float, float]
+    travel: tuple[float, float] = (0.0, 0.0)
 
     @property
     def vertical(self) -> bool:
@@ -137,6 +201,8 @@ class DesignSpec:
         The design file, as given.
     name : str
         ``name`` of the file.
+    description : str
+        ``description`` of the file.
     stages : tuple of DesignStage
         In file order.
     scenarios : tuple of str
@@ -145,6 +211,14 @@ class DesignSpec:
         ``[search].fixed``: stage name -> position from the bottom (1-based).
     above : tuple of (str, str)
         ``[search].above``: (upper, lower) pairs.
+    raw : Mapping[str, Any]
+        ``parameters``, ``tool`` and ``scenarios`` as written.
+    tool_z : float
+        Not used (kept for compatibility).
+    parameters : Mapping[str, float]
+        The parameters' values, SI.
+    tool_origin : (float, float, float)
+        ``[tool].origin`` at the parameter values, metres.
     """
 
     file: str
@@ -157,6 +231,7 @@ class DesignSpec:
     raw: Mapping[str, Any] = field(repr=False)
     tool_z: float = 0.0
     parameters: Mapping[str, float] = field(default_factory=dict)
+    tool_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -214,19 +289,20 @@ class DesignSpec:
         """The stack chain file (TOML text) of *order* (names bottom to top).
 
         Origins follow the assembly rule of the module docstring, written
-        with the quantities as the user wrote them.
+        with the quantities as the user wrote them (by the one TOML writer,
+        :mod:`kinsens.core.tomltext`).
         """
         stages = [self.stage(n) for n in order]
         raw = self.raw
-        out = [f"name = {_toml(self.name)}"]
+        out = [f"name = {toml_value(self.name)}"]
         desc = f"Ordering {'>'.join(order)} of the design {self.name} ({self.file}), assembled by kinsens design."
-        out.append(f"description = {_toml(desc)}")
+        out.append(f"description = {toml_value(desc)}")
         out.append('convention = "stack"')
         if raw.get("parameters"):
             out.append("")
             out.append("[parameters]")
             for k, v in raw["parameters"].items():
-                out.append(f"{_toml_key(k)} = {_toml(v)}")
+                out.append(f"{toml_string(k)} = {toml_value(v)}")
         for k, st in enumerate(stages):
             if k == 0:
                 z = _sum([(+1, st.axis_height)])
@@ -235,29 +311,29 @@ class DesignSpec:
                 z = _sum([(+1, below.height), (-1, below.axis_height), (+1, st.axis_height)])
             out.append("")
             out.append("[[stages]]")
-            out.append(f"name = {_toml(st.name)}")
-            out.append(f"joint = {_toml(st.joint)}")
-            out.append(f"variable = {_toml(st.variable)}")
-            out.append(f"origin = [\"0\", \"0\", {_toml(z)}]")
+            out.append(f"name = {toml_value(st.name)}")
+            out.append(f"joint = {toml_value(st.joint)}")
+            out.append(f"variable = {toml_value(st.variable)}")
+            out.append(f"origin = [\"0\", \"0\", {toml_value(z)}]")
             out.append('rpy = ["0", "0", "0"]')
             for key in ("axis", "range", "repeatability"):
-                out.append(f"{key} = {_toml(st.raw[key])}")
+                out.append(f"{key} = {toml_value(st.raw[key])}")
             if st.raw.get("errors") is not None:
-                out.append(f"errors = {_toml(st.raw['errors'])}")
+                out.append(f"errors = {toml_value(st.raw['errors'])}")
         top = stages[-1]
         tool = raw.get("tool") or {}
         origin = list(tool.get("origin", ["0", "0", "0"]))
         tz = _sum([(+1, top.height), (-1, top.axis_height), (+1, _text(origin[2]))])
         out.append("")
         out.append("[tool]")
-        out.append(f"origin = [{_toml(origin[0])}, {_toml(origin[1])}, {_toml(tz)}]")
+        out.append(f"origin = [{toml_value(origin[0])}, {toml_value(origin[1])}, {toml_value(tz)}]")
         if "rpy" in tool:
-            out.append(f"rpy = {_toml(tool['rpy'])}")
+            out.append(f"rpy = {toml_value(tool['rpy'])}")
         if raw.get("scenarios"):
             out.append("")
             out.append("[scenarios]")
             for k, v in raw["scenarios"].items():
-                out.append(f"{_toml_key(k)} = {_toml(v)}")
+                out.append(f"{toml_string(k)} = {toml_value(v)}")
         return "\n".join(out) + "\n"
 
     def chain(self, order: Sequence[str]) -> Chain:
@@ -276,13 +352,15 @@ class DesignSpec:
             return True
         return sa.vertical and sb.vertical
 
+    @cached_property
+    def commute_table(self) -> Mapping[tuple[str, str], bool]:
+        """:meth:`commute` of every pair of stages (computed once)."""
+        return {(a, b): self.commute(a, b) for a in self.names for b in self.names}
+
     def normal_form(self, order: Sequence[str]) -> tuple[str, ...]:
         """The lexicographically smallest ordering reachable from *order* by swaps of commuting neighbours."""
         rank = {n: k for k, n in enumerate(self.names)}
-        table = self.__dict__.get("_commute_table")
-        if table is None:
-            table = {(a, b): self.commute(a, b) for a in self.names for b in self.names}
-            object.__setattr__(self, "_commute_table", table)
+        table = self.commute_table
         rest = list(order)
         out: list[str] = []
         while rest:
@@ -302,7 +380,7 @@ class DesignSpec:
         import numpy as np
 
         rng = np.random.default_rng(20261216)
-        ranges = {s.name: _range_si(s) for s in self.stages}
+        ranges = {s.name: s.travel for s in self.stages}
         values: list[float] = []
         for _ in range(points):
             q = {n: rng.uniform(*ranges[n]) for n in self.names}
@@ -316,12 +394,8 @@ class DesignSpec:
         return tuple(float(x) for x in np.round(arr / scale, 7))
 
     def tool_xyz(self) -> tuple[float, float, float]:
-        """``[tool].origin`` at the parameter values, metres."""
-        return self._tool
-
-
-def _range_si(st: DesignStage) -> tuple[float, float]:
-    return st._range  # type: ignore[attr-defined]
+        """``[tool].origin`` at the parameter values, metres (:attr:`tool_origin`)."""
+        return self.tool_origin
 
 
 def _numeric_kinematics(stages: Sequence[DesignStage], q: Mapping[str, float], tool: Sequence[float]) -> tuple[Any, Any, Any]:
@@ -371,6 +445,11 @@ def _numeric_kinematics(stages: Sequence[DesignStage], q: Mapping[str, float], t
 # TOML writing (values as the user wrote them)
 
 
+
+# ---------------------------------------------------------------------------
+# the quantities of an assembled chain, as written
+
+
 def _text(v: Any) -> str:
     return v if isinstance(v, str) else repr(v)
 
@@ -392,32 +471,8 @@ def _sum(terms: Sequence[tuple[int, str | None]]) -> str:
     return " ".join(parts) if parts else "0"
 
 
-def _toml_key(k: str) -> str:
-    return _toml(k)
-
-
-def _toml(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")  # pragma: no cover - TOML input holds nothing else
-
-
 # ---------------------------------------------------------------------------
-# parsing and validation
+# reading and validation
 
 
 def load_design(path: str | Path) -> DesignSpec:
@@ -429,51 +484,30 @@ def load_design(path: str | Path) -> DesignSpec:
 
 def parse_design(text: str, file: str = "<string>") -> DesignSpec:
     """Validate design TOML text (see :func:`load_design`)."""
-    return _Validator(file).spec(loads_toml(text, file))
+    return DesignReader(file).spec(loads_toml(text, file))
 
 
-class _Validator:
-    def __init__(self, file: str):
-        self.file = file
+class DesignReader(Checker):
+    """Validates the parsed TOML of one design file (:meth:`spec`).
 
-    def fail(self, where: str | None, msg: str) -> ChainError:
-        return ChainError(msg, self.file, where)
+    The design's own keys (heights, ``[tool]``, ``[search]``) are checked here;
+    every other key of a stage, the parameters and the scenarios are checked as
+    the chain format checks them, by reading the stack chain of the file order
+    (its ``stages[i]`` is the design's ``stages[i]``).
+    """
 
     def spec(self, data: dict[str, Any]) -> DesignSpec:
-        from kinsens.model.chain.validate import read_parameters
-        from kinsens.model.expr import parse_expression
-        from kinsens.model.tables import Checker
-
-        for key in data:
-            if key not in _TOP_KEYS:
-                raise self.fail(key, f"unknown key (allowed: {', '.join(_TOP_KEYS)})")
-        name = data.get("name", "design")
-        if not isinstance(name, str) or not name.strip():
-            raise self.fail("name", f"expected a non-empty string, got {type_name(name)}")
-        desc = data.get("description", "")
-        if not isinstance(desc, str):
-            raise self.fail("description", f"expected a string, got {type_name(desc)}")
-        stages_raw = data.get("stages")
-        if stages_raw is None:
-            raise self.fail("stages", "missing: a design file lists its stages as [[stages]] tables")
-        if not isinstance(stages_raw, list) or not all(isinstance(s, dict) for s in stages_raw):
-            raise self.fail("stages", f"expected an array of tables ([[stages]]), got {type_name(stages_raw)}")
-        if not stages_raw:
-            raise self.fail("stages", "empty: at least one stage is needed")
-        if len(stages_raw) > MAX_STAGES:
-            raise self.fail("stages", f"{len(stages_raw)} stages: at most {MAX_STAGES}")
+        """The design of a parsed design file."""
+        TOP.check(self, data, None)
+        name = TOP["name"].read(self, data, None)
+        desc = TOP["description"].read(self, data, None)
+        stages_raw = TOP["stages"].read(self, data, None)
         names: list[str] = []
         for i, st in enumerate(stages_raw):
             at = f"stages[{i}]"
-            for key in st:
-                if key not in _STAGE_KEYS:
-                    raise self.fail(f"{at}.{key}", f"unknown key (allowed in a design stage: {', '.join(_STAGE_KEYS)})")
-            for key in _STAGE_REQUIRED:
-                if key not in st:
-                    raise self.fail(f"{at}.{key}", "missing required key")
-            n = st["name"]
-            if not isinstance(n, str):
-                raise self.fail(f"{at}.name", f"expected a string, got {type_name(n)}")
+            STAGE.check(self, st, at)
+            STAGE.require(self, st, at)
+            n = STAGE["name"].read(self, st, at)
             if n in names:
                 raise self.fail(f"{at}.name", f"duplicate stage name {n!r} (also stages[{names.index(n)}])")
             names.append(n)
@@ -483,30 +517,20 @@ class _Validator:
             if joint == "prismatic" and "axis_height" in st:
                 raise self.fail(f"{at}.axis_height", f"only revolute stages have an axis height (stage {n} is prismatic)")
             for key in ("height", "axis_height"):
-                if key in st and not isinstance(st[key], (str, int, float)) or isinstance(st.get(key), bool):
-                    raise self.fail(f"{at}.{key}", f'expected a length like "40 mm" (stage {n}), got {type_name(st[key])}')
-        tool = data.get("tool", {})
-        if not isinstance(tool, dict):
-            raise self.fail("tool", f"expected a table, got {type_name(tool)}")
-        for key in tool:
-            if key not in _TOOL_KEYS:
-                raise self.fail(f"tool.{key}", f"unknown key (allowed: {', '.join(_TOOL_KEYS)})")
-        if "origin" in tool:
-            o = tool["origin"]
-            if not isinstance(o, list) or len(o) != 3 or not all(isinstance(x, (str, int, float)) and not isinstance(x, bool) for x in o):
-                raise self.fail("tool.origin", "expected an array of 3 lengths")
-        scen = data.get("scenarios", {})
-        if not isinstance(scen, dict):
-            raise self.fail("scenarios", f"expected a table, got {type_name(scen)}")
+                if key in st:
+                    Kind((str, int, float), f'a length like "40 mm" (stage {n})')(self, st[key], f"{at}.{key}")
+        tool = TOP["tool"].read(self, data, None)
+        TOOL.check(self, tool, "tool")
+        TOOL["origin"].read(self, tool, "tool")
+        scen = TOP["scenarios"].read(self, data, None)
 
         # parameters as chain files read them; then heights, which the chain only sees inside its origins
-        read = read_parameters(Checker(self.file), data.get("parameters", {}))
-        params = read.values
-        dims = read.expression_dimensions()
-        subs = read.substitutions()
+        params = read_parameters(self, TOP["parameters"].read(self, data, None))
+        dims = params.expression_dimensions()
+        subs = params.substitutions()
 
         def length(text: Any, where: str, what: str) -> float:
-            e = parse_expression(text, set(params), file=self.file, where=where, dimension="length", dimensions=dims)
+            e = parse_expression(text, params.names, file=self.file, where=where, dimension="length", dimensions=dims)
             try:
                 v = float(e.xreplace(subs))
             except TypeError:
@@ -529,22 +553,24 @@ class _Validator:
 
         # the stack chain of the file order validates every other key as the chain format does
         # (its stages[i] is the design's stages[i])
-        raw = {"parameters": data.get("parameters", {}), "tool": tool, "scenarios": scen}
+        raw = {"parameters": TOP["parameters"].read(self, data, None), "tool": tool, "scenarios": scen}
         pre = DesignSpec(self.file, name, desc, tuple(
             DesignStage(n, st["joint"] if isinstance(st["joint"], str) else "?", str(st["variable"]), st,
                         _text(st["height"]), _text(st["axis_height"]) if "axis_height" in st else None, 0.0, 0.0, (0.0, 0.0, 1.0))
             for n, st in zip(names, stages_raw)
         ), tuple(scen), (), (), raw)
         chain = parse_chain(pre.chain_text(names), file=self.file)
-        stages: list[DesignStage] = []
-        for st, cst, (h, a) in zip(pre.stages, chain.stages, heights):
-            ds = DesignStage(st.name, cst.joint, cst.variable, st.raw, st.height, st.axis_height, h, a, _stage_axis(st.raw["axis"]))
-            object.__setattr__(ds, "_range", (float(cst.range[0]), float(cst.range[1])))
-            stages.append(ds)
-
-        fixed, above = self.search(data.get("search", {}), names)
-        spec = DesignSpec(self.file, name, desc, tuple(stages), tuple(scen), fixed, above, raw, parameters=dict(chain.parameters))
-        object.__setattr__(spec, "_tool", tool_xyz)
+        stages = tuple(
+            DesignStage(
+                st.name, cst.joint, cst.variable, st.raw, st.height, st.axis_height, h, a, _stage_axis(st.raw["axis"]),
+                (float(cst.range[0]), float(cst.range[1])),
+            )
+            for st, cst, (h, a) in zip(pre.stages, chain.stages, heights)
+        )
+        fixed, above = self.search(TOP["search"].read(self, data, None), names)
+        spec = DesignSpec(
+            self.file, name, desc, stages, tuple(scen), fixed, above, raw, parameters=dict(chain.parameters), tool_origin=tool_xyz,
+        )
         count = spec.count()  # the limit is on what the constraints allow, not on the stage count
         if count == 0:
             raise self.fail("search", "the constraints are contradictory: no ordering satisfies them all")
@@ -556,24 +582,17 @@ class _Validator:
             )
         return spec
 
-    def search(self, value: Any, names: list[str]) -> tuple[tuple[tuple[str, int], ...], tuple[tuple[str, str], ...]]:
-        if not isinstance(value, dict):
-            raise self.fail("search", f"expected a table, got {type_name(value)}")
-        for key in value:
-            if key not in _SEARCH_KEYS:
-                raise self.fail(f"search.{key}", f"unknown key (allowed: {', '.join(_SEARCH_KEYS)})")
+    def search(self, value: dict[str, Any], names: list[str]) -> tuple[tuple[tuple[str, int], ...], tuple[tuple[str, str], ...]]:
+        """``[search]``: ``fixed`` positions and ``above`` pairs, checked against the stage names."""
+        SEARCH.check(self, value, "search")
         known = ", ".join(names)
         fixed: list[tuple[str, int]] = []
-        raw_fixed = value.get("fixed", {})
-        if not isinstance(raw_fixed, dict):
-            raise self.fail("search.fixed", f"expected a table stage = position, got {type_name(raw_fixed)}")
         taken: dict[int, str] = {}
-        for n, p in raw_fixed.items():
+        for n, p in SEARCH["fixed"].read(self, value, "search").items():
             w = f"search.fixed.{n}"
             if n not in names:
                 raise self.fail(w, f"unknown stage {n!r} (stages: {known})")
-            if isinstance(p, bool) or not isinstance(p, int):
-                raise self.fail(w, f"expected a position (an integer from 1 to {len(names)}), got {type_name(p)}")
+            Kind(int, f"a position (an integer from 1 to {len(names)})")(self, p, w)
             if not 1 <= p <= len(names):
                 raise self.fail(w, f"position {p} out of range 1-{len(names)} (counted from the bottom, from 1)")
             if p in taken:
@@ -581,13 +600,9 @@ class _Validator:
             taken[p] = n
             fixed.append((n, p))
         above: list[tuple[str, str]] = []
-        raw_above = value.get("above", [])
-        if not isinstance(raw_above, list):
-            raise self.fail("search.above", f"expected an array of [upper, lower] pairs, got {type_name(raw_above)}")
-        for k, pair in enumerate(raw_above):
+        for k, pair in enumerate(SEARCH["above"].read(self, value, "search")):
             w = f"search.above[{k}]"
-            if not isinstance(pair, list) or len(pair) != 2 or not all(isinstance(x, str) for x in pair):
-                raise self.fail(w, "expected a pair [upper, lower] of stage names")
+            Array("a pair", items=(str,), length=2, message="expected a pair [upper, lower] of stage names")(self, pair, w)
             for x in pair:
                 if x not in names:
                     raise self.fail(w, f"unknown stage {x!r} (stages: {known})")
@@ -599,8 +614,6 @@ class _Validator:
 
 def _stage_axis(raw: Sequence[Any]) -> tuple[float, float, float]:
     """Unit axis (floats) of a stage's ``axis`` as written (already validated by the chain parser)."""
-    from kinsens.model.expr import parse_expression
-
     comps = [float(parse_expression(x, set())) for x in raw]
     norm = math.sqrt(sum(c * c for c in comps))
     return (comps[0] / norm, comps[1] / norm, comps[2] / norm)
@@ -649,6 +662,14 @@ class DesignResult:
         Cases (group x scenario) computed now / taken from a progress file.
     where : str
         What ran the cases.
+    ranked : tuple of tuple of int
+        Per scenario, the orderings' indices (:meth:`DesignSpec.orderings` order) in rank order.
+    group_of : sequence of int
+        The group of every ordering.
+    results : ResultsByIndex
+        The result of group *g* in the *s*-th scenario: ``results[s * groups + g]``.
+    order_names : tuple of str
+        Every ordering's name (``"x>tilt>rot"``).
     """
 
     spec: DesignSpec = field(repr=False)
@@ -660,35 +681,35 @@ class DesignResult:
     computed: int
     resumed: int
     where: str
-    _ranked: tuple[Any, ...] = field(repr=False, default=())
-    _group_of: Any = field(repr=False, default=None)
-    _values: Any = field(repr=False, default=None)
-    _orders: tuple[str, ...] = field(repr=False, default=())
+    ranked: tuple[tuple[int, ...], ...] = field(repr=False, default=())
+    group_of: Sequence[int] = field(repr=False, default=())
+    results: ResultsByIndex | None = field(repr=False, default=None)
+    order_names: tuple[str, ...] = field(repr=False, default=())
 
     @property
     def certified(self) -> bool:
         """Whether every row is certified."""
         return all(r.certified for r in self.rows())
 
+    def result(self, scenario: int, group: int) -> CaseResult:
+        """The result of *group* in the *scenario*-th scenario (0-based both)."""
+        assert self.results is not None
+        return self.results[scenario * self.groups + group]
+
     def rows(self, scenario: str | None = None, top: int | None = None) -> Iterator[DesignRow]:
         """The rows, scenario by scenario in the order given, each in rank order (made one at a time)."""
         for s, name in enumerate(self.scenarios):
             if scenario is not None and name != scenario:
                 continue
-            for rank, idx in enumerate(self._ranked[s], 1):
+            for rank, idx in enumerate(self.ranked[s], 1):
                 if top is not None and rank > top:
                     break
-                g = self._group_of[idx]
-                res = self._values(s, g)
-                order = self._orders[idx]
-                budget = {k: res[k] for k in _BUDGET if k in res} or None
+                g = self.group_of[idx]
+                res = self.result(s, g)
                 yield DesignRow(
-                    name, rank, order, g + 1, res["sigma_r"], res["sigma_p"], res["bound_r"], res["bound_p"],
-                    bool(res["certified"]), budget, res.get("stopped_by"),
+                    name, rank, self.order_names[idx], g + 1, res.sigma_r, res.sigma_p, res.bound_r, res.bound_p,
+                    bool(res.certified), res.budget.record() if res.budget is not None else None, res.stopped_by,
                 )
-
-
-_BUDGET = ("budget_p", "budget_r", "budget_bound_p", "budget_bound_r", "budget_certified", "rss_p", "rss_r")
 
 
 # ---------------------------------------------------------------------------
@@ -744,15 +765,9 @@ def group_orderings(spec: DesignSpec) -> tuple[array, list[tuple[str, ...]]]:
     return group_of, reps
 
 
-def default_output(file: str | Path) -> Path:
-    """The default output: the design file's stem + ``.csv``, beside it."""
-    return Path(file).with_suffix(".csv")
-
 
 def design_columns(budgets: bool, units: tuple[str, str] = ("um", "mdeg")) -> tuple[str, ...]:
     """Output columns (the budget columns of the batch output when *budgets*)."""
-    from kinsens.studies.batch import budget_columns, result_columns
-
     return ("scenario", "rank", "order", "group", *result_columns(*units), *(budget_columns(*units) if budgets else ()))
 
 
@@ -788,16 +803,6 @@ def design(
     -------
     DesignResult
     """
-    from kinsens.studies.batch import (
-        Batch,
-        Case,
-        _case_key,
-        _ChainSource,
-        execute_cases,
-        max_workers,
-        partial_path,
-    )
-
     if not isinstance(spec, DesignSpec):
         spec = load_design(spec)
     if objective not in OBJECTIVES:
@@ -828,44 +833,37 @@ def design(
         if lacking:
             raise UsageError(f"--objective {objective}: scenario {lacking[0]} has no stage with [stages.errors] (no budget to rank by)")
 
-    sources: dict[str, _ChainSource] = {}
-    texts = []
+    # one case per group and scenario, run by the batch machinery: a chain "g<k>" per group
+    sources: dict[str, ChainSource] = {}
     for g, order in enumerate(reps):
         text = spec.chain_text(order)
         label = f"{spec.file} ({'>'.join(order)})"
         chain = parse_chain(text, file=label)
-        sources[f"g{g}"] = _ChainSource(None, text, label, chain.content_hash())
-        texts.append(text)
+        sources[f"g{g}"] = ChainSource(None, text, label, chain.content_hash())
     cases = []
     for s, scen in enumerate(chosen):
         for g in range(len(reps)):
             index = s * len(reps) + g
-            key = _case_key(sources[f"g{g}"].content_hash, scen, (), ())
+            key = case_key(sources[f"g{g}"].content_hash, scen, (), ())
             cases.append(Case(index, 0, f"g{g}", scen, (), (), {}, key, (), has_errors[scen]))
     batch = Batch(spec.file, (), cases, sources)
     partial = partial_path(out_path) if out_path is not None else None
     executed = execute_cases(
         batch, partial, workers=workers, scheduler=scheduler, resume=resume, progress=progress, whole_chains=True
     )
-    results = executed.results
     ng = len(reps)
-
-    def values(s: int, g: int) -> dict[str, Any]:
-        return results[s * ng + g]
-
     main, other = OBJECTIVES[objective]
     ranked = []
     names = [">".join(o) for o in spec.orderings()]
     for s in range(len(chosen)):
-        keys = [(values(s, g)[main], values(s, g)[other]) for g in range(ng)]
+        records = [executed.results[s * ng + g].record() for g in range(ng)]
+        keys = [(rec[main], rec[other]) for rec in records]
         ranked.append(tuple(sorted(range(len(names)), key=lambda i, keys=keys: (*keys[group_of[i]], names[i]))))
     result = DesignResult(
         spec, objective, chosen, len(group_of), ng, budgets, executed.computed, executed.resumed, executed.where,
-        tuple(ranked), group_of, values, tuple(names),
+        ranked=tuple(ranked), group_of=group_of, results=executed.results, order_names=tuple(names),
     )
     if out_path is not None:
-        from kinsens.core.fileio import write_atomic
-
         write_atomic(out_path, _writer(result, out_path.suffix.lower() == ".json"))
         assert partial is not None
         partial.unlink(missing_ok=True)
@@ -873,61 +871,23 @@ def design(
 
 
 def _check_out(out_path: Path, spec: DesignSpec) -> None:
-    import os
-
-    from kinsens.core.fileio import check_output_path
-    from kinsens.studies.batch import OUTPUT_SUFFIXES
-
     src = Path(spec.file)
     if out_path.is_file() and src.exists() and os.path.samefile(out_path, src):
         raise UsageError(f"--out {out_path} is the design file")
     check_output_path(out_path, OUTPUT_SUFFIXES, what="--out")  # the rule of every output
 
 
-def _row_dict(row: DesignRow, columns: Sequence[str], units: tuple[str, str] = ("um", "mdeg")) -> dict[str, Any]:
-    from kinsens.core.convert import to_mdeg, to_um
-
-    vals: list[Any] = [
-        row.scenario, row.rank, row.order, row.group, to_mdeg(row.sigma_r), to_um(row.sigma_p), to_mdeg(row.bound_r),
-        to_um(row.bound_p), row.certified, row.stopped_by or "",
-    ]
-    assert columns[len(vals) - 1] == "stopped_by", columns  # the batch's result columns, in their order
-    if len(columns) > len(vals):
-        b = row.budget
-        if b is None:
-            vals.extend([None] * 7)
-        else:
-            vals.extend([to_um(b["budget_p"]), to_mdeg(b["budget_r"]), to_um(b["budget_bound_p"]), to_mdeg(b["budget_bound_r"]), bool(b["budget_certified"]), to_um(b["rss_p"]), to_mdeg(b["rss_r"])])
-    return dict(zip(columns, vals))
-
-
 def _writer(result: DesignResult, json_out: bool) -> Callable[[IO[bytes]], None]:
-    from kinsens.studies.batch import csv_cell
-
+    """The writer of a design's output: the batch output's row writer, one row per ordering and scenario."""
     columns = design_columns(result.budgets)
+    head = {
+        "file": result.spec.file, "objective": result.objective, "orderings": result.orderings, "groups": result.groups,
+        "columns": list(columns),
+    }
 
-    def write_json(fh: IO[bytes]) -> None:
-        head = json.dumps(
-            {"file": result.spec.file, "objective": result.objective, "orderings": result.orderings, "groups": result.groups, "columns": list(columns), "rows": []},
-            indent=2,
-        )
-        fh.write(head[: -len("[]\n}")].encode("utf-8") + b"[\n")
-        for k, row in enumerate(result.rows()):
-            d = {c: (None if isinstance(v, float) and not math.isfinite(v) else v) for c, v in _row_dict(row, columns).items()}
-            text = json.dumps(d, indent=2, allow_nan=False)
-            fh.write((",\n" if k else "").encode("utf-8") + textwrap.indent(text, "    ").encode("utf-8"))
-        fh.write(b"\n  ]\n}\n")
+    def rows() -> Iterator[list[Any]]:
+        for row in result.rows():
+            res = result.result(result.scenarios.index(row.scenario), row.group - 1)
+            yield [row.scenario, row.rank, row.order, row.group, *result_cells(res, budgets=result.budgets)]
 
-    def write_csv(fh: IO[bytes]) -> None:
-        text = io.TextIOWrapper(fh, encoding="utf-8", newline="", write_through=False)
-        try:
-            w = csv.writer(text, lineterminator="\n")
-            w.writerow(columns)
-            for row in result.rows():
-                d = _row_dict(row, columns)
-                w.writerow([csv_cell(d[c]) for c in columns])
-            text.flush()
-        finally:
-            text.detach()
-
-    return write_json if json_out else write_csv
+    return table_writer(head, columns, rows, json_out)
