@@ -31,6 +31,7 @@ check keys in an order of their own use :meth:`Schema.check`,
 
 from __future__ import annotations
 
+import copy
 import re
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -299,10 +300,6 @@ def _is(value: Any, types: tuple[type, ...]) -> bool:
 # keys and tables
 
 
-#: The default of a key that is absent and has none: :meth:`Key.read` returns it.
-ABSENT: Any = None
-
-
 @dataclass(frozen=True)
 class Key:
     """One key of a table: its name, the :class:`Rule` of its value, whether it must be there.
@@ -316,13 +313,13 @@ class Key:
     required : bool, default False
         Whether the key must be there; *missing* is the message when it is not.
     default : object, optional
-        The value of an absent optional key (returned as it is).
+        The value of an absent optional key (a shallow copy of it).
     """
 
     name: str
     rule: Rule | None = None
     required: bool = False
-    default: Any = ABSENT
+    default: Any = None
     missing: str = "missing required key"
 
     def read(self, c: Checker, table: Mapping[str, Any], at: str | None) -> Any:
@@ -331,7 +328,7 @@ class Key:
         if self.name not in table:
             if self.required:
                 raise c.fail(where, self.missing)
-            return self.default
+            return copy.copy(self.default)  # a caller may change what it gets: the declaration stays
         value = table[self.name]
         return self.rule(c, value, where) if self.rule is not None else value
 
