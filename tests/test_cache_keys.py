@@ -79,7 +79,7 @@ def exact_error_columns(chain: kinsens.Chain, q: np.ndarray) -> np.ndarray:
 def columns_at(chain: kinsens.Chain, q: np.ndarray) -> np.ndarray:
     """The budget's cached symbolic error columns of *chain*, evaluated at *q*."""
     env = {**chain.exact_values(), **{st.symbol: sympy.Float(v, 30) for st, v in zip(chain.stages, q)}}
-    return np.array(sympy.Matrix(budget._symbolic_columns(chain)).xreplace(env).evalf(20), dtype=float)
+    return np.array(sympy.Matrix(budget.symbolic_columns(chain)).xreplace(env).evalf(20), dtype=float)
 
 
 @pytest.mark.parametrize(
