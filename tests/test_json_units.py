@@ -23,35 +23,6 @@ SUFFIXES = ("um", "nm", "mm", "m", "mdeg", "urad", "arcsec", "deg", "rad", "s")
 
 BATCH = '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n'
 
-DESIGN = """
-name = "two"
-[[stages]]
-name = "x"
-joint = "prismatic"
-variable = "d_x"
-axis = [1, 0, 0]
-height = "40 mm"
-range = ["0 mm", "300 mm"]
-repeatability = "3 um"
-[stages.errors]
-ry = "10 urad"
-
-[[stages]]
-name = "rot"
-joint = "revolute"
-variable = "theta_z"
-axis = [0, 0, 1]
-height = "20 mm"
-axis_height = "1 cm"
-range = ["-180 deg", "180 deg"]
-repeatability = "35 urad"
-
-[tool]
-origin = ["5 mm", "0", "60 mm"]
-
-[scenarios]
-all = ["x", "rot"]
-"""
 
 
 def _has_suffix(key: str, units: list[str]) -> bool:
@@ -151,8 +122,10 @@ def test_batch_and_design_json_files_state_their_units(tmp_path, capsys):
     batch = tmp_path / "b.toml"
     batch.write_text(BATCH, encoding="utf-8")
     main(["batch", str(batch), "--out", str(tmp_path / "b.json")])
-    spec = tmp_path / "d.toml"
-    spec.write_text(DESIGN, encoding="utf-8")
+    from test_design import SPEC
+
+    spec = tmp_path / "d.toml"  # one stage with an error table, so the budget columns are written too
+    spec.write_text(SPEC.replace('repeatability = "20 urad"', 'repeatability = "20 urad"\nerrors = { rx = "10 urad" }'), encoding="utf-8")
     main(["design", str(spec), "--out", str(tmp_path / "d.json"), "--objective", "budget_p"])
     capsys.readouterr()
     for name in ("b.json", "d.json"):
