@@ -83,7 +83,17 @@ def _builtin_structure_hash(name: str) -> str:
 
 
 def identity(chain: Chain) -> Identity:
-    """The :class:`Identity` of *chain* (cheap: no derivation)."""
+    """The :class:`Identity` of *chain* (cheap: no derivation).
+
+    Parameters
+    ----------
+    chain : Chain
+        A validated chain.
+
+    Returns
+    -------
+    Identity
+    """
     structure_hash = chain.structure_hash()
     return Identity(
         name=chain.name,
@@ -129,7 +139,19 @@ class ColumnStructure:
 
 
 def column_structure(block: sympy.MatrixBase, variables: Sequence[sympy.Symbol]) -> ColumnStructure:
-    """The :class:`ColumnStructure` of the 3 x n *block* in the joint variables *variables*."""
+    """The :class:`ColumnStructure` of a Jacobian block.
+
+    Parameters
+    ----------
+    block : sympy.Matrix, shape (3, n)
+        ``J_w`` or ``J_v``.
+    variables : sequence of sympy.Symbol
+        The joint variables (a column free of them is constant).
+
+    Returns
+    -------
+    ColumnStructure
+    """
     qset = set(variables)
     zero: list[int] = []
     axis: list[tuple[int, int]] = []
