@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
 from kinsens.analysis.worstcase.gram import _Prep
 from kinsens.core.interval import Interval, IntervalProgram
 from kinsens.core.interval import round_down as _down
@@ -22,21 +23,21 @@ from kinsens.core.interval import round_up as _up
 _U = 2.0**-53
 #: Widest arc (rad) over which the polygon bound is formed (its tangent vertices lie at
 #: ``1 / cos(w / (2 arcs))`` from the origin: 1.14 at this width; each sub-arc must stay below pi).
-POLYGON_MAX_WIDTH = 2.0
+POLYGON_MAX_WIDTH = DEFAULT_CONFIG.polygon_max_width
 #: Multiplications of the polygon bound's contractions per work unit, and its fixed cost per pair
 #: (vertices, chunking).  Measured against the time of a unit of the interval bounds (4,096 pairs
 #: per arm at 0.1 rad, 3 sub-arcs), a pair cost 30 units on Panda's sigma_r (counted 48), 98 on its
 #: sigma_p (132), 8-23 on the 4-variable sigma_p of UR5, Stanford and Jaco (29), 5-6 on the small
 #: ones (6-8): counted at or above its cost.
-POLYGON_OPS_PER_UNIT = 512
-POLYGON_PAIR_UNITS = 6
+POLYGON_OPS_PER_UNIT = DEFAULT_CONFIG.polygon_ops_per_unit
+POLYGON_PAIR_UNITS = DEFAULT_CONFIG.polygon_pair_units
 #: Sub-arcs per angle of the polygon bound (each adds a tangent vertex: (2 + arcs)**k vertices).
 #: Panda's sigma_p certifies after 30,965 boxes with 3, 92,797 with 2 (a third of the work, as
 #: a pair costs 2.3x); with 1, Panda's sigma_r stays at a gap of 4e-4 after 16e6 work units.
-POLYGON_ARCS = 3
+POLYGON_ARCS = DEFAULT_CONFIG.polygon_arcs
 #: Sub-arcs per angle from this many searched variables on: the 7-stage chain's sigma_p (6) took
 #: 6.4e6 work units with 2, 8.5e6 with 3 (the vertices grow as (2 + arcs)**k).
-POLYGON_FEWER_ARCS_FROM = 6
+POLYGON_FEWER_ARCS_FROM = DEFAULT_CONFIG.polygon_fewer_arcs_from
 
 
 def _polygon_arcs(k: int) -> int:

@@ -25,6 +25,7 @@ import numpy as np
 import sympy
 
 from kinsens.analysis.worstcase import near
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
 from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import OutOfTime, derive
@@ -32,16 +33,16 @@ from kinsens.model.symbolic import OutOfTime, derive
 __all__ = ["MAX_ENUMERATED", "trig_canonical"]
 
 #: Largest number of active non-zero columns whose sign vectors the bound enumerates.
-MAX_ENUMERATED = 10
+MAX_ENUMERATED = DEFAULT_CONFIG.max_enumerated
 
-_SIMPLIFY_MAX_OPS = 600
+_SIMPLIFY_MAX_OPS = DEFAULT_CONFIG.simplify_max_ops
 #: Above this many operations in the active columns the Gram matrix is not formed symbolically
 #: (when their constants are rationals and square roots of integers; else the lower cap below).
-_SYMBOLIC_GRAM_MAX_OPS = 2000
+_SYMBOLIC_GRAM_MAX_OPS = DEFAULT_CONFIG.symbolic_gram_max_ops
 #: The cap for columns holding other radicals (``sin(pi/5)``'s nested ones), which leave sympy
 #: in its generic domain, where the symbolic steps run some 40x slower.  (Sines and cosines of
 #: other constants, ``sin(7/10)``, are generators of the polynomial ring like the joints'.)
-_SYMBOLIC_GRAM_MAX_OPS_GENERIC = 600
+_SYMBOLIC_GRAM_MAX_OPS_GENERIC = DEFAULT_CONFIG.symbolic_gram_max_ops_generic
 
 
 def _gram_cap(exprs: Iterable[sympy.Expr]) -> int:
@@ -109,25 +110,25 @@ class _Prep:
 
 #: Largest integer multiple of a variable inside a sin/cos that is expanded by angle
 #: formulas (``sin(300 t)`` would become a Chebyshev polynomial of degree 300).
-MAX_TRIG_MULTIPLE = 4
+MAX_TRIG_MULTIPLE = DEFAULT_CONFIG.max_trig_multiple
 #: Most terms a sum inside a sin/cos may have to be expanded (``sin(a+b+...)`` has 2**(n-1) terms).
-MAX_TRIG_SUM = 3
+MAX_TRIG_SUM = DEFAULT_CONFIG.max_trig_sum
 #: Most terms an entry may have once expanded for :func:`trig_canonical` to reduce it.
-MAX_CANONICAL_TERMS = 3000
+MAX_CANONICAL_TERMS = DEFAULT_CONFIG.max_canonical_terms
 #: Most distinct angles of one entry for the reduction modulo ``sin^2 + cos^2 = 1``.
-MAX_ANGLES = 12
+MAX_ANGLES = DEFAULT_CONFIG.max_angles
 
 
 #: Largest operation count of the Gram matrix's second derivatives compiled for the Taylor bound.
-MAX_HESSIAN_OPS = 40_000
+MAX_HESSIAN_OPS = DEFAULT_CONFIG.max_hessian_ops
 #: Largest number of open variables of a box for which the first-order path's second-order bound
 #: (linearized columns at the 2**k corners) is formed.
-MAX_VERTEX_DIMS = 4
+MAX_VERTEX_DIMS = DEFAULT_CONFIG.max_vertex_dims
 #: Most searched variables for the polygon bound ((2 + arcs)**k vertices per box and sign vector).
 #: At 6, the 7-stage chain's sigma_p certifies after 1,192 boxes (15,640 without it).
-MAX_POLYGON_VARS = 6
+MAX_POLYGON_VARS = DEFAULT_CONFIG.max_polygon_vars
 #: Most harmonic terms formed while writing an index's entries in multi-affine form.
-MAX_POLYGON_TERMS = 200_000
+MAX_POLYGON_TERMS = DEFAULT_CONFIG.max_polygon_terms
 
 
 class _TooLarge(Exception):
@@ -818,7 +819,7 @@ def _trig_diff(e: sympy.Expr, x: sympy.Symbol) -> sympy.Expr:
 
 
 #: Largest size (operations) of the column entries the affinity test differentiates.
-MAX_AFFINE_OPS = 20_000
+MAX_AFFINE_OPS = DEFAULT_CONFIG.max_affine_ops
 
 
 def _affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:

@@ -57,21 +57,23 @@ import sympy
 from sympy.polys.domains import QQ
 from sympy.polys.rings import PolyElement, PolyRing
 
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+
 #: Trig-only monomials of a column entry whose absolute coefficients sum to at most this much
 #: of the column's largest coefficient are split off (their sum bounds them).
-COLUMN_RTOL = Fraction(1, 10**12)
+COLUMN_RTOL = DEFAULT_CONFIG.near_column_rtol
 #: The same for a Gram entry, relative to ``sqrt(B_ii B_jj)``.
-GRAM_RTOL = Fraction(1, 10**12)
+GRAM_RTOL = DEFAULT_CONFIG.near_gram_rtol
 #: Largest residual of a merged sum or difference (absolute coefficient sum), relative to that scale.
-MERGE_RTOL = Fraction(1, 10**10)
+MERGE_RTOL = DEFAULT_CONFIG.near_merge_rtol
 #: Most multiplications of column terms the ring forms per Gram entry.
-MAX_RING_PRODUCTS = 60_000
+MAX_RING_PRODUCTS = DEFAULT_CONFIG.max_ring_products
 #: Most terms the active columns may expand to (an upper bound estimated on their graph, before
 #: like terms are collected) for the ring to read them (SO-101's position columns: 6,231).
-MAX_RING_TERMS = 100_000
+MAX_RING_TERMS = DEFAULT_CONFIG.max_ring_terms
 #: A column coefficient with a numerator or denominator this large comes from a constant held
 #: as a 40-digit decimal (:func:`kinsens.model.transforms.simp`): the columns take this path.
-LONG_RATIONAL = 10**30
+LONG_RATIONAL = DEFAULT_CONFIG.long_rational
 
 
 class NotRing(Exception):
@@ -329,7 +331,7 @@ def split_small_harmonics(rg: Ring, p: PolyElement, budget: Fraction) -> tuple[P
 
 #: Kept column coefficients with long rationals are rounded to this many significant bits (the
 #: rounding errors join the split-off part): their products then cost what short numbers do.
-ROUND_BITS = 64
+ROUND_BITS = DEFAULT_CONFIG.round_bits
 
 
 def round_long(rg: Ring, p: PolyElement) -> tuple[PolyElement, Fraction]:

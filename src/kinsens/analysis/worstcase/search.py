@@ -99,6 +99,7 @@ from kinsens.analysis.worstcase.bounders import (
     _GramBounder,
     _NumericGramBounder,
 )
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
 from kinsens.analysis.worstcase.gram import (
     MAX_ENUMERATED,
     _prepare,
@@ -125,13 +126,13 @@ __all__ = [
 
 #: A zero maximum counts as certified when its bound is at most this (SI: metres or radians),
 #: far below any physical error; outward rounding of F = sigma^2 leaves bounds of ~1e-150.
-ZERO_BOUND = 1e-30
+ZERO_BOUND = DEFAULT_CONFIG.zero_bound
 #: Relative gap ``(bound - value) / value`` at which a maximum counts as certified.
-RTOL = 1e-6
+RTOL = DEFAULT_CONFIG.rtol
 
-_WAYS = 4
+_WAYS = DEFAULT_CONFIG.split_ways
 #: Box-times-sign-vector evaluations per branch-and-bound round.
-_ROUND_WORK = 1 << 17
+_ROUND_WORK = DEFAULT_CONFIG.round_work
 #: Default work budget of :func:`worst_case` (both indices): box and point evaluations times
 #: the sign vectors enumerated; about 10 s on the reference machine (2 cores) when nothing certifies.
 DEFAULT_WORK = 32_000_000
@@ -498,7 +499,7 @@ def _incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndar
 
 #: At most this many convex variables are put at the ends of their travels up front (2**k root boxes);
 #: further ones are split like the others.
-MAX_CONVEX_ENDS = 8
+MAX_CONVEX_ENDS = DEFAULT_CONFIG.max_convex_ends
 
 
 def _end_dims(lo0: np.ndarray, hi0: np.ndarray, convex: np.ndarray | None) -> np.ndarray:
@@ -977,9 +978,9 @@ class _KernelPoints:
 
     #: work units per column and evaluation: a kernel evaluation of sigma costs about this many
     #: interval evaluations of a column (measured on the reference machine)
-    COST = 8
+    COST = DEFAULT_CONFIG.kernel_point_cost
     #: work units per block of points evaluated between two looks at the clock
-    CHUNK_WORK = 16384
+    CHUNK_WORK = DEFAULT_CONFIG.kernel_chunk_work
 
     def __init__(self, chain: Chain, which: str, names: tuple[str, ...], idx: list[int], q0: np.ndarray, m: int,
                  kernel: Any = None, deadline: float = math.inf):
@@ -1201,7 +1202,7 @@ def _triangle_floor(prep: Any, rho: np.ndarray, box: np.ndarray, chain: Chain, c
 #: ``B + R A``; groups of 3 (2 searched variables) certify in well under a second where groups of
 #: 4-6 need seconds and bound the 12- and 20-stage chains more loosely, and groups of 2 bound
 #: Panda more tightly than groups of 3 (21.3 um against 22.8) but the long chains less so.
-GROUP_COLUMNS = {"r": (6,), "p": (3, 2)}
+GROUP_COLUMNS = {"r": DEFAULT_CONFIG.group_columns_r, "p": DEFAULT_CONFIG.group_columns_p}
 
 
 def _sub_chain(chain: Chain, a: int, b: int, tool: bool, rho_all: np.ndarray) -> Chain:
