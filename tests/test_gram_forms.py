@@ -19,6 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import chains_suite as cs
 
 from kinsens.analysis.worstcase import gram as G
+from kinsens.analysis.worstcase import trig as T
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
 from kinsens.analysis.worstcase.search import maximize_index
 from kinsens.core.interval import Interval, compile_intervals
 
@@ -44,18 +46,18 @@ def reduced_reference(e: sympy.Expr) -> sympy.Expr:
 @pytest.mark.parametrize("seed", range(25))
 def test_canonical_form_equals_sympys_reduction(seed):
     e = random_poly(random.Random(seed))
-    got = G._canonical(e)
+    got = T.canonical(e, DEFAULT_CONFIG)
     assert sympy.expand(got - reduced_reference(e)) == 0
     assert not got.atoms(sympy.Dummy)
     # identities cancel: the form of sin^2 + cos^2 (times anything) is that thing
-    assert G._canonical(sympy.expand(e * (sympy.sin(z) ** 2 + sympy.cos(z) ** 2))) == G._canonical(e)
+    assert T.canonical(sympy.expand(e * (sympy.sin(z) ** 2 + sympy.cos(z) ** 2)), DEFAULT_CONFIG) == T.canonical(e, DEFAULT_CONFIG)
 
 
 @pytest.mark.parametrize("seed", range(25))
 def test_nested_form_has_the_same_value_and_encloses_samples(seed):
     rng = random.Random(seed)
-    e = G._canonical(random_poly(rng))
-    n = G._nested(e, [x, y, z], [L])
+    e = T.canonical(random_poly(rng), DEFAULT_CONFIG)
+    n = T.nested(e, [x, y, z], [L])
     assert not n.atoms(sympy.Dummy)
     f0 = sympy.lambdify((x, y, z, L), e, "numpy")
     f1 = sympy.lambdify((x, y, z, L), n, "numpy")
@@ -73,7 +75,7 @@ def test_nested_form_has_the_same_value_and_encloses_samples(seed):
 def test_nested_form_tightens_an_arms_position_gram():
     # the position Gram entries of UR5: the nested harmonic form's enclosures are at least 1.5x tighter
     captured = []
-    real = G.compile_intervals
+    real = T.compile_intervals
 
     def spy(exprs, variables, *a, **k):
         exprs = list(exprs)
@@ -83,14 +85,14 @@ def test_nested_form_tightens_an_arms_position_gram():
     chain = cs.ur5()
     moving = tuple(r > 0 for r in chain.rho(chain.resolve_active(None)))
     try:
-        G.compile_intervals = spy
+        T.compile_intervals = spy
         prep = G._prepare_uncached(chain, "p", moving, deadline=float("inf"))[0]
     finally:
-        G.compile_intervals = real
+        T.compile_intervals = real
     P = len(prep.pairs)
     plain, variables = next(c for c in captured if len(c[0]) == P)
     syms = {s.variable: s.symbol for s in chain.stages}
-    nested = compile_intervals([G._nested(e, [syms[v] for v in variables], []) for e in plain], variables)
+    nested = compile_intervals([T.nested(e, [syms[v] for v in variables], []) for e in plain], variables)
     flat = compile_intervals(plain, variables)
     rng = np.random.default_rng(0)
     c = rng.uniform(-3, 3, (500, len(variables)))
@@ -102,7 +104,7 @@ def test_nested_form_tightens_an_arms_position_gram():
 
 def test_square_roots_become_generators_of_a_rational_ring():
     e = sympy.expand((sympy.sqrt(3) * sympy.cos(x) + sympy.sin(x) / 2) ** 3)
-    poly, surds = G._poly(e, [sympy.cos(x), sympy.sin(x)])
+    poly, surds = T.poly(e, [sympy.cos(x), sympy.sin(x)])
     assert not poly.domain.is_EX and list(surds.values()) == [sympy.sqrt(3)]
     assert sympy.expand(poly.as_expr().xreplace(surds) - e) == 0
 
@@ -124,12 +126,12 @@ def test_the_symbolic_gram_cap_follows_the_constants_domain():
 
 
 def test_surely_nonzero_rejects_non_identities_and_never_an_identity():
-    assert G._surely_nonzero(sympy.sin(x) * sympy.cos(y) - sympy.cos(x) * L)
-    assert G._surely_nonzero(sympy.Integer(3))
+    assert T.surely_nonzero(sympy.sin(x) * sympy.cos(y) - sympy.cos(x) * L)
+    assert T.surely_nonzero(sympy.Integer(3))
     # identities (zero for every value) are never called non-zero, however they are written
     for e in (sympy.sin(x) ** 2 + sympy.cos(x) ** 2 - 1, sympy.sin(2 * x) - 2 * sympy.sin(x) * sympy.cos(x),
               L * (sympy.cos(x + y) - sympy.cos(x) * sympy.cos(y) + sympy.sin(x) * sympy.sin(y))):
-        assert not G._surely_nonzero(e)
+        assert not T.surely_nonzero(e)
 
 
 @pytest.mark.parametrize("builder,which", [(cs.ur5, "p"), (cs.panda, "r"), (cs.stanford, "p")])
@@ -196,7 +198,7 @@ def test_polynomials_read_term_by_term_equal_the_expanded_ones():
         (sympy.sqrt(3) * c + 1) * (s - sympy.sqrt(3) * d),  # surds in products
     ]
     for e in exprs:
-        P, surds = G._poly(e, gens)
+        P, surds = T.poly(e, gens)
         assert P.as_expr().xreplace(surds).expand() == e.expand()
         if not surds:
             ref = sympy.Poly(e, *gens)
@@ -209,15 +211,19 @@ def test_polynomials_read_term_by_term_equal_the_expanded_ones():
 # near identities (kinsens.analysis.worstcase.near): what is split off is bounded
 
 
+def _expandable(arg):
+    return T.expandable(arg, DEFAULT_CONFIG)
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_the_ring_path_reduces_to_the_canonical_form(seed):
     # read node by node into the ring and reduced there: the canonical form of _canonical, exactly
     from kinsens.analysis.worstcase import near
 
     e = random_poly(random.Random(seed))
-    rg = near.make_ring([e], G._expandable)
+    rg = near.make_ring([e], _expandable)
     (p,) = near.to_ring(rg, [e])
-    assert sympy.expand(near.to_expr(rg, near.reduce(rg, p)) - G._canonical(e)) == 0
+    assert sympy.expand(near.to_expr(rg, near.reduce(rg, p)) - T.canonical(e, DEFAULT_CONFIG)) == 0
 
 
 def test_split_off_monomials_are_bounded_by_their_sum():
@@ -228,7 +234,7 @@ def test_split_off_monomials_are_bounded_by_their_sum():
     rng = random.Random(5)
     e = sum(sympy.Rational(rng.randint(-9, 9), 10 ** rng.randint(0, 14)) * sympy.Mul(*rng.choices(ATOMS[:6], k=3))
             for _ in range(40)) + L * sympy.Rational(1, 10**15) * sympy.cos(x)
-    rg = near.make_ring([e], G._expandable)
+    rg = near.make_ring([e], _expandable)
     (p,) = near.to_ring(rg, [e])
     kept, total = near.split_small(rg, p, Fraction(1, 10**9))
     gone = near.to_expr(rg, p - kept)
@@ -369,7 +375,7 @@ def test_harmonics_split_off_include_cancellations_the_monomials_hide():
 
     eps = sympy.Rational(1, 10**20)
     e = 1 - 2 * (1 + eps) * sympy.sin(x) ** 2 + sympy.Rational(3, 7) * sympy.sin(x) * sympy.cos(y)
-    rg = near.make_ring([e], G._expandable)
+    rg = near.make_ring([e], _expandable)
     p = near.reduce(rg, near.to_ring(rg, [e])[0])
     assert len(near.split_small(rg, p, Fraction(1, 10**12))[0]) == len(p)  # no monomial is small
     kept, total = near.split_small_harmonics(rg, p, Fraction(1, 10**12))

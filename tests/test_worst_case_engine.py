@@ -426,7 +426,7 @@ def test_trig_polynomial_derivatives_equal_sympys():
     # the ring-based chain rule of the Gram preparation against sympy.diff, as functions, at random points
     import sympy
 
-    from kinsens.analysis.worstcase.gram import _trig_diff
+    from kinsens.analysis.worstcase.derivatives import trig_diff
 
     x, y, d = sympy.symbols("x y d", real=True)
     exprs = [
@@ -439,11 +439,11 @@ def test_trig_polynomial_derivatives_equal_sympys():
     rng = np.random.default_rng(1)
     for e in exprs:
         for v in (x, y, d):
-            mine, ref = _trig_diff(e, v), sympy.diff(e, v)
+            mine, ref = trig_diff(e, v), sympy.diff(e, v)
             f, g = sympy.lambdify((x, y, d), mine), sympy.lambdify((x, y, d), ref)
             for p in rng.uniform(-3, 3, (5, 3)):
                 assert float(f(*p)) == pytest.approx(float(g(*p)), rel=1e-12, abs=1e-12), (e, v)
-    assert _trig_diff(sympy.cos(y) * d, x) == 0
+    assert trig_diff(sympy.cos(y) * d, x) == 0
 
 
 def test_graph_derivatives_equal_sympys():
@@ -453,7 +453,7 @@ def test_graph_derivatives_equal_sympys():
     # and the position columns of a D-H chain
     import sympy
 
-    from kinsens.analysis.worstcase.gram import _dag_diff
+    from kinsens.analysis.worstcase.derivatives import dag_diff
 
     x, y, d, L = sympy.symbols("x y d L", real=True)
     shared = sympy.cos(x + y) * (L + d) - sympy.sin(x) * d**2
@@ -471,13 +471,13 @@ def test_graph_derivatives_equal_sympys():
     for group, vars_, params in ((exprs, (x, y, d), (L,)), (cols, tuple(syms), tuple(chain.parameter_symbols))):
         args = vars_ + params
         for v in vars_:
-            mine = _dag_diff(group, v)
+            mine = dag_diff(group, v)
             ref = [sympy.diff(e, v) for e in group]
             f, g = sympy.lambdify(args, mine), sympy.lambdify(args, ref)
             for p in rng.uniform(0.2, 1.5, (3, len(args))):
                 np.testing.assert_allclose(np.array(f(*p), dtype=float), np.array(g(*p), dtype=float),
                                            rtol=1e-11, atol=1e-12)
-    assert _dag_diff([sympy.cos(y) * d], x) == [0]
+    assert dag_diff([sympy.cos(y) * d], x) == [0]
 
 
 @pytest.mark.parametrize("builder,which", [(cs.panda, "p"), (cs.seven_stage, "p"), (cs.jaco, "r"), (cs.stanford, "p")])

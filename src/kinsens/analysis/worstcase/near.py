@@ -21,7 +21,7 @@ Here every step is exact on rationals, and what is dropped is bounded:
    sum to at most :data:`COLUMN_RTOL` of the column's largest coefficient
    (``|r_i[k]| <= e_ik``, the sum, since ``|cos|, |sin| <= 1``);
 2. the Gram entries ``a_i . a_j`` are formed in the polynomial ring and reduced
-   modulo ``cos^2 + sin^2 = 1`` (the canonical remainder of :mod:`.gram`), and
+   modulo ``cos^2 + sin^2 = 1`` (the canonical remainder of :mod:`.trig`), and
    their trig-only monomials summing to at most :data:`GRAM_RTOL` of
    ``sqrt(B_ii B_jj)`` (``B_ii`` the absolute coefficient sum of the diagonal
    entry) are dropped (``d_ij``, bounded by their sum);
@@ -58,6 +58,7 @@ from sympy.polys.domains import QQ
 from sympy.polys.rings import PolyElement, PolyRing
 
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+from kinsens.analysis.worstcase.trig import harmonics, pythagorean_terms
 
 #: Trig-only monomials of a column entry whose absolute coefficients sum to at most this much
 #: of the column's largest coefficient are split off (their sum bounds them).
@@ -114,7 +115,7 @@ class Ring:
 
 def make_ring(exprs: Sequence[sympy.Expr], expandable: Any) -> Ring:
     """The ring of *exprs* (sines and cosines whose arguments ``expandable`` accepts split by the
-    angle formulas first, as in :func:`kinsens.analysis.worstcase.gram._canonical`)."""
+    angle formulas first, as in :func:`kinsens.analysis.worstcase.trig.canonical`)."""
     atoms: set[sympy.Expr] = set()
     for e in exprs:
         atoms |= e.atoms(sympy.sin, sympy.cos)
@@ -183,32 +184,11 @@ def to_ring(rg: Ring, exprs: Sequence[sympy.Expr]) -> list[PolyElement]:
 def reduce(rg: Ring, p: PolyElement) -> PolyElement:
     """The canonical remainder of *p* modulo ``cos^2 + sin^2 - 1`` of every angle (lex, cosines
     first: every ``cos^k``, ``k >= 2``, is ``cos^(k mod 2) (1 - sin^2)^(k // 2)``) and ``r^2 = k``
-    for the square roots: that of :func:`kinsens.analysis.worstcase.gram._pythagorean_remainder`."""
+    for the square roots: that of :func:`kinsens.analysis.worstcase.trig.pythagorean_remainder`
+    (the same loop, :func:`~kinsens.analysis.worstcase.trig.pythagorean_terms`)."""
     n = rg.n
-    first_surd = 2 * n
-    out: dict[tuple[int, ...], Any] = {}
-    for mon, coeff in p.items():
-        partial: list[tuple[list[int], Any]] = [(list(mon), coeff)]
-        for i in range(n):
-            k = mon[i] // 2
-            if not k:
-                continue
-            nxt = []
-            for m, c in partial:
-                for j in range(k + 1):
-                    m2 = list(m)
-                    m2[i] = mon[i] % 2
-                    m2[n + i] += 2 * j
-                    nxt.append((m2, c * QQ((-1) ** j * math.comb(k, j))))
-            partial = nxt
-        for m, c in partial:
-            for s, base in enumerate(rg.surds):
-                g = first_surd + s
-                if m[g] >= 2:
-                    c = c * QQ(base ** (m[g] // 2))
-                    m[g] %= 2
-            key = tuple(m)
-            out[key] = out[key] + c if key in out else c
+    squares = {2 * n + s: base for s, base in enumerate(rg.surds)}
+    out = pythagorean_terms(p.items(), n, squares, QQ)
     return rg.ring.from_dict({m: c for m, c in out.items() if c})
 
 
@@ -256,10 +236,8 @@ def split_small(rg: Ring, p: PolyElement, budget: Fraction) -> tuple[PolyElement
 def _harmonic_parts(a: int, b: int) -> tuple[tuple[tuple[int, int], Any], ...]:
     """``cos^a sin^b`` of one angle as ``sum c_(h, kind) cos(h x) or sin(h x)`` (kind 0: cos, 1: sin):
     the product-to-sum identities, exact (QQ).  The coefficients' absolute sum is at most 1."""
-    from kinsens.analysis.worstcase.gram import _harmonics
-
     out = []
-    for h, C, S in _harmonics(a, b):
+    for h, C, S in harmonics(a, b):
         if C != 0:
             out.append(((h, 0), QQ(int(C.p), int(C.q))))
         if S != 0 and h != 0:
