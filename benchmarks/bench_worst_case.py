@@ -21,9 +21,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import chains_suite
 
-from kinsens.analysis.worstcase import DEFAULT_WORK, gram, maximize_index, worst_case
+from kinsens.analysis import worstcase
+from kinsens.analysis.worstcase import DEFAULT_WORK, maximize_index, worst_case
 from kinsens.core.errors import KinsensError
 from kinsens.model.chain import builtin_chains, load_chain
+
+
+def cold_start() -> None:
+    """Forget the engine's preparations (``clear_caches``; older trees, which compare_revisions
+    also runs this file against, have only the cache dictionaries)."""
+    clear = getattr(worstcase, "clear_caches", None)
+    if clear is not None:
+        clear()
+        return
+    from kinsens.analysis.worstcase import gram
+
+    gram._PREP_CACHE.clear()
+    gram._GRAM_CACHE.clear()
 
 
 def cases() -> list[tuple[str, object, object]]:
@@ -82,8 +96,7 @@ def main() -> int:
                 continue
             try:
                 chain = builder()
-                gram._PREP_CACHE.clear()  # cold: the symbolic preparation counts
-                gram._GRAM_CACHE.clear()
+                cold_start()  # cold: the symbolic preparation counts
                 t = time.perf_counter()
                 w = worst_case(chain, sc, **({"time_budget": a.time_limit} if a.time_limit is not None else {}))
             except KinsensError as exc:

@@ -159,9 +159,9 @@ WORST_CASES = (("PPPP-Rt-Rz", None), ("PPP-Rz-P-Rt", "all-fine"), ("XYZ-Rz-Rt (1
 
 
 def group_worst_case() -> dict[str, float]:
-    from bench_worst_case import cases
+    from bench_worst_case import cases, cold_start
 
-    from kinsens.analysis.worstcase import gram, maximize_index, worst_case
+    from kinsens.analysis.worstcase import maximize_index, worst_case
 
     out: dict[str, float] = {}
     wanted = {(label, sc) for label, sc in WORST_CASES}
@@ -175,8 +175,7 @@ def group_worst_case() -> dict[str, float]:
             assert r.certified, (label, sc, which)
         out[f"worst case, {label} {sc or 'all'}, both indices, cold"] = _cpu() - t0
     chain = next(b for label, b, sc in cases() if label == "PPPP-Rz-Rt")()
-    gram._PREP_CACHE.clear()
-    gram._GRAM_CACHE.clear()
+    cold_start()
     t0 = _start()
     w = worst_case(chain, "all-coarse")
     assert w.certified

@@ -349,13 +349,14 @@ def test_composed_search_values_are_kinsens_sigma_of_their_index(tmp_path, monke
     # the composed path's point values (one index, the other block's rows dropped) against
     # kinsens.sigma at the full configurations, some stages locked
     monkeypatch.setenv("KINSENS_CACHE", str(tmp_path))
-    from kinsens.analysis.worstcase.search import _KernelPoints
+    from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+    from kinsens.analysis.worstcase.search import KernelPoints
 
     chain = _chain(_general(12), "general12")
     names = tuple(chain.stage_names[1::2]) + (chain.stage_names[0],)
     q0 = np.random.default_rng(2).uniform(-1, 1, chain.n)
     idx = list(range(1, chain.n))
-    kp = _KernelPoints(chain, which, names, idx, q0, len(names))
+    kp = KernelPoints(chain, which, names, idx, q0, len(names), DEFAULT_CONFIG)
     C = np.random.default_rng(3).uniform(-1.5, 1.5, (40, len(idx)))
     lo, hi = kp.point_lower(C)
     Q = np.repeat(q0[None, :], 40, axis=0)

@@ -29,9 +29,10 @@ import chains_suite as cs  # noqa: E402
 import kinsens  # noqa: E402
 from kinsens.analysis.budget import _merge_constant_parallel, _symbolic_columns  # noqa: E402
 from kinsens.analysis.sensitivity import max_norm_signs  # noqa: E402
-from kinsens.analysis.worstcase.bounders import _FirstOrderBounder  # noqa: E402
-from kinsens.analysis.worstcase.gram import _prepare, prepare_columns  # noqa: E402
-from kinsens.analysis.worstcase.search import _end_dims, _travel_ends, maximize_index  # noqa: E402
+from kinsens.analysis.worstcase.bounders import FirstOrderBounder  # noqa: E402
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG  # noqa: E402
+from kinsens.analysis.worstcase.gram import prepare_columns, prepare_index  # noqa: E402
+from kinsens.analysis.worstcase.search import end_dims, maximize_index, travel_ends  # noqa: E402
 from kinsens.codegen.kernels import error_jacobian  # noqa: E402
 from kinsens.core.interval import Interval  # noqa: E402
 from kinsens.model.chain import chain_from_rows, error_slots  # noqa: E402
@@ -43,7 +44,7 @@ def _flags(prep):
 
 def test_linear_stages_are_flagged_convex_and_rotary_ones_not():
     chain = cs.seven_stage()
-    prep = _prepare(chain, "p", tuple(True for _ in chain.stages))
+    prep = prepare_index(chain, "p", tuple(True for _ in chain.stages))
     flags = _flags(prep)
     assert flags, prep.searched
     for var, convex in flags.items():
@@ -65,7 +66,7 @@ def _interior_chain():
 
 def test_a_travel_entering_non_linearly_is_not_flagged_and_its_interior_maximum_is_found():
     chain = _interior_chain()
-    prep = _prepare(chain, "p", (True, False))
+    prep = prepare_index(chain, "p", (True, False))
     assert _flags(prep) == {"d_x": False}
     r = maximize_index(chain, "p", ["rot"], budget=400_000)
     # sigma_p = rho |p - o_rot| = 10 urad * sqrt(a^2 + d^2), d largest (30 mm) at d_x = 50 mm
@@ -77,13 +78,13 @@ def test_a_travel_entering_non_linearly_is_not_flagged_and_its_interior_maximum_
 
 def test_travel_end_root_boxes_cover_every_corner_of_the_convex_variables():
     lo, hi = np.array([0.0, -1.0, 2.0]), np.array([1.0, 1.0, 5.0])
-    blo, bhi = _travel_ends(lo, hi, _end_dims(lo, hi, np.array([True, False, True])))
+    blo, bhi = travel_ends(lo, hi, end_dims(lo, hi, np.array([True, False, True]), DEFAULT_CONFIG))
     assert blo.shape == (4, 3)
     corners = {(a, c) for a, c in zip(blo[:, 0], blo[:, 2])}
     assert corners == {(0.0, 2.0), (0.0, 5.0), (1.0, 2.0), (1.0, 5.0)}
     assert np.array_equal(blo[:, [0, 2]], bhi[:, [0, 2]])
     assert np.all(blo[:, 1] == -1.0) and np.all(bhi[:, 1] == 1.0)
-    blo, bhi = _travel_ends(lo, hi, _end_dims(lo, hi, None))
+    blo, bhi = travel_ends(lo, hi, end_dims(lo, hi, None, DEFAULT_CONFIG))
     assert np.array_equal(blo, lo[None]) and np.array_equal(bhi, hi[None])
 
 
@@ -124,7 +125,7 @@ def budget_prep():
     moving = tuple(bool(x > 0) for x in hm)
     stage_of = tuple(chain.stage_index(stage) for stage, _ in chain.error_components)
     prep = prepare_columns(("test-convexity", moving), chain, "p", cols, moving, stage_of)
-    assert prep.method == "first-order" and prep.column_hess_program is not None
+    assert prep.method == "first-order" and prep.column_hessian is not None
     return chain, h, prep, hm
 
 
@@ -136,7 +137,7 @@ def _sigma_p(chain, h, Q):
 
 def test_second_order_bound_holds_over_sampled_boxes_and_converges_quadratically(budget_prep):
     chain, h, prep, hm = budget_prep
-    bounder = _FirstOrderBounder(prep, hm[list(prep.cols)], [])
+    bounder = FirstOrderBounder(prep, hm[list(prep.cols)])
     idx = list(prep.searched_idx)
     ranges = np.asarray(chain.ranges, dtype=float)
     rng = np.random.default_rng(2)

@@ -19,8 +19,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import chains_suite as cs
 
 from kinsens.analysis.worstcase import gram as G
+from kinsens.analysis.worstcase import structure
 from kinsens.analysis.worstcase import trig as T
-from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.analysis.worstcase.search import maximize_index
 from kinsens.core.interval import Interval, compile_intervals
 
@@ -84,9 +85,10 @@ def test_nested_form_tightens_an_arms_position_gram():
 
     chain = cs.ur5()
     moving = tuple(r > 0 for r in chain.rho(chain.resolve_active(None)))
+    G.clear_caches()  # (a cold preparation: every program is compiled)
     try:
         T.compile_intervals = spy
-        prep = G._prepare_uncached(chain, "p", moving, deadline=float("inf"))[0]
+        prep = G.prepare_index(chain, "p", moving)
     finally:
         T.compile_intervals = real
     P = len(prep.pairs)
@@ -116,13 +118,15 @@ def test_ur5_position_index_certifies_in_half_the_default_budget():
 
 def test_the_symbolic_gram_cap_follows_the_constants_domain():
     # rationals and square roots of integers keep the polynomial ring rational: the larger cap
-    assert G._gram_cap([sympy.sqrt(3) * sympy.cos(x) + sympy.sin(sympy.Rational(7, 10)) * L]) == G._SYMBOLIC_GRAM_MAX_OPS
+    cap = structure.gram_cap([sympy.sqrt(3) * sympy.cos(x) + sympy.sin(sympy.Rational(7, 10)) * L], DEFAULT_CONFIG)
+    assert cap == DEFAULT_CONFIG.symbolic_gram_max_ops
     # sin(pi/5) is a nested radical: sympy's generic domain, the smaller cap
-    assert G._gram_cap([sympy.sin(sympy.pi / 5) * sympy.cos(x)]) == G._SYMBOLIC_GRAM_MAX_OPS_GENERIC
+    cap = structure.gram_cap([sympy.sin(sympy.pi / 5) * sympy.cos(x)], DEFAULT_CONFIG)
+    assert cap == DEFAULT_CONFIG.symbolic_gram_max_ops_generic
     # the 7-stage chain (decimal twists) and Jaco (sqrt(3)) form their position Gram matrices symbolically
     for chain in (cs.seven_stage(), cs.jaco()):
         moving = tuple(r > 0 for r in chain.rho(chain.resolve_active(None)))
-        assert G._prepare(chain, "p", moving).method == "gram"
+        assert G.prepare_index(chain, "p", moving).method == "gram"
 
 
 def test_surely_nonzero_rejects_non_identities_and_never_an_identity():
@@ -142,18 +146,18 @@ def test_second_order_bound_holds_over_samples_and_tightens_small_boxes(builder,
     import dataclasses
 
     import kinsens
-    from kinsens.analysis.worstcase.bounders import _GramBounder
+    from kinsens.analysis.worstcase.bounders import GramBounder
 
     chain = builder()
     active = chain.resolve_active(None)
     rho_all = np.asarray(chain.rho(active), dtype=float)
-    prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
-    assert prep.method == "gram" and prep.hess_program is not None
+    prep = G.prepare_index(chain, which, tuple(r > 0 for r in rho_all))
+    assert prep.method == "gram" and prep.hessian is not None
     rho = rho_all[list(prep.cols)]
     # (the polygon bound, which replaces it where formed, is left out: tests/test_polygon_bound.py)
-    prep = dataclasses.replace(prep, polygon_form="", polygon_tensor=None, polygon_angles=())
-    taylor = _GramBounder(prep, rho, [])
-    plain = _GramBounder(dataclasses.replace(prep, hess_program=None, hess_pairs=()), rho, [])
+    prep = dataclasses.replace(prep, polygon=None)
+    taylor = GramBounder(prep, rho)
+    plain = GramBounder(dataclasses.replace(prep, hessian=None), rho)
     idx = list(prep.searched_idx)
     travel = np.array(chain.ranges)[idx]
     rng = np.random.default_rng(1)
@@ -211,17 +215,13 @@ def test_polynomials_read_term_by_term_equal_the_expanded_ones():
 # near identities (kinsens.analysis.worstcase.near): what is split off is bounded
 
 
-def _expandable(arg):
-    return T.expandable(arg, DEFAULT_CONFIG)
-
-
 @pytest.mark.parametrize("seed", range(12))
 def test_the_ring_path_reduces_to_the_canonical_form(seed):
     # read node by node into the ring and reduced there: the canonical form of _canonical, exactly
     from kinsens.analysis.worstcase import near
 
     e = random_poly(random.Random(seed))
-    rg = near.make_ring([e], _expandable)
+    rg = near.make_ring([e], DEFAULT_CONFIG)
     (p,) = near.to_ring(rg, [e])
     assert sympy.expand(near.to_expr(rg, near.reduce(rg, p)) - T.canonical(e, DEFAULT_CONFIG)) == 0
 
@@ -234,7 +234,7 @@ def test_split_off_monomials_are_bounded_by_their_sum():
     rng = random.Random(5)
     e = sum(sympy.Rational(rng.randint(-9, 9), 10 ** rng.randint(0, 14)) * sympy.Mul(*rng.choices(ATOMS[:6], k=3))
             for _ in range(40)) + L * sympy.Rational(1, 10**15) * sympy.cos(x)
-    rg = near.make_ring([e], _expandable)
+    rg = near.make_ring([e], DEFAULT_CONFIG)
     (p,) = near.to_ring(rg, [e])
     kept, total = near.split_small(rg, p, Fraction(1, 10**9))
     gone = near.to_expr(rg, p - kept)
@@ -246,27 +246,29 @@ def test_split_off_monomials_are_bounded_by_their_sum():
     assert np.all(np.abs(f(*pts.T)) <= float(total))
     # long rationals rounded to 64 bits: the error is what the bound adds
     c = sympy.Rational(10**45 + 7, 3 * 10**44)
-    r, err = near.round_long(rg, near.to_ring(rg, [c * sympy.cos(x)])[0])
+    r, err = near.round_long(rg, near.to_ring(rg, [c * sympy.cos(x)])[0], DEFAULT_CONFIG)
     assert 0 < err <= abs(Fraction(int(c.p), int(c.q))) * Fraction(1, 2**63)
     assert max(int(a) for a in (abs(list(r.values())[0].numerator), list(r.values())[0].denominator)) < 2**70
 
 
-def _near_violations(chain, which, rng, slack=True, widths=(1e-9, 1e-3, 0.3), nbox=6, samples=5):
+def _near_violations(chain, which, rng, slack=True, widths=(1e-9, 1e-3, 0.3), nbox=6, samples=5, config=None):
     """Bounds of the near identities' path against F_s of the exact model: over boxes of the searched
     variables, sampled configurations in the travels (a merged sum split at random among its
     variables, the other variables anywhere) never exceed the box's bound, and the lower bound at a
-    centre never exceeds F_s at such configurations.  Returns (violations, the preparation)."""
+    centre never exceeds F_s at such configurations (the preparation under *config*).  Returns
+    (violations, the preparation)."""
     import kinsens
-    from kinsens.analysis.worstcase.bounders import _GramBounder
+    from kinsens.analysis.worstcase.bounders import GramBounder
 
+    config = DEFAULT_CONFIG if config is None else config
     rho_all = np.asarray(chain.rho(None), dtype=float)
-    prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
-    assert prep.method == "gram" and prep.near_program is not None
+    prep = G.prepare_index(chain, which, tuple(r > 0 for r in rho_all), config=config)
+    assert prep.method == "gram" and prep.near is not None
     rho = rho_all[list(prep.cols)]
-    B = _GramBounder(prep, rho, [])
+    B = GramBounder(prep, rho, config)
     box = np.asarray(chain.ranges, dtype=float)
     if slack:
-        B.set_slack(G.near_slack(prep, chain, box))
+        B.set_slack(prep.near_slack(chain, box))
     idx = list(prep.searched_idx)
     merged = dict(prep.merged)
     lo0, hi0 = box[idx, 0].copy(), box[idx, 1].copy()
@@ -319,41 +321,45 @@ def _near_violations(chain, which, rng, slack=True, widths=(1e-9, 1e-3, 0.3), nb
 NEAR_CASES = [("r", (4, 12, 10)), ("p", (4, 12, 10)), ("r", (12, 4, 10)), ("p", (12, 4, 10)), ("r", (12, 12, 2))]
 
 
-@pytest.fixture
-def near_tolerances(monkeypatch):
+def near_tolerances(col, gram, merge):
+    """The engine's configuration with the near identities' tolerances 10**-col, 10**-gram, 10**-merge."""
     from fractions import Fraction
 
-    from kinsens.analysis.worstcase import near
-
-    def use(col, gram, merge):
-        monkeypatch.setattr(near, "COLUMN_RTOL", Fraction(1, 10**col))
-        monkeypatch.setattr(near, "GRAM_RTOL", Fraction(1, 10**gram))
-        monkeypatch.setattr(near, "MERGE_RTOL", Fraction(1, 10**merge))
-        monkeypatch.setattr(G, "_PREP_CACHE", {})
-        monkeypatch.setattr(G, "_GRAM_CACHE", {})
-
-    return use
+    return SearchConfig(near_column_rtol=Fraction(1, 10**col), near_gram_rtol=Fraction(1, 10**gram),
+                        near_merge_rtol=Fraction(1, 10**merge))
 
 
 @pytest.mark.parametrize("which,tolerances", NEAR_CASES)
-def test_near_identities_slack_makes_the_bounds_hold_for_the_exact_model(near_tolerances, which, tolerances):
-    near_tolerances(*tolerances)
+def test_near_identities_slack_makes_the_bounds_hold_for_the_exact_model(which, tolerances):
+    config = near_tolerances(*tolerances)
     chain = cs.near_parallel("1e-3", roll=which == "r")
-    bad, prep = _near_violations(chain, which, np.random.default_rng(0))
+    bad, prep = _near_violations(chain, which, np.random.default_rng(0), config=config)
     assert bad == 0
     if tolerances[2] == 2:
         # the three pitch angles searched as one, 6e-3 apart from a function of their sum
         assert prep.searched == ("q_lift",) and prep.merged == ((1, ((2, 1), (3, 1))),)
-        assert max(prep.near_pairs) > 1e-3
+        assert max(prep.near.pair_constants) > 1e-3
 
 
 @pytest.mark.parametrize("which,tolerances", NEAR_CASES)
-def test_without_its_slack_the_check_fails(near_tolerances, which, tolerances):
+def test_without_its_slack_the_check_fails(which, tolerances):
     # the mutation check: the same bounder without the slack is caught on every case
-    near_tolerances(*tolerances)
+    config = near_tolerances(*tolerances)
     chain = cs.near_parallel("1e-3", roll=which == "r")
-    bad, _ = _near_violations(chain, which, np.random.default_rng(0), slack=False)
+    bad, _ = _near_violations(chain, which, np.random.default_rng(0), slack=False, config=config)
     assert bad > 0
+
+
+def test_a_preparation_under_other_tolerances_is_not_reused():
+    # the caches key on the configuration: looser tolerances give another preparation, and the
+    # engine's own is unchanged by having made it
+    chain = cs.near_parallel("1e-3", roll=True)
+    moving = tuple(r > 0 for r in chain.rho(None))
+    default = G.prepare_index(chain, "r", moving)
+    loose = G.prepare_index(chain, "r", moving, config=near_tolerances(12, 12, 2))
+    assert loose is not default and loose.merged != default.merged
+    assert G.prepare_index(chain, "r", moving) is default
+    assert G.prepare_index(chain, "r", moving, config=near_tolerances(12, 12, 2)) is loose
 
 
 def test_near_identities_at_the_engines_tolerances():
@@ -362,7 +368,7 @@ def test_near_identities_at_the_engines_tolerances():
     chain = cs.near_parallel("0")
     bad, prep = _near_violations(chain, "r", np.random.default_rng(1))
     assert bad == 0 and prep.searched == ("q_lift",) and len(prep.merged[0][1]) == 2
-    slack = G.near_slack(prep, chain, np.asarray(chain.ranges, dtype=float))
+    slack = prep.near_slack(chain, np.asarray(chain.ranges, dtype=float))
     assert slack.max() <= 1e-11
 
 
@@ -375,7 +381,7 @@ def test_harmonics_split_off_include_cancellations_the_monomials_hide():
 
     eps = sympy.Rational(1, 10**20)
     e = 1 - 2 * (1 + eps) * sympy.sin(x) ** 2 + sympy.Rational(3, 7) * sympy.sin(x) * sympy.cos(y)
-    rg = near.make_ring([e], _expandable)
+    rg = near.make_ring([e], DEFAULT_CONFIG)
     p = near.reduce(rg, near.to_ring(rg, [e])[0])
     assert len(near.split_small(rg, p, Fraction(1, 10**12))[0]) == len(p)  # no monomial is small
     kept, total = near.split_small_harmonics(rg, p, Fraction(1, 10**12))

@@ -28,7 +28,8 @@ from conftest import (
 
 import kinsens
 from kinsens.analysis.worstcase import search
-from kinsens.analysis.worstcase.gram import _reach_from
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
+from kinsens.analysis.worstcase.reach import reach_from
 from kinsens.analysis.worstcase.search import RTOL, maximize_index
 from kinsens.core.errors import ChainError
 
@@ -67,12 +68,12 @@ def test_a_groups_columns_are_the_chains_seen_from_its_base(rows_conv, data):
     b = data.draw(st.integers(a, n - 1))
     rho = np.asarray(chain.rho(None), dtype=float)
     tool = b == n - 1
-    sub = search._sub_chain(chain, a, b, tool, rho)
+    sub = search.sub_chain(chain, a, b, tool, rho)
     assert [s.name for s in sub.stages] == [s.name for s in chain.stages[a : b + 1]]
     assert sub.rho(None) == tuple(rho[a : b + 1])
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
     funcs = row_functions(chain)
-    reach = _reach_from(chain, b + 1)
+    reach = reach_from(chain, b + 1)
     for _ in range(3):
         q = np.array([rng.uniform(lo, hi) for lo, hi in chain.ranges])
         J = complex_step_jacobian(chain, q)  # (6, n) at the last D-H frame's origin (no tool here)
@@ -129,14 +130,14 @@ def test_group_floor_of_a_short_chain_is_above_its_certified_maximum(which):
     chain = cs.puma560()
     rho = np.asarray(chain.rho(None), dtype=float)
     cols = [i for i in range(chain.n) if which == "p" or chain.stages[i].joint == "revolute"]
-    gf = search._group_floor(chain, which, rho, cols, None, 2_000_000, float("inf"))
+    gf = search.group_floor(chain, which, rho, cols, None, 2_000_000, float("inf"), maximize_index, DEFAULT_CONFIG)
     exact = maximize_index(chain, which, None, budget=4_000_000)
     assert exact.certified and gf.bound >= exact.value
     # the groups of one of the sizes tried (sizes below the column count; else one group), whose sum is smallest
-    sizes = [g for g in search.GROUP_COLUMNS[which] if g < len(cols)] or [len(cols)]
+    sizes = [g for g in DEFAULT_CONFIG.group_columns(which) if g < len(cols)] or [len(cols)]
     assert len(gf.groups) in {-(-len(cols) // size) for size in sizes}
-    assert gf.bound == min(search._group_partition(chain, which, rho, cols, size, None, 2_000_000 / len(sizes),
-                                                   float("inf")).bound for size in sizes)
+    assert gf.bound == min(search.group_partition(chain, which, rho, cols, size, None, 2_000_000 / len(sizes),
+                                                  float("inf"), maximize_index, DEFAULT_CONFIG).bound for size in sizes)
 
 
 def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkeypatch):
@@ -145,16 +146,16 @@ def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkey
     def refuse(*a, **k):
         raise ChainError("<12R>: stages: closed-form kinematics exceed the limit")
 
-    monkeypatch.setattr(search, "_one_group", refuse)
+    monkeypatch.setattr(search, "one_group", refuse)
     rho = np.asarray(chain.rho(None), dtype=float)
-    gf = search._group_floor(chain, "r", rho, list(range(12)), None, 100_000, float("inf"))
+    gf = search.group_floor(chain, "r", rho, list(range(12)), None, 100_000, float("inf"), maximize_index, DEFAULT_CONFIG)
     assert gf.bound == float("inf") and gf.groups == ()
     r = maximize_index(chain, "r", None, budget=300_000)
     # the bound falls back to sum rho_i (unit axes), still above every sample
     assert r.bound == pytest.approx(sum(chain.rho(None)), rel=1e-9) and not r.certified
 
 
-def test_an_enumerated_search_that_stops_at_its_budget_gets_the_grouped_bound(monkeypatch):
+def test_an_enumerated_search_that_stops_at_its_budget_gets_the_grouped_bound():
     chain = cs.panda()
     lo = np.array([x[0] for x in chain.ranges])
     hi = np.array([x[1] for x in chain.ranges])
@@ -164,9 +165,9 @@ def test_an_enumerated_search_that_stops_at_its_budget_gets_the_grouped_bound(mo
     assert r.method == "gram" and r.stopped_by == "work" and not r.certified
     assert r.bound >= r.value >= sampled * (1 - 1e-12)
     rho = np.asarray(chain.rho(None), dtype=float)
-    gf = search._group_floor(chain, "r", rho, list(range(7)), None, 0.05 * 2_000_000, float("inf"))
+    gf = search.group_floor(chain, "r", rho, list(range(7)), None, 0.05 * 2_000_000, float("inf"), maximize_index,
+                            DEFAULT_CONFIG)
     assert r.bound <= gf.bound
     # without groups (sizes past the column count) the same search ends with a looser bound
-    monkeypatch.setitem(search.GROUP_COLUMNS, "r", (50,))
-    plain = maximize_index(chain, "r", None, budget=2_000_000)
+    plain = maximize_index(chain, "r", None, budget=2_000_000, config=SearchConfig(group_columns_r=(50,)))
     assert plain.bound > 1.02 * r.bound and plain.value >= sampled * (1 - 1e-12)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sympy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -19,14 +20,16 @@ import chains_suite as cs
 from conftest import build, chain_rows, complex_step_jacobian, too_large
 
 from kinsens.analysis.worstcase import gram as G
-from kinsens.analysis.worstcase.bounders import _GramBounder
+from kinsens.analysis.worstcase.bounders import GramBounder
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+from kinsens.analysis.worstcase.polygon import multiaffine_tensor
 from kinsens.analysis.worstcase.search import RTOL, maximize_index
 from kinsens.core.errors import ChainError
 
 
 def _prepared(chain, which):
     rho_all = np.asarray(chain.rho(None), dtype=float)
-    prep = G._prepare(chain, which, tuple(r > 0 for r in rho_all))
+    prep = G.prepare_index(chain, which, tuple(r > 0 for r in rho_all))
     return prep, rho_all[list(prep.cols)]
 
 
@@ -55,7 +58,7 @@ def _exact_F(chain, prep, rho, signs, Q):
 def _boxes(chain, prep, rng, n, width):
     k = len(prep.searched)
     lo, hi = np.empty((n, k)), np.empty((n, k))
-    for j, ang in enumerate(prep.polygon_angles):
+    for j, ang in enumerate(prep.polygon.angles):
         if ang:
             c = rng.uniform(-np.pi, np.pi, n)
             w = width
@@ -71,7 +74,7 @@ def _check_bound(chain, prep, rho, rng, widths=(1.8, 0.4), n=4, samples=6, compa
     """The polygon bound over boxes: equal to F_s on point boxes (up to its rounding pad), above
     F_s at samples, at every corner and at the arcs' midpoints; with *compare*, tighter than the
     interval forms on most boxes."""
-    B = _GramBounder(prep, rho, [])
+    B = GramBounder(prep, rho)
     assert B.polygon is not None
     ns, k = B.ns, B.k
     pairs = lambda m: (np.repeat(np.arange(m), ns), np.tile(np.arange(ns), m))  # noqa: E731
@@ -79,9 +82,9 @@ def _check_bound(chain, prep, rho, rng, widths=(1.8, 0.4), n=4, samples=6, compa
     # the bound adds its rounding pad, 1e-12 of the coefficients' magnitude (squared: column form)
     X = _boxes(chain, prep, rng, 4, 0.0)[0]
     bi, si = pairs(4)
-    pb = B._polygon(X, X, bi, si).reshape(4, ns)
+    pb = B.polygon.bound(X, X, bi, si).reshape(4, ns)
     F = _exact_F(chain, prep, rho, B.signs, _configurations(chain, prep, X, rng))
-    mag = B._polygon_mag ** (2 if B._polygon_square else 1)
+    mag = B.polygon.magnitude ** (2 if B.polygon.squared else 1)
     scale = F.max()
     assert np.all(pb >= F * (1 - 1e-9) - 1e-12 * scale)
     assert np.all(pb <= F * (1 + 1e-9) + 2e-12 * mag + 1e-12 * scale)
@@ -93,7 +96,7 @@ def _check_bound(chain, prep, rho, rng, widths=(1.8, 0.4), n=4, samples=6, compa
     for width in widths:
         lo, hi = _boxes(chain, prep, rng, n, width)
         bi, si = pairs(n)
-        pb = B._polygon(lo, hi, bi, si).reshape(n, ns)
+        pb = B.polygon.bound(lo, hi, bi, si).reshape(n, ns)
         for b in range(n):
             U = np.vstack([rng.random((samples, k)), corners])
             X = lo[b] + U * (hi[b] - lo[b])
@@ -120,8 +123,8 @@ def _check_bound(chain, prep, rho, rng, widths=(1.8, 0.4), n=4, samples=6, compa
 def test_the_polygon_bound_holds_on_published_arms(builder, which, form):
     chain = builder()
     prep, rho = _prepared(chain, which)
-    assert prep.method == "gram" and prep.polygon_form == form
-    assert len(prep.polygon_angles) == len(prep.searched)
+    assert prep.method == "gram" and prep.polygon.form == form
+    assert len(prep.polygon.angles) == len(prep.searched)
     _check_bound(chain, prep, rho, np.random.default_rng(3))
 
 
@@ -149,28 +152,29 @@ def test_the_polygon_bound_holds_on_random_chains(rows_conv, which, seed):
     except ChainError as exc:  # pragma: no cover - past the closed-form limit: no symbolic columns
         assert too_large(exc) or "no closed form" in str(exc), exc
         return
-    if prep.method != "gram" or not prep.polygon_form:
+    if prep.method != "gram" or prep.polygon is None:
         return
     _check_bound(chain, prep, rho, np.random.default_rng(seed), widths=(1.8, 0.2), n=3, samples=4, compare=False)
 
 
 def test_entries_with_second_harmonics_get_no_polygon_form():
-    x, y = (G.sympy.Symbol(v, real=True) for v in ("q_a", "q_b"))
+    x, y = (sympy.Symbol(v, real=True) for v in ("q_a", "q_b"))
     syms = {"q_a": x, "q_b": y}
-    cos, sin = G.sympy.cos, G.sympy.sin
+    cos, sin = sympy.cos, sympy.sin
     # first harmonics in each variable (products included), and a square that reduces to one
     ok = [cos(x) * sin(y) + 3, sin(x) ** 2 + cos(x) ** 2 + cos(y), cos(x + y)]
-    T = G._multiaffine_tensor(ok, ("q_a", "q_b"), (True, True), syms, np.inf)
+    T = multiaffine_tensor(ok, ("q_a", "q_b"), (True, True), syms, np.inf, DEFAULT_CONFIG)
     assert T is not None and T.shape == (3, 9)
     assert T[0, 0] == 3 and T[0, 1 * 3 + 2] == 1  # basis (1, cos, sin): cos(x) sin(y) at (1, 2)
     assert T[1, 0] == 1 and T[1, 1] == 1
     assert T[2, 4] == 1 and T[2, 8] == -1  # cos x cos y - sin x sin y
     for bad in (cos(2 * x), sin(x) ** 2, sin(x) * cos(x) * cos(y), x * cos(y)):
-        assert G._multiaffine_tensor([bad], ("q_a", "q_b"), (True, True), syms, np.inf) is None
+        assert multiaffine_tensor([bad], ("q_a", "q_b"), (True, True), syms, np.inf, DEFAULT_CONFIG) is None
     # a displacement enters affinely or not at all
-    d = G.sympy.Symbol("d_a", real=True)
-    assert G._multiaffine_tensor([d * cos(y)], ("d_a", "q_b"), (False, True), {"d_a": d, "q_b": y}, np.inf) is not None
-    assert G._multiaffine_tensor([d**2], ("d_a", "q_b"), (False, True), {"d_a": d, "q_b": y}, np.inf) is None
+    d = sympy.Symbol("d_a", real=True)
+    syms = {"d_a": d, "q_b": y}
+    assert multiaffine_tensor([d * cos(y)], ("d_a", "q_b"), (False, True), syms, np.inf, DEFAULT_CONFIG) is not None
+    assert multiaffine_tensor([d**2], ("d_a", "q_b"), (False, True), syms, np.inf, DEFAULT_CONFIG) is None
 
 
 def test_panda_sigma_r_certifies_with_the_polygon_bound():
@@ -183,7 +187,7 @@ def test_panda_sigma_r_certifies_with_the_polygon_bound():
     from scipy.optimize import minimize
 
     prep, rho = _prepared(chain, "r")
-    B = _GramBounder(prep, rho, [])
+    B = GramBounder(prep, rho)
     lo = np.array([chain.ranges[i][0] for i in prep.searched_idx])
     hi = np.array([chain.ranges[i][1] for i in prep.searched_idx])
     rng = np.random.default_rng(7)

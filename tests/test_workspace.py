@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 import kinsens
 from kinsens.analysis.worstcase import search
+from kinsens.analysis.worstcase.config import SearchConfig
 from kinsens.analysis.worstcase.search import (
     RTOL,
     WorstCase,
@@ -301,24 +302,16 @@ def test_cli_sigma_unknown_names_exit_2(capsys, args, word):
     assert err.startswith("error:") and word in err
 
 
-@pytest.fixture
-def numeric_gram(monkeypatch):
-    """Force the interval-formed Gram matrix (the path for large column expressions)."""
-    import kinsens.analysis.worstcase.gram as ws
-
-    monkeypatch.setattr(ws, "_SYMBOLIC_GRAM_MAX_OPS", -1)
-    monkeypatch.setattr(ws, "_PREP_CACHE", {})
-    return ws
+#: A configuration that forces the interval-formed Gram matrix (the path for large column expressions).
+NUMERIC_GRAM = SearchConfig(symbolic_gram_max_ops=-1)
 
 
-def test_numeric_gram_agrees_with_symbolic_gram(numeric_gram):
+def test_numeric_gram_agrees_with_symbolic_gram():
     chain = load_chain("PPPP-Rz-Rt")
-    w = search.maximize_index(chain, "p", "all-fine")
+    w = search.maximize_index(chain, "p", "all-fine", config=NUMERIC_GRAM)
     assert w.method == "gram-numeric"
     assert w.certified
-    numeric_gram._PREP_CACHE.clear()
-    numeric_gram._SYMBOLIC_GRAM_MAX_OPS = 10**9
-    s = search.maximize_index(chain, "p", "all-fine")
+    s = search.maximize_index(chain, "p", "all-fine", config=SearchConfig(symbolic_gram_max_ops=10**9))
     assert s.method == "gram"
     assert w.value == pytest.approx(s.value, rel=2e-6)
     G = grid(chain, w.searched, 181)
@@ -326,11 +319,11 @@ def test_numeric_gram_agrees_with_symbolic_gram(numeric_gram):
     assert w.bound >= sp.max() and w.value >= sp.max() * (1 - 1e-12)
 
 
-def test_numeric_gram_drops_the_first_rotation(numeric_gram):
+def test_numeric_gram_drops_the_first_rotation():
     # all stages revolute: the first one turns the whole chain rigidly, sigma does not depend on it
     rng = np.random.default_rng(4)
     chain = _random_chain(rng, 3, 0, "rrr")
-    w = search.maximize_index(chain, "p", None)
+    w = search.maximize_index(chain, "p", None, config=NUMERIC_GRAM)
     assert w.method == "gram-numeric"
     assert chain.variables[0] in w.column_dependencies and chain.variables[0] not in w.searched
     assert w.certified
@@ -394,29 +387,30 @@ def test_search_is_deterministic(monkeypatch, jitter):
 
 
 def test_gram_symmetries_found_and_proven():
-    from kinsens.analysis.worstcase.gram import _prepare
+    from kinsens.analysis.worstcase.gram import prepare_index
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     moving = tuple(r > 0 for r in chain.rho("all-fine"))
-    prep = _prepare(chain, "p", moving)
+    prep = prepare_index(chain, "p", moving)
     assert prep.searched == ("theta_z", "theta_t")
     # theta_z: pi-periodic and even (a sign flip of the y / x_fine columns); theta_t: both as well
     assert prep.symmetries == ((True, True), (True, True))
 
 
 def test_gram_symmetry_rejects_what_does_not_hold():
-    from kinsens.analysis.worstcase.gram import _gram_symmetry
+    from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
+    from kinsens.analysis.worstcase.structure import gram_symmetry
 
     t = sympy.Symbol("t", real=True)
     # columns (1, 0, 0) and (cos t + 1/2, sin t, 0): M01 = cos t + 1/2 changes under t -> t + pi
     gram = [sympy.Integer(1), sympy.cos(t) + sympy.Rational(1, 2), (sympy.cos(t) + sympy.Rational(1, 2)) ** 2 + sympy.sin(t) ** 2]
     pairs = ((0, 0), (0, 1), (1, 1))
-    assert not _gram_symmetry(gram, pairs, 2, t, t + sympy.pi)
-    assert _gram_symmetry(gram, pairs, 2, t, -t)  # even in t
+    assert not gram_symmetry(gram, pairs, 2, t, t + sympy.pi, DEFAULT_CONFIG)
+    assert gram_symmetry(gram, pairs, 2, t, -t, DEFAULT_CONFIG)  # even in t
     # signs that no diagonal D can produce: three columns with M01, M02, M12 all odd
     gram3 = [sympy.Integer(1), sympy.sin(t), sympy.sin(t), sympy.Integer(1), sympy.sin(t), sympy.Integer(1)]
     pairs3 = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    assert not _gram_symmetry(gram3, pairs3, 3, t, -t)
+    assert not gram_symmetry(gram3, pairs3, 3, t, -t, DEFAULT_CONFIG)
 
 
 @pytest.mark.parametrize(
@@ -431,9 +425,9 @@ def test_gram_symmetry_rejects_what_does_not_hold():
     ],
 )
 def test_reduce_range(lo, hi, shift, even, expected):
-    from kinsens.analysis.worstcase.gram import _reduce_range
+    from kinsens.analysis.worstcase.structure import reduce_range
 
-    assert _reduce_range(lo, hi, shift, even) == pytest.approx(expected)
+    assert reduce_range(lo, hi, shift, even) == pytest.approx(expected)
 
 
 def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
@@ -441,7 +435,7 @@ def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     reduced = workspace.maximize_index(chain, "p", "all-fine")
-    monkeypatch.setattr(workspace, "_reduce_range", lambda lo, hi, shift, even: (lo, hi))
+    monkeypatch.setattr(workspace, "reduce_range", lambda lo, hi, shift, even: (lo, hi))
     full = workspace.maximize_index(chain, "p", "all-fine")
     assert reduced.certified and full.certified
     assert reduced.value == pytest.approx(full.value, rel=2e-6)

@@ -158,10 +158,9 @@ def test_uncertified_results_are_identical_across_runs_and_clocks(monkeypatch):
 
 def test_time_cap_is_respected_and_reported():
     # the RRPR chain of the issue, cold (symbolic preparation counted), an unreachable work budget
-    from kinsens.analysis.worstcase import gram
+    from kinsens.analysis.worstcase import clear_caches
 
-    gram._PREP_CACHE.clear()
-    gram._GRAM_CACHE.clear()
+    clear_caches()
     chain = cs.rrpr(("0.7", "-1.1", "0.4", "pi/2"))
     T = 1.0
     for scenario in ("two", None):
@@ -271,14 +270,14 @@ def test_monotone_boxes_are_dropped_but_a_maximum_at_a_travel_end_is_kept(monkey
     chain = cs.rrpr(("pi/5", "-pi/3", "pi/8", "0"))
     ranges = {"q_r2": (0.2, 0.6), "q_r4": (-0.3, 0.1)}
     fired = []
-    orig = bounders._GramBounder.boxes
+    orig = bounders.GramBounder.boxes
 
     def spy(self, lo, hi, *a, **k):
         out = orig(self, lo, hi, *a, **k)
         fired.append(int(np.count_nonzero(self.last_mono)))
         return out
 
-    monkeypatch.setattr(bounders._GramBounder, "boxes", spy)
+    monkeypatch.setattr(bounders.GramBounder, "boxes", spy)
     box = np.array(chain.ranges, dtype=float)
     for v, (a, b) in ranges.items():
         box[chain.variables.index(v)] = (a, b)
@@ -300,9 +299,9 @@ def test_monotone_boxes_are_dropped_but_a_maximum_at_a_travel_end_is_kept(monkey
         c = 0.5 * (lo + hi)
         return float(b.point_lower(c[None, :])[0][0]), c
 
-    monkeypatch.setattr(search, "_incumbent", centre_only)
-    monkeypatch.setattr(search, "_compass", lambda b, x, f, *a, **k: (x, f))
-    monkeypatch.setattr(search, "_local_search", lambda b, x, *a, **k: (np.atleast_2d(x)[0], -np.inf))
+    monkeypatch.setattr(search, "incumbent", centre_only)
+    monkeypatch.setattr(search, "compass", lambda b, x, f, *a, **k: (x, f))
+    monkeypatch.setattr(search, "local_search", lambda b, x, *a, **k: (np.atleast_2d(x)[0], -np.inf))
     for which, col in (("r", 0), ("p", 1)):
         ref = float(np.max(kinsens.sigma(chain, Q)[col]))
         r = maximize_index(chain, which, None, budget=2_000_000, ranges=ranges, evaluate=False)
@@ -317,7 +316,7 @@ def test_split_sum_keeps_every_variable_in_its_travel():
     lo = -1.0 - 3.0 - 2.0
     hi = 2.0 - 0.5 - 0.5
     for t in np.concatenate([rng.uniform(lo, hi, 200), [lo, hi]]):
-        x = search._split_sum(float(t), terms, box)
+        x = search.split_sum(float(t), terms, box)
         assert np.all(x >= box[:, 0]) and np.all(x <= box[:, 1])
         assert x[0] - x[1] + x[2] == pytest.approx(t, abs=1e-12)
 
@@ -415,11 +414,11 @@ def test_the_reach_floor_counts_the_tool_offset():
     # the floor: 11 columns, each at most 10 urad * 100 mm
     assert r.bound <= 11 * 10e-6 * 0.1 * (1 + 1e-9)
     # each column's reach is the tool arm: |J_v,i| = |z_i x (p - o_i)| reaches 100 mm (axis across the arm)
-    from kinsens.analysis.worstcase.gram import _column_reach
+    from kinsens.analysis.worstcase.reach import column_reach
 
     for i in range(11):
-        assert 0.1 <= _column_reach(chain, "p", i) <= 0.1 * (1 + 1e-9)
-        assert _column_reach(chain, "r", i) == 1.0
+        assert 0.1 <= column_reach(chain, "p", i) <= 0.1 * (1 + 1e-9)
+        assert column_reach(chain, "r", i) == 1.0
 
 
 def test_trig_polynomial_derivatives_equal_sympys():
@@ -484,14 +483,14 @@ def test_graph_derivatives_equal_sympys():
 def test_local_search_float_values_lie_in_the_point_enclosures(builder, which):
     # the local searches move on float values (IntervalProgram.values); they must be the values
     # the rigorous point enclosures hold, so a move never follows a value the model does not have
-    from kinsens.analysis.worstcase.bounders import _GramBounder
-    from kinsens.analysis.worstcase.gram import _prepare
+    from kinsens.analysis.worstcase.bounders import GramBounder
+    from kinsens.analysis.worstcase.gram import prepare_index
 
     chain = builder()
-    prep = _prepare(chain, which, tuple([True] * chain.n))
+    prep = prepare_index(chain, which, tuple([True] * chain.n))
     assert prep.method == "gram"
     rho = np.asarray(chain.rho(chain.resolve_active(None)), dtype=float)[list(prep.cols)]
-    b = _GramBounder(prep, rho, [])
+    b = GramBounder(prep, rho)
     idx = list(prep.searched_idx)
     lo = np.array([chain.ranges[i][0] for i in idx])
     hi = np.array([chain.ranges[i][1] for i in idx])
@@ -507,18 +506,16 @@ def test_a_preparation_cut_short_by_its_deadline_is_not_kept():
     # calls (their results would depend on an earlier call's clock)
     from kinsens.analysis.worstcase import gram
 
-    gram._PREP_CACHE.clear()
-    gram._GRAM_CACHE.clear()
+    gram.clear_caches()
     chain = cs.stanford()
     moving = tuple([True] * chain.n)
-    short = gram._prepare(chain, "p", moving, deadline=0.0)
-    assert short.hess_program is None
-    full = gram._prepare(chain, "p", moving)
-    assert full.method == "gram" and full.hess_program is not None and full is not short
-    assert gram._prepare(chain, "p", moving) is full
+    short = gram.prepare_index(chain, "p", moving, deadline=0.0)
+    assert getattr(short, "hessian", None) is None
+    full = gram.prepare_index(chain, "p", moving)
+    assert full.method == "gram" and full.hessian is not None and full is not short
+    assert gram.prepare_index(chain, "p", moving) is full
     a = maximize_index(chain, "p", None, budget=200_000)
-    gram._PREP_CACHE.clear()
-    gram._GRAM_CACHE.clear()
+    gram.clear_caches()
     worst_case(chain, None, budget=1e15, time_budget=0.3)
     b = maximize_index(chain, "p", None, budget=200_000)
     assert _strip(a) == _strip(b)
@@ -538,8 +535,7 @@ def test_so101_nearly_parallel_axes_certify_with_the_default_budget(tmp_path, ca
     chain = load_chain(path)
     runs = []
     for _ in range(2):
-        gram._PREP_CACHE.clear()
-        gram._GRAM_CACHE.clear()
+        gram.clear_caches()
         runs.append(worst_case(chain))
     w = runs[0]
     assert w.certified and w.stopped_by is None, (w.gap_r, w.gap_p)

@@ -34,6 +34,7 @@ from kinsens.analysis.worstcase.gram import trig_canonical
 from kinsens.analysis.worstcase.search import (
     WorstCase,
     maximize_index,
+    sigma_values,
     worst_case,
 )
 from kinsens.core.convert import M_TO_UM, RAD_TO_MDEG
@@ -337,10 +338,8 @@ def _home_value(chain: Chain, name: str, active: tuple[str, ...]) -> float:
     """sigma (mdeg or um) at the middle of every travel."""
     import numpy as np
 
-    from kinsens.analysis.worstcase.search import _sigma_values
-
     q = np.array([0.5 * (s.range[0] + s.range[1]) for s in chain.stages])
-    sr, sp = _sigma_values(chain, q, active)
+    sr, sp = sigma_values(chain, q, active)
     return sr * RAD_TO_MDEG if name == "sigma_r" else sp * M_TO_UM
 
 

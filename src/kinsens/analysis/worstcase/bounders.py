@@ -1,57 +1,61 @@
 """Interval bounders of the worst-case search: bounds of an index over batches of boxes.
 
-Each bounder takes a :class:`~kinsens.analysis.worstcase.gram._Prep` and the
-half-widths of the active columns and offers ``point_lower(C)`` (rigorous
-enclosures of the objective at points) and ``boxes(lo, hi)`` (upper bounds
-over boxes, lower bounds at their centres, and per-variable scores for
-branching).  Everything is evaluated in outward-rounded interval arithmetic
-(:mod:`kinsens.core.interval`), so the bounds hold including rounding; the
-polygon bound, evaluated in floating point, adds a pad of 1e-12 of its terms'
-magnitude, some 1e4 times the rounding error of its sums and products.
+Each bounder takes a preparation (:mod:`~kinsens.analysis.worstcase.prep`) and
+the half-widths of the active columns and offers ``point_lower(C)`` (rigorous
+enclosures of the objective at points), ``point_value(C)`` (float values for
+comparisons) and ``boxes(lo, hi, masks, thresh)`` (upper bounds over boxes,
+lower bounds at their centres, and per-variable scores for branching), with
+the work units each costs:
+
+* :class:`GramBounder`: ``F_s = ||G s||^2`` from the symbolic Gram entries,
+  every sign vector enumerated, refined by the polygon bound
+  (:mod:`~kinsens.analysis.worstcase.polygon`) and a second-order Taylor form;
+* :class:`NumericGramBounder`: the same with ``M = G^T G`` formed from
+  interval columns;
+* :class:`FirstOrderBounder`: first-order bounds of sigma itself, for many
+  columns.
+
+Everything is evaluated in outward-rounded interval arithmetic
+(:mod:`kinsens.core.interval`), so the bounds hold including rounding.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
-from kinsens.analysis.worstcase.gram import _Prep
+from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
+from kinsens.analysis.worstcase.polygon import PolygonBound
+from kinsens.analysis.worstcase.prep import FirstOrderPrep, NumericGramPrep, SymbolicGramPrep
 from kinsens.core.interval import Interval, IntervalProgram
 from kinsens.core.interval import round_down as _down
 from kinsens.core.interval import round_up as _up
 
+__all__ = ["GramBounder", "NumericGramBounder", "FirstOrderBounder"]
+
 _U = 2.0**-53
-#: Widest arc (rad) over which the polygon bound is formed (its tangent vertices lie at
-#: ``1 / cos(w / (2 arcs))`` from the origin: 1.14 at this width; each sub-arc must stay below pi).
-POLYGON_MAX_WIDTH = DEFAULT_CONFIG.polygon_max_width
-#: Multiplications of the polygon bound's contractions per work unit, and its fixed cost per pair
-#: (vertices, chunking).  Measured against the time of a unit of the interval bounds (4,096 pairs
-#: per arm at 0.1 rad, 3 sub-arcs), a pair cost 30 units on Panda's sigma_r (counted 48), 98 on its
-#: sigma_p (132), 8-23 on the 4-variable sigma_p of UR5, Stanford and Jaco (29), 5-6 on the small
-#: ones (6-8): counted at or above its cost.
-POLYGON_OPS_PER_UNIT = DEFAULT_CONFIG.polygon_ops_per_unit
-POLYGON_PAIR_UNITS = DEFAULT_CONFIG.polygon_pair_units
-#: Sub-arcs per angle of the polygon bound (each adds a tangent vertex: (2 + arcs)**k vertices).
-#: Panda's sigma_p certifies after 30,965 boxes with 3, 92,797 with 2 (a third of the work, as
-#: a pair costs 2.3x); with 1, Panda's sigma_r stays at a gap of 4e-4 after 16e6 work units.
-POLYGON_ARCS = DEFAULT_CONFIG.polygon_arcs
-#: Sub-arcs per angle from this many searched variables on: the 7-stage chain's sigma_p (6) took
-#: 6.4e6 work units with 2, 8.5e6 with 3 (the vertices grow as (2 + arcs)**k).
-POLYGON_FEWER_ARCS_FROM = DEFAULT_CONFIG.polygon_fewer_arcs_from
 
 
-def _polygon_arcs(k: int) -> int:
-    """Sub-arcs per angle of the polygon bound in *k* searched variables."""
-    return POLYGON_ARCS if k < POLYGON_FEWER_ARCS_FROM else min(POLYGON_ARCS, 2)
+class GramBounder:
+    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated).
 
+    Parameters
+    ----------
+    prep : SymbolicGramPrep or NumericGramPrep
+        The Gram entries' programs (a numeric preparation: through :class:`NumericGramBounder`).
+    rho : ndarray, shape (m,)
+        Half-widths of the active columns, SI.
+    config : SearchConfig
+        The polygon bound's arcs and work accounting.
+    """
 
-class _GramBounder:
-    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated)."""
+    squared = True
 
-    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
+    def __init__(self, prep: SymbolicGramPrep | NumericGramPrep, rho: np.ndarray, config: SearchConfig = DEFAULT_CONFIG):
         m = len(prep.cols)
-        self.pvals = pvals
         self.prep = prep
+        symbolic = isinstance(prep, SymbolicGramPrep)
+        #: second derivatives of the Gram entries (symbolic preparations within the size cap)
+        self.hessian = prep.hessian if symbolic else None
         self.k = len(prep.searched)
         self.P = len(prep.pairs)
         # sign vectors with s_0 = +1 (F_s = F_{-s})
@@ -67,12 +71,17 @@ class _GramBounder:
         self.ca = np.abs(coef).T
         self.ns = ns
         self.pad = (2 * self.P + 8) * 2.0 * _U
-        self._polygon_setup(prep, rho, coef)
-        #: boxes() takes the sign-vector masks and the pruning threshold (second-order and polygon bounds)
-        self.taylor = getattr(prep, "hess_program", None) is not None or self.polygon is not None
+        form = prep.polygon if symbolic else None
+        #: the polygon bound, where the entries have a multi-affine form (None: not formed)
+        self.polygon: PolygonBound | None = (PolygonBound(form, signs, rho, coef, config)
+                                             if form is not None and self.k else None)
+        #: work units of the polygon bound per (box, sign vector) it is formed for (read by the search
+        #: to size its rounds)
+        self.pair_cost = self.polygon.pair_cost if self.polygon is not None else 0
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
-        self._hess_ops = _ops(getattr(prep, "hess_program", None))
+        self.last_mono: np.ndarray | None = None
+        self._hess_ops = _ops(self.hessian.program if self.hessian is not None else None)
         #: work units of one box and of one point (a box's centre, a seed): the sign vectors combined
         #: plus an eighth of the interval operations their program runs (read by the search's counter)
         self.box_unit = self.ns + _ops(prep.box_program) // 8
@@ -86,7 +95,7 @@ class _GramBounder:
 
     def set_slack(self, pair_slack: np.ndarray) -> None:
         """Take per Gram pair a proven bound of ``|M_p - f_p|`` over the travels (the exact entry
-        against the searched one, :func:`~kinsens.analysis.worstcase.gram.near_slack`): every
+        against the searched one, :meth:`~kinsens.analysis.worstcase.prep.SymbolicGramPrep.near_slack`): every
         upper bound of ``F_s`` then adds ``sum_p |coef_sp| slack_p`` and every lower one subtracts it."""
         s = np.asarray(pair_slack, dtype=float) @ self.ca
         # (sums of P products of non-negative doubles: within (P + 1) ulps; inf stays inf)
@@ -107,7 +116,7 @@ class _GramBounder:
         return _down(dn - err), _up(up + err)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        out = program(*X, shape=(n,), broadcast=False)
         # stack by blocks of P (assignment broadcasts constant entries)
         res = []
         for b in range(len(out) // self.P):
@@ -191,17 +200,17 @@ class _GramBounder:
             need = ub > max(thresh, fc_lo.max())
             if masks is not None:
                 need &= masks
-            # (angles over arcs narrower than POLYGON_MAX_WIDTH: wider ones bulge too far)
-            need &= ((hi - lo) <= POLYGON_MAX_WIDTH)[:, self.polygon_angles].all(axis=1)[:, None]
+            # (angles over arcs narrower than the polygon's max_width: wider ones bulge too far)
+            need &= ((hi - lo) <= self.polygon.max_width)[:, self.polygon.angles].all(axis=1)[:, None]
             bi, si = np.nonzero(need)
             if bi.size:
-                poly = self._polygon(lo, hi, bi, si)
+                poly = self.polygon.bound(lo, hi, bi, si)
                 if self.slack is not None:
                     poly = _up(poly + self.slack[si])
                 ub[bi, si] = np.minimum(ub[bi, si], poly)
                 self.extra_work += bi.size * self.pair_cost
                 polygon = need
-        if getattr(self.prep, "hess_program", None) is not None and self.k:
+        if self.hessian is not None and self.k:
             # (where the polygon bound was formed, the second-order one is not: on the suite's arms
             # it was tighter on every box tried, 0.005 to 0.8 rad wide)
             need = (ub > max(thresh, fc_lo.max())) & ~polygon
@@ -218,95 +227,9 @@ class _GramBounder:
                 ub[rows] = np.minimum(ub[rows], self._taylor2(Xs, bs, fc_hi[rows], h[rows], rows.size, need[rows]))
                 # work of the second-order bound: the centres' derivatives, its Hessian blocks and
                 # the (box, sign vector) pairs bounded
-                self.extra_work += rows.size * (self.box_unit + len(self.prep.hess_pairs) * self.ns // 4
+                self.extra_work += rows.size * (self.box_unit + len(self.hessian.pairs) * self.ns // 4
                                                 + self._hess_ops // 8) + int(need.sum()) * self.k
         return ub, fc_lo.max(axis=1), c, score
-
-    def _polygon_setup(self, prep: _Prep, rho: np.ndarray, coef: np.ndarray) -> None:
-        """Per sign vector, the multi-affine coefficients of the polygon bound (:meth:`_polygon`)."""
-        T = getattr(prep, "polygon_tensor", None)
-        self.polygon: np.ndarray | None = None
-        #: work units of the polygon bound per (box, sign vector) it is formed for (read by the search
-        #: to size its rounds)
-        self.pair_cost = 0
-        if T is None or not self.k:
-            return
-        k = self.k
-        if prep.polygon_form == "gram":
-            # F_s = sum_p coef_sp M_p: one multi-affine function per sign vector
-            Ts = (coef @ T)[:, None, :]
-        else:
-            # v_s = sum_i s_i rho_i c_i: three multi-affine functions per sign vector, F_s = |v_s|^2
-            m = len(prep.cols)
-            Ts = np.einsum("si,i,icb->scb", self.signs, rho, T.reshape(m, 3, 3**k))
-        self.polygon = Ts
-        self._polygon_square = prep.polygon_form != "gram"
-        #: per sign vector: sum over components of sum_b |T_b| (the rounding error's scale)
-        self._polygon_mag = np.abs(Ts).sum(axis=(1, 2))
-        self.polygon_angles = np.asarray(prep.polygon_angles, dtype=bool)
-        # work units per (box, sign vector): the contractions' multiplications (3 nv**(j+1) 3**(k-j-1)
-        # per component for the j-th vertex axis formed, in either order) over the cost of a unit
-        nv = _polygon_arcs(k) + 2
-        self.pair_cost = POLYGON_PAIR_UNITS + Ts.shape[1] * sum(3 * nv ** (j + 1) * 3 ** (k - j - 1) for j in range(k)) // POLYGON_OPS_PER_UNIT
-
-    def _polygon(self, lo: np.ndarray, hi: np.ndarray, bi: np.ndarray, si: np.ndarray) -> np.ndarray:
-        """The polygon bound of F_s over boxes ``bi`` for sign vectors ``si`` (pairs), (len(bi),).
-
-        Each entry is multi-affine in the points ``(cos q, sin q)`` of the angles
-        and in the displacements (:func:`~kinsens.analysis.worstcase.gram._multiaffine_tensor`),
-        so over a product of convex polygons ``g_s(x) = sum_b T_b prod_j phi_j`` (the
-        Gram form) and ``|v_s(x)|`` (the column form: the norm of a multi-affine
-        vector, the maximum over unit vectors u of the multi-affine ``u . v_s``)
-        attain their maxima at vertices.  The arc ``[lo, hi]`` of an angle, cut into
-        :func:`_polygon_arcs` equal sub-arcs, lies in the polygon of its end points and
-        the crossings of the sub-arcs' end tangents (at ``1 / cos(w / (2 arcs))`` from
-        the origin); a displacement's interval is its own polygon.  The bound is the
-        largest value over the ``(2 + arcs)**k`` vertex products, plus a rounding pad.
-        Exact in the displacements, the bound's excess shrinks with the square of
-        the arcs' widths, without the dependency losses of interval arithmetic.
-        """
-        k = self.k
-        n = lo.shape[0]
-        ang = self.polygon_angles
-        nt = _polygon_arcs(k)
-        nv = nt + 2
-        V = np.empty((n, k, nv, 3))
-        V[:, :, :, 0] = 1.0
-        w = hi - lo
-        r = 1.0 / np.cos(0.5 * w / nt)
-        # angles: end points and the tangents' crossings of nt equal sub-arcs; displacements: the ends
-        V[:, :, 0, 1] = np.where(ang, np.cos(lo), lo)
-        V[:, :, 0, 2] = np.where(ang, np.sin(lo), 0.0)
-        for t in range(nt):
-            mid = lo + w * ((t + 0.5) / nt)
-            V[:, :, 1 + t, 1] = np.where(ang, r * np.cos(mid), hi)
-            V[:, :, 1 + t, 2] = np.where(ang, r * np.sin(mid), 0.0)
-        V[:, :, nv - 1, 1] = np.where(ang, np.cos(hi), hi)
-        V[:, :, nv - 1, 2] = np.where(ang, np.sin(hi), 0.0)
-        comps = self.polygon.shape[1]
-        f = np.empty(bi.size)
-        # in chunks of pairs small enough for the cache (the last contraction holds comps * nv**k
-        # values per pair; 1 MiB chunks ran 4x faster than 16 MiB ones on Panda's sigma_p)
-        step = max(1, (1 << 17) // (comps * nv**k))
-        for a in range(0, bi.size, step):
-            b, sg = bi[a : a + step], si[a : a + step]
-            X = self.polygon[sg]  # (m, comps, 3**k), variable 0's basis index the most significant
-            m = X.shape[0]
-            # the last variable first, its vertices trailing: (m, comps * 3**(k-1), nv)
-            X = X.reshape(m, comps * 3 ** (k - 1), 3) @ np.swapaxes(V[b, k - 1], 1, 2)
-            for j in range(k - 2, -1, -1):
-                # variable j's basis (1, cos, sin) against its vertices, ahead of the vertices already
-                # formed (long rows for the batched products): (m, comps * 3**j, nv, nv**(k-1-j))
-                X = V[b, j][:, None] @ X.reshape(m, comps * 3**j, 3, nv ** (k - 1 - j))
-            vals = X.reshape(m, comps, nv**k)
-            f[a : a + step] = ((vals**2).sum(axis=1) if self._polygon_square else vals[:, 0]).max(axis=1)
-        # rounding: every value is a sum of terms |T_b| prod |phi| <= mag * scale with
-        # scale = prod_j max(1, |phi_j|); the products, sums and vertices err by far less than 1e-12 of it
-        scale = np.prod(np.where(ang, np.maximum(r, 1.0), np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))), axis=1)[bi]
-        mag = self._polygon_mag[si] * scale
-        pad = 1e-12 * (mag**2 if self._polygon_square else mag) + 1e-300
-        out = _up(f + pad)
-        return np.where(np.isfinite(out), out, np.inf)
 
     def _taylor2(self, X: list[Interval], both: list[tuple[np.ndarray, np.ndarray]], fc_hi: np.ndarray,
                  h: np.ndarray, n: int, need: np.ndarray) -> np.ndarray:
@@ -337,8 +260,9 @@ class _GramBounder:
         HB_lo = np.empty((m, k, k))
         HB_hi = np.empty((m, k, k))
         # the Hessian over the boxes only: its midpoint is the expansion's quadratic term
-        hblocks = self._gram(self.prep.hess_program, [Interval(x.lo[:n], x.hi[:n]) for x in X], n)
-        for (j, l), (blo, bhi) in zip(self.prep.hess_pairs, hblocks):
+        assert self.hessian is not None
+        hblocks = self._gram(self.hessian.program, [Interval(x.lo[:n], x.hi[:n]) for x in X], n)
+        for (j, l), (blo, bhi) in zip(self.hessian.pairs, hblocks):
             a, b = self._combine(blo, bhi)
             b_lo, b_hi = a[bi, si], b[bi, si]
             for jj, ll in ((j, l), (l, j)):
@@ -390,11 +314,11 @@ def _ops(program: IntervalProgram | None) -> int:
     return program.size if program is not None else 0
 
 
-class _NumericGramBounder(_GramBounder):
-    """As :class:`_GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
+class NumericGramBounder(GramBounder):
+    """As :class:`GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
 
-    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
-        super().__init__(prep, rho, pvals)
+    def __init__(self, prep: NumericGramPrep, rho: np.ndarray, config: SearchConfig = DEFAULT_CONFIG):
+        super().__init__(prep, rho, config)
         self.m = len(prep.cols)
         self.I = np.array([i for i, _ in prep.pairs])
         self.J = np.array([j for _, j in prep.pairs])
@@ -411,7 +335,7 @@ class _NumericGramBounder(_GramBounder):
         return 0.5 * (lo + hi)
 
     def _gram(self, program: IntervalProgram, X: list[Interval], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, *self.pvals, shape=(n,), broadcast=False)
+        out = program(*X, shape=(n,), broadcast=False)
         size = 3 * self.m
         blocks = []
         for b in range(len(out) // size):
@@ -439,11 +363,24 @@ class _NumericGramBounder(_GramBounder):
         return s.lo, s.hi
 
 
-class _FirstOrderBounder:
-    """First-order bounds of sigma (not squared) for many active columns."""
+class FirstOrderBounder:
+    """First-order bounds of sigma (not squared) for many active columns.
 
-    def __init__(self, prep: _Prep, rho: np.ndarray, pvals: list[Interval]):
-        self.pvals = pvals
+    Parameters
+    ----------
+    prep : FirstOrderPrep
+    rho : ndarray, shape (m,)
+        Half-widths of the active columns, SI.
+    config : SearchConfig
+        Unused (the first-order bounds have no knobs); for a uniform constructor.
+    """
+
+    squared = False
+    #: no polygon bound, no monotonicity test
+    pair_cost = 0
+    last_mono: np.ndarray | None = None
+
+    def __init__(self, prep: FirstOrderPrep, rho: np.ndarray, config: SearchConfig = DEFAULT_CONFIG):
         self.prep = prep
         self.k = len(prep.searched)
         self.m = len(prep.cols)
@@ -452,11 +389,16 @@ class _FirstOrderBounder:
         #: work units per evaluation: the columns handled, three times over (the zonotope method at
         #: the centre costs about that against the interval operations; measured on the reference machine)
         self.unit = 3 * self.m
+        #: work units of a box and of a point: the unit plus an eighth of the box program's interval
+        #: operations (a point is counted as a box); a float value as a point
+        self.box_unit = max(self.unit, 1) + _ops(prep.box_program) // 8
+        self.point_unit = self.box_unit
+        self.value_unit = self.point_unit
         #: work units spent beyond the per-evaluation unit (the second-order bound), read by the search
         self.extra_work = 0
 
     def _J(self, program: IntervalProgram, X: list[Interval], n: int, blocks: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        out = program(*X, *self.pvals, shape=(n,))
+        out = program(*X, shape=(n,))
         size = 3 * self.m
         res = []
         for b in range(blocks):
@@ -477,9 +419,19 @@ class _FirstOrderBounder:
         return val * (1 - 1e-12) - slack, val * (1 + 1e-12) + slack
 
     def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rigorous lower and upper ends of sigma at points C (N, k) -> (N,), (N,)."""
         return self._sigma_centre(C)
 
-    def boxes(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def point_value(self, C: np.ndarray) -> np.ndarray:
+        """Midpoints of the enclosures of sigma at points C (N, k) -> (N,)."""
+        flo, fhi = self.point_lower(C)
+        return 0.5 * (flo + fhi)
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray, masks: np.ndarray | None = None,
+              thresh: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds of sigma over boxes ``[lo, hi]`` (N, k): the smaller of the mean-value form, the
+        triangle inequality and the second-order bound (*masks* and *thresh* are not used: one
+        objective, no sign vectors); see :meth:`GramBounder.boxes` for the returned arrays."""
         n = lo.shape[0]
         c = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
         h = np.maximum(_up(hi - c), _up(c - lo))
@@ -518,10 +470,10 @@ class _FirstOrderBounder:
         *wide* flags the variables each box leaves open (``hi > lo``); the
         bound applies when they are among those of the Hessian program.
         """
-        program = self.prep.column_hess_program
-        if program is None:
+        hessian = self.prep.column_hessian
+        if hessian is None:
             return None
-        pairs = self.prep.column_hess_pairs
+        program, pairs = hessian.program, hessian.pairs
         dims = sorted({j for pair in pairs for j in pair})
         open_dims = np.flatnonzero(wide.any(axis=0))
         if not set(open_dims.tolist()) <= set(dims):

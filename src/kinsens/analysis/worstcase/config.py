@@ -1,8 +1,10 @@
 """The knobs of the worst-case engine: size caps, tolerances and work accounting, in one frozen record.
 
-The engine's caps and tolerances are the fields of a :class:`SearchConfig`;
-:data:`DEFAULT_CONFIG` holds the values the engine was tuned with, and the
-modules' constants are defined from it (one source).
+Every step of the engine reads its caps and tolerances from a :class:`SearchConfig`
+passed down from the public entry points (:func:`~kinsens.analysis.worstcase.worst_case`,
+:func:`~kinsens.analysis.worstcase.maximize_index`, :func:`~kinsens.analysis.worstcase.prepare`,
+:func:`~kinsens.analysis.worstcase.search.maximize_prepared`); None there means
+:data:`DEFAULT_CONFIG`, whose values are those the engine was tuned with.
 
 Each field belongs to one stage, recorded in its metadata:
 
@@ -12,8 +14,8 @@ Each field belongs to one stage, recorded in its metadata:
   (:mod:`~kinsens.analysis.worstcase.gram`);
 * ``"search"``: read by the bounders and the branch and bound only.
 
-:meth:`SearchConfig.structure_key` and :meth:`SearchConfig.preparation_key`
-give the values each stage depends on, for cache keys.
+The caches key on :meth:`SearchConfig.structure_key` and :meth:`SearchConfig.preparation_key`,
+so a preparation made under other caps or tolerances is never reused.
 """
 
 from __future__ import annotations

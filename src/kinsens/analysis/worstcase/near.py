@@ -18,16 +18,16 @@ Here every step is exact on rationals, and what is dropped is bounded:
 1. the active columns ``c_i`` become polynomials over their sines and
    cosines (a graph walk, not ``sympy.expand``) and each entry is split into
    ``a_i + r_i``: ``r_i`` the trig-only monomials whose absolute coefficients
-   sum to at most :data:`COLUMN_RTOL` of the column's largest coefficient
+   sum to at most :attr:`~SearchConfig.near_column_rtol` of the column's largest coefficient
    (``|r_i[k]| <= e_ik``, the sum, since ``|cos|, |sin| <= 1``);
 2. the Gram entries ``a_i . a_j`` are formed in the polynomial ring and reduced
    modulo ``cos^2 + sin^2 = 1`` (the canonical remainder of :mod:`.trig`), and
-   their trig-only monomials summing to at most :data:`GRAM_RTOL` of
+   their trig-only monomials summing to at most :attr:`~SearchConfig.near_gram_rtol` of
    ``sqrt(B_ii B_jj)`` (``B_ii`` the absolute coefficient sum of the diagonal
    entry) are dropped (``d_ij``, bounded by their sum);
 3. a pair of angles the entries hold nearly only as a sum or a difference is
    merged when the residual ``M(u, v) - M(u + s v, 0)`` (exact, reduced) sums
-   to at most :data:`MERGE_RTOL` of that scale.
+   to at most :attr:`~SearchConfig.near_merge_rtol` of that scale.
 
 With ``M`` the exact Gram matrix and ``f`` the searched entries,
 ``|M_ij(q) - f_ij(q)| <= s_ij`` everywhere in the travels, where
@@ -39,7 +39,9 @@ than from ``f``.  The bounders add ``sum_ij |coef_sij| s_ij`` to every upper
 bound of ``F_s`` and subtract it from every lower one; the value reported is
 still sigma at the returned configuration.  Monomials holding a prismatic
 variable, a parameter or a square root are never dropped, so every slack but
-``A`` is a number independent of the travels and of the parameters' values.
+``A`` is a number independent of the travels and of the parameters' values
+(:class:`NearSlack`).  The tolerances and caps are fields of
+:class:`~kinsens.analysis.worstcase.config.SearchConfig`.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import lru_cache
 from typing import Any
@@ -57,35 +59,43 @@ import sympy
 from sympy.polys.domains import QQ
 from sympy.polys.rings import PolyElement, PolyRing
 
-from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
-from kinsens.analysis.worstcase.trig import harmonics, pythagorean_terms
+from kinsens.analysis.worstcase.config import SearchConfig
+from kinsens.analysis.worstcase.trig import expandable, expanded_terms, harmonics, pythagorean_terms
+from kinsens.core.interval import Interval, IntervalProgram
+from kinsens.model.chain import Chain
 
-#: Trig-only monomials of a column entry whose absolute coefficients sum to at most this much
-#: of the column's largest coefficient are split off (their sum bounds them).
-COLUMN_RTOL = DEFAULT_CONFIG.near_column_rtol
-#: The same for a Gram entry, relative to ``sqrt(B_ii B_jj)``.
-GRAM_RTOL = DEFAULT_CONFIG.near_gram_rtol
-#: Largest residual of a merged sum or difference (absolute coefficient sum), relative to that scale.
-MERGE_RTOL = DEFAULT_CONFIG.near_merge_rtol
-#: Most multiplications of column terms the ring forms per Gram entry.
-MAX_RING_PRODUCTS = DEFAULT_CONFIG.max_ring_products
-#: Most terms the active columns may expand to (an upper bound estimated on their graph, before
-#: like terms are collected) for the ring to read them (SO-101's position columns: 6,231).
-MAX_RING_TERMS = DEFAULT_CONFIG.max_ring_terms
-#: A column coefficient with a numerator or denominator this large comes from a constant held
-#: as a 40-digit decimal (:func:`kinsens.model.transforms.simp`): the columns take this path.
-LONG_RATIONAL = DEFAULT_CONFIG.long_rational
+__all__ = [
+    "NotRing",
+    "Ring",
+    "NearGram",
+    "NearSlack",
+    "has_long_rationals",
+    "make_ring",
+    "to_ring",
+    "reduce",
+    "abs_sum",
+    "largest",
+    "split_small",
+    "split_small_harmonics",
+    "round_long",
+    "to_expr",
+    "float_up",
+    "near_gram",
+    "merge_residual",
+]
 
 
 class NotRing(Exception):
     """An expression is not a polynomial over the sines, cosines, square roots and symbols taken."""
 
 
-def has_long_rationals(exprs: Iterable[sympy.Expr]) -> bool:
-    """Whether a rational of :data:`LONG_RATIONAL` digits or more occurs in *exprs* (decimal constants)."""
+def has_long_rationals(exprs: Iterable[sympy.Expr], config: SearchConfig) -> bool:
+    """Whether a rational with a numerator or denominator of :attr:`~SearchConfig.long_rational`
+    or more occurs in *exprs* (constants held as 40-digit decimals, :func:`kinsens.model.transforms.simp`)."""
+    big = config.long_rational
     for e in exprs:
         for r in e.atoms(sympy.Rational):
-            if abs(r.p) >= LONG_RATIONAL or r.q >= LONG_RATIONAL:
+            if abs(r.p) >= big or r.q >= big:
                 return True
     return False
 
@@ -113,13 +123,13 @@ class Ring:
         return not any(mon[2 * self.n :])
 
 
-def make_ring(exprs: Sequence[sympy.Expr], expandable: Any) -> Ring:
-    """The ring of *exprs* (sines and cosines whose arguments ``expandable`` accepts split by the
-    angle formulas first, as in :func:`kinsens.analysis.worstcase.trig.canonical`)."""
+def make_ring(exprs: Sequence[sympy.Expr], config: SearchConfig) -> Ring:
+    """The ring of *exprs* (sines and cosines whose arguments :func:`~kinsens.analysis.worstcase.trig.expandable`
+    accepts split by the angle formulas first, as in :func:`kinsens.analysis.worstcase.trig.canonical`)."""
     atoms: set[sympy.Expr] = set()
     for e in exprs:
         atoms |= e.atoms(sympy.sin, sympy.cos)
-    expanded = {a: sympy.expand_trig(a) for a in atoms if expandable(a.args[0])}
+    expanded = {a: sympy.expand_trig(a) for a in atoms if expandable(a.args[0], config)}
     angles: set[sympy.Expr] = set()
     surds: set[int] = set()
     symbols: set[sympy.Symbol] = set()
@@ -307,20 +317,17 @@ def split_small_harmonics(rg: Ring, p: PolyElement, budget: Fraction) -> tuple[P
     return reduce(rg, p - dropped), total
 
 
-#: Kept column coefficients with long rationals are rounded to this many significant bits (the
-#: rounding errors join the split-off part): their products then cost what short numbers do.
-ROUND_BITS = DEFAULT_CONFIG.round_bits
-
-
-def round_long(rg: Ring, p: PolyElement) -> tuple[PolyElement, Fraction]:
-    """*p* with its long-rational trig-only coefficients (:data:`LONG_RATIONAL`) rounded to
-    :data:`ROUND_BITS` significant bits (dyadic rationals), and the sum of the rounding errors."""
+def round_long(rg: Ring, p: PolyElement, config: SearchConfig) -> tuple[PolyElement, Fraction]:
+    """*p* with its long-rational trig-only coefficients (:attr:`~SearchConfig.long_rational`)
+    rounded to :attr:`~SearchConfig.round_bits` significant bits (dyadic rationals: their products
+    then cost what short numbers do), and the sum of the rounding errors."""
+    big, bits = config.long_rational, config.round_bits
     out: dict[tuple[int, ...], Any] = {}
     err = Fraction(0)
     for mon, c in p.items():
         num, den = int(c.numerator), int(c.denominator)
-        if rg.trig_only(mon) and (abs(num) >= LONG_RATIONAL or den >= LONG_RATIONAL):
-            shift = ROUND_BITS - (abs(num).bit_length() - den.bit_length())
+        if rg.trig_only(mon) and (abs(num) >= big or den >= big):
+            shift = bits - (abs(num).bit_length() - den.bit_length())
             # nearest integer of c * 2**shift (floor division rounds half up; any rounding would do)
             r = (2 * num * 2**shift + den) // (2 * den) if shift >= 0 else (2 * num + den * 2**-shift) // (2 * den * 2**-shift)
             new = Fraction(r, 2**shift) if shift >= 0 else Fraction(r * 2**-shift)
@@ -375,26 +382,24 @@ class NearGram:
         return any(any(e) for e in self.column_errors.values()) or any(self.dropped.values())
 
 
-def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any, terms: Any = None,
-              column_rtol: Fraction | None = None, gram_rtol: Fraction | None = None,
+def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], config: SearchConfig,
               deadline: float = math.inf) -> NearGram | None:
     """Cleaned Gram entries of *columns* (index -> 3 exact entries), or None when they are not
     polynomials over their sines, cosines, square roots of integers and symbols (nested radicals,
-    negative powers: the exact path then), when *terms* (``(expr, cap) -> upper bound of its
-    expanded terms``) puts them past :data:`MAX_RING_TERMS`, or past *deadline*
-    (``time.perf_counter``).  The tolerances default to :data:`COLUMN_RTOL` and :data:`GRAM_RTOL`."""
-    column_rtol = COLUMN_RTOL if column_rtol is None else column_rtol
-    gram_rtol = GRAM_RTOL if gram_rtol is None else gram_rtol
+    negative powers: the exact path then), when the estimate of their expanded terms
+    (:func:`~kinsens.analysis.worstcase.trig.expanded_terms`) exceeds
+    :attr:`~SearchConfig.max_ring_terms`, or past *deadline* (``time.perf_counter``).  The
+    tolerances are :attr:`~SearchConfig.near_column_rtol` and :attr:`~SearchConfig.near_gram_rtol`."""
+    column_rtol, gram_rtol = config.near_column_rtol, config.near_gram_rtol
     idx = sorted(columns)
     flat = [e for i in idx for e in columns[i]]
-    if terms is not None:
-        total = 0
-        for e in flat:
-            total += terms(e, MAX_RING_TERMS)
-            if total > MAX_RING_TERMS:
-                return None
+    total = 0
+    for e in flat:
+        total += expanded_terms(e, config.max_ring_terms)
+        if total > config.max_ring_terms:
+            return None
     try:
-        rg = make_ring(flat, expandable)
+        rg = make_ring(flat, config)
         polys = to_ring(rg, flat)
     except (NotRing, sympy.PolynomialError):
         return None
@@ -404,7 +409,7 @@ def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any, term
         col = polys[3 * n : 3 * n + 3]
         budget = column_rtol * largest(rg, col)
         parts = [split_small(rg, p, budget) for p in col]
-        rounded = [round_long(rg, p) for p, _ in parts]
+        rounded = [round_long(rg, p, config) for p, _ in parts]
         kept[i] = [p for p, _ in rounded]
         errs[i] = tuple(float_up(s + r) for (_, s), (_, r) in zip(parts, rounded))  # type: ignore[assignment]
     gram: dict[tuple[int, int], sympy.Expr | None] = {}
@@ -413,7 +418,7 @@ def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any, term
         for j in idx[a:]:
             if time.perf_counter() > deadline:
                 return None
-            if sum(len(kept[i][k]) * len(kept[j][k]) for k in range(3)) > MAX_RING_PRODUCTS:
+            if sum(len(kept[i][k]) * len(kept[j][k]) for k in range(3)) > config.max_ring_products:
                 gram[(i, j)] = None
                 continue
             g = kept[i][0] * kept[j][0] + kept[i][1] * kept[j][1] + kept[i][2] * kept[j][2]
@@ -433,9 +438,11 @@ def near_gram(columns: Mapping[int, Sequence[sympy.Expr]], expandable: Any, term
     return NearGram(gram, cols, errs, dropped, scale, rg, red, terms)
 
 
-def merge_residual(ng: NearGram, u: sympy.Symbol, v: sympy.Symbol, sign: int) -> dict[tuple[int, int], float] | None:
+def merge_residual(ng: NearGram, u: sympy.Symbol, v: sympy.Symbol, sign: int,
+                   config: SearchConfig) -> dict[tuple[int, int], float] | None:
     """Per entry, a bound of ``f(u, v) - f(u + sign v, 0)`` (the absolute coefficient sum of its exact
-    reduced form) when every one is trig-only and at most :data:`MERGE_RTOL` of the entry's scale; else None.
+    reduced form) when every one is trig-only and at most :attr:`~SearchConfig.near_merge_rtol` of
+    the entry's scale; else None.
 
     ``u`` and ``v`` must be angles of the ring by themselves (joint variables in sines and cosines).
     """
@@ -460,7 +467,62 @@ def merge_residual(ng: NearGram, u: sympy.Symbol, v: sympy.Symbol, sign: int) ->
         if any(not rg.trig_only(m) for m in res.keys()):
             return None
         s = abs_sum(rg, res)
-        if s > MERGE_RTOL * Fraction(ng.scale.get(key, 0.0)):
+        if s > config.near_merge_rtol * Fraction(ng.scale.get(key, 0.0)):
             return None
         out[key] = float_up(s)
     return out
+
+
+@dataclass(frozen=True)
+class NearSlack:
+    """What the near identities split off a symbolic Gram preparation, and the numbers that bound it.
+
+    Attributes
+    ----------
+    program : IntervalProgram
+        The kept columns' entries ``a_i`` (3 per active column, column by
+        column) in the variables :attr:`variables`.
+    variables : tuple of str
+        The program's inputs (variables of the chain, sorted by name).
+    column_errors : tuple of (float, float, float)
+        Per active column, per entry, a bound of its split-off part ``|r_i[k]| <= e_ik``
+        (units of the columns).
+    pair_constants : tuple of float
+        Per Gram pair, the slack that does not depend on the travels: twice the
+        bound of the Gram entry's dropped monomials plus the merge residuals
+        (units of the Gram entries).
+    """
+
+    program: IntervalProgram = field(compare=False, repr=False)
+    variables: tuple[str, ...]
+    column_errors: tuple[tuple[float, float, float], ...]
+    pair_constants: tuple[float, ...]
+
+    def pair_slack(self, pairs: Sequence[tuple[int, int]], chain: Chain, box: np.ndarray) -> np.ndarray:
+        """Per pair ``(a, b)`` of *pairs*, a proven bound of ``|M_ab - f_ab|`` over the travels *box*
+        (n, 2), SI: the exact Gram entry against the searched one.
+
+        ``M_ab = a_a.a_b + a_a.r_b + r_a.a_b + r_a.r_b`` with ``|r_a[k]| <= e_ak`` and
+        ``|a_a[k]| <= A_ak`` (the kept entries enclosed over the box), so the column part is at
+        most ``sum_k A_ak e_bk + e_ak A_bk + e_ak e_bk``; the Gram entries' dropped monomials and
+        the merge residuals are bounded by numbers (:attr:`pair_constants`).
+
+        Returns
+        -------
+        ndarray, shape (len(pairs),)
+        """
+        m = len(self.column_errors)
+        X = [Interval(np.array([box[chain.variables.index(v), 0]]), np.array([box[chain.variables.index(v), 1]]))
+             for v in self.variables]
+        with np.errstate(all="ignore"):
+            out = self.program(*X, shape=(1,))
+        A = np.array([max(abs(float(o.lo[0])), abs(float(o.hi[0]))) for o in out]).reshape(m, 3)
+        A = np.where(np.isnan(A), np.inf, A)
+        e = np.array(self.column_errors, dtype=float).reshape(m, 3)
+        res = np.empty(len(pairs))
+        for p, (a, b) in enumerate(pairs):
+            col = float((A[a] * e[b] + e[a] * A[b] + e[a] * e[b]).sum())
+            # (nine products and sums of non-negative doubles, and one more sum: within 12 ulps)
+            res[p] = (float(np.nextafter((col + self.pair_constants[p]) * (1 + 16 * 2.0**-53), np.inf))
+                      if col or self.pair_constants[p] else 0.0)
+        return res

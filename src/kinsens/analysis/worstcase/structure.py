@@ -1,0 +1,424 @@
+"""Structure proofs on the columns and their Gram matrix: what the search may leave out.
+
+Each result here shrinks the search without changing the maximum, and each is
+proven symbolically (a size cap proves nothing, so it only loses a reduction):
+
+* rigid motions (:func:`rigid_stages`): the stages at or below the lowest
+  active column move every frame it uses rigidly, so the Gram matrix does not
+  depend on their variables;
+* symmetries (:func:`gram_symmetry`, :func:`reduce_range`): ``sigma(v + pi) = sigma(v)``
+  and ``sigma(-v) = sigma(v)`` shrink a variable's range to a period or a half;
+* sums and differences (:func:`sum_sign`, :func:`merge_sums`): variables the
+  Gram matrix holds only as ``u + v`` or ``u - v`` (parallel or antiparallel
+  axes) are searched as one;
+* convexity (:func:`convex_flags`): an index convex in a variable has its
+  maximum at the ends of the variable's travel.
+
+The canonical Gram entries of a kinematic form, parameters symbolic, are
+formed once and cached with these proofs on them (:func:`structure_gram`,
+:class:`StructureGram`): a parameter sweep canonicalizes once.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import sympy
+
+from kinsens.analysis.worstcase import near
+from kinsens.analysis.worstcase.config import SearchConfig
+from kinsens.analysis.worstcase.derivatives import trig_diff
+from kinsens.analysis.worstcase.exact import fixed_value, rationalized
+from kinsens.analysis.worstcase.trig import TooLarge, canonical, canonical_or_none, is_zero, surely_nonzero
+from kinsens.model.chain import Chain
+from kinsens.model.symbolic import OutOfTime
+
+__all__ = [
+    "StructureGram",
+    "Merged",
+    "affine_in",
+    "clear_structure_cache",
+    "convex_flags",
+    "going",
+    "gram_cap",
+    "gram_symmetry",
+    "merge_sums",
+    "reduce_range",
+    "rigid_stages",
+    "structure_gram",
+    "structure_hash",
+    "sum_sign",
+]
+
+#: Per variable u standing for a sum: the variables it stands for with their signs, ``u + sum s_w w``.
+Merged = dict[str, list[tuple[str, int]]]
+
+
+def going(stop: float) -> bool:
+    """True, or :class:`~kinsens.model.symbolic.OutOfTime` past *stop* (``time.perf_counter``)."""
+    if time.perf_counter() > stop:
+        raise OutOfTime
+    return True
+
+
+def structure_hash(chain: Chain) -> Any:
+    """Key of the kinematic form (:meth:`Chain.structure_key`), with the error columns' layout."""
+    return (chain.structure_key(), tuple(st.error_slots for st in chain.stages))
+
+
+def gram_cap(exprs: Iterable[sympy.Expr], config: SearchConfig) -> int:
+    """The size cap (operations) of the symbolic Gram matrix for columns *exprs*:
+    :attr:`~SearchConfig.symbolic_gram_max_ops`, or :attr:`~SearchConfig.symbolic_gram_max_ops_generic`
+    when they hold radicals other than square roots of integers."""
+    for e in exprs:
+        for a in e.atoms(sympy.Pow):
+            if not a.free_symbols and not (a.base.is_Integer and a.exp == sympy.S.Half):
+                return config.symbolic_gram_max_ops_generic
+    return config.symbolic_gram_max_ops
+
+
+# ---------------------------------------------------------------------------
+# rigid motions and convexity
+
+
+def rigid_stages(chain: Chain, low: int) -> list[int]:
+    """The stages at or below *low* whose variable the columns of stage *low* and above do not depend on.
+
+    A stage below *low* moves every frame those columns use rigidly, whatever
+    its entries.  Stage *low* itself does too, unless its own column scales with
+    its variable: a rate ``d motion/dq`` that holds the variable
+    (``motion = sqrt(d_x)``) makes the column's length depend on it.
+    """
+    out = list(range(low))
+    st = chain.stages[low]
+    if st.symbol not in st.rate.free_symbols:
+        out.append(low)
+    return out
+
+
+def affine_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
+    """Whether every entry is affine in *x*: its second derivative is identically zero.
+
+    Proven structurally (``diff`` returns 0 only when it is); an entry whose
+    second derivative does not come out as 0 counts as not affine (a missed
+    reduction, never a wrong one), and so, without differentiating, does an
+    entry holding *x* inside a sine or cosine (a revolute stage's variable:
+    differentiating a 12-stage chain's columns twice took seconds).
+    """
+    for e in entries:
+        if x not in e.free_symbols:
+            continue
+        if any(x in f.free_symbols for f in e.atoms(sympy.sin, sympy.cos)) or sympy.diff(e, x, 2) != 0:
+            return False
+    return True
+
+
+def convex_flags(entries: Sequence[sympy.Expr], searched: Sequence[str], syms: Mapping[str, sympy.Symbol],
+                 config: SearchConfig, merged: Mapping[str, Any] | None = None,
+                 stop: float = math.inf) -> tuple[bool, ...]:
+    """Per searched variable, whether the index is convex in it.
+
+    With every active column affine in a variable ``x`` (others fixed), each
+    ``||sum_k s_k h_k c_k(q)||`` is the norm of an affine function of ``x``,
+    convex, and so is their maximum over the sign vectors ``s``: the index's
+    maximum over an interval of ``x`` lies at one of its ends.  Linear stages
+    give such variables (positions are affine in them, orientations do not
+    depend on them).  A variable standing for a sum or difference is never
+    flagged; entries past :attr:`~SearchConfig.max_affine_ops` are not tested.
+    """
+    if sum(sympy.count_ops(e) for e in entries if going(stop)) > config.max_affine_ops:
+        return tuple(False for _ in searched)
+    merged = merged or {}
+    return tuple(going(stop) and v not in merged and affine_in(entries, syms[v]) for v in searched)
+
+
+# ---------------------------------------------------------------------------
+# symmetries
+
+
+def gram_symmetry(gram: list[sympy.Expr], pairs: tuple[tuple[int, int], ...], m: int, v: sympy.Symbol,
+                  image: sympy.Expr, config: SearchConfig) -> bool:
+    """Whether ``M(v -> image) = D M D`` for a diagonal sign matrix D, proven symbolically.
+
+    Then ``sigma`` takes the same value at ``v`` and at ``image``: flipping the sign of
+    a column does not change the maximum over the sign vectors.  The signs of the
+    non-zero off-diagonal entries must be consistent with some D (a two-colouring
+    of the columns); the diagonal must be unchanged.
+    """
+    parity: dict[tuple[int, int], int] = {}
+    for (i, j), g in zip(pairs, gram):
+        if g == 0:
+            continue
+        moved = g.xreplace({v: image})
+        if not surely_nonzero(moved - g) and canonical_or_none(moved - g, config) == 0:
+            parity[(i, j)] = 1
+        elif i != j and not surely_nonzero(moved + g) and canonical_or_none(moved + g, config) == 0:
+            parity[(i, j)] = -1
+        else:
+            return False
+    signs: dict[int, int] = {}
+    neighbours: dict[int, list[tuple[int, int]]] = {i: [] for i in range(m)}
+    for (i, j), p in parity.items():
+        if i != j:
+            neighbours[i].append((j, p))
+            neighbours[j].append((i, p))
+    for start in range(m):
+        if start in signs:
+            continue
+        signs[start] = 1
+        stack = [start]
+        while stack:
+            i = stack.pop()
+            for j, p in neighbours[i]:
+                want = signs[i] * p
+                if j not in signs:
+                    signs[j] = want
+                    stack.append(j)
+                elif signs[j] != want:
+                    return False
+    return True
+
+
+def reduce_range(lo: float, hi: float, shift_pi: bool, even: bool) -> tuple[float, float]:
+    """A sub-range of ``[lo, hi]`` (rad) over which sigma takes every value it takes on ``[lo, hi]``.
+
+    With ``sigma(v + pi) = sigma(v)`` every real v has an equivalent in any range
+    of length pi; with ``sigma(-v) = sigma(v)`` too, in ``[0, pi/2]``; with
+    evenness alone, ``v`` and ``-v`` are equivalent.  A reduced range is used
+    only when it lies inside the travel, so the returned maximizer is in range.
+    """
+    half = 0.5 * math.pi
+    if shift_pi and even and lo <= 0.0 and hi >= half:
+        return 0.0, half
+    if shift_pi and hi - lo >= math.pi:
+        return lo, lo + math.pi
+    if even and lo <= 0.0 <= hi:
+        return (0.0, hi) if hi >= -lo else (lo, 0.0)
+    return lo, hi
+
+
+# ---------------------------------------------------------------------------
+# sums and differences
+
+
+def sum_sign(entries: list[sympy.Expr], u: sympy.Symbol, v: sympy.Symbol, config: SearchConfig) -> int:
+    """+1 if every entry depends on *u* and *v* only through ``u + v`` (equal partial derivatives),
+    -1 if only through ``u - v`` (opposite ones), else 0; proven by canonical forms (a size cap
+    proves nothing)."""
+    for sign in (1, -1):
+        for g in entries:
+            d = trig_diff(g, u) - sign * trig_diff(g, v)
+            if d == 0:
+                continue
+            if surely_nonzero(d):
+                break
+            c = canonical_or_none(d, config)
+            if c is None or c != 0:
+                break
+        else:
+            return sign
+    return 0
+
+
+def merge_sums(gram: list[sympy.Expr], searched: tuple[str, ...], syms: Mapping[str, sympy.Symbol], chain: Chain,
+               holds: Callable[[str, str], int]) -> tuple[list[sympy.Expr], tuple[str, ...], Merged]:
+    """Merge revolute variables the Gram entries hold only through their sum or difference
+    (``holds(u, v)`` proves it: +1, -1 or 0); *u* then stands for ``u + sign v`` and *v* is set to 0."""
+    merged: Merged = {}
+    rev = [v for v in searched if chain.stages[chain.variables.index(v)].joint == "revolute"]
+    gone: set[str] = set()
+    for a, u in enumerate(rev):
+        if u in gone:
+            continue
+        for v in rev[a + 1 :]:
+            if v in gone:
+                continue
+            sign = holds(u, v)
+            if sign:
+                gram = [g.xreplace({syms[v]: sympy.Integer(0)}) for g in gram]
+                merged.setdefault(u, []).append((v, sign))
+                gone.add(v)
+    return gram, tuple(v for v in searched if v not in gone), merged
+
+
+# ---------------------------------------------------------------------------
+# the canonical Gram entries of a kinematic form
+
+
+class StructureGram:
+    """The canonical Gram entries of a kinematic form's columns, parameters symbolic, and the
+    proofs made on them (memoized: a parameter sweep proves each once).
+
+    Symmetries and sums proven for the symbolic parameters hold for every value
+    and for every subset of the columns (a principal submatrix of ``D M D``).
+
+    Parameters
+    ----------
+    chain : Chain
+        A chain of the kinematic form (its stages' kinds and variables are read).
+    columns : tuple of int
+        The candidate columns non-zero for symbolic parameters, in order.
+    gram : dict
+        ``(i, j)`` (global column indices, ``i <= j``) -> the canonical entry, or
+        None where a size cap was hit.
+    near_gram : NearGram or None
+        The near identities' cleaned entries (decimal constants), else None.
+    config : SearchConfig
+        The caps of the proofs.
+
+    Attributes
+    ----------
+    gram : dict
+        As given.
+    near : NearGram or None
+        As given.
+    residuals : dict
+        ``(u, v)`` -> per global column pair, the bound of the merge's residual
+        (near identities' path; filled as merges are proven).
+    """
+
+    def __init__(self, chain: Chain, columns: tuple[int, ...], gram: dict[tuple[int, int], sympy.Expr | None],
+                 near_gram: near.NearGram | None, config: SearchConfig):
+        self.gram = gram
+        self.near = near_gram
+        self.residuals: dict[tuple[str, str], dict[tuple[int, int], float]] = {}
+        self._chain = chain
+        self._config = config
+        self._m = len(columns)
+        self._pairs = tuple((a, b) for a in range(self._m) for b in range(a, self._m))
+        self._entries = [gram[(columns[a], columns[b])] for a, b in self._pairs]
+        self._syms = {s.variable: s.symbol for s in chain.stages}
+        self._symmetries: dict[str, tuple[bool, bool]] = {}
+        self._sums: dict[tuple[str, str], int] = {}
+
+    def symmetry(self, v: str) -> tuple[bool, bool]:
+        """``(sigma(v + pi) == sigma(v), sigma(-v) == sigma(v))`` for variable *v*, proven on the
+        entries (:func:`gram_symmetry`; False where an entry hit a size cap)."""
+        if v not in self._symmetries:
+            entries = self._entries
+            if any(e is None for e in entries):
+                self._symmetries[v] = (False, False)
+            else:
+                x = self._syms[v]
+                ents = [e for e in entries if e is not None]
+                self._symmetries[v] = (gram_symmetry(ents, self._pairs, self._m, x, x + sympy.pi, self._config),
+                                       gram_symmetry(ents, self._pairs, self._m, x, -x, self._config))
+        return self._symmetries[v]
+
+    def merge(self, vgram: list[sympy.Expr], searched: tuple[str, ...],
+              deadline: float) -> tuple[list[sympy.Expr], tuple[str, ...], Merged]:
+        """*vgram* (the entries for some parameter values) and *searched* with the variables the
+        entries hold only as a sum or a difference merged (:func:`merge_sums`); proofs not made
+        yet are skipped past *deadline* (``time.perf_counter``)."""
+        # which pairs the structure's Gram entries hold only as a sum is proven once (parameters
+        # symbolic: it then holds for every value and every subset of the columns)
+        entries = self._entries
+        ents = [e for e in entries if e is not None]
+        if len(ents) < len(entries):
+            return vgram, searched, {}
+        sums, syms, ng = self._sums, self._syms, self.near
+
+        def holds(u: str, v: str) -> int:
+            if (u, v) not in sums:
+                if time.perf_counter() > deadline:
+                    return 0
+                if ng is None:
+                    sums[(u, v)] = sum_sign(ents, syms[u], syms[v], self._config)
+                else:
+                    # nearly a sum or a difference: merged with the residual's bound (exact ones: 0)
+                    sums[(u, v)] = 0
+                    for sign in (1, -1):
+                        res = near.merge_residual(ng, syms[u], syms[v], sign, self._config)
+                        if res is not None:
+                            sums[(u, v)] = sign
+                            self.residuals[(u, v)] = res
+                            break
+            return sums[(u, v)]
+
+        return merge_sums(vgram, searched, syms, self._chain, holds)
+
+
+_GRAM_CACHE: dict[Any, StructureGram | None] = {}
+
+
+def clear_structure_cache() -> None:
+    """Forget every kinematic form's canonical Gram entries (:func:`structure_gram`)."""
+    _GRAM_CACHE.clear()
+
+
+def structure_gram(
+    chain: Chain, which: str, moving: tuple[bool, ...], block: Any, deadline: float, config: SearchConfig,
+    column_stages: tuple[int, ...] = (), tag: Any = None,
+) -> StructureGram | None:
+    """Canonical Gram entries of the columns non-zero for symbolic parameters, by global column pair,
+    with their proofs; None when a size cap is hit (cached) or past *deadline* (not cached).
+
+    Parameters
+    ----------
+    chain : Chain
+    which : {"r", "p"}
+    moving : tuple of bool
+        Per candidate column, whether it has a positive half-width.
+    block : sympy.Matrix, shape (3, candidates)
+        The candidate columns, parameters symbolic.
+    deadline : float
+        ``time.perf_counter()`` past which the symbolic work is given up.
+    config : SearchConfig
+        Caps and tolerances (the cache keys on :meth:`~SearchConfig.structure_key`).
+    column_stages : tuple of int
+        Per candidate column, its stage (empty: column i is stage i's).
+    tag : hashable
+        Distinguishes column sets of the same chain (the error budget's).
+
+    Returns
+    -------
+    StructureGram or None
+        Cached by kinematic form: a parameter sweep canonicalizes once.
+    """
+    key = (structure_hash(chain), which, moving, tag, config.structure_key())
+    if key in _GRAM_CACHE:
+        return _GRAM_CACHE[key]
+    ncols = block.shape[1]
+    raw = [[rationalized(block[r, i], {}) for r in range(3)] for i in range(ncols)]
+    scols = tuple(i for i in range(ncols) if moving[i] and not all(is_zero(e) for e in raw[i]))
+    low = min(column_stages[i] if column_stages else i for i in scols)
+    dropped = {chain.stages[i].symbol: fixed_value(*chain.stages[i].range) for i in rigid_stages(chain, low)}
+    columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}
+    flat = [e for c in columns.values() for e in c]
+    # constants held as 40-digit decimals (URDF angles, oblique rotations): the near identities'
+    # path, where residues of 1e-40 (orthogonality) or of the file's digits (nearly parallel axes)
+    # are split off with their bounds (:mod:`.near`); exact constants keep the path below
+    ng = None
+    if len(scols) <= config.max_enumerated and near.has_long_rationals(flat, config):
+        ng = near.near_gram({i: tuple(columns[i]) for i in scols}, config, deadline=deadline)
+        if ng is None and time.perf_counter() > deadline:
+            return None  # (not cached: a later call with more time gets the whole preparation)
+        if ng is not None and not ng.changed:
+            ng = None
+    if ng is not None:
+        if ng.column_terms > gram_cap(flat, config):
+            _GRAM_CACHE[key] = None  # (the cap in monomials of the kept columns)
+            return None
+        gram: dict[tuple[int, int], sympy.Expr | None] = dict(ng.gram)
+    else:
+        if (len(scols) > config.max_enumerated
+                or sum(sympy.count_ops(e) for e in flat) > gram_cap(flat, config)):
+            _GRAM_CACHE[key] = None  # a size cap: the numeric path, every time
+            return None
+        gram = {}
+        for a in range(len(scols)):
+            for b in range(a, len(scols)):
+                if time.perf_counter() > deadline:
+                    return None
+                i, j = scols[a], scols[b]
+                g = (columns[i].T * columns[j])[0, 0]
+                try:
+                    gram[(i, j)] = None if sympy.count_ops(g) > config.simplify_max_ops else canonical(g, config)
+                except TooLarge:
+                    gram[(i, j)] = None
+    out = StructureGram(chain, scols, gram, ng, config)
+    _GRAM_CACHE[key] = out
+    return out
