@@ -12,10 +12,11 @@ Layers, bottom to top (each module imports only those above it in this list):
 * :mod:`~kinsens.analysis.worstcase.prep`         the preparation types, one per path
 * :mod:`~kinsens.analysis.worstcase.reach`        link-length reach of the columns, a column's own preparation
 * :mod:`~kinsens.analysis.worstcase.gram`         the symbolic preparation of one index (cached)
-* :mod:`~kinsens.analysis.worstcase.bounders`     the interval bounders of an index over boxes
+* :mod:`~kinsens.analysis.worstcase.bounders`     the :class:`Bounder` protocol, the bounders and their picker
 * :mod:`~kinsens.analysis.worstcase.search`       the branch and bound, its ceilings and :func:`worst_case`
 """
 
+from kinsens.analysis.worstcase.bounders import Bounder
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, clear_caches
 from kinsens.analysis.worstcase.search import (
@@ -43,5 +44,6 @@ __all__ = [
     "DEFAULT_TIME_LIMIT",
     "SearchConfig",
     "DEFAULT_CONFIG",
+    "Bounder",
     "clear_caches",
 ]

@@ -1,11 +1,11 @@
 """Interval bounders of the worst-case search: bounds of an index over batches of boxes.
 
-Each bounder takes a preparation (:mod:`~kinsens.analysis.worstcase.prep`) and
-the half-widths of the active columns and offers ``point_lower(C)`` (rigorous
-enclosures of the objective at points), ``point_value(C)`` (float values for
-comparisons) and ``boxes(lo, hi, masks, thresh)`` (upper bounds over boxes,
-lower bounds at their centres, and per-variable scores for branching), with
-the work units each costs:
+Every bounder follows the :class:`Bounder` protocol: ``point_lower(C)``
+(rigorous enclosures of the objective at points), ``point_value(C)`` (float
+values for comparisons) and ``boxes(lo, hi, masks, thresh)`` (upper bounds
+over boxes, lower bounds at their centres, and per-variable scores for
+branching), with the work units each costs.  :func:`make_bounder` picks the one
+for a preparation:
 
 * :class:`GramBounder`: ``F_s = ||G s||^2`` from the symbolic Gram entries,
   every sign vector enumerated, refined by the polygon bound
@@ -21,22 +21,129 @@ Everything is evaluated in outward-rounded interval arithmetic
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.analysis.worstcase.polygon import PolygonBound
-from kinsens.analysis.worstcase.prep import FirstOrderPrep, NumericGramPrep, SymbolicGramPrep
+from kinsens.analysis.worstcase.prep import FirstOrderPrep, NumericGramPrep, Prep, SymbolicGramPrep
 from kinsens.core.interval import Interval, IntervalProgram
 from kinsens.core.interval import round_down as _down
 from kinsens.core.interval import round_up as _up
+from kinsens.model.chain import Chain
 
-__all__ = ["GramBounder", "NumericGramBounder", "FirstOrderBounder"]
+__all__ = ["PointObjective", "Bounder", "GramBounder", "NumericGramBounder", "FirstOrderBounder", "make_bounder"]
 
 _U = 2.0**-53
 
 
+class PointObjective(Protocol):
+    """An objective evaluated at points of the searched variables (the lower-bound searches' view).
+
+    Attributes
+    ----------
+    ns : int
+        Sign vectors enumerated per evaluation (1 when none are).
+    box_unit : int
+        Work units of one box evaluation.
+    point_unit : int
+        Work units of one rigorous point evaluation (a box's centre, a seed).
+    value_unit : int
+        Work units of one float value at a point (:meth:`point_value`).
+    """
+
+    ns: int
+    box_unit: int
+    point_unit: int
+    value_unit: int
+
+    def point_lower(self, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rigorous lower and upper ends of the objective at points C (N, k) -> (N,), (N,)."""
+        ...
+
+    def point_value(self, C: np.ndarray) -> np.ndarray:
+        """Values of the objective at points C (N, k) -> (N,), for comparisons only (no enclosure)."""
+        ...
+
+
+class Bounder(PointObjective, Protocol):
+    """Bounds of an index's objective over batches of boxes: what the branch and bound reads.
+
+    The objective is ``max_s F_s`` (``F_s = ||G s||^2``, :attr:`squared`) or
+    sigma itself; boxes are ``[lo, hi]`` (N, k) in the searched variables, SI.
+
+    Attributes
+    ----------
+    k : int
+        Searched variables.
+    squared : bool
+        The objective is sigma squared (the Gram bounders) rather than sigma.
+    extra_work : int
+        Work units spent beyond the per-evaluation units since the search last
+        read it (the polygon and second-order bounds); the search resets it.
+    pair_cost : int
+        Work units of the polygon bound per (box, sign vector) pair (0 without one).
+    last_mono : ndarray or None
+        After :meth:`boxes`: per box, sign vector and variable, +1 (-1) where
+        ``F_s`` is proven strictly increasing (decreasing) over the box, else 0;
+        None where the bounder makes no such test.
+    """
+
+    k: int
+    squared: bool
+    extra_work: int
+    pair_cost: int
+    last_mono: np.ndarray | None
+
+    def boxes(self, lo: np.ndarray, hi: np.ndarray, masks: np.ndarray | None = None,
+              thresh: float = -np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds over boxes ``[lo, hi]`` (N, k): upper bounds (N, nS), rigorous lower bounds at the
+        centres (N,), the centres (N, k) and per-variable scores (N, nS, k).  Refinements are
+        formed only for the sign vectors flagged in *masks* (N, nS) whose bound exceeds *thresh*."""
+        ...
+
+
+def make_bounder(prep: Prep, rho: np.ndarray, chain: Chain, box: np.ndarray,
+                 config: SearchConfig = DEFAULT_CONFIG) -> Bounder:
+    """The bounder of a preparation's path, over the travels *box* (n, 2), SI.
+
+    Parameters
+    ----------
+    prep : Prep
+        A preparation with something to bound (not a :class:`~kinsens.analysis.worstcase.prep.ZeroPrep`).
+    rho : ndarray, shape (m,)
+        Half-widths of the active columns, SI.
+    chain : Chain
+        The chain (its variables index *box*).
+    box : ndarray, shape (n, 2)
+        The travels: the near identities' slack is bounded over them.
+    config : SearchConfig
+        The polygon bound's arcs and work accounting.
+
+    Returns
+    -------
+    Bounder
+        :class:`GramBounder` for a symbolic Gram matrix (with the near identities'
+        slack, if any), :class:`NumericGramBounder` for a numeric one,
+        :class:`FirstOrderBounder` for many columns.
+    """
+    if isinstance(prep, SymbolicGramPrep):
+        bounder = GramBounder(prep, rho, config)
+        # near identities: the exact Gram entries differ from the searched ones by a proven slack
+        pair_slack = prep.near_slack(chain, box)
+        if pair_slack is not None:
+            bounder.set_slack(pair_slack)
+        return bounder
+    if isinstance(prep, NumericGramPrep):
+        return NumericGramBounder(prep, rho, config)
+    if isinstance(prep, FirstOrderPrep):
+        return FirstOrderBounder(prep, rho, config)
+    raise TypeError(f"nothing to bound for a {type(prep).__name__}")
+
+
 class GramBounder:
-    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated).
+    """Bounds of ``F_s = ||G s||^2`` over batches of boxes (sign vectors enumerated); a :class:`Bounder`.
 
     Parameters
     ----------
@@ -315,7 +422,7 @@ def _ops(program: IntervalProgram | None) -> int:
 
 
 class NumericGramBounder(GramBounder):
-    """As :class:`GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns."""
+    """As :class:`GramBounder`, with ``M = G^T G`` and ``dM/dq`` formed from interval columns; a :class:`Bounder`."""
 
     def __init__(self, prep: NumericGramPrep, rho: np.ndarray, config: SearchConfig = DEFAULT_CONFIG):
         super().__init__(prep, rho, config)
@@ -364,7 +471,7 @@ class NumericGramBounder(GramBounder):
 
 
 class FirstOrderBounder:
-    """First-order bounds of sigma (not squared) for many active columns.
+    """First-order bounds of sigma (not squared) for many active columns; a :class:`Bounder`.
 
     Parameters
     ----------
@@ -372,7 +479,7 @@ class FirstOrderBounder:
     rho : ndarray, shape (m,)
         Half-widths of the active columns, SI.
     config : SearchConfig
-        Unused (the first-order bounds have no knobs); for a uniform constructor.
+        Unused (the first-order bounds have no knobs); for the picker's uniform call.
     """
 
     squared = False

@@ -99,7 +99,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from kinsens.analysis.worstcase.bounders import FirstOrderBounder, GramBounder, NumericGramBounder
+from kinsens.analysis.worstcase.bounders import Bounder, PointObjective, make_bounder
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.analysis.worstcase.gram import MAX_ENUMERATED, prepare_index
 from kinsens.analysis.worstcase.prep import FirstOrderPrep, NumericGramPrep, Prep, SymbolicGramPrep, ZeroPrep
@@ -301,7 +301,7 @@ class Counter:
 
     Parameters
     ----------
-    objective : bounder or KernelPoints
+    objective : PointObjective
         Its work units per box, point and float value are counted.
     budget : float
         Work units the search may spend.
@@ -309,7 +309,7 @@ class Counter:
         ``time.perf_counter()`` of the wall-clock safety cap.
     """
 
-    def __init__(self, objective: Any, budget: float, deadline: float):
+    def __init__(self, objective: PointObjective, budget: float, deadline: float):
         # per evaluation: the sign vectors combined plus the interval operations run (an eighth)
         # (the second-order bound's Hessians are counted where they are evaluated)
         self.unit = max(int(objective.box_unit), 1)
@@ -379,13 +379,13 @@ def seed_grid(lo: np.ndarray, hi: np.ndarray, total: int = 512) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, k)
 
 
-def _point_values(objective: Any, C: np.ndarray, counter: Counter) -> np.ndarray:
-    """Values of the objective at points C (N, k) for comparisons (its ``point_value``), counted."""
+def _point_values(objective: PointObjective, C: np.ndarray, counter: Counter) -> np.ndarray:
+    """Values of the objective at points C (N, k) for comparisons (:meth:`PointObjective.point_value`), counted."""
     counter.add_values(C.shape[0])
     return objective.point_value(C)
 
 
-def local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, counter: Counter,
+def local_search(bounder: PointObjective, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, counter: Counter,
                   iterations: int = 120, share: float = math.inf) -> tuple[np.ndarray, float]:
     """Bounded multi-start pattern search for local maxima from the rows of *x0* (deterministic).
 
@@ -433,7 +433,7 @@ def local_search(bounder: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, c
     return x[i], float(flo[i])
 
 
-def compass(bounder: Any, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarray, counter: Counter,
+def compass(bounder: PointObjective, x: np.ndarray, f: float, lo: np.ndarray, hi: np.ndarray, counter: Counter,
              rounds: int = 15, share: float = math.inf) -> tuple[np.ndarray, float]:
     """Multi-scale compass search from *x* (rigorous lower value *f*): each round tries steps of
     2**-j (j = 0..44) of the travel along every coordinate direction and its opposite in one batch,
@@ -493,7 +493,7 @@ class BBResult:
     stopped_by: str | None = None
 
 
-def incumbent(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: Counter,
+def incumbent(bounder: PointObjective, lo0: np.ndarray, hi0: np.ndarray, revolute: np.ndarray, counter: Counter,
                starts: int = 10, ends: np.ndarray | None = None,
                shares: tuple[float, float, float] = (0.1, 0.2, 0.1), max_seeds: int = 4608) -> tuple[float, np.ndarray]:
     """Best lower bound from seed points (grid, lattice of travel ends and 45-degree multiples) and
@@ -567,7 +567,7 @@ def travel_ends(lo0: np.ndarray, hi0: np.ndarray, ends: np.ndarray) -> tuple[np.
     return lo, hi
 
 
-def branch_and_bound(bounder: Any, lo0: np.ndarray, hi0: np.ndarray, counter: Counter, rtol: float,
+def branch_and_bound(bounder: Bounder, lo0: np.ndarray, hi0: np.ndarray, counter: Counter, rtol: float,
                      config: SearchConfig, revolute: np.ndarray | None = None, convex: np.ndarray | None = None,
                      ceiling: float = math.inf) -> BBResult:
     """Maximize the bounder's objective over the box ``[lo0, hi0]`` (vectorized best-first).
@@ -884,18 +884,8 @@ def maximize_prepared(
         lower = bound = 0.0
         sq = False
     else:
-        bounder: Any = (
-            GramBounder(prep, rho, config)
-            if isinstance(prep, SymbolicGramPrep)
-            else NumericGramBounder(prep, rho, config)
-            if isinstance(prep, NumericGramPrep)
-            else FirstOrderBounder(prep, rho, config)
-        )
+        bounder = make_bounder(prep, rho, chain, box, config)
         sq = bounder.squared
-        # near identities: the exact Gram entries differ from the searched ones by a proven slack
-        pair_slack = prep.near_slack(chain, box) if isinstance(prep, SymbolicGramPrep) else None
-        if pair_slack is not None:
-            bounder.set_slack(pair_slack)
         if not prep.searched:
             lo_, hi_ = bounder.point_lower(np.zeros((1, 0)))
             lower, bound, boxes, work = float(lo_[0]), float(hi_[0]), 1, bounder.ns
@@ -1008,7 +998,8 @@ def split_sum(t: float, terms: list[tuple[int, int]], box: np.ndarray) -> np.nda
 
 
 class KernelPoints:
-    """Values of an index at points from the generated kernels (composed chains: no symbolic columns).
+    """Values of an index at points from the generated kernels (composed chains: no symbolic columns);
+    a :class:`~kinsens.analysis.worstcase.bounders.PointObjective`.
 
     ``point_lower`` returns sigma computed by :func:`kinsens.analysis.sensitivity.sigma`
     with a relative margin of 1e-12 either side (its rounding); there are no box bounds.
@@ -1081,7 +1072,7 @@ class _Spent(Exception):
     """The local optimizer's share of the budget is used up."""
 
 
-def gradient_polish(bounder: Any, x0: np.ndarray, f0: float, lo: np.ndarray, hi: np.ndarray,
+def gradient_polish(bounder: PointObjective, x0: np.ndarray, f0: float, lo: np.ndarray, hi: np.ndarray,
                     counter: Counter, share: float) -> tuple[float, np.ndarray]:
     """Bounded quasi-Newton ascent (L-BFGS-B) from *x0* with central-difference gradients (deterministic).
 
@@ -1230,7 +1221,7 @@ def triangle_floor(prep: FirstOrderPrep, rho: np.ndarray, box: np.ndarray, chain
             f = math.inf
         else:
             cp = column_norm_prep(prep, chain, c, config)
-            b = NumericGramBounder(cp, np.array([rho[c]]), config)
+            b = make_bounder(cp, np.array([rho[c]]), chain, box, config)
             if not cp.searched:
                 _, hi = b.point_lower(np.zeros((1, 0)))
                 f = float(hi[0])
