@@ -349,8 +349,8 @@ def test_composed_search_values_are_kinsens_sigma_of_their_index(tmp_path, monke
     # the composed path's point values (one index, the other block's rows dropped) against
     # kinsens.sigma at the full configurations, some stages locked
     monkeypatch.setenv("KINSENS_CACHE", str(tmp_path))
+    from kinsens.analysis.worstcase.composed import KernelPoints
     from kinsens.analysis.worstcase.config import DEFAULT_CONFIG
-    from kinsens.analysis.worstcase.search import KernelPoints
 
     chain = _chain(_general(12), "general12")
     names = tuple(chain.stage_names[1::2]) + (chain.stage_names[0],)

@@ -30,9 +30,10 @@ import kinsens  # noqa: E402
 from kinsens.analysis.budget import _merge_constant_parallel, _symbolic_columns  # noqa: E402
 from kinsens.analysis.sensitivity import max_norm_signs  # noqa: E402
 from kinsens.analysis.worstcase.bounders import FirstOrderBounder  # noqa: E402
+from kinsens.analysis.worstcase.branch import end_dims, travel_ends  # noqa: E402
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG  # noqa: E402
 from kinsens.analysis.worstcase.gram import prepare_columns, prepare_index  # noqa: E402
-from kinsens.analysis.worstcase.search import end_dims, maximize_index, travel_ends  # noqa: E402
+from kinsens.analysis.worstcase.search import maximize_index  # noqa: E402
 from kinsens.codegen.kernels import error_jacobian  # noqa: E402
 from kinsens.core.interval import Interval  # noqa: E402
 from kinsens.model.chain import chain_from_rows, error_slots  # noqa: E402

@@ -27,7 +27,7 @@ from conftest import (
 )
 
 import kinsens
-from kinsens.analysis.worstcase import search
+from kinsens.analysis.worstcase import floors
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.analysis.worstcase.reach import reach_from
 from kinsens.analysis.worstcase.search import RTOL, maximize_index
@@ -68,7 +68,7 @@ def test_a_groups_columns_are_the_chains_seen_from_its_base(rows_conv, data):
     b = data.draw(st.integers(a, n - 1))
     rho = np.asarray(chain.rho(None), dtype=float)
     tool = b == n - 1
-    sub = search.sub_chain(chain, a, b, tool, rho)
+    sub = floors.sub_chain(chain, a, b, tool, rho)
     assert [s.name for s in sub.stages] == [s.name for s in chain.stages[a : b + 1]]
     assert sub.rho(None) == tuple(rho[a : b + 1])
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
@@ -130,13 +130,13 @@ def test_group_floor_of_a_short_chain_is_above_its_certified_maximum(which):
     chain = cs.puma560()
     rho = np.asarray(chain.rho(None), dtype=float)
     cols = [i for i in range(chain.n) if which == "p" or chain.stages[i].joint == "revolute"]
-    gf = search.group_floor(chain, which, rho, cols, None, 2_000_000, float("inf"), maximize_index, DEFAULT_CONFIG)
+    gf = floors.group_floor(chain, which, rho, cols, None, 2_000_000, float("inf"), maximize_index, DEFAULT_CONFIG)
     exact = maximize_index(chain, which, None, budget=4_000_000)
     assert exact.certified and gf.bound >= exact.value
     # the groups of one of the sizes tried (sizes below the column count; else one group), whose sum is smallest
     sizes = [g for g in DEFAULT_CONFIG.group_columns(which) if g < len(cols)] or [len(cols)]
     assert len(gf.groups) in {-(-len(cols) // size) for size in sizes}
-    assert gf.bound == min(search.group_partition(chain, which, rho, cols, size, None, 2_000_000 / len(sizes),
+    assert gf.bound == min(floors.group_partition(chain, which, rho, cols, size, None, 2_000_000 / len(sizes),
                                                   float("inf"), maximize_index, DEFAULT_CONFIG).bound for size in sizes)
 
 
@@ -146,9 +146,9 @@ def test_a_group_the_model_refuses_leaves_the_columns_triangle_inequality(monkey
     def refuse(*a, **k):
         raise ChainError("<12R>: stages: closed-form kinematics exceed the limit")
 
-    monkeypatch.setattr(search, "one_group", refuse)
+    monkeypatch.setattr(floors, "one_group", refuse)
     rho = np.asarray(chain.rho(None), dtype=float)
-    gf = search.group_floor(chain, "r", rho, list(range(12)), None, 100_000, float("inf"), maximize_index, DEFAULT_CONFIG)
+    gf = floors.group_floor(chain, "r", rho, list(range(12)), None, 100_000, float("inf"), maximize_index, DEFAULT_CONFIG)
     assert gf.bound == float("inf") and gf.groups == ()
     r = maximize_index(chain, "r", None, budget=300_000)
     # the bound falls back to sum rho_i (unit axes), still above every sample
@@ -165,7 +165,7 @@ def test_an_enumerated_search_that_stops_at_its_budget_gets_the_grouped_bound():
     assert r.method == "gram" and r.stopped_by == "work" and not r.certified
     assert r.bound >= r.value >= sampled * (1 - 1e-12)
     rho = np.asarray(chain.rho(None), dtype=float)
-    gf = search.group_floor(chain, "r", rho, list(range(7)), None, 0.05 * 2_000_000, float("inf"), maximize_index,
+    gf = floors.group_floor(chain, "r", rho, list(range(7)), None, 0.05 * 2_000_000, float("inf"), maximize_index,
                             DEFAULT_CONFIG)
     assert r.bound <= gf.bound
     # without groups (sizes past the column count) the same search ends with a looser bound

@@ -265,7 +265,7 @@ def test_antiparallel_axes_are_searched_as_one_difference():
 def test_monotone_boxes_are_dropped_but_a_maximum_at_a_travel_end_is_kept(monkeypatch):
     # short travels put the maxima at travel ends, where sigma is monotone: boxes inside are
     # dropped by the monotonicity test, boxes on the domain's faces must not be
-    from kinsens.analysis.worstcase import bounders
+    from kinsens.analysis.worstcase import bounders, branch
 
     chain = cs.rrpr(("pi/5", "-pi/3", "pi/8", "0"))
     ranges = {"q_r2": (0.2, 0.6), "q_r4": (-0.3, 0.1)}
@@ -299,9 +299,9 @@ def test_monotone_boxes_are_dropped_but_a_maximum_at_a_travel_end_is_kept(monkey
         c = 0.5 * (lo + hi)
         return float(b.point_lower(c[None, :])[0][0]), c
 
-    monkeypatch.setattr(search, "incumbent", centre_only)
-    monkeypatch.setattr(search, "compass", lambda b, x, f, *a, **k: (x, f))
-    monkeypatch.setattr(search, "local_search", lambda b, x, *a, **k: (np.atleast_2d(x)[0], -np.inf))
+    monkeypatch.setattr(branch, "incumbent", centre_only)
+    monkeypatch.setattr(branch, "compass", lambda b, x, f, *a, **k: (x, f))
+    monkeypatch.setattr(branch, "local_search", lambda b, x, *a, **k: (np.atleast_2d(x)[0], -np.inf))
     for which, col in (("r", 0), ("p", 1)):
         ref = float(np.max(kinsens.sigma(chain, Q)[col]))
         r = maximize_index(chain, which, None, budget=2_000_000, ranges=ranges, evaluate=False)

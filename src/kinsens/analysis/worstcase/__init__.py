@@ -13,7 +13,11 @@ Layers, bottom to top (each module imports only those above it in this list):
 * :mod:`~kinsens.analysis.worstcase.reach`        link-length reach of the columns, a column's own preparation
 * :mod:`~kinsens.analysis.worstcase.gram`         the symbolic preparation of one index (cached)
 * :mod:`~kinsens.analysis.worstcase.bounders`     the :class:`Bounder` protocol, the bounders and their picker
-* :mod:`~kinsens.analysis.worstcase.search`       the branch and bound, its ceilings and :func:`worst_case`
+* :mod:`~kinsens.analysis.worstcase.results`      :class:`IndexMax`, :class:`WorstCase`
+* :mod:`~kinsens.analysis.worstcase.branch`       the branch and bound, seeds and local searches
+* :mod:`~kinsens.analysis.worstcase.floors`       triangle-inequality ceilings (columns', groups')
+* :mod:`~kinsens.analysis.worstcase.composed`     chains without a closed form
+* :mod:`~kinsens.analysis.worstcase.search`       the entry points: :func:`worst_case`, :func:`maximize_index`
 """
 
 from kinsens.analysis.worstcase.bounders import Bounder
