@@ -144,8 +144,7 @@ def run_rtb(a: argparse.Namespace, kw: dict) -> int:
             print(f"{label:22s} refused at load: {str(exc)[:90]}")
             continue
         for which in ("r", "p"):
-            gram._PREP_CACHE.clear()
-            gram._GRAM_CACHE.clear()
+            cold_start()
             t = time.perf_counter()
             try:
                 r = maximize_index(chain, which, None, **kw)
@@ -203,7 +202,7 @@ def main() -> int:
     if a.budget is not None:
         kw["budget"] = a.budget
     if a.time_limit is not None:
-        kw["time_limit"] = a.time_limit
+        kw["time_budget"] = a.time_limit
     if a.suite == "rtb":
         return run_rtb(a, kw)
     print(f"{'chain':24s} {'scenario':10s} {'ix':2s} {'cols':>4s} {'value':>12s} {'bound':>12s} {'gap':>8s} "
