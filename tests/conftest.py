@@ -1,4 +1,5 @@
-"""Shared test helpers: an independent numeric forward kinematics, random D-H chains, the CLI.
+"""Shared test helpers: an independent numeric forward kinematics, random D-H chains, the CLI
+(in process and in a subprocess), a working folder of its own, chain files as data.
 
 Kept small on purpose; test modules import the plain functions with
 ``from conftest import ...`` (pytest puts this folder on ``sys.path``).
@@ -6,18 +7,28 @@ Kept small on purpose; test modules import the plain functions with
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import shutil
+import signal
 import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy
 from hypothesis import strategies as st
 
+import kinsens
 from kinsens.model.chain import Chain, chain_from_rows
 
 BUILTINS = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
+
+
+def _tilt_sigma_p(l2: float, rho: float) -> float:
+    """sigma_p of PPPP-Rt-Rz with only the tilt stage moving: the tool point sits l2 from the tilt axis."""
+    return l2 * rho
 
 
 # ---------------------------------------------------------------------------
@@ -243,23 +254,91 @@ def build(rows, convention="standard", name="random", **kw) -> Chain:
 
 
 # ---------------------------------------------------------------------------
-# the command line, in process
+# the command line, in process and in a subprocess
+
+
+def run(capsys, *argv):
+    """``run(capsys, *argv) -> (status, stdout, stderr)`` through :func:`kinsens.cli.main`."""
+    from kinsens.cli import main
+
+    try:
+        status = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        status = exc.code
+    out, err = capsys.readouterr()
+    return status, out, err
 
 
 @pytest.fixture
 def run_cli(capsys):
-    """``run_cli(*argv) -> (status, stdout, stderr)`` through :func:`kinsens.cli.main`."""
-    from kinsens.cli import main
+    """``run_cli(*argv) -> (status, stdout, stderr)``: :func:`run` with this test's *capsys*."""
+    return functools.partial(run, capsys)
 
-    def run(*argv: str):
-        try:
-            status = main(list(argv))
-        except SystemExit as exc:  # argparse errors
-            status = exc.code
-        out, err = capsys.readouterr()
-        return status, out, err
 
-    return run
+def _one_line(status, err, *parts):
+    assert status == 2, (status, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+
+
+SRC = str(Path(kinsens.__file__).resolve().parents[1])
+
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    cache = tmp_path / "kcache"
+    cache.mkdir(mode=0o700, exist_ok=True)
+    env = dict(os.environ)
+    env.update(
+        PYTHONPATH=os.pathsep.join([SRC, TESTS]),
+        KINSENS_CACHE=str(cache),
+        MPLBACKEND="Agg",
+        PYTHONDONTWRITEBYTECODE="1",
+    )
+    env.update(extra)
+    return env
+
+
+# ---------------------------------------------------------------------------
+# a working folder of its own, and a deadline for what could hang
+
+
+@pytest.fixture
+def sandbox(tmp_path, monkeypatch):
+    """Work in *tmp_path*/work with an empty private kernel cache."""
+    work = tmp_path / "work"
+    work.mkdir()
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    return work
+
+
+class _Deadline:
+    """``with _Deadline(s):`` raises TimeoutError in this (main) thread after *s* seconds: a hang fails."""
+
+    def __init__(self, seconds: int):
+        self.seconds = seconds
+
+    def __enter__(self):
+        def expire(signum, frame):
+            raise TimeoutError(f"still running after {self.seconds} s")
+
+        self.previous = signal.signal(signal.SIGALRM, expire)
+        signal.alarm(self.seconds)
+
+    def __exit__(self, *exc):
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, self.previous)
+        return False
 
 
 # ---------------------------------------------------------------------------
@@ -318,6 +397,18 @@ def dumps(data: dict) -> str:
         else:
             lines.append(f"{key} = {_value(v)}")
     return "\n".join(lines + sections) + "\n"
+
+
+def _chain(tmp_path: Path, name: str = "c.toml", **stage_changes) -> Path:
+    """The conftest chain with entries of stage 1 (tilt) or 0 (x) changed: key 'x.d' or 'tilt.theta'."""
+    data = copy.deepcopy(valid_chain_data())
+    for key, value in stage_changes.items():
+        stage, entry = key.split("__")
+        index = {"x": 0, "tilt": 1}[stage]
+        data["stages"][index][entry] = value
+    path = tmp_path / name
+    path.write_text(dumps(data), encoding="utf-8")
+    return path
 
 
 def _set(path, value):

@@ -8,7 +8,6 @@ so a regression fails instead of hanging the suite.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -24,29 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import dumps, valid_chain_data
+from conftest import _chain, _Deadline, _env, _one_line, dumps, valid_chain_data
 
 import kinsens
 from kinsens.core.errors import ChainError, KinsensError, UsageError
 from kinsens.core.resources import package_dir
 from kinsens.model.chain import load_chain, parse_chain
-
-SRC = str(Path(kinsens.__file__).resolve().parents[1])
-TESTS = str(Path(__file__).resolve().parent)
-
-
-def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
-    cache = tmp_path / "kcache"
-    cache.mkdir(mode=0o700, exist_ok=True)
-    env = dict(os.environ)
-    env.update(
-        PYTHONPATH=os.pathsep.join([SRC, TESTS]),
-        KINSENS_CACHE=str(cache),
-        MPLBACKEND="Agg",
-        PYTHONDONTWRITEBYTECODE="1",
-    )
-    env.update(extra)
-    return env
 
 
 def _cli(tmp_path: Path, *argv: str, timeout: float = 60, env: dict[str, str] | None = None):
@@ -62,63 +44,8 @@ def _cli(tmp_path: Path, *argv: str, timeout: float = 60, env: dict[str, str] | 
     return proc.returncode, proc.stdout, proc.stderr
 
 
-def _one_line(status, err, *parts):
-    assert status == 2, (status, err)
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("error: "), err
-    assert "Traceback" not in err
-    for part in parts:
-        assert part in lines[0], lines[0]
-    return lines[0]
-
-
-class _Deadline:
-    """``with _Deadline(s):`` raises TimeoutError in this (main) thread after *s* seconds: a hang fails."""
-
-    def __init__(self, seconds: int):
-        self.seconds = seconds
-
-    def __enter__(self):
-        def expire(signum, frame):
-            raise TimeoutError(f"still running after {self.seconds} s")
-
-        self.previous = signal.signal(signal.SIGALRM, expire)
-        signal.alarm(self.seconds)
-
-    def __exit__(self, *exc):
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, self.previous)
-        return False
-
-
-def _chain(tmp_path: Path, name: str = "c.toml", **stage_changes) -> Path:
-    """The conftest chain with entries of stage 1 (tilt) or 0 (x) changed: key 'x.d' or 'tilt.theta'."""
-    data = copy.deepcopy(valid_chain_data())
-    for key, value in stage_changes.items():
-        stage, entry = key.split("__")
-        index = {"x": 0, "tilt": 1}[stage]
-        data["stages"][index][entry] = value
-    path = tmp_path / name
-    path.write_text(dumps(data), encoding="utf-8")
-    return path
-
-
 def _files(folder: Path) -> list[str]:
     return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() or p.is_symlink())
-
-
-@pytest.fixture
-def sandbox(tmp_path, monkeypatch):
-    """Work in *tmp_path*/work with an empty private kernel cache."""
-    work = tmp_path / "work"
-    work.mkdir()
-    cache = tmp_path / "cache"
-    cache.mkdir(mode=0o700)
-    monkeypatch.chdir(work)
-    monkeypatch.setenv("KINSENS_CACHE", str(cache))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    return work
 
 
 # ---------------------------------------------------------------------------

@@ -18,26 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
-from conftest import build, dumps, valid_chain_data
+from conftest import _tilt_sigma_p, build, dumps, run, valid_chain_data
 
 import kinsens
 from kinsens.cli import build_parser, main
 from kinsens.core.errors import ChainError, UsageError
 from kinsens.model.chain import load_chain
-
-
-def run(capsys, *argv):
-    try:
-        status = main(list(argv))
-    except SystemExit as exc:
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
-
-
-def _tilt_sigma_p(l2: float, rho: float) -> float:
-    """sigma_p of PPPP-Rt-Rz with only the tilt stage moving: the tool point sits l2 from the tilt axis."""
-    return l2 * rho
 
 
 # ---------------------------------------------------------------------------
