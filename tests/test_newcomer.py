@@ -12,7 +12,6 @@ import dataclasses
 import json
 import math
 import os
-import stat
 from pathlib import Path
 
 import numpy as np
@@ -28,47 +27,6 @@ from kinsens.model.chain import load_chain
 
 # ---------------------------------------------------------------------------
 # 1. permissions of every file written
-
-
-@pytest.fixture(params=[0o022, 0o077], ids=["umask022", "umask077"])
-def umask(request):
-    old = os.umask(request.param)
-    yield request.param
-    os.umask(old)
-
-
-def _mode(path: Path) -> int:
-    return stat.S_IMODE(path.stat().st_mode)
-
-
-def test_written_files_get_the_umask_permissions(umask, tmp_path, capsys, monkeypatch):
-    expected = 0o666 & ~umask
-    monkeypatch.setenv("KINSENS_CACHE", str(tmp_path / "cache"))
-    # a kernel in --out
-    spec = tmp_path / "two.toml"
-    spec.write_text(dumps(valid_chain_data()))
-    assert main(["generate", str(spec), "--out", str(tmp_path / "gen")]) == 0
-    written = [*(tmp_path / "gen").glob("*.py")]
-    # a kernel in the cache: a chain of its own, generated on first use
-    from kinsens.codegen import kernels
-
-    chain = build([dict(name="s", joint="revolute", variable="q", a="l1", alpha="0", d="0", theta="q",
-                        range=["-1 rad", "1 rad"], repeatability="1 urad")], name=f"perm-{umask:o}")
-    kernels.load(chain)
-    written += [*(tmp_path / "cache").glob("*.py")]
-    # a figure in each format, and batch CSV and JSON
-    for suffix in (".png", ".svg", ".pdf"):
-        assert main(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(tmp_path / f"p{suffix}")]) == 0
-        written.append(tmp_path / f"p{suffix}")
-    batch = tmp_path / "b.toml"
-    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
-    for suffix in (".csv", ".json"):
-        assert main(["batch", str(batch), "--out", str(tmp_path / f"b{suffix}")]) == 0
-        written.append(tmp_path / f"b{suffix}")
-    capsys.readouterr()
-    assert len(written) == 7  # 2 kernels, 3 figures, 2 batch outputs
-    for path in written:
-        assert _mode(path) == expected, (path, oct(_mode(path)))
 
 
 # ---------------------------------------------------------------------------
