@@ -89,7 +89,7 @@ def _private_folders(tmp_path_factory):
     """Session-wide: the kernel cache and matplotlib's config folder are temporary folders.
 
     Tests never write into the user's ``~/.cache/kinsens`` (see
-    ``test_layers.py::test_suite_leaves_the_home_cache_alone``).
+    ``test_kernels.py::test_suite_leaves_the_home_cache_alone``).
     """
     base = tmp_path_factory.getbasetemp()
     os.environ["KINSENS_CACHE"] = str(base / "kinsens-cache")

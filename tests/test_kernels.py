@@ -1,13 +1,20 @@
-"""Loading kernels: committed built-ins, the user cache, staleness, sharing, chunked evaluation."""
+"""Loading kernels: committed built-ins, the user cache, staleness, sharing, chunked evaluation,
+and the cache's safety: only the bytes checked are run (no planted bytecode, one read), from a
+folder only the user can write, odd entries refused; the suite's own cache is a temporary folder.
+"""
 
 from __future__ import annotations
 
 import os
+import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import platformdirs
 import pytest
+from conftest import _chain, _Deadline, _env, _one_line, build
 
 import kinsens
 from kinsens.codegen import kernels
@@ -219,3 +226,205 @@ def test_closed_form_kernels_at_the_tangents_edges(name):
             ep, er = exact(*[mpmath.mpf(x) for x in q], *values)
             assert np.abs(p - np.array([float(x) for x in ep]).reshape(3)).max() <= 2e-16
             assert np.abs(r - np.array([[float(x) for x in row] for row in er.tolist()])).max() <= 2e-16
+
+
+# ---------------------------------------------------------------------------
+# the suite stays in temporary folders (issue 15)
+
+
+def test_suite_leaves_the_home_cache_alone(tmp_path_factory):
+    import platformdirs
+
+    from kinsens.codegen import kernels
+
+    base = tmp_path_factory.getbasetemp()
+    for var in ("KINSENS_CACHE", "MPLCONFIGDIR"):
+        assert Path(os.environ[var]).resolve().is_relative_to(base.resolve()), var
+    home = Path(platformdirs.user_cache_dir("kinsens"))
+
+    def listing():
+        return sorted((p.name, p.stat().st_mtime_ns) for p in home.iterdir()) if home.is_dir() else None
+
+    before = listing()
+    chain = build([dict(name="s", joint="prismatic", variable="q", a="l1", alpha="pi/3", d="q", theta="0",
+                        range=["0 m", "1 m"], repeatability="1 um")], name="home-cache-probe")
+    kernels.load(chain)  # a kernel nobody committed: generated into the cache
+    assert any(kernels.cache_dir().glob(f"{chain.module_name}_*.py"))
+    assert kernels.cache_dir().resolve().is_relative_to(base.resolve())
+    assert listing() == before
+
+
+# ---------------------------------------------------------------------------
+# the kernel cache runs exactly the bytes it checked, from a folder only the user can write (issue 17)
+
+
+def _cached_kernel(cache: Path) -> Path:
+    (kernel,) = [p for p in cache.iterdir() if p.suffix == ".py"]
+    return kernel
+
+
+_LOAD = "import sys; from kinsens.model.chain import load_chain; from kinsens.codegen import kernels; k = kernels.load(load_chain(sys.argv[1])); print(k.module.__file__)"
+
+
+def test_a_planted_bytecode_file_is_never_executed(tmp_path):
+
+    chain = _chain(tmp_path)
+    env = _env(tmp_path)
+    cache = Path(env["KINSENS_CACHE"])
+    subprocess.run([sys.executable, "-c", _LOAD, str(chain)], env=env, check=True, timeout=60, capture_output=True)
+    kernel = _cached_kernel(cache)
+    marker = tmp_path / "pwned"
+    # a .pyc matching the .py's mtime and size, as the import system would accept it
+    code = compile(f"open({str(marker)!r}, 'w').write('x')\nKERNEL_HASH = 'x'\n", str(kernel), "exec")
+    st = kernel.stat()
+    from importlib._bootstrap_external import _code_to_timestamp_pyc
+
+    data = _code_to_timestamp_pyc(code, int(st.st_mtime), st.st_size)
+    tag = sys.implementation.cache_tag
+    (cache / "__pycache__").mkdir()
+    for name in (f"{kernel.stem}.{tag}.pyc", f"kinsens_kernel_{kernel.stem}.{tag}.pyc"):
+        (cache / "__pycache__" / name).write_bytes(data)
+    out = subprocess.run([sys.executable, "-c", _LOAD, str(chain)], env=env, timeout=60, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(kernel)
+    assert not marker.exists()
+
+
+def test_the_body_kernel_hash_is_checked_before_anything_runs(tmp_path, monkeypatch):
+    from kinsens.codegen import kernels, render
+
+    chain = load_chain(_chain(tmp_path))
+    cache = tmp_path / "kc"
+    cache.mkdir(mode=0o700)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    marker = tmp_path / "ran"
+    text = render.render(chain)
+    lines = text.splitlines(keepends=True)
+    count = next(i for i, line in enumerate(lines) if not line.startswith("# "))
+    head, body = lines[:count], "".join(lines[count:])
+    expected = render.kernel_hash(chain)
+    # a self-consistent file (header kernel-hash as expected, body-hash of the new body)
+    # whose body is not that kernel: it must not run
+    evil = f"\nopen({str(marker)!r}, 'w').write('x')\n" + body.replace(expected, "0" * 64)
+    import hashlib
+
+    head = [
+        (f"# body-hash: {hashlib.sha256(evil.encode()).hexdigest()}\n" if line.startswith("# body-hash: ") else line)
+        for line in head
+    ]
+    forged = "".join(head) + evil
+    header = render.parse_header(forged)
+    assert header is not None and header["kernel-hash"] == expected and header["body-ok"] == "yes"
+    _, cached = kernels.candidates(chain)
+    cached.write_text(forged, encoding="utf-8")
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    committed = Path(kernels.candidates(chain)[0])
+    assert not committed.exists()
+    k = kernels.load(chain)
+    assert not marker.exists()
+    assert k.KERNEL_HASH == expected
+    assert render.parse_header(cached.read_text(encoding="utf-8"))["body-ok"] == "yes"
+    assert str(marker) not in cached.read_text(encoding="utf-8")
+
+
+def test_a_kernel_file_is_read_exactly_once(tmp_path, monkeypatch):
+    from kinsens.codegen import kernels
+
+    chain = load_chain(_chain(tmp_path))
+    cache = tmp_path / "kc"
+    cache.mkdir(mode=0o700)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    kernels.load(chain)  # generates it into the cache
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    reads: list[str] = []
+    real = kernels.read_regular
+
+    def counting(path, limit):
+        reads.append(str(path))
+        return real(path, limit)
+
+    monkeypatch.setattr(kernels, "read_regular", counting)
+    import builtins
+
+    opened: list[str] = []
+    real_open = builtins.open
+
+    def watch_open(file, *a, **k):
+        opened.append(str(file))
+        return real_open(file, *a, **k)
+
+    monkeypatch.setattr(builtins, "open", watch_open)
+    k = kernels.load(chain)
+    path = k.module.__file__
+    assert reads.count(path) == 1
+    assert path not in opened  # no second read through the import system or open()
+
+
+@pytest.fixture
+def fresh_kernels(monkeypatch):
+    """No kernel loaded yet in this process (so the cache is consulted)."""
+    from kinsens.codegen import kernels
+
+    monkeypatch.setattr(kernels, "_MODULES", {})
+    monkeypatch.setattr(kernels, "_KERNELS", {})
+    return kernels
+
+
+@pytest.mark.parametrize("mode", [0o770, 0o707, 0o777])
+def test_a_cache_folder_others_can_write_is_refused(sandbox, run_cli, fresh_kernels, monkeypatch, mode):
+    chain = _chain(sandbox)
+    cache = sandbox / "loose"
+    cache.mkdir()
+    os.chmod(cache, mode)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("sigma", str(chain))
+    _one_line(status, err, f"kernel cache {cache}", "writable by others", f"chmod go-w {cache}")
+    assert list(cache.iterdir()) == []
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to give a folder away")
+def test_a_cache_folder_of_another_user_is_refused(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    cache = sandbox / "theirs"
+    cache.mkdir(mode=0o700)
+    os.chown(cache, 12345, 12345)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("derive", str(chain))
+    assert status == 0  # derive needs no kernel
+    status, out, err = run_cli("sigma", str(chain))
+    _one_line(status, err, f"kernel cache {cache}", "owned by user id 12345")
+    assert list(cache.iterdir()) == []
+
+
+def test_a_new_cache_folder_is_private(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    cache = sandbox / "fresh" / "cache"
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    status, out, err = run_cli("sigma", str(chain))
+    assert status == 0, err
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+    assert len(list(cache.glob("*.py"))) == 1
+
+
+def test_kinsens_cache_naming_a_file_is_an_error_about_the_kernel_cache(sandbox, run_cli, fresh_kernels, monkeypatch):
+    chain = _chain(sandbox)
+    bad = sandbox / "afile"
+    bad.write_text("x")
+    monkeypatch.setenv("KINSENS_CACHE", str(bad))
+    status, out, err = run_cli("sigma", str(chain))
+    _one_line(status, err, f"kernel cache {bad} (KINSENS_CACHE)", "not a folder")
+    assert bad.read_text() == "x"
+
+
+def test_a_fifo_in_the_cache_is_refused_without_blocking(sandbox, run_cli, fresh_kernels):
+    chain_path = _chain(sandbox)
+    _, cached = fresh_kernels.candidates(load_chain(chain_path))
+    os.mkfifo(cached)
+    with _Deadline(30):  # a blocking open of the FIFO would hang: fail instead
+        status, out, err = run_cli("sigma", str(chain_path))
+    _one_line(status, err, "kernel cache", "FIFO", f"rm {cached}")
+    assert stat.S_ISFIFO(os.lstat(cached).st_mode)

@@ -11,7 +11,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -50,28 +49,6 @@ def test_generate_without_chains_uses_the_current_folder(tmp_path, monkeypatch, 
 
 # ---------------------------------------------------------------------------
 # 3. the suite stays in temporary folders
-
-
-def test_suite_leaves_the_home_cache_alone(tmp_path_factory):
-    import platformdirs
-
-    from kinsens.codegen import kernels
-
-    base = tmp_path_factory.getbasetemp()
-    for var in ("KINSENS_CACHE", "MPLCONFIGDIR"):
-        assert Path(os.environ[var]).resolve().is_relative_to(base.resolve()), var
-    home = Path(platformdirs.user_cache_dir("kinsens"))
-
-    def listing():
-        return sorted((p.name, p.stat().st_mtime_ns) for p in home.iterdir()) if home.is_dir() else None
-
-    before = listing()
-    chain = build([dict(name="s", joint="prismatic", variable="q", a="l1", alpha="pi/3", d="q", theta="0",
-                        range=["0 m", "1 m"], repeatability="1 um")], name="home-cache-probe")
-    kernels.load(chain)  # a kernel nobody committed: generated into the cache
-    assert any(kernels.cache_dir().glob(f"{chain.module_name}_*.py"))
-    assert kernels.cache_dir().resolve().is_relative_to(base.resolve())
-    assert listing() == before
 
 
 # ---------------------------------------------------------------------------
