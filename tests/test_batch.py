@@ -1,4 +1,7 @@
-"""Batch runs (issue 6): parsing and validation, sweeps, workers, dask, resume."""
+"""Batch runs (issue 6): parsing and validation, sweeps, workers, dask, resume; and what a hostile
+or unlucky run meets (issue 17): a million lazy cases, CSV cells a spreadsheet would run, progress
+files validated record by record, capped workers, two Ctrl-C, schedulers that are not one or die.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +9,21 @@ import csv
 import json
 import math
 import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import tracemalloc
 from pathlib import Path
 
 import pytest
+from conftest import _chain, _Deadline, _env, _one_line, run
 
 from kinsens import cli, load_chain
+from kinsens.cli import main
+from kinsens.core.errors import KinsensError, UsageError
 from kinsens.model.chain import builtin_path
 from kinsens.model.units import parse_quantity
 from kinsens.studies.batch import (
@@ -497,3 +510,507 @@ def test_killed_batch_with_workers_leaves_finished_cases_and_no_workers(tmp_path
             "certified": w.certified, "stopped_by": w.stopped_by,
         }  # fmt: skip
         assert float(rows[case.index]["sigma_p_um"]) == w.sigma_p * 1e6
+
+
+# ---------------------------------------------------------------------------
+# output formats, runs without scenarios (issue 15)
+
+
+def test_batch_unknown_extension_lists_the_supported_ones(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    status, _, err = run(capsys, "batch", str(batch), "--out", str(tmp_path / "x.xlsx"))
+    assert status == 2 and ".xlsx" in err and ".csv" in err and ".json" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml"]
+
+
+def test_batch_run_without_scenarios_says_all(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.repeatability]\ntilt = ["1 urad"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv")]) == 0
+    capsys.readouterr()
+    header, row = (tmp_path / "b.csv").read_text().splitlines()
+    assert header.split(",")[1] == "scenario" and row.split(",")[1] == "all"
+
+
+# ---------------------------------------------------------------------------
+# CSV cells that a spreadsheet would run are neutralised (issue 17)
+
+
+def test_csv_cells_that_a_spreadsheet_would_run_are_neutralised():
+    from kinsens.studies.batch import csv_cell
+
+    for text in ("=HYPERLINK(\"http://x\")", "+1+2", "-2+3", "@SUM(A1)", "\tx", "\rx", "-5 cm"):
+        assert csv_cell(text) == "'" + text
+    for text, shown in (("-1.5", "-1.5"), ("+3", "+3"), ("-1e-3", "-1e-3"), ("6 cm", "6 cm"), ("PPPP-Rt-Rz", "PPPP-Rt-Rz")):
+        assert csv_cell(text) == shown
+    assert csv_cell(-1.5) == "-1.5" and csv_cell(None) == "" and csv_cell(True) == "true"
+
+
+def fake_worst_case(chain, active=None, **kw):
+    """A stand-in for worst_case in batch tests (importable by name)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(sigma_r=1e-5, sigma_p=2e-6, bound_r=1e-5, bound_p=2e-6, certified=True)
+
+
+def test_a_chain_file_named_like_a_formula_gives_a_quoted_cell(sandbox):
+    import csv
+
+    from kinsens.studies.batch import load_batch, run_batch
+
+    name = '=HYPERLINK("example.invalid").toml'
+    _chain(sandbox, name)
+    (sandbox / "b.toml").write_text(f"[[runs]]\nchain = '{name}'\n[runs.parameters]\nl1 = [\"-5 cm\", \"5 cm\"]\n", encoding="utf-8")
+    run_batch(load_batch(sandbox / "b.toml"), sandbox / "o.csv", progress=False, _evaluator="test_batch:fake_worst_case")
+    rows = list(csv.reader((sandbox / "o.csv").read_text(encoding="utf-8").splitlines()))
+    assert rows[1][0] == "'" + name and rows[2][0] == "'" + name
+    assert rows[1][2] == "'-5 cm" and rows[2][2] == "5 cm"
+    assert all(not cell.startswith(("=", "+", "@")) for row in rows for cell in row)
+    assert float(rows[1][3]) == pytest.approx(math.degrees(1e-5) * 1000, rel=1e-15)
+
+
+# ---------------------------------------------------------------------------
+# progress files are validated, record by record (issue 17)
+
+
+def test_progress_records_refuse_non_finite_numbers():
+    from kinsens.studies.batch import CaseResult
+    from kinsens.studies.batch.resume import partial_line
+
+    with pytest.raises(ValueError):
+        partial_line("k", CaseResult(**{"sigma_r": float("nan"), "sigma_p": 0.0, "bound_r": 0.0, "bound_p": 0.0, "certified": True}))
+
+
+def _good_record(key: str) -> dict:
+    return {"key": key, "result": {"sigma_r": 1e-5, "sigma_p": 2e-6, "bound_r": 1e-5, "bound_p": 2e-6, "certified": True}}
+
+
+BAD_RECORDS = [
+    ("deep nesting", "[" * 900 + "]" * 900, ""),
+    ("very deep nesting", "[" * 200_000 + "]" * 200_000, "too large"),
+    ("a long line", "[" * 1500 + "]" * 1500, "longer than"),
+    ("0xff byte", b"\xff\n", "not UTF-8"),
+    ("400-digit integer", lambda k: json.dumps(_good_record(k)).replace("1e-05", "9" * 400, 1), "not a finite number"),
+    ("NaN", lambda k: json.dumps(_good_record(k)).replace("2e-06", "NaN", 1), "not JSON"),
+    ("Infinity", lambda k: json.dumps(_good_record(k)).replace("2e-06", "Infinity", 1), "not JSON"),
+    ("a string", lambda k: json.dumps(_good_record(k)).replace("2e-06", '"2e-06"', 1), "sigma_p is not a number"),
+    ("true as a number", lambda k: json.dumps(_good_record(k)).replace("2e-06", "true", 1), "sigma_p is not a number"),
+    ("negative", lambda k: json.dumps(_good_record(k)).replace("2e-06", "-2e-06", 1), ">= 0"),
+    ("bound below its value", lambda k: json.dumps(_good_record(k)).replace('"bound_p": 2e-06', '"bound_p": 1e-06'), "bound is below"),
+    ("certified a string", lambda k: json.dumps(_good_record(k)).replace("true", '"yes"'), "certified"),
+    ("unknown case key", lambda k: json.dumps(_good_record("f" * 32)), "not in this batch"),
+    ("missing key", lambda k: json.dumps({"result": _good_record(k)["result"]}), "expected"),
+    ("extra result key", lambda k: json.dumps({"key": k, "result": {**_good_record(k)["result"], "x": 1}}), "exactly"),
+    ("not an object", lambda k: "[1, 2]", "expected"),
+]
+
+
+@pytest.mark.parametrize("resume", [True, False], ids=["resume", "no-resume"])
+@pytest.mark.parametrize("name,line,what", BAD_RECORDS, ids=[b[0] for b in BAD_RECORDS])
+def test_a_bad_progress_file_stops_with_one_line_saying_how_to_recover(sandbox, run_cli, monkeypatch, name, line, what, resume):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n', encoding="utf-8")
+    batch = kb.load_batch(sandbox / "b.toml")
+    key = batch.cases[0].key
+    good = json.dumps(_good_record(batch.cases[1].key))
+    data = line(key) if callable(line) else line
+    raw = (good + "\n").encode() + (data if isinstance(data, bytes) else (data + "\n").encode())
+    partial = sandbox / "b.csv.partial.jsonl"
+    partial.write_bytes(raw)
+    calls = []
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: calls.append(a) or [])
+    with _Deadline(30):
+        status, out, err = run_cli("batch", "b.toml", *(["--resume"] if resume else []))
+    msg = _one_line(status, err, "progress file b.csv.partial.jsonl", what)
+    assert "delete it" in msg
+    assert calls == []
+    assert partial.read_bytes() == raw  # left as it was, for the user to look at
+    assert not (sandbox / "b.csv").exists()
+
+
+def test_a_progress_file_that_is_a_fifo_or_a_link_to_dev_zero_is_refused(sandbox, run_cli, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    partial = sandbox / "b.csv.partial.jsonl"
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: [])
+    for make, what in ((lambda: os.mkfifo(partial), "FIFO"), (lambda: partial.symlink_to("/dev/zero"), "symbolic link")):
+        make()
+        with _Deadline(30):
+            status, out, err = run_cli("batch", "b.toml", "--resume")
+        _one_line(status, err, "progress file b.csv.partial.jsonl", what)
+        assert not (sandbox / "b.csv").exists()
+        partial.unlink()
+
+
+def test_a_progress_file_too_large_for_its_batch_is_refused(sandbox, run_cli, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    partial = sandbox / "b.csv.partial.jsonl"
+    partial.write_bytes(b"\n" * (kb.PARTIAL_BYTES_PER_CASE + (1 << 16) + 1))
+    monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda *a, **k: [])
+    status, out, err = run_cli("batch", "b.toml", "--resume")
+    _one_line(status, err, "progress file b.csv.partial.jsonl", "too large", "delete it")
+
+
+def test_a_valid_progress_file_resumes_exactly(sandbox):
+    import csv
+
+    import kinsens.studies.batch as kb
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n', encoding="utf-8")
+    batch = kb.load_batch(sandbox / "b.toml")
+    rec = _good_record(batch.cases[1].key)
+    rec["result"].update(sigma_p=3e-6, bound_p=3.5e-6, certified=False)
+    (sandbox / "b.csv.partial.jsonl").write_text(json.dumps(rec) + "\n" + '{"key": "cut sh', encoding="utf-8")
+    summary = kb.run_batch(batch, resume=True, progress=False, _evaluator="test_batch:fake_worst_case")
+    assert summary.resumed == 1 and summary.computed == 1
+    rows = list(csv.DictReader((sandbox / "b.csv").read_text(encoding="utf-8").splitlines()))
+    assert float(rows[1]["sigma_p_um"]) == pytest.approx(3.0, rel=1e-15)
+    assert rows[1]["certified"] == "false" and rows[0]["certified"] == "true"
+
+
+# ---------------------------------------------------------------------------
+# workers capped; two Ctrl-C on a batch with workers: no traceback, every process ends (issue 17)
+
+
+@pytest.mark.parametrize("workers", ["10000", "99999999999999999999", "9" * 5000])
+def test_too_many_workers_are_refused_in_one_short_line(sandbox, run_cli, workers):
+    from kinsens.studies.batch import max_workers
+
+    (sandbox / "b.toml").write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n', encoding="utf-8")
+    status, out, err = run_cli("batch", "b.toml", "--workers", workers)
+    line = _one_line(status, err)
+    assert len(line) < 300
+    if len(workers) < 100:
+        assert f"limit of {max_workers()}" in line
+    assert max_workers() == max(1, min(64, 4 * (os.cpu_count() or 1)))
+    assert sorted(p.name for p in sandbox.iterdir()) == ["b.toml"]
+
+
+def _group_members(pgid: int) -> set[int]:
+    out = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                out.add(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_two_ctrl_c_end_a_batch_with_workers_cleanly(tmp_path):
+    l2 = ", ".join(f'"{30 + i} mm"' for i in range(10))
+    tilt = ", ".join(f'"{50 + 10 * i} urad"' for i in range(8))
+    path = tmp_path / "b.toml"
+    path.write_text(
+        f'[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["all-fine"]\n[runs.parameters]\nl2 = [{l2}]\n[runs.repeatability]\ntilt = [{tilt}]\n',
+        encoding="utf-8",
+    )
+    partial = tmp_path / "b.csv.partial.jsonl"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinsens", "batch", str(path), "--workers", "2"],
+        env=_env(tmp_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and not (partial.exists() and partial.read_text(encoding="utf-8").count("\n") >= 1):
+            assert time.monotonic() < deadline, "the batch never started"
+            time.sleep(0.02)
+        assert proc.poll() is None, "the batch finished before it could be interrupted"
+        assert len(_group_members(proc.pid)) >= 3  # the batch and its 2 workers
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole group
+        time.sleep(0.05)
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == "error: interrupted"
+    deadline = time.monotonic() + 10
+    while _group_members(proc.pid):
+        assert time.monotonic() < deadline, f"processes left: {_group_members(proc.pid)}"
+        time.sleep(0.05)
+    assert not (tmp_path / "b.csv").exists()
+
+
+# ---------------------------------------------------------------------------
+# a million cases cost nothing before the first runs (issue 17)
+
+
+MILLION = """
+[[runs]]
+chain = "PPPP-Rt-Rz"
+scenarios = ["all-coarse", "all-fine", "linear-coarse", "linear-fine", "rotary"]
+[runs.parameters]
+l1 = [{l1}]
+l2 = [{l2}]
+[runs.repeatability]
+tilt = [{tilt}]
+"""
+
+
+def test_a_million_case_batch_is_expanded_lazily(tmp_path, monkeypatch):
+    import kinsens.studies.batch as kb
+
+    text = MILLION.format(
+        l1=", ".join(f'"{400 + i} mm"' for i in range(40)),
+        l2=", ".join(f'"{30 + i} mm"' for i in range(50)),
+        tilt=", ".join(f'"{50 + i} urad"' for i in range(100)),
+    )
+    path = tmp_path / "big.toml"
+    path.write_text(text, encoding="utf-8")
+    assert len(text) < 30_000
+    tracemalloc.start()
+    try:
+        with _Deadline(120):
+            batch = kb.load_batch(path)
+            loaded = tracemalloc.get_traced_memory()[1]
+            assert len(batch.cases) == 1_000_000
+            # cases are made on demand, with the right values (scenarios outermost, last key fastest)
+            last = batch.cases[-1]
+            assert last.index == 999_999 and last.scenario == "rotary"
+            assert last.written == {"parameters.l1": "439 mm", "parameters.l2": "79 mm", "repeatability.tilt": "149 urad"}
+            k = 3 * 200_000 + 12 * 5_000 + 34 * 100 + 56
+            case = batch.cases[k]
+            assert case.index == k and case.scenario == "linear-fine"
+            assert case.written == {"parameters.l1": "412 mm", "parameters.l2": "64 mm", "repeatability.tilt": "106 urad"}
+            # run it: the first case fails at once; everything allocated before is bounded
+            monkeypatch.setattr(kb.worker, "evaluate_chunk", lambda tasks, evaluator=None: [kb.Outcome(tasks[0].index, error="stop")])
+            tracemalloc.reset_peak()
+            with pytest.raises(KinsensError, match="case 0 .*stop"):
+                kb.run_batch(batch, tmp_path / "o.csv", progress=False)
+            running = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert loaded < 20 * 2**20, loaded
+    assert running < 80 * 2**20, running  # flat result arrays: 34 bytes per case
+
+
+def test_the_lazy_cases_equal_a_plain_expansion(tmp_path):
+    import itertools
+
+    import kinsens.studies.batch as kb
+
+    path = tmp_path / "b.toml"
+    path.write_text(
+        '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt", "rotary"]\n[runs.parameters]\nl2 = ["4 cm", "6 cm", "8 cm"]\n'
+        '[runs.repeatability]\ntilt = ["50 urad", "113 urad"]\n[[runs]]\nchain = "PPPP-Rz-Rt"\n',
+        encoding="utf-8",
+    )
+    batch = kb.load_batch(path)
+    expected = [("tilt", a, b) for a, b in itertools.product(["4 cm", "6 cm", "8 cm"], ["50 urad", "113 urad"])]
+    expected += [("rotary", a, b) for a, b in itertools.product(["4 cm", "6 cm", "8 cm"], ["50 urad", "113 urad"])]
+    got = [(c.scenario, c.written.get("parameters.l2"), c.written.get("repeatability.tilt")) for c in batch.cases]
+    assert got[:12] == expected and got[12] == (None, None, None) and len(got) == 13
+    assert [batch.cases[i] for i in range(13)] == list(batch.cases) == batch.cases[:]
+    assert [c.index for c in batch.cases] == list(range(13))
+    assert len({c.key for c in batch.cases}) == 13
+    # every case is sent once
+    sent = [t.index for chunk in kb.execution.chunks(batch, lambda i: False, 2) for t in chunk]
+    assert sorted(sent) == list(range(13))
+
+
+# ---------------------------------------------------------------------------
+# the dask scheduler: bounded handshake, one line for every failure, nothing left behind (issue 17)
+
+
+def _cli(tmp_path: Path, *argv: str, timeout: float = 60, env: dict[str, str] | None = None):
+    """Run ``python -m kinsens ARGV`` in *tmp_path*; returns (status, stdout, stderr)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "kinsens", *argv],
+        cwd=tmp_path,
+        env=env or _env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+class _Peer:
+    """A loopback TCP server for the test: silent (accepts, never answers) or sending garbage."""
+
+    def __init__(self, garbage: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(8)
+        self.sock.settimeout(0.2)
+        self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.garbage = garbage
+        self.conns: list[socket.socket] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.serve, daemon=True)
+        self.thread.start()
+
+    def serve(self):
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                continue
+            self.conns.append(conn)
+            if self.garbage is not None:
+                try:
+                    conn.sendall(self.garbage)
+                except OSError:
+                    pass
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(5)
+        for c in self.conns:
+            c.close()
+        self.sock.close()
+
+
+BATCH_TILT = '[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n'
+
+
+@pytest.mark.parametrize(
+    "garbage,what",
+    [(None, "no answer within 10 s"), (b"\xff" * 64 + b"not a dask frame" * 64, "cannot connect")],
+    ids=["silent", "bogus-frames"],
+)
+def test_a_peer_that_is_not_a_scheduler_fails_in_bounded_time(tmp_path, garbage, what):
+    pytest.importorskip("distributed")
+    (tmp_path / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    peer = _Peer(garbage)
+    try:
+        t0 = time.monotonic()
+        status, out, err = _cli(tmp_path, "batch", "b.toml", "--scheduler", peer.address, timeout=60)
+        elapsed = time.monotonic() - t0
+    finally:
+        peer.close()
+    _one_line(status, err, f"dask scheduler at {peer.address}", what)
+    assert elapsed < 25, elapsed  # 10 s for the handshake, plus start-up
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml", "kcache"]
+
+
+@pytest.mark.parametrize(
+    "address,what",
+    [
+        ("tls://127.0.0.1:8786", "only tcp://"),
+        ("ucx://127.0.0.1:8786", "only tcp://"),
+        ("tcp://:::", "tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:99999", "not in 1-65535"),
+        ("127.0.0.1", "tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:8786/x", "tcp://HOST:PORT"),
+        ("x" * 5000, "needs an address"),
+    ],
+)
+def test_unsupported_or_malformed_scheduler_addresses_are_one_line(sandbox, run_cli, address, what):
+    (sandbox / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    t0 = time.monotonic()
+    status, out, err = run_cli("batch", "b.toml", "--scheduler", address)
+    _one_line(status, err, what)
+    assert time.monotonic() - t0 < 5
+    assert sorted(p.name for p in sandbox.iterdir()) == ["b.toml"]
+
+
+def test_a_malformed_address_leaves_nothing_behind(tmp_path):
+    pytest.importorskip("distributed")
+    (tmp_path / "b.toml").write_text(BATCH_TILT, encoding="utf-8")
+    status, out, err = _cli(tmp_path, "batch", "b.toml", "--scheduler", "tls://127.0.0.1:1", timeout=60)
+    _one_line(status, err, "only tcp://")  # exactly one line: no "Exception ignored in Client.__del__"
+
+
+def slow_worst_case(chain, active=None, **kw):
+    """fake_worst_case, a quarter of a second each (for the scheduler that dies mid-run)."""
+    time.sleep(0.25)
+    return fake_worst_case(chain, active)
+
+
+_CLUSTER = """
+import sys, time
+from distributed import LocalCluster
+cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                       host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+print(cluster.scheduler_address, flush=True)
+time.sleep(600)
+"""
+
+
+_DRIVER = """
+import sys
+from kinsens.cli import _one_line
+from kinsens.core.errors import KinsensError
+from kinsens.studies.batch import load_batch, run_batch
+try:
+    run_batch(load_batch(sys.argv[1]), scheduler=sys.argv[2], progress=False, _evaluator="test_batch:slow_worst_case")
+except KinsensError as exc:
+    sys.stderr.write(f"error: {_one_line(str(exc))}\\n")
+    sys.exit(2)
+"""
+
+
+def test_a_scheduler_that_dies_mid_run_is_one_line_and_the_finished_cases_are_kept(tmp_path):
+    pytest.importorskip("distributed")
+    l2 = ", ".join(f'"{30 + i} mm"' for i in range(40))
+    (tmp_path / "b.toml").write_text(BATCH_TILT + f"[runs.parameters]\nl2 = [{l2}]\n", encoding="utf-8")
+    env = _env(tmp_path)
+    cluster = subprocess.Popen([sys.executable, "-c", _CLUSTER], env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    driver = None
+    try:
+        address = cluster.stdout.readline().strip()
+        assert address.startswith("tcp://127.0.0.1:"), address
+        driver = subprocess.Popen(
+            [sys.executable, "-c", _DRIVER, str(tmp_path / "b.toml"), address],
+            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        partial = tmp_path / "b.csv.partial.jsonl"
+        deadline = time.monotonic() + 60
+        while not (partial.exists() and partial.read_text(encoding="utf-8").count("\n") >= 2):
+            assert driver.poll() is None, driver.communicate()
+            assert time.monotonic() < deadline, "no case finished on the cluster"
+            time.sleep(0.05)
+        cluster.kill()
+        cluster.wait(10)
+        out, err = driver.communicate(timeout=90)
+    finally:
+        for proc in (cluster, driver):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert driver.returncode == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "--resume" in lines[0] and "Traceback" not in err
+    assert not (tmp_path / "b.csv").exists()
+    assert (tmp_path / "b.csv.partial.jsonl").read_text(encoding="utf-8").count("\n") >= 2
+
+
+def test_the_scheduler_probe_works_inside_a_running_event_loop():
+    """As in a Jupyter kernel: the probe runs its own loop in a thread of its own."""
+    pytest.importorskip("distributed")
+    import asyncio
+
+    import kinsens.studies.batch as kb
+
+    for garbage, what in ((None, "no answer within 1 s"), (b"\xff" * 64, "cannot connect")):
+        peer = _Peer(garbage)
+        try:
+            async def inside():
+                kb.scheduler.probe(peer.address, 1.0)
+
+            t0 = time.monotonic()
+            with pytest.raises(UsageError, match=what) as info:
+                asyncio.run(inside())
+            assert "RuntimeError" not in str(info.value)
+            assert time.monotonic() - t0 < 8
+        finally:
+            peer.close()

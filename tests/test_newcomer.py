@@ -55,14 +55,6 @@ def test_generate_without_chains_uses_the_current_folder(tmp_path, monkeypatch, 
 # 4. output formats
 
 
-def test_batch_unknown_extension_lists_the_supported_ones(tmp_path, capsys):
-    batch = tmp_path / "b.toml"
-    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
-    status, _, err = run(capsys, "batch", str(batch), "--out", str(tmp_path / "x.xlsx"))
-    assert status == 2 and ".xlsx" in err and ".csv" in err and ".json" in err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.toml"]
-
-
 @pytest.mark.parametrize("suffix, magic", [(".svg", b"<?xml"), (".pdf", b"%PDF"), (".png", b"\x89PNG")])
 def test_plot_writes_png_svg_pdf(tmp_path, capsys, suffix, magic):
     out = tmp_path / f"tilt{suffix}"
@@ -281,15 +273,6 @@ def test_builtin_names_in_any_letter_case(capsys):
 
 # ---------------------------------------------------------------------------
 # 11. runs without scenarios, empty active
-
-
-def test_batch_run_without_scenarios_says_all(tmp_path, capsys):
-    batch = tmp_path / "b.toml"
-    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\n[runs.repeatability]\ntilt = ["1 urad"]\n')
-    assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv")]) == 0
-    capsys.readouterr()
-    header, row = (tmp_path / "b.csv").read_text().splitlines()
-    assert header.split(",")[1] == "scenario" and row.split(",")[1] == "all"
 
 
 def test_empty_active_refused_in_python_and_cli(capsys):
