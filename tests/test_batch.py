@@ -440,8 +440,9 @@ def test_a_case_the_search_rejects_stops_the_batch_and_keeps_the_rest(tmp_path, 
     assert len(partial_path(tmp_path / "batch.csv").read_text(encoding="utf-8").splitlines()) == 2
 
 
-def _children(pid: int) -> set[int]:
-    """Pids of the live child processes of *pid* (Linux /proc)."""
+def _live_processes(field: int, value: int) -> set[int]:
+    """Pids of the live processes whose ``/proc/PID/stat`` *field* (counted after the name:
+    1 the parent, 2 the process group) is *value* (Linux /proc)."""
     out = set()
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
@@ -450,9 +451,14 @@ def _children(pid: int) -> set[int]:
             except OSError:
                 continue
             fields = stat.rsplit(")", 1)[1].split()
-            if int(fields[1]) == pid and fields[0] != "Z":
+            if int(fields[field]) == value and fields[0] != "Z":
                 out.add(int(entry.name))
     return out
+
+
+def _children(pid: int) -> set[int]:
+    """Pids of the live child processes of *pid* (Linux /proc)."""
+    return _live_processes(1, pid)
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
@@ -692,16 +698,8 @@ def test_too_many_workers_are_refused_in_one_short_line(sandbox, run_cli, worker
 
 
 def _group_members(pgid: int) -> set[int]:
-    out = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[2]) == pgid and fields[0] != "Z":
-                out.add(int(entry.name))
-    return out
+    """Pids of the live processes of the process group *pgid* (Linux /proc)."""
+    return _live_processes(2, pgid)
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
