@@ -1,12 +1,15 @@
-"""Chain files: loading the built-ins, and a failing example for each validation rule."""
+"""Chain files: loading the built-ins (in any letter case) and changed copies of them, and a
+failing example for each validation rule, each one short line naming the file (among them entries
+whose derivative is not provably finite over the travel, huge numbers, very long keys)."""
 
 from __future__ import annotations
 
 import copy
 import math
+from pathlib import Path
 
 import pytest
-from conftest import BAD_CHAIN_CASES, BUILTINS, dumps, valid_chain_data
+from conftest import BAD_CHAIN_CASES, BUILTINS, _chain, _one_line, _tilt_sigma_p, dumps, run, valid_chain_data
 
 from kinsens import ChainError, load_chain
 from kinsens.core.errors import UsageError
@@ -255,3 +258,92 @@ def test_a_tiny_axis_is_below_the_smallest_accepted_norm():
     assert "zero vector" not in message
     with pytest.raises(ChainError, match=r"stages\[0\].axis: the axis is the zero vector"):
         parse_chain(_stack_with_axis("[0, 0, 0]"), "s.toml")
+
+
+# ---------------------------------------------------------------------------
+# stages listed in chain order, built-in names in any letter case (issue 15)
+
+
+def test_unknown_scenario_stage_listed_in_chain_order(tmp_path):
+    data = valid_chain_data()
+    data["scenarios"] = {"s": ["zz"]}
+    path = tmp_path / "c.toml"
+    path.write_text(dumps(data))
+    with pytest.raises(ChainError, match=r"\(stages: x, tilt\)"):
+        load_chain(path)
+
+
+def test_builtin_names_in_any_letter_case(capsys):
+    assert load_chain("pppp-rt-rz") == load_chain("PPPP-Rt-Rz")
+    status, out, _ = run(capsys, "sigma", "ppp-rz-p-rt", "--scenario", "tilt")
+    assert status == 0 and out.startswith("PPP-Rz-P-Rt")
+
+
+# ---------------------------------------------------------------------------
+# the README's sweep of changed chains, from Python, runs as printed (issue 15)
+
+
+def test_readme_sweep_example_runs(capsys):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Changed chains from Python", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    exec(compile(code, "README.md", "exec"), {})  # the README's own example, not file input
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 6 and all(line.endswith("(certified)") for line in lines)
+    # the tilt-only part is l2 * rho; with every fine stage moving sigma_p is larger
+    for line in lines:
+        l2 = float(line.split("l2 = ")[1].split(" cm")[0]) / 100
+        rho = float(line.split("tilt ")[1].split(" urad")[0]) * 1e-6
+        value = float(line.split("sigma_p = ")[1].split(" um")[0])
+        assert value >= _tilt_sigma_p(l2, rho) * 1e6 - 5e-4
+
+
+# ---------------------------------------------------------------------------
+# Jacobian entries proven finite over the travel (issue 17)
+
+
+@pytest.mark.parametrize(
+    "low,where",
+    [("0 mm", "d_x = 0.0"), ("1e-300 m", "d_x = 1e-300")],
+)
+def test_a_derivative_that_is_infinite_in_the_travel_is_refused(sandbox, run_cli, low, where):
+    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=[low, "100 mm"])
+    for argv in (["sigma", str(path)], ["sigma", str(path), "--json"], ["mc", str(path), "--samples", "10"]):
+        status, out, err = run_cli(*argv)
+        _one_line(status, err, "stages[0] (x).d: ", "derivative", where)
+        assert out == ""
+
+
+def test_a_pole_of_the_derivative_between_the_sample_points_is_found(sandbox):
+    # |d_x - 0.03| written as the root of a square sympy does not recognise: the entry is
+    # finite everywhere, its slope is +-1 at the three sampled points (1 mm, 50.5 mm,
+    # 100 mm) but undefined at 30 mm; only the interval enclosure of the slope sees it
+    path = _chain(sandbox, x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["1 mm", "100 mm"])
+    with pytest.raises(ChainError, match=r"stages\[0\] \(x\)\.d: its derivative .* not provably finite .*over the travel"):
+        load_chain(path)
+    # the same entry over a travel that stays on one side of the kink is accepted
+    load_chain(_chain(sandbox, "ok.toml", x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["40 mm", "100 mm"]))
+
+
+# ---------------------------------------------------------------------------
+# odd files are one short line naming the file (issue 17)
+
+
+def test_a_4001_digit_integer_in_base_rotation_is_one_line(sandbox, run_cli):
+    data = valid_chain_data()
+    data["base_rotation"] = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    text = dumps(data).replace("[1, 0, 0]", "[" + "9" * 4001 + ", 0, 0]", 1)
+    (sandbox / "c.toml").write_text(text, encoding="utf-8")
+    status, out, err = run_cli("derive", "c.toml")
+    _one_line(status, err, "c.toml: base_rotation[0][0]: ", "[-1, 1]")
+
+
+def test_an_unknown_key_of_half_a_million_characters_gives_a_short_line(sandbox, run_cli):
+    key = "k" * 500_000
+    data = valid_chain_data()
+    text = dumps(data) + f'\n[x]\n{key} = 1\n'
+    (sandbox / "c.toml").write_text(text.replace("[x]\n", ""), encoding="utf-8")
+    status, out, err = run_cli("derive", "c.toml")
+    line = _one_line(status, err, "c.toml: ")
+    assert len(line) < 1100
+    assert "..." in line

@@ -55,29 +55,6 @@ def test_absolute_value_is_refused_at_load(sandbox, run_cli, argv, theta):
 # 3. Jacobian entries proven finite over the travel; JSON never holds NaN/Infinity
 
 
-@pytest.mark.parametrize(
-    "low,where",
-    [("0 mm", "d_x = 0.0"), ("1e-300 m", "d_x = 1e-300")],
-)
-def test_a_derivative_that_is_infinite_in_the_travel_is_refused(sandbox, run_cli, low, where):
-    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=[low, "100 mm"])
-    for argv in (["sigma", str(path)], ["sigma", str(path), "--json"], ["mc", str(path), "--samples", "10"]):
-        status, out, err = run_cli(*argv)
-        _one_line(status, err, "stages[0] (x).d: ", "derivative", where)
-        assert out == ""
-
-
-def test_a_pole_of_the_derivative_between_the_sample_points_is_found(sandbox):
-    # |d_x - 0.03| written as the root of a square sympy does not recognise: the entry is
-    # finite everywhere, its slope is +-1 at the three sampled points (1 mm, 50.5 mm,
-    # 100 mm) but undefined at 30 mm; only the interval enclosure of the slope sees it
-    path = _chain(sandbox, x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["1 mm", "100 mm"])
-    with pytest.raises(ChainError, match=r"stages\[0\] \(x\)\.d: its derivative .* not provably finite .*over the travel"):
-        load_chain(path)
-    # the same entry over a travel that stays on one side of the kink is accepted
-    load_chain(_chain(sandbox, "ok.toml", x__d="(d_x**2 - 6 cm*d_x + (3 cm)**2)**(1/2)", x__range=["40 mm", "100 mm"]))
-
-
 def _brute_sigma_p(chain, d_values, t_values):
     """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors; J_v by complex step of the rows."""
     from conftest import forward, row_functions
@@ -149,17 +126,6 @@ def test_generate_over_a_file_that_is_not_utf8_replaces_it(sandbox, run_cli):
 # 7. messages name the user's files and are cut
 
 
-def test_an_unknown_key_of_half_a_million_characters_gives_a_short_line(sandbox, run_cli):
-    key = "k" * 500_000
-    data = valid_chain_data()
-    text = dumps(data) + f'\n[x]\n{key} = 1\n'
-    (sandbox / "c.toml").write_text(text.replace("[x]\n", ""), encoding="utf-8")
-    status, out, err = run_cli("derive", "c.toml")
-    line = _one_line(status, err, "c.toml: ")
-    assert len(line) < 1100
-    assert "..." in line
-
-
 # ---------------------------------------------------------------------------
 # 8. progress files are validated, record by record
 
@@ -191,15 +157,6 @@ def test_mc_samples_are_capped(sandbox, run_cli, samples):
 
 # ---------------------------------------------------------------------------
 # 13. file types checked before reading; odd files are one line, exit 2
-
-
-def test_a_4001_digit_integer_in_base_rotation_is_one_line(sandbox, run_cli):
-    data = valid_chain_data()
-    data["base_rotation"] = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
-    text = dumps(data).replace("[1, 0, 0]", "[" + "9" * 4001 + ", 0, 0]", 1)
-    (sandbox / "c.toml").write_text(text, encoding="utf-8")
-    status, out, err = run_cli("derive", "c.toml")
-    _one_line(status, err, "c.toml: base_rotation[0][0]: ", "[-1, 1]")
 
 
 # ---------------------------------------------------------------------------

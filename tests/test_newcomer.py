@@ -256,21 +256,6 @@ def test_help_describes_every_option_and_its_default():
                 assert "default" in action.help, (name, action.option_strings)
 
 
-def test_unknown_scenario_stage_listed_in_chain_order(tmp_path):
-    data = valid_chain_data()
-    data["scenarios"] = {"s": ["zz"]}
-    path = tmp_path / "c.toml"
-    path.write_text(dumps(data))
-    with pytest.raises(ChainError, match=r"\(stages: x, tilt\)"):
-        load_chain(path)
-
-
-def test_builtin_names_in_any_letter_case(capsys):
-    assert load_chain("pppp-rt-rz") == load_chain("PPPP-Rt-Rz")
-    status, out, _ = run(capsys, "sigma", "ppp-rz-p-rt", "--scenario", "tilt")
-    assert status == 0 and out.startswith("PPP-Rz-P-Rt")
-
-
 # ---------------------------------------------------------------------------
 # 11. runs without scenarios, empty active
 
@@ -368,21 +353,6 @@ def test_plot_units():
 
 # ---------------------------------------------------------------------------
 # 14. the README's sweep from Python runs as printed
-
-
-def test_readme_sweep_example_runs(capsys):
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    section = readme.split("### Changed chains from Python", 1)[1]
-    code = section.split("```python\n", 1)[1].split("```", 1)[0]
-    exec(compile(code, "README.md", "exec"), {})  # the README's own example, not file input
-    lines = capsys.readouterr().out.splitlines()
-    assert len(lines) == 6 and all(line.endswith("(certified)") for line in lines)
-    # the tilt-only part is l2 * rho; with every fine stage moving sigma_p is larger
-    for line in lines:
-        l2 = float(line.split("l2 = ")[1].split(" cm")[0]) / 100
-        rho = float(line.split("tilt ")[1].split(" urad")[0]) * 1e-6
-        value = float(line.split("sigma_p = ")[1].split(" um")[0])
-        assert value >= _tilt_sigma_p(l2, rho) * 1e6 - 5e-4
 
 
 # ---------------------------------------------------------------------------
