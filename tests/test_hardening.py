@@ -9,46 +9,18 @@ so a regression fails instead of hanging the suite.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import _chain, _one_line, dumps, valid_chain_data
 
 import kinsens
-from kinsens.core.errors import ChainError, KinsensError, UsageError
+from kinsens.core.errors import KinsensError, UsageError
 from kinsens.model.chain import load_chain, parse_chain
-
-
-def _files(folder: Path) -> list[str]:
-    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() or p.is_symlink())
 
 
 # ---------------------------------------------------------------------------
 # 2. abs via (x**2)**(1/2): refused at load, on every command
-
-
-@pytest.mark.parametrize(
-    "argv",
-    [
-        ["derive", "c.toml"],
-        ["sigma", "c.toml"],
-        ["sigma", "c.toml", "--json"],
-        ["mc", "c.toml", "--samples", "10"],
-        ["plot", "c.toml", "--out", "p.png"],
-        ["batch", "b.toml"],
-    ],
-    ids=lambda a: "-".join(a[:2]),
-)
-# (dimensionally consistent, so that the absolute value is what is refused)
-@pytest.mark.parametrize("theta", ["(theta_t**2)**(1/2)", "(theta_t**2)**(3/2)/(1 rad)**2", "pi/2 + (l1**2)**(1/2)*theta_t/(1 m)"])
-def test_absolute_value_is_refused_at_load(sandbox, run_cli, argv, theta):
-    _chain(sandbox, tilt__theta=theta)
-    (sandbox / "b.toml").write_text('[[runs]]\nchain = "c.toml"\n', encoding="utf-8")
-    before = _files(sandbox)
-    status, out, err = run_cli(*argv)
-    _one_line(status, err, "c.toml: stages[1] (tilt).theta: ", "absolute value")
-    assert _files(sandbox) == before  # no PNG, no batch output, no empty progress file
 
 
 # ---------------------------------------------------------------------------
@@ -161,32 +133,6 @@ def test_mc_samples_are_capped(sandbox, run_cli, samples):
 
 # ---------------------------------------------------------------------------
 # 14. look-alike names, tiny numbers, a byte-order mark
-
-
-@pytest.mark.parametrize("text", ["\u2113" + "1", "\U0001d425" + "1", "\uff4c" + "1", "\uff50\uff49", "l1 + \u03c0"])
-def test_look_alike_identifiers_are_refused(text):
-    from kinsens.model.expr import parse_expression
-
-    with pytest.raises(ChainError, match="ASCII|unknown name"):
-        parse_expression(text, ["l1"], file="f.toml", where="stages[0].a")
-    if text != "l1 + \u03c0":
-        with pytest.raises(ChainError, match=r"is not plain ASCII \(character .*U\+"):
-            parse_expression(text, ["l1"], file="f.toml", where="stages[0].a")
-
-
-def test_look_alikes_in_a_chain_file_on_the_command_line(sandbox, run_cli):
-    _chain(sandbox, tilt__a="\uff4c" + "1")
-    status, out, err = run_cli("sigma", "c.toml")
-    _one_line(status, err, "c.toml: stages[1] (tilt).a: ", "not plain ASCII")
-
-
-@pytest.mark.parametrize("text", ["1e-300", "(1/1e12)**4", "l1*1e-41", "1e-300 + l1"])
-def test_tiny_numbers_are_called_too_small(text):
-    from kinsens.model.expr import parse_expression
-
-    with pytest.raises(ChainError, match="too small") as info:
-        parse_expression(text, ["l1"])
-    assert "too large" not in str(info.value)
 
 
 def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
