@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from conftest import _chain, _one_line, dumps, valid_chain_data
 
-import kinsens
 from kinsens.core.errors import KinsensError, UsageError
 from kinsens.model.chain import load_chain, parse_chain
 
@@ -151,65 +150,6 @@ def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
 
 # ---------------------------------------------------------------------------
 # 15. the Python API takes real finite float arrays only
-
-
-BAD_ARRAYS = [
-    ("NaN", lambda q: np.where(np.arange(q.size).reshape(q.shape) == 1, np.nan, q), "finite"),
-    ("inf", lambda q: q + np.inf, "finite"),
-    ("complex", lambda q: q + 1e-3j, "complex"),
-    ("datetime64", lambda q: np.zeros(q.shape, dtype="datetime64[s]"), "dates"),
-    ("timedelta64", lambda q: np.zeros(q.shape, dtype="timedelta64[s]"), "time spans"),
-    ("string", lambda q: q.astype(str), "strings"),
-    ("bool", lambda q: q > 0, "booleans"),
-    ("object", lambda q: q.astype(object), "objects"),
-]
-
-
-@pytest.mark.parametrize("name,make,what", BAD_ARRAYS, ids=[b[0] for b in BAD_ARRAYS])
-def test_the_api_refuses_arrays_that_are_not_real_finite_numbers(name, make, what):
-    chain = load_chain("PPPP-Rt-Rz")
-    q = np.tile(np.array([0.01, 0.02, 0.0, 0.01, 0.1, 0.2]), (4, 1))
-    bad = make(q)
-    for call in (
-        lambda: kinsens.sigma(chain, bad),
-        lambda: kinsens.sigma(chain, bad[0]),
-        lambda: kinsens.sigma(chain, dict(zip(chain.variables, bad.T))),
-        lambda: kinsens.jacobian(chain, bad),
-        lambda: __import__("kinsens.codegen.kernels", fromlist=["load"]).load(chain).position(bad),
-        lambda: __import__("kinsens.analysis.sensitivity", fromlist=["x"]).sigma_from_jacobian(
-            make(np.ones((2, 6, 6))), np.ones(6)
-        ),
-    ):
-        with pytest.raises(ValueError, match=what):
-            call()
-
-
-def test_nan_is_refused_also_beyond_the_fused_kernel():
-    from kinsens.codegen import kernels
-
-    chain = load_chain("PPPP-Rt-Rz")
-    assert kernels.load(chain).SIGMA_ENUMERATED < chain.n  # more moving columns than the fused sigma enumerates
-    q = np.zeros((3, chain.n))
-    q[1, 4] = np.nan  # it gave sigma 0 for that row
-    with pytest.raises(UsageError, match="NaN"):
-        kinsens.sigma(chain, q, "all-fine")
-
-
-@pytest.mark.parametrize("value,what", [("abc", "real number"), (float("inf"), "finite"), (float("nan"), "finite"),
-                                        (1 + 2j, "real number"), (True, "real number"), (None, "real number")])
-def test_bad_parameter_values_are_clear_errors(value, what):
-    chain = load_chain("PPPP-Rt-Rz")
-    q = np.zeros(6)
-    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
-        kinsens.sigma(chain, q, params={"l1": value})
-    from kinsens.codegen import kernels
-
-    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
-        kernels.load(chain).jacobian(q, {"l1": value})
-    with pytest.raises(ValueError, match="unknown parameter 'l9'"):
-        kernels.load(chain).jacobian(q, {"l9": 0.1})
-    # good values still work, as numbers of any real kind
-    assert kinsens.sigma(chain, q, params={"l1": np.float32(0.45)}) == kinsens.sigma(chain, q, params={"l1": 0.45})
 
 
 def test_mc_refuses_bad_counts(sandbox):

@@ -20,7 +20,7 @@ from conftest import _tilt_sigma_p, build, dumps, run, valid_chain_data
 
 import kinsens
 from kinsens.cli import build_parser, main
-from kinsens.core.errors import ChainError, UsageError
+from kinsens.core.errors import ChainError
 from kinsens.model.chain import load_chain
 
 
@@ -258,16 +258,6 @@ def test_help_describes_every_option_and_its_default():
 
 # ---------------------------------------------------------------------------
 # 11. runs without scenarios, empty active
-
-
-def test_empty_active_refused_in_python_and_cli(capsys):
-    chain = load_chain("PPPP-Rt-Rz")
-    with pytest.raises(UsageError, match="names no stage"):
-        kinsens.sigma(chain, np.zeros(chain.n), active=[])
-    with pytest.raises(UsageError):
-        kinsens.sigma(chain, np.zeros(chain.n), active=iter(()))
-    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--active", ",")
-    assert status == 2 and "--active" in err
 
 
 # ---------------------------------------------------------------------------

@@ -1,4 +1,6 @@
-"""Tests of kinsens.analysis.sensitivity: sigma_r, sigma_p exact for any chain length.
+"""Tests of kinsens.analysis.sensitivity: sigma_r, sigma_p exact for any chain length, and the
+Python API's refusal, in one clear error, of what is not a configuration or a parameter value
+(an empty active set, NaN, complex numbers, dates, strings).
 
 References are independent of the code under test: a plain numpy D-H
 forward-kinematics / geometric Jacobian written here (no sympy), and
@@ -11,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
@@ -25,7 +28,7 @@ from kinsens.analysis.sensitivity import (
     sigma_from_jacobian,
 )
 from kinsens.core.errors import UsageError
-from kinsens.model.chain import chain_from_rows
+from kinsens.model.chain import chain_from_rows, load_chain
 
 REL = 1e-12
 
@@ -416,3 +419,80 @@ def test_chain_sigma_through_the_zonotope_path(monkeypatch):
         zr, zp = sigma(chain, Q, sc)
         assert_rel(zr, sr)
         assert_rel(zp, sp)
+
+
+# ---------------------------------------------------------------------------
+# an empty active set (issue 15)
+
+
+def test_empty_active_refused_in_python_and_cli(capsys):
+    chain = load_chain("PPPP-Rt-Rz")
+    with pytest.raises(UsageError, match="names no stage"):
+        kinsens.sigma(chain, np.zeros(chain.n), active=[])
+    with pytest.raises(UsageError):
+        kinsens.sigma(chain, np.zeros(chain.n), active=iter(()))
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--active", ",")
+    assert status == 2 and "--active" in err
+
+
+# ---------------------------------------------------------------------------
+# the Python API takes real finite float arrays only (issue 17)
+
+
+BAD_ARRAYS = [
+    ("NaN", lambda q: np.where(np.arange(q.size).reshape(q.shape) == 1, np.nan, q), "finite"),
+    ("inf", lambda q: q + np.inf, "finite"),
+    ("complex", lambda q: q + 1e-3j, "complex"),
+    ("datetime64", lambda q: np.zeros(q.shape, dtype="datetime64[s]"), "dates"),
+    ("timedelta64", lambda q: np.zeros(q.shape, dtype="timedelta64[s]"), "time spans"),
+    ("string", lambda q: q.astype(str), "strings"),
+    ("bool", lambda q: q > 0, "booleans"),
+    ("object", lambda q: q.astype(object), "objects"),
+]
+
+
+@pytest.mark.parametrize("name,make,what", BAD_ARRAYS, ids=[b[0] for b in BAD_ARRAYS])
+def test_the_api_refuses_arrays_that_are_not_real_finite_numbers(name, make, what):
+    chain = load_chain("PPPP-Rt-Rz")
+    q = np.tile(np.array([0.01, 0.02, 0.0, 0.01, 0.1, 0.2]), (4, 1))
+    bad = make(q)
+    for call in (
+        lambda: kinsens.sigma(chain, bad),
+        lambda: kinsens.sigma(chain, bad[0]),
+        lambda: kinsens.sigma(chain, dict(zip(chain.variables, bad.T))),
+        lambda: kinsens.jacobian(chain, bad),
+        lambda: __import__("kinsens.codegen.kernels", fromlist=["load"]).load(chain).position(bad),
+        lambda: __import__("kinsens.analysis.sensitivity", fromlist=["x"]).sigma_from_jacobian(
+            make(np.ones((2, 6, 6))), np.ones(6)
+        ),
+    ):
+        with pytest.raises(ValueError, match=what):
+            call()
+
+
+def test_nan_is_refused_also_beyond_the_fused_kernel():
+    from kinsens.codegen import kernels
+
+    chain = load_chain("PPPP-Rt-Rz")
+    assert kernels.load(chain).SIGMA_ENUMERATED < chain.n  # more moving columns than the fused sigma enumerates
+    q = np.zeros((3, chain.n))
+    q[1, 4] = np.nan  # it gave sigma 0 for that row
+    with pytest.raises(UsageError, match="NaN"):
+        kinsens.sigma(chain, q, "all-fine")
+
+
+@pytest.mark.parametrize("value,what", [("abc", "real number"), (float("inf"), "finite"), (float("nan"), "finite"),
+                                        (1 + 2j, "real number"), (True, "real number"), (None, "real number")])
+def test_bad_parameter_values_are_clear_errors(value, what):
+    chain = load_chain("PPPP-Rt-Rz")
+    q = np.zeros(6)
+    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
+        kinsens.sigma(chain, q, params={"l1": value})
+    from kinsens.codegen import kernels
+
+    with pytest.raises(ValueError, match=f"parameter 'l1'.*{what}"):
+        kernels.load(chain).jacobian(q, {"l1": value})
+    with pytest.raises(ValueError, match="unknown parameter 'l9'"):
+        kernels.load(chain).jacobian(q, {"l9": 0.1})
+    # good values still work, as numbers of any real kind
+    assert kinsens.sigma(chain, q, params={"l1": np.float32(0.45)}) == kinsens.sigma(chain, q, params={"l1": 0.45})
