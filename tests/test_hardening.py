@@ -12,9 +12,9 @@ import json
 
 import numpy as np
 import pytest
-from conftest import _chain, _one_line, dumps, valid_chain_data
+from conftest import _chain, dumps, valid_chain_data
 
-from kinsens.core.errors import KinsensError, UsageError
+from kinsens.core.errors import KinsensError
 from kinsens.model.chain import load_chain, parse_chain
 
 
@@ -113,15 +113,6 @@ def test_generate_over_a_file_that_is_not_utf8_replaces_it(sandbox, run_cli):
 # 11. a million cases cost nothing before the first runs; mc --samples is capped
 
 
-@pytest.mark.parametrize("samples", ["10000001", "99999999999999999999999"])
-def test_mc_samples_are_capped(sandbox, run_cli, samples):
-    from kinsens.analysis.montecarlo import MAX_SAMPLES
-
-    status, out, err = run_cli("mc", "PPPP-Rt-Rz", "--samples", samples)
-    _one_line(status, err, f"limit of {MAX_SAMPLES}")
-    assert MAX_SAMPLES == 10_000_000
-
-
 # ---------------------------------------------------------------------------
 # 12. the dask scheduler: bounded handshake, one line for every failure, nothing left behind
 
@@ -152,79 +143,7 @@ def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
 # 15. the Python API takes real finite float arrays only
 
 
-def test_mc_refuses_bad_counts(sandbox):
-    from kinsens.analysis.montecarlo import monte_carlo
-
-    chain = load_chain("PPPP-Rt-Rz")
-    for kwargs, what in (({"samples": True}, "integer"), ({"samples": 1.5}, "integer"),
-                         ({"vertex_fraction": float("nan")}, "vertex fraction"), ({"seed": -1}, "seed")):
-        with pytest.raises(UsageError, match=what):
-            monte_carlo(chain, "tilt", **kwargs)
-
-
 # ---------------------------------------------------------------------------
 # 16. mc: the rounding allowance grows with the joint values
-
-
-BIG_ROTATION = """
-name = "big-rotation"
-parameters = { l1 = "10 cm" }
-[[stages]]
-name = "x"
-joint = "prismatic"
-variable = "d_x"
-a = "0"
-alpha = "pi/2"
-d = "d_x"
-theta = "0"
-range = ["0 mm", "100 mm"]
-repeatability = "1 um"
-[[stages]]
-name = "tilt"
-joint = "revolute"
-variable = "theta_t"
-a = "l1"
-alpha = "0"
-d = "0"
-theta = "pi/2 + theta_t"
-range = ["99990 rad", "100000 rad"]
-repeatability = "100 urad"
-[[stages]]
-name = "rot"
-joint = "revolute"
-variable = "theta_z"
-a = "l1"
-alpha = "pi/3"
-d = "0"
-theta = "theta_z"
-range = ["-99990 rad", "-99900 rad"]
-repeatability = "100 urad"
-"""
-
-
-def test_mc_has_no_false_alarm_for_a_revolute_range_near_1e5_rad(sandbox, run_cli):
-    from kinsens.analysis.montecarlo import rounding_allowance
-    from kinsens.codegen import kernels
-
-    (sandbox / "big.toml").write_text(BIG_ROTATION, encoding="utf-8")
-    chain = load_chain(sandbox / "big.toml")
-    for seed in ("0", "1", "2"):
-        status, out, err = run_cli("mc", "big.toml", "--samples", "5000", "--workspace", "--seed", seed)
-        assert status == 0, out + err
-        assert "within the linear worst case" in out
-    # the rounding an independent measurement sees: the same error box applied at q and at
-    # q shifted by 2 pi (the same pose) differs by about eps |q| per joint
-    k = kernels.load(chain)
-    rng = np.random.default_rng(0)
-    q = np.array([0.05, 99_995.0, -99_950.0])
-    E = rng.uniform(-1, 1, size=(2000, 3)) * np.array(chain.rho())
-    shift = np.array([0.0, 2 * np.pi, 2 * np.pi])
-    d0 = k.position(q + E)
-    d1 = k.position(q + shift + E)
-    measured = float(np.max(np.linalg.norm(d1 - d0, axis=-1)))
-    r, p = rounding_allowance(k, q[None], np.array(chain.rho()), dict(chain.parameters))
-    assert measured > 64 * np.finfo(float).eps * 1.1  # the old fixed allowance is too small for it
-    assert measured <= 2 * float(p[0])  # both poses are rounded: twice the allowance covers them
-    assert float(r[0]) > 1e5 * np.finfo(float).eps
 
 

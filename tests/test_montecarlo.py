@@ -1,4 +1,6 @@
-"""Tests of the Monte Carlo check (kinsens mc) through the nonlinear kinematics."""
+"""Tests of the Monte Carlo check (kinsens mc) through the nonlinear kinematics: its sampled limit
+(not named like the certified bound), its capped and checked counts, and a rounding allowance that
+grows with the joint values."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import _one_line, run
 from scipy.spatial.transform import Rotation
 
 import kinsens
@@ -20,7 +23,7 @@ from kinsens.analysis.sensitivity import brute_force_sigma
 from kinsens.cli import main
 from kinsens.codegen import kernels
 from kinsens.core.errors import UsageError
-from kinsens.model.chain import chain_from_rows
+from kinsens.model.chain import chain_from_rows, load_chain
 
 KEYS = {"samples", "max_p_um", "max_r_mdeg", "sigma_p_um", "sigma_r_mdeg"}
 
@@ -203,3 +206,104 @@ def test_unknown_stage_is_a_usage_error():
     chain = kinsens.load_chain("PPPP-Rt-Rz")
     with pytest.raises(UsageError, match="unknown stage 'wheel'"):
         monte_carlo(chain, ["wheel"], samples=10)
+
+
+# ---------------------------------------------------------------------------
+# the sampled limit is not named like the certified bound (issue 15)
+
+
+def test_mc_limit_is_not_named_like_the_certified_bound(capsys):
+    status, out, _ = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--json")
+    assert status == 0
+    data = json.loads(out)
+    assert not any(k.startswith("bound_") for k in data)
+    assert data["limit_p_um"] == pytest.approx(data["sigma_p_um"] + data["allowance_p_um"], rel=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# sample counts capped, bad counts refused (issue 17)
+
+
+@pytest.mark.parametrize("samples", ["10000001", "99999999999999999999999"])
+def test_mc_samples_are_capped(sandbox, run_cli, samples):
+    from kinsens.analysis.montecarlo import MAX_SAMPLES
+
+    status, out, err = run_cli("mc", "PPPP-Rt-Rz", "--samples", samples)
+    _one_line(status, err, f"limit of {MAX_SAMPLES}")
+    assert MAX_SAMPLES == 10_000_000
+
+
+def test_mc_refuses_bad_counts(sandbox):
+    from kinsens.analysis.montecarlo import monte_carlo
+
+    chain = load_chain("PPPP-Rt-Rz")
+    for kwargs, what in (({"samples": True}, "integer"), ({"samples": 1.5}, "integer"),
+                         ({"vertex_fraction": float("nan")}, "vertex fraction"), ({"seed": -1}, "seed")):
+        with pytest.raises(UsageError, match=what):
+            monte_carlo(chain, "tilt", **kwargs)
+
+
+# ---------------------------------------------------------------------------
+# the rounding allowance grows with the joint values (issue 17)
+
+
+BIG_ROTATION = """
+name = "big-rotation"
+parameters = { l1 = "10 cm" }
+[[stages]]
+name = "x"
+joint = "prismatic"
+variable = "d_x"
+a = "0"
+alpha = "pi/2"
+d = "d_x"
+theta = "0"
+range = ["0 mm", "100 mm"]
+repeatability = "1 um"
+[[stages]]
+name = "tilt"
+joint = "revolute"
+variable = "theta_t"
+a = "l1"
+alpha = "0"
+d = "0"
+theta = "pi/2 + theta_t"
+range = ["99990 rad", "100000 rad"]
+repeatability = "100 urad"
+[[stages]]
+name = "rot"
+joint = "revolute"
+variable = "theta_z"
+a = "l1"
+alpha = "pi/3"
+d = "0"
+theta = "theta_z"
+range = ["-99990 rad", "-99900 rad"]
+repeatability = "100 urad"
+"""
+
+
+def test_mc_has_no_false_alarm_for_a_revolute_range_near_1e5_rad(sandbox, run_cli):
+    from kinsens.analysis.montecarlo import rounding_allowance
+    from kinsens.codegen import kernels
+
+    (sandbox / "big.toml").write_text(BIG_ROTATION, encoding="utf-8")
+    chain = load_chain(sandbox / "big.toml")
+    for seed in ("0", "1", "2"):
+        status, out, err = run_cli("mc", "big.toml", "--samples", "5000", "--workspace", "--seed", seed)
+        assert status == 0, out + err
+        assert "within the linear worst case" in out
+    # the rounding an independent measurement sees: the same error box applied at q and at
+    # q shifted by 2 pi (the same pose) differs by about eps |q| per joint
+    k = kernels.load(chain)
+    rng = np.random.default_rng(0)
+    q = np.array([0.05, 99_995.0, -99_950.0])
+    E = rng.uniform(-1, 1, size=(2000, 3)) * np.array(chain.rho())
+    shift = np.array([0.0, 2 * np.pi, 2 * np.pi])
+    d0 = k.position(q + E)
+    d1 = k.position(q + shift + E)
+    measured = float(np.max(np.linalg.norm(d1 - d0, axis=-1)))
+    r, p = rounding_allowance(k, q[None], np.array(chain.rho()), dict(chain.parameters))
+    assert measured > 64 * np.finfo(float).eps * 1.1  # the old fixed allowance is too small for it
+    assert measured <= 2 * float(p[0])  # both poses are rounded: twice the allowance covers them
+    assert float(r[0]) > 1e5 * np.finfo(float).eps

@@ -174,14 +174,6 @@ def test_every_json_number_has_a_unit(capsys, argv):
     assert _unlabelled_numbers(json.loads(out)) == []
 
 
-def test_mc_limit_is_not_named_like_the_certified_bound(capsys):
-    status, out, _ = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--json")
-    assert status == 0
-    data = json.loads(out)
-    assert not any(k.startswith("bound_") for k in data)
-    assert data["limit_p_um"] == pytest.approx(data["sigma_p_um"] + data["allowance_p_um"], rel=1e-12)
-
-
 def test_batch_json_states_units(tmp_path, capsys):
     batch = tmp_path / "b.toml"
     batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl2 = ["5 cm"]\n')
