@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
-from conftest import _chain, dumps, valid_chain_data
+from conftest import dumps, valid_chain_data
 
 from kinsens.core.errors import KinsensError
 from kinsens.model.chain import load_chain, parse_chain
@@ -24,43 +23,6 @@ from kinsens.model.chain import load_chain, parse_chain
 
 # ---------------------------------------------------------------------------
 # 3. Jacobian entries proven finite over the travel; JSON never holds NaN/Infinity
-
-
-def _brute_sigma_p(chain, d_values, t_values):
-    """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors; J_v by complex step of the rows."""
-    from conftest import forward, row_functions
-
-    funcs = row_functions(chain)
-    rho = np.array(chain.rho())
-    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
-    best = 0.0
-    h = 1e-20
-    for d in d_values:
-        for t in t_values:
-            cols = []
-            for i in range(2):
-                q = np.array([d, t], dtype=complex)
-                q[i] += 1j * h
-                cols.append(forward(chain, q, funcs=funcs)[:3, 3].imag / h)
-            Jv = np.array(cols).T
-            best = max(best, float(np.max(np.linalg.norm((Jv * rho) @ signs.T, axis=0))))
-    return best
-
-
-def test_a_finite_derivative_gives_valid_json(sandbox, run_cli):
-    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=["1 mm", "100 mm"])
-    status, out, err = run_cli("sigma", str(path), "--json")
-    assert status == 0, err
-
-    def refuse(name):
-        raise AssertionError(f"{name} in JSON")
-
-    doc = json.loads(out, parse_constant=refuse)
-    assert doc["certified"] is True
-    # the slope 1/(2 sqrt(d_x)) is largest at the low end: a grid there and over the tilt
-    chain = load_chain(path)
-    grid = _brute_sigma_p(chain, [1e-3, 2e-3, 5e-2], np.radians(np.linspace(-45, 45, 361)))
-    assert grid * (1 - 1e-9) <= doc["sigma_p_um"] * 1e-6 <= grid * (1 + 1e-4)
 
 
 def test_json_writer_refuses_non_finite_numbers():

@@ -90,27 +90,6 @@ def test_no_unit_message_grammar(dimension, words):
 # 7. only the variables an index depends on are named
 
 
-def test_sigma_text_names_only_what_the_index_depends_on(capsys):
-    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine")
-    assert status == 0
-    at_r, at_p = [line.strip() for line in out.splitlines() if line.strip().startswith("at ")]
-    assert at_r == "at any configuration (the index does not depend on the joint variables)"
-    assert at_p.startswith("at theta_t = ") and at_p.endswith("; any d_x1, d_y, d_x2, d_z, theta_z")
-    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine", "--json")
-    data = json.loads(out)
-    assert data["searched"] == {"sigma_r": [], "sigma_p": ["theta_t"]}
-    chain = load_chain("PPPP-Rt-Rz")
-    assert list(data["q_p"]) == list(chain.variables)  # the full configuration is kept
-    # the claim checked: with theta_t at the reported value, every other variable is "any"
-    rng = np.random.default_rng(3)
-    Q = np.array([[rng.uniform(lo, hi) for lo, hi in chain.ranges] for _ in range(50)])
-    Q[:, chain.variables.index("theta_t")] = data["q_p"]["theta_t"]
-    _, sp = kinsens.sigma(chain, Q, "all-fine")
-    np.testing.assert_allclose(sp * 1e6, data["sigma_p_um"], rtol=1e-12)
-    sr, _ = kinsens.sigma(chain, Q, "all-fine")
-    np.testing.assert_allclose(np.degrees(sr) * 1e3, data["sigma_r_mdeg"], rtol=1e-12)
-
-
 def test_plot_label_says_any_for_a_constant_line():
     from kinsens import plots
 

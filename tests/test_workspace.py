@@ -1,4 +1,5 @@
-"""Tests of the certified worst case (kinsens.analysis.worstcase) and its interval arithmetic."""
+"""Tests of the certified worst case (kinsens.analysis.worstcase), its interval arithmetic, and
+``kinsens sigma``: valid JSON, and only the variables an index depends on named."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import mpmath
 import numpy as np
 import pytest
 import sympy
+from conftest import _chain, run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -447,3 +449,69 @@ def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
     assert reduced.value == pytest.approx(full.value, rel=2e-6)
     assert reduced.bound >= full.value and full.bound >= reduced.value
     assert reduced.boxes < full.boxes
+
+
+# ---------------------------------------------------------------------------
+# only the variables an index depends on are named (issue 15)
+
+
+def test_sigma_text_names_only_what_the_index_depends_on(capsys):
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine")
+    assert status == 0
+    at_r, at_p = [line.strip() for line in out.splitlines() if line.strip().startswith("at ")]
+    assert at_r == "at any configuration (the index does not depend on the joint variables)"
+    assert at_p.startswith("at theta_t = ") and at_p.endswith("; any d_x1, d_y, d_x2, d_z, theta_z")
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "all-fine", "--json")
+    data = json.loads(out)
+    assert data["searched"] == {"sigma_r": [], "sigma_p": ["theta_t"]}
+    chain = load_chain("PPPP-Rt-Rz")
+    assert list(data["q_p"]) == list(chain.variables)  # the full configuration is kept
+    # the claim checked: with theta_t at the reported value, every other variable is "any"
+    rng = np.random.default_rng(3)
+    Q = np.array([[rng.uniform(lo, hi) for lo, hi in chain.ranges] for _ in range(50)])
+    Q[:, chain.variables.index("theta_t")] = data["q_p"]["theta_t"]
+    _, sp = kinsens.sigma(chain, Q, "all-fine")
+    np.testing.assert_allclose(sp * 1e6, data["sigma_p_um"], rtol=1e-12)
+    sr, _ = kinsens.sigma(chain, Q, "all-fine")
+    np.testing.assert_allclose(np.degrees(sr) * 1e3, data["sigma_r_mdeg"], rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# a finite derivative gives valid JSON, never NaN or Infinity (issue 17)
+
+
+def _brute_sigma_p(chain, d_values, t_values):
+    """Largest ||J_v diag(rho) s|| over a grid and the 4 sign vectors; J_v by complex step of the rows."""
+    from conftest import forward, row_functions
+
+    funcs = row_functions(chain)
+    rho = np.array(chain.rho())
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+    best = 0.0
+    h = 1e-20
+    for d in d_values:
+        for t in t_values:
+            cols = []
+            for i in range(2):
+                q = np.array([d, t], dtype=complex)
+                q[i] += 1j * h
+                cols.append(forward(chain, q, funcs=funcs)[:3, 3].imag / h)
+            Jv = np.array(cols).T
+            best = max(best, float(np.max(np.linalg.norm((Jv * rho) @ signs.T, axis=0))))
+    return best
+
+
+def test_a_finite_derivative_gives_valid_json(sandbox, run_cli):
+    path = _chain(sandbox, x__d="d_x**(1/2) * (1 m)**(1/2)", x__range=["1 mm", "100 mm"])
+    status, out, err = run_cli("sigma", str(path), "--json")
+    assert status == 0, err
+
+    def refuse(name):
+        raise AssertionError(f"{name} in JSON")
+
+    doc = json.loads(out, parse_constant=refuse)
+    assert doc["certified"] is True
+    # the slope 1/(2 sqrt(d_x)) is largest at the low end: a grid there and over the tilt
+    chain = load_chain(path)
+    grid = _brute_sigma_p(chain, [1e-3, 2e-3, 5e-2], np.radians(np.linspace(-45, 45, 361)))
+    assert grid * (1 - 1e-9) <= doc["sigma_p_um"] * 1e-6 <= grid * (1 + 1e-4)
