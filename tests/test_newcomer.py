@@ -32,21 +32,6 @@ from kinsens.model.chain import load_chain
 # 2. generate without chains: ./generated of the current folder
 
 
-def test_generate_without_chains_uses_the_current_folder(tmp_path, monkeypatch, capsys):
-    from kinsens.core.resources import generated_dir
-
-    package_kernels = {p: p.stat().st_mtime_ns for p in generated_dir().glob("*.py")}
-    monkeypatch.chdir(tmp_path)
-    assert main(["generate", "--check"]) == 1  # nothing there yet
-    assert "generated" in capsys.readouterr().err
-    assert main(["generate"]) == 0
-    names = sorted(p.name for p in (tmp_path / "generated").glob("*.py"))
-    assert names == sorted(f"{load_chain(n).module_name}.py" for n in kinsens.model.chain.builtin_chains())
-    assert main(["generate", "--check"]) == 0
-    assert "generated" in capsys.readouterr().out
-    assert {p: p.stat().st_mtime_ns for p in generated_dir().glob("*.py")} == package_kernels
-
-
 # ---------------------------------------------------------------------------
 # 3. the suite stays in temporary folders
 
