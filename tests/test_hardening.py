@@ -11,10 +11,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import dumps, valid_chain_data
 
 from kinsens.core.errors import KinsensError
-from kinsens.model.chain import load_chain, parse_chain
 
 
 # ---------------------------------------------------------------------------
@@ -76,20 +74,6 @@ def test_json_writer_refuses_non_finite_numbers():
 
 # ---------------------------------------------------------------------------
 # 14. look-alike names, tiny numbers, a byte-order mark
-
-
-def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
-    text = dumps(valid_chain_data())
-    (sandbox / "plain.toml").write_text(text, encoding="utf-8")
-    (sandbox / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.encode("utf-8"))
-    assert load_chain(sandbox / "bom.toml").content_hash() == load_chain(sandbox / "plain.toml").content_hash()
-    assert parse_chain("\ufeff" + text).content_hash() == load_chain(sandbox / "plain.toml").content_hash()
-    status, out, err = run_cli("derive", "bom.toml")
-    assert status == 0, err
-    (sandbox / "b.toml").write_bytes(b"\xef\xbb\xbf" + b'[[runs]]\nchain = "bom.toml"\n')
-    from kinsens.studies.batch import load_batch
-
-    assert len(load_batch(sandbox / "b.toml").cases) == 1
 
 
 # ---------------------------------------------------------------------------

@@ -1,12 +1,15 @@
-"""The one table reader and validator (kinsens.model.tables): its rules, keys and messages."""
+"""The one table reader and validator (kinsens.model.tables): its rules, keys and messages, and
+the text it reads (a UTF-8 byte-order mark, as some editors write, is accepted)."""
 
 from __future__ import annotations
 
 import re
 
 import pytest
+from conftest import dumps, valid_chain_data
 
 from kinsens.core.errors import ChainError
+from kinsens.model.chain import load_chain, parse_chain
 from kinsens.model.tables import Array, Checker, Choice, Key, Kind, Quantity, Schema, Text, join, listed, type_name
 
 C = Checker("f.toml")
@@ -97,3 +100,21 @@ def test_a_design_value_tomllib_reads_as_a_date_is_an_error_line(tmp_path, run_c
     status, out, err = run_cli("design", str(tmp_path / "d.toml"))
     assert status == 2 and "Traceback" not in err
     assert err.strip().endswith('stages[0].repeatability: expected a quantity string like "3 um", got date'), err
+
+
+# ---------------------------------------------------------------------------
+# a byte-order mark (issue 17)
+
+
+def test_a_utf8_byte_order_mark_is_accepted(sandbox, run_cli):
+    text = dumps(valid_chain_data())
+    (sandbox / "plain.toml").write_text(text, encoding="utf-8")
+    (sandbox / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.encode("utf-8"))
+    assert load_chain(sandbox / "bom.toml").content_hash() == load_chain(sandbox / "plain.toml").content_hash()
+    assert parse_chain("\ufeff" + text).content_hash() == load_chain(sandbox / "plain.toml").content_hash()
+    status, out, err = run_cli("derive", "bom.toml")
+    assert status == 0, err
+    (sandbox / "b.toml").write_bytes(b"\xef\xbb\xbf" + b'[[runs]]\nchain = "bom.toml"\n')
+    from kinsens.studies.batch import load_batch
+
+    assert len(load_batch(sandbox / "b.toml").cases) == 1
