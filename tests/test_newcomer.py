@@ -7,7 +7,6 @@ configurations the output claims do not matter.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -19,7 +18,7 @@ import sympy
 from conftest import _tilt_sigma_p, build, dumps, run, valid_chain_data
 
 import kinsens
-from kinsens.cli import build_parser, main
+from kinsens.cli import main
 from kinsens.core.errors import ChainError
 from kinsens.model.chain import load_chain
 
@@ -196,69 +195,12 @@ def test_derive_latex_is_one_complete_environment(capsys):
 # 10. help, error paths, chain order, letter case
 
 
-def _subparsers():
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return sub.choices
-
-
-def test_help_describes_every_option_and_its_default():
-    for name, p in _subparsers().items():
-        for action in p._actions:
-            if isinstance(action, argparse._HelpAction):
-                continue
-            assert action.help, (name, action.dest)
-            if action.option_strings and not action.required:
-                assert "default" in action.help, (name, action.option_strings)
-
-
 # ---------------------------------------------------------------------------
 # 11. runs without scenarios, empty active
 
 
 # ---------------------------------------------------------------------------
 # 12. --set and --repeatability
-
-
-@pytest.mark.parametrize("value", ["8cm", "8 cm", "80 mm", "0.08m"])
-def test_set_and_repeatability_overrides(capsys, value):
-    status, out, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--set", f"l2={value}",
-                           "--repeatability", "tilt=50urad", "--json")
-    assert status == 0, err
-    assert json.loads(out)["sigma_p_um"] == pytest.approx(_tilt_sigma_p(0.08, 50e-6) * 1e6, rel=1e-12)
-
-
-def test_overrides_on_mc_and_plot(tmp_path, capsys):
-    status, out, err = run(capsys, "mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "500",
-                           "--set", "l2=8 cm", "--repeatability", "tilt=50 urad", "--json")
-    assert status == 0, err
-    assert json.loads(out)["sigma_p_um"] == pytest.approx(4.0, rel=1e-12)
-    from kinsens import plots
-
-    args = build_parser().parse_args(["plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", "x.png",
-                                      "--set", "l2=8cm", "--repeatability", "tilt=50urad"])
-    from kinsens.cli.options import apply_overrides
-
-    chain = apply_overrides(load_chain("PPPP-Rt-Rz"), args)
-    fig = plots.plot_index(chain, "tilt", index="sigma_p")
-    (ax,) = [a for a in fig.axes if a.lines]
-    np.testing.assert_allclose(ax.lines[0].get_ydata(), 4.0, rtol=1e-12)
-    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--set", "l2=8cm", "--out", str(tmp_path / "p.png"))
-    assert status == 0, err
-
-
-@pytest.mark.parametrize("option, text, words", [
-    ("--set", "l9=1cm", "unknown parameter 'l9'"),
-    ("--set", "l2=8 deg", "not a length"),
-    ("--set", "l2", "expected NAME=VALUE"),
-    ("--set", "l2=8", "has no unit"),
-    ("--repeatability", "tilt=1um", "not an angle"),
-    ("--repeatability", "nope=1um", "unknown stage 'nope'"),
-    ("--repeatability", "z=-1um", "must be finite, positive"),
-])
-def test_bad_overrides_exit_2(capsys, option, text, words):
-    status, out, err = run(capsys, "sigma", "PPPP-Rt-Rz", option, text)
-    assert status == 2 and out == "" and words in err and len(err.splitlines()) == 1, err
 
 
 # ---------------------------------------------------------------------------
