@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy
-from conftest import _tilt_sigma_p, build, dumps, run, valid_chain_data
+from conftest import _tilt_sigma_p, dumps, run, valid_chain_data
 
 import kinsens
 from kinsens.cli import main
@@ -39,25 +39,6 @@ from kinsens.model.chain import load_chain
 # 4. output formats
 
 
-@pytest.mark.parametrize("suffix, magic", [(".svg", b"<?xml"), (".pdf", b"%PDF"), (".png", b"\x89PNG")])
-def test_plot_writes_png_svg_pdf(tmp_path, capsys, suffix, magic):
-    out = tmp_path / f"tilt{suffix}"
-    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(out))
-    assert status == 0, err
-    assert out.read_bytes()[:8].startswith(magic)
-    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.gif"))
-    assert status == 2 and ".png" in err and ".svg" in err and ".pdf" in err
-
-
-def test_reproduce_chart_writes_svg(tmp_path):
-    from kinsens import plots
-
-    rows = [{"arrangement": "A", "scenario": "s", "status": "match", "paper": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0},
-             "computed": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0}}]
-    plots.reproduce_chart(rows, tmp_path / "r.svg")
-    assert (tmp_path / "r.svg").read_bytes().startswith(b"<?xml")
-
-
 # ---------------------------------------------------------------------------
 # 5. grammar
 
@@ -72,14 +53,6 @@ def test_no_unit_message_grammar(dimension, words):
 
 # ---------------------------------------------------------------------------
 # 7. only the variables an index depends on are named
-
-
-def test_plot_label_says_any_for_a_constant_line():
-    from kinsens import plots
-
-    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), "tilt", index="sigma_p")
-    text = " ".join(t.get_text() for a in fig.axes for t in a.texts)
-    assert "any $\\theta_{t}$" in text and "=" not in text.split("worst case")[1].split("\n")[0]
 
 
 # ---------------------------------------------------------------------------
@@ -326,58 +299,3 @@ def test_compare_chart(tmp_path, capsys):
 # 16, 17. variation stated, zero-based axes, whole stars, labels off the data
 
 
-def _render(fig):
-    fig.canvas.draw()
-    return fig.canvas.get_renderer()
-
-
-def test_line_plot_states_the_variation_and_keeps_labels_off_the_data():
-    from kinsens import plots
-
-    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p")
-    (ax,) = [a for a in fig.axes if a.lines]
-    y = np.asarray(ax.lines[0].get_ydata())
-    pct = 100 * (y.max() - y.min()) / y.max()
-    texts = [t for t in ax.texts]
-    assert any(f"varies by {pct:.1f} %" in t.get_text() for t in texts)
-    renderer = _render(fig)
-    box = ax.get_window_extent(renderer)
-    for t in texts:
-        assert t.get_window_extent(renderer).y0 >= box.y1 - 0.5, t.get_text()  # above the axes: covers no data
-    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
-    assert star.get_clip_on() is False
-    x0, x1 = ax.get_xlim()
-    sx = star.get_xdata()[0]
-    assert x0 < sx < x1
-
-
-def test_star_on_the_end_of_the_travel_is_whole():
-    from kinsens import plots
-
-    rows = [dict(name="base", joint="revolute", variable="q1", a="0", alpha="pi/2", d="0", theta="q1", range=["-90 deg", "90 deg"], repeatability="20 urad"),
-            dict(name="slide", joint="prismatic", variable="d2", a="0", alpha="0", d="r0 + d2", theta="0", range=["0 mm", "100 mm"], repeatability="1 um")]
-    chain = build(rows, name="RP", parameters={"r0": "50 mm"})
-    fig = plots.plot_index(chain, ["slide", "base"], index="sigma_p", resolution=41)
-    ax = fig.axes[0]
-    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
-    renderer = _render(fig)
-    star_box = star.get_window_extent(renderer)
-    fig_box = fig.bbox
-    assert star.get_clip_on() is False
-    assert fig_box.x0 <= star_box.x0 and star_box.x1 <= fig_box.x1 and fig_box.y0 <= star_box.y0 and star_box.y1 <= fig_box.y1
-    for t in ax.texts:
-        box = t.get_window_extent(renderer)
-        assert box.y0 >= ax.get_window_extent(renderer).y1 - 0.5
-        assert not box.overlaps(star_box), t.get_text()  # the label does not cover the star
-
-
-def test_zero_based(capsys, tmp_path):
-    from kinsens import plots
-
-    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p", zero_based=True)
-    (ax,) = [a for a in fig.axes if a.lines]
-    assert ax.get_ylim()[0] == 0.0
-    fig = plots.plot_index(load_chain("PPPP-Rz-Rt"), "all-coarse", index="sigma_p", zero_based=True, resolution=31)
-    assert fig.axes[0]._kinsens_mesh.norm.vmin == 0.0
-    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--zero-based", "--out", str(tmp_path / "z.png"))
-    assert status == 0, err

@@ -1,5 +1,7 @@
-"""Tests of kinsens.plots and ``kinsens plot``: valid PNGs of the promised size, the plotted
-numbers against the worst case and closed forms, bad arguments -> ``error:`` and exit 2."""
+"""Tests of kinsens.plots and ``kinsens plot``: valid PNGs of the promised size (and SVG, PDF),
+the plotted numbers against the worst case and closed forms, labels that name only what the index
+depends on, state its variation and cover no data, whole stars, zero-based axes, bad arguments ->
+``error:`` and exit 2."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import build, run
 
 from kinsens import load_chain
 from kinsens.cli import main
@@ -347,3 +350,99 @@ def test_unwritable_place_names_the_png_not_a_temporary_file(capsys):
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1
     assert "/proc/kinsens-plot.png" in err and ".tmp" not in err
+
+
+# ---------------------------------------------------------------------------
+# PNG, SVG and PDF (issue 15)
+
+
+@pytest.mark.parametrize("suffix, magic", [(".svg", b"<?xml"), (".pdf", b"%PDF"), (".png", b"\x89PNG")])
+def test_plot_writes_png_svg_pdf(tmp_path, capsys, suffix, magic):
+    out = tmp_path / f"tilt{suffix}"
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--scenario", "tilt", "--out", str(out))
+    assert status == 0, err
+    assert out.read_bytes()[:8].startswith(magic)
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--out", str(tmp_path / "x.gif"))
+    assert status == 2 and ".png" in err and ".svg" in err and ".pdf" in err
+
+
+def test_reproduce_chart_writes_svg(tmp_path):
+    from kinsens import plots
+
+    rows = [{"arrangement": "A", "scenario": "s", "status": "match", "paper": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0},
+             "computed": {"sigma_r_mdeg": 1.0, "sigma_p_um": 2.0}}]
+    plots.reproduce_chart(rows, tmp_path / "r.svg")
+    assert (tmp_path / "r.svg").read_bytes().startswith(b"<?xml")
+
+
+# ---------------------------------------------------------------------------
+# only the variables an index depends on are named (issue 15)
+
+
+def test_plot_label_says_any_for_a_constant_line():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), "tilt", index="sigma_p")
+    text = " ".join(t.get_text() for a in fig.axes for t in a.texts)
+    assert "any $\\theta_{t}$" in text and "=" not in text.split("worst case")[1].split("\n")[0]
+
+
+# ---------------------------------------------------------------------------
+# variation stated, zero-based axes, whole stars, labels off the data (issue 15)
+
+
+def _render(fig):
+    fig.canvas.draw()
+    return fig.canvas.get_renderer()
+
+
+def test_line_plot_states_the_variation_and_keeps_labels_off_the_data():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p")
+    (ax,) = [a for a in fig.axes if a.lines]
+    y = np.asarray(ax.lines[0].get_ydata())
+    pct = 100 * (y.max() - y.min()) / y.max()
+    texts = [t for t in ax.texts]
+    assert any(f"varies by {pct:.1f} %" in t.get_text() for t in texts)
+    renderer = _render(fig)
+    box = ax.get_window_extent(renderer)
+    for t in texts:
+        assert t.get_window_extent(renderer).y0 >= box.y1 - 0.5, t.get_text()  # above the axes: covers no data
+    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    assert star.get_clip_on() is False
+    x0, x1 = ax.get_xlim()
+    sx = star.get_xdata()[0]
+    assert x0 < sx < x1
+
+
+def test_star_on_the_end_of_the_travel_is_whole():
+    from kinsens import plots
+
+    rows = [dict(name="base", joint="revolute", variable="q1", a="0", alpha="pi/2", d="0", theta="q1", range=["-90 deg", "90 deg"], repeatability="20 urad"),
+            dict(name="slide", joint="prismatic", variable="d2", a="0", alpha="0", d="r0 + d2", theta="0", range=["0 mm", "100 mm"], repeatability="1 um")]
+    chain = build(rows, name="RP", parameters={"r0": "50 mm"})
+    fig = plots.plot_index(chain, ["slide", "base"], index="sigma_p", resolution=41)
+    ax = fig.axes[0]
+    (star,) = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    renderer = _render(fig)
+    star_box = star.get_window_extent(renderer)
+    fig_box = fig.bbox
+    assert star.get_clip_on() is False
+    assert fig_box.x0 <= star_box.x0 and star_box.x1 <= fig_box.x1 and fig_box.y0 <= star_box.y0 and star_box.y1 <= fig_box.y1
+    for t in ax.texts:
+        box = t.get_window_extent(renderer)
+        assert box.y0 >= ax.get_window_extent(renderer).y1 - 0.5
+        assert not box.overlaps(star_box), t.get_text()  # the label does not cover the star
+
+
+def test_zero_based(capsys, tmp_path):
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), None, index="sigma_p", zero_based=True)
+    (ax,) = [a for a in fig.axes if a.lines]
+    assert ax.get_ylim()[0] == 0.0
+    fig = plots.plot_index(load_chain("PPPP-Rz-Rt"), "all-coarse", index="sigma_p", zero_based=True, resolution=31)
+    assert fig.axes[0]._kinsens_mesh.norm.vmin == 0.0
+    status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--zero-based", "--out", str(tmp_path / "z.png"))
+    assert status == 0, err
