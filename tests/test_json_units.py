@@ -6,7 +6,9 @@ or in the document's ``units`` table, found by following the number's path of ke
 (list indices skipped) from some level down: a string there is the unit of everything
 below it.  The walk below applies that rule to the output of each command, run as a
 user would, so a new key without a unit fails here.  The set of commands is read from
-the parser: a command that gains ``--json`` without an entry here fails too.
+the parser: a command that gains ``--json`` without an entry here fails too.  The first walk,
+of issue 15 (``units`` tables at any level of the document), is kept on the documents it was
+written for, and a batch's swept values are stated as written.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import run
 
 from kinsens.cli import build_parser, main
 
@@ -170,3 +173,71 @@ def test_every_command_that_prints_figures_takes_units():
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     missing = [c for c in sorted(PRINTS_FIGURES) if not any("--units" in a.option_strings for a in sub.choices[c]._actions)]
     assert missing == []
+
+
+# ---------------------------------------------------------------------------
+# issue 15's first walk: a units table at any level applies to its own dict and below, a key's
+# own suffix to its own number; kept on the documents it was written for
+
+
+_SUFFIXES = ("_um", "_nm", "_mm", "_mdeg", "_urad", "_arcsec")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _unlabelled_numbers(doc, units=None, path=""):
+    """Paths of numbers whose key carries no unit suffix and that no ``units`` table covers.
+
+    A ``units`` table applies to its own dict and below; a string entry covers a whole subtree.
+    """
+    bad = []
+    if not isinstance(doc, dict):
+        return bad
+    own = doc.get("units")
+    table = {**(units if isinstance(units, dict) else {}), **(own if isinstance(own, dict) else {})}
+    for k, v in doc.items():
+        if k == "units":
+            continue
+        sub = table.get(k)
+        if isinstance(sub, str):
+            continue  # one unit for the whole entry
+        items = v if isinstance(v, list) else [v]
+        for x in items:
+            if _is_number(x) and not k.endswith(_SUFFIXES) and sub is None:
+                bad.append(f"{path}.{k}")
+            elif isinstance(x, dict):
+                bad += _unlabelled_numbers(x, sub if isinstance(sub, dict) else {}, f"{path}.{k}")
+    return sorted(set(bad))
+
+
+def test_the_unit_checker_catches_a_bare_number():
+    assert _unlabelled_numbers({"rows": [{"gap": {"sigma_r": 1e-9}}]}) == [".rows.gap.sigma_r"]
+    assert _unlabelled_numbers({"q": {"x": 1.0}, "units": {"q": {"x": "m"}}}) == []
+    assert _unlabelled_numbers({"sigma_p_um": 1.0, "n": 3}) == [".n"]
+
+
+@pytest.mark.parametrize("argv", [
+    ["sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--json"],
+    ["mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--workspace", "--json"],
+    ["derive", "PPPP-Rt-Rz", "--json"],
+    ["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt", "--json"],
+    ["check-paper", "--json"],
+    ["reproduce", "--json"],
+])
+def test_every_json_number_has_a_unit(capsys, argv):
+    status, out, err = run(capsys, *argv)
+    assert status == 0, err
+    assert _unlabelled_numbers(json.loads(out)) == []
+
+
+def test_batch_json_states_units(tmp_path, capsys):
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl2 = ["5 cm"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.json")]) == 0
+    capsys.readouterr()
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert doc["units"] == {"parameters.l2": "as written"}
+    assert doc["rows"][0]["parameters.l2"] == "5 cm"
+    assert _unlabelled_numbers(doc["rows"][0], {}) == []

@@ -58,68 +58,6 @@ def test_no_unit_message_grammar(dimension, words):
 # ---------------------------------------------------------------------------
 # 8. units in every JSON document
 
-_SUFFIXES = ("_um", "_nm", "_mm", "_mdeg", "_urad", "_arcsec")
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _unlabelled_numbers(doc, units=None, path=""):
-    """Paths of numbers whose key carries no unit suffix and that no ``units`` table covers.
-
-    A ``units`` table applies to its own dict and below; a string entry covers a whole subtree.
-    """
-    bad = []
-    if not isinstance(doc, dict):
-        return bad
-    own = doc.get("units")
-    table = {**(units if isinstance(units, dict) else {}), **(own if isinstance(own, dict) else {})}
-    for k, v in doc.items():
-        if k == "units":
-            continue
-        sub = table.get(k)
-        if isinstance(sub, str):
-            continue  # one unit for the whole entry
-        items = v if isinstance(v, list) else [v]
-        for x in items:
-            if _is_number(x) and not k.endswith(_SUFFIXES) and sub is None:
-                bad.append(f"{path}.{k}")
-            elif isinstance(x, dict):
-                bad += _unlabelled_numbers(x, sub if isinstance(sub, dict) else {}, f"{path}.{k}")
-    return sorted(set(bad))
-
-
-def test_the_unit_checker_catches_a_bare_number():
-    assert _unlabelled_numbers({"rows": [{"gap": {"sigma_r": 1e-9}}]}) == [".rows.gap.sigma_r"]
-    assert _unlabelled_numbers({"q": {"x": 1.0}, "units": {"q": {"x": "m"}}}) == []
-    assert _unlabelled_numbers({"sigma_p_um": 1.0, "n": 3}) == [".n"]
-
-
-@pytest.mark.parametrize("argv", [
-    ["sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--json"],
-    ["mc", "PPPP-Rt-Rz", "--scenario", "tilt", "--samples", "200", "--workspace", "--json"],
-    ["derive", "PPPP-Rt-Rz", "--json"],
-    ["compare", "PPPP-Rt-Rz", "PPPP-Rz-Rt", "--scenario", "tilt", "--json"],
-    ["check-paper", "--json"],
-    ["reproduce", "--json"],
-])
-def test_every_json_number_has_a_unit(capsys, argv):
-    status, out, err = run(capsys, *argv)
-    assert status == 0, err
-    assert _unlabelled_numbers(json.loads(out)) == []
-
-
-def test_batch_json_states_units(tmp_path, capsys):
-    batch = tmp_path / "b.toml"
-    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n[runs.parameters]\nl2 = ["5 cm"]\n')
-    assert main(["batch", str(batch), "--out", str(tmp_path / "b.json")]) == 0
-    capsys.readouterr()
-    doc = json.loads((tmp_path / "b.json").read_text())
-    assert doc["units"] == {"parameters.l2": "as written"}
-    assert doc["rows"][0]["parameters.l2"] == "5 cm"
-    assert _unlabelled_numbers(doc["rows"][0], {}) == []
-
 
 # ---------------------------------------------------------------------------
 # 9. derive: terminal width, one entry per line, LaTeX
