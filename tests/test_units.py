@@ -1,12 +1,18 @@
-"""Quantities: "value unit" strings read with pint, stored in SI, dimension checked."""
+"""Quantities: "value unit" strings read with pint, stored in SI, dimension checked; and the units
+results are shown in (``--units`` on text, JSON and batch output, a plot's length axis)."""
 
 from __future__ import annotations
 
+import json
 import math
 
+import numpy as np
 import pytest
+from conftest import _tilt_sigma_p, run
 
+from kinsens.cli import main
 from kinsens.core.errors import ChainError
+from kinsens.model.chain import load_chain
 from kinsens.model.units import format_quantity, parse_quantity
 
 
@@ -99,3 +105,51 @@ def test_numbers_follow_the_one_rule(text, what):
     """Look-alike digits are refused by name, as in expressions; tiny values are refused, not zeroed."""
     with pytest.raises(ChainError, match=what):
         parse_quantity(text, "angle" if "deg" in text else "length", file="c.toml", where="stages[0].range[0]")
+
+
+# ---------------------------------------------------------------------------
+# the message of a missing unit (issue 15)
+
+
+@pytest.mark.parametrize("dimension, words", [("angle", "expected an angle"), ("length", "expected a length")])
+def test_no_unit_message_grammar(dimension, words):
+    from kinsens.model.units import parse_quantity
+
+    with pytest.raises(ChainError, match=words):
+        parse_quantity("3", dimension)
+
+
+# ---------------------------------------------------------------------------
+# --units: the units results are shown in (issue 15)
+
+
+def test_units_in_text_json_and_batch(tmp_path, capsys):
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--json")
+    ref = json.loads(out)
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--units", "nm,arcsec", "--json")
+    data = json.loads(out)
+    assert data["sigma_p_nm"] == pytest.approx(ref["sigma_p_um"] * 1000, rel=1e-12)
+    assert data["sigma_r_arcsec"] == pytest.approx(ref["sigma_r_mdeg"] / 1000 * 3600, rel=1e-12)
+    status, out, _ = run(capsys, "sigma", "PPPP-Rt-Rz", "--scenario", "tilt", "--units", "mm", "--units", "urad")
+    assert " mm " in out and " urad " in out
+    batch = tmp_path / "b.toml"
+    batch.write_text('[[runs]]\nchain = "PPPP-Rt-Rz"\nscenarios = ["tilt"]\n')
+    assert main(["batch", str(batch), "--out", str(tmp_path / "b.csv"), "--units", "nm,urad"]) == 0
+    capsys.readouterr()
+    header, row = (tmp_path / "b.csv").read_text().splitlines()
+    cols = dict(zip(header.split(","), row.split(",")))
+    assert float(cols["sigma_p_nm"]) == pytest.approx(ref["sigma_p_um"] * 1000, rel=1e-12)
+    assert float(cols["sigma_r_urad"]) == pytest.approx(math.radians(ref["sigma_r_mdeg"] / 1000) * 1e6, rel=1e-12)
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--units", "furlong")
+    assert status == 2 and "furlong" in err
+    status, _, err = run(capsys, "sigma", "PPPP-Rt-Rz", "--units", "nm,mm")
+    assert status == 2 and "two length units" in err
+
+
+def test_plot_units():
+    from kinsens import plots
+
+    fig = plots.plot_index(load_chain("PPPP-Rt-Rz"), "tilt", index="sigma_p", length_unit="nm")
+    (ax,) = [a for a in fig.axes if a.lines]
+    assert "[nm]" in ax.get_ylabel()
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), _tilt_sigma_p(0.06, 113e-6) * 1e9, rtol=1e-12)
