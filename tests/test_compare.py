@@ -1,8 +1,8 @@
-"""What a new user tripped over (issue 15): files, messages, options, ``kinsens compare``, plots.
+"""``kinsens compare`` (kinsens.studies.compare): the table and JSON of several chains over their
+scenarios, missing cells, the best value of each scenario marked, exit statuses, and the chart.
 
-Numbers are checked against closed forms written here (sigma_p of the tilt stage alone is
-``l2 * rho_tilt``; unit factors from their definitions), or against sigma evaluated at
-configurations the output claims do not matter.
+Numbers are checked against a closed form: with only the tilt stage moving, sigma_p is the arm
+from the tilt axis to the tool point times the tilt's repeatability.
 """
 
 from __future__ import annotations
@@ -12,106 +12,13 @@ import json
 from pathlib import Path
 
 import pytest
-import sympy
 from conftest import _tilt_sigma_p, dumps, run, valid_chain_data
 
-import kinsens
 from kinsens.model.chain import load_chain
 
 
 # ---------------------------------------------------------------------------
-# 1. permissions of every file written
-
-
-# ---------------------------------------------------------------------------
-# 2. generate without chains: ./generated of the current folder
-
-
-# ---------------------------------------------------------------------------
-# 3. the suite stays in temporary folders
-
-
-# ---------------------------------------------------------------------------
-# 4. output formats
-
-
-# ---------------------------------------------------------------------------
-# 5. grammar
-
-
-# ---------------------------------------------------------------------------
-# 7. only the variables an index depends on are named
-
-
-# ---------------------------------------------------------------------------
-# 8. units in every JSON document
-
-
-# ---------------------------------------------------------------------------
-# 9. derive: terminal width, one entry per line, LaTeX
-
-
-def test_derive_text_fits_the_width(capsys, monkeypatch):
-    monkeypatch.setenv("COLUMNS", "40")
-    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt")
-    assert status == 0
-    assert not any(line.rstrip().endswith(">") or line.startswith(">") for line in out.splitlines())
-    entries = [line for line in out.splitlines() if line.startswith("J_v[")]
-    assert "J_v[0,4] = 1" in entries and len(entries) == 18  # 3 x 6, indices from 0
-    # every entry reads back as the derived expression
-    model = kinsens.derive(load_chain("PPP-Rz-P-Rt"))
-    for line in entries:
-        name, text = line.split(" = ", 1)
-        i, j = (int(x) for x in name[4:-1].split(","))
-        if "\n" not in text:
-            assert sympy.simplify(sympy.sympify(text, locals={s.name: s for s in model.jacobian_v.free_symbols}) - model.jacobian_v[i, j]) == 0
-    monkeypatch.setenv("COLUMNS", "300")
-    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt")
-    assert not any(line.startswith("J_v[") for line in out.splitlines())
-
-
-def test_collect_trig_collects_the_sine_terms():
-    from kinsens.cli.derive import collect_trig
-
-    t, L, hc, hg = sympy.symbols("theta_t L h_c h_g", real=True)
-    expr = -L * sympy.sin(t) + hc * sympy.sin(t) - hg * sympy.sin(t) + L * sympy.cos(t)
-    out = collect_trig(expr)
-    assert sympy.expand(out - expr) == 0
-    assert sum(1 for term in sympy.Add.make_args(out) if term.has(sympy.sin(t))) == 1
-    assert sympy.Mul(hc - hg - L, sympy.sin(t)) in sympy.Add.make_args(out)
-
-
-def test_derive_latex_is_one_complete_environment(capsys):
-    status, out, _ = run(capsys, "derive", "PPP-Rz-P-Rt", "--latex")
-    assert status == 0
-    body = [line for line in out.splitlines() if not line.startswith("%")]
-    assert body[0] == "\\begin{align*}" and body[-1] == "\\end{align*}"
-    assert out.count("\\begin{pmatrix}") == out.count("\\end{pmatrix}") == 4
-    assert all(line.rstrip().endswith("\\\\") for line in body[1:-2])
-
-
-# ---------------------------------------------------------------------------
-# 10. help, error paths, chain order, letter case
-
-
-# ---------------------------------------------------------------------------
-# 11. runs without scenarios, empty active
-
-
-# ---------------------------------------------------------------------------
-# 12. --set and --repeatability
-
-
-# ---------------------------------------------------------------------------
-# 13. --units
-
-
-# ---------------------------------------------------------------------------
-# 14. the README's sweep from Python runs as printed
-
-
-# ---------------------------------------------------------------------------
-# 15. kinsens compare
+# kinsens compare (issue 15)
 
 
 def _other_chain(tmp_path) -> Path:
@@ -187,9 +94,3 @@ def test_compare_chart(tmp_path, capsys):
     for ax in fig.axes:
         assert len(ax.patches) == 2  # one bar per present cell
         assert sum(t.get_text() == "n/a" for t in ax.texts) == 2
-
-
-# ---------------------------------------------------------------------------
-# 16, 17. variation stated, zero-based axes, whole stars, labels off the data
-
-
