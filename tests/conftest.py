@@ -276,6 +276,7 @@ def run_cli(capsys):
 
 
 def _one_line(status, err, *parts):
+    """Assert exit status 2 and one ``error: `` line on *err* holding every one of *parts*; return the line."""
     assert status == 2, (status, err)
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
@@ -286,12 +287,14 @@ def _one_line(status, err, *parts):
     return lines[0]
 
 
+#: The source tree and the tests folder, put on a subprocess's path by :func:`_env`.
 SRC = str(Path(kinsens.__file__).resolve().parents[1])
-
 TESTS = str(Path(__file__).resolve().parent)
 
 
 def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    """Environment of a ``python -m kinsens`` subprocess: this source tree and the tests on its path,
+    a private kernel cache in *tmp_path*, matplotlib's Agg, no bytecode written; *extra* added."""
     cache = tmp_path / "kcache"
     cache.mkdir(mode=0o700, exist_ok=True)
     env = dict(os.environ)
@@ -311,7 +314,10 @@ def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
 
 @pytest.fixture
 def sandbox(tmp_path, monkeypatch):
-    """Work in *tmp_path*/work with an empty private kernel cache."""
+    """Work in *tmp_path*/work with an empty private kernel cache.
+
+    (``test_hostile.py`` overrides it with one that also lists what was written.)
+    """
     work = tmp_path / "work"
     work.mkdir()
     cache = tmp_path / "cache"
