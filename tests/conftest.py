@@ -1,4 +1,5 @@
-"""Shared test helpers: an independent numeric forward kinematics, random D-H chains, the CLI.
+"""Shared test helpers: an independent numeric forward kinematics, random D-H chains, the CLI
+(in process and in a subprocess), a working folder of its own, chain files as data.
 
 Kept small on purpose; test modules import the plain functions with
 ``from conftest import ...`` (pytest puts this folder on ``sys.path``).
@@ -6,18 +7,28 @@ Kept small on purpose; test modules import the plain functions with
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import shutil
+import signal
 import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy
 from hypothesis import strategies as st
 
+import kinsens
 from kinsens.model.chain import Chain, chain_from_rows
 
 BUILTINS = ("PPPP-Rt-Rz", "PPPP-Rz-Rt", "PPP-Rz-P-Rt")
+
+
+def _tilt_sigma_p(l2: float, rho: float) -> float:
+    """sigma_p of PPPP-Rt-Rz with only the tilt stage moving: the tool point sits l2 from the tilt axis."""
+    return l2 * rho
 
 
 # ---------------------------------------------------------------------------
@@ -78,7 +89,7 @@ def _private_folders(tmp_path_factory):
     """Session-wide: the kernel cache and matplotlib's config folder are temporary folders.
 
     Tests never write into the user's ``~/.cache/kinsens`` (see
-    ``test_layers.py::test_suite_leaves_the_home_cache_alone``).
+    ``test_kernels.py::test_suite_leaves_the_home_cache_alone``).
     """
     base = tmp_path_factory.getbasetemp()
     os.environ["KINSENS_CACHE"] = str(base / "kinsens-cache")
@@ -243,23 +254,97 @@ def build(rows, convention="standard", name="random", **kw) -> Chain:
 
 
 # ---------------------------------------------------------------------------
-# the command line, in process
+# the command line, in process and in a subprocess
+
+
+def run(capsys, *argv):
+    """``run(capsys, *argv) -> (status, stdout, stderr)`` through :func:`kinsens.cli.main`."""
+    from kinsens.cli import main
+
+    try:
+        status = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        status = exc.code
+    out, err = capsys.readouterr()
+    return status, out, err
 
 
 @pytest.fixture
 def run_cli(capsys):
-    """``run_cli(*argv) -> (status, stdout, stderr)`` through :func:`kinsens.cli.main`."""
-    from kinsens.cli import main
+    """``run_cli(*argv) -> (status, stdout, stderr)``: :func:`run` with this test's *capsys*."""
+    return functools.partial(run, capsys)
 
-    def run(*argv: str):
-        try:
-            status = main(list(argv))
-        except SystemExit as exc:  # argparse errors
-            status = exc.code
-        out, err = capsys.readouterr()
-        return status, out, err
 
-    return run
+def _one_line(status, err, *parts):
+    """Assert exit status 2 and one ``error: `` line on *err* holding every one of *parts*; return the line."""
+    assert status == 2, (status, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    for part in parts:
+        assert part in lines[0], lines[0]
+    return lines[0]
+
+
+#: The source tree and the tests folder, put on a subprocess's path by :func:`_env`.
+SRC = str(Path(kinsens.__file__).resolve().parents[1])
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    """Environment of a ``python -m kinsens`` subprocess: this source tree and the tests on its path,
+    a private kernel cache in *tmp_path*, matplotlib's Agg, no bytecode written; *extra* added."""
+    cache = tmp_path / "kcache"
+    cache.mkdir(mode=0o700, exist_ok=True)
+    env = dict(os.environ)
+    env.update(
+        PYTHONPATH=os.pathsep.join([SRC, TESTS]),
+        KINSENS_CACHE=str(cache),
+        MPLBACKEND="Agg",
+        PYTHONDONTWRITEBYTECODE="1",
+    )
+    env.update(extra)
+    return env
+
+
+# ---------------------------------------------------------------------------
+# a working folder of its own, and a deadline for what could hang
+
+
+@pytest.fixture
+def sandbox(tmp_path, monkeypatch):
+    """Work in *tmp_path*/work with an empty private kernel cache.
+
+    (``test_hostile.py`` overrides it with one that also lists what was written.)
+    """
+    work = tmp_path / "work"
+    work.mkdir()
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("KINSENS_CACHE", str(cache))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    return work
+
+
+class _Deadline:
+    """``with _Deadline(s):`` raises TimeoutError in this (main) thread after *s* seconds: a hang fails."""
+
+    def __init__(self, seconds: int):
+        self.seconds = seconds
+
+    def __enter__(self):
+        def expire(signum, frame):
+            raise TimeoutError(f"still running after {self.seconds} s")
+
+        self.previous = signal.signal(signal.SIGALRM, expire)
+        signal.alarm(self.seconds)
+
+    def __exit__(self, *exc):
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, self.previous)
+        return False
 
 
 # ---------------------------------------------------------------------------
@@ -318,6 +403,18 @@ def dumps(data: dict) -> str:
         else:
             lines.append(f"{key} = {_value(v)}")
     return "\n".join(lines + sections) + "\n"
+
+
+def _chain(tmp_path: Path, name: str = "c.toml", **stage_changes) -> Path:
+    """The conftest chain with entries of stage 1 (tilt) or 0 (x) changed: key 'x.d' or 'tilt.theta'."""
+    data = copy.deepcopy(valid_chain_data())
+    for key, value in stage_changes.items():
+        stage, entry = key.split("__")
+        index = {"x": 0, "tilt": 1}[stage]
+        data["stages"][index][entry] = value
+    path = tmp_path / name
+    path.write_text(dumps(data), encoding="utf-8")
+    return path
 
 
 def _set(path, value):
