@@ -432,12 +432,72 @@ def test_reduce_range(lo, hi, shift, even, expected):
     assert reduce_range(lo, hi, shift, even) == pytest.approx(expected)
 
 
+@pytest.mark.parametrize(
+    "lo,hi,expected",
+    [
+        (-2 * math.pi, 2 * math.pi, (-math.pi, math.pi)),  # +-360 deg is searched as +-180 deg
+        (0.0, 3 * math.pi, (0.0, 2 * math.pi)),  # no [-pi, pi] inside: the first turn
+        (-math.pi, math.pi, (-math.pi, math.pi)),
+        (-3.0, 3.0, (-3.0, 3.0)),  # less than a turn: unchanged
+    ],
+)
+def test_reduce_range_to_one_turn(lo, hi, expected):
+    from kinsens.analysis.worstcase.structure import reduce_range
+
+    assert reduce_range(lo, hi, False, False, True) == pytest.approx(expected)
+    assert reduce_range(lo, hi, False, False, False) == pytest.approx((lo, hi))
+
+
+def test_periodicity_is_claimed_only_where_the_structure_proves_it():
+    from kinsens.analysis.worstcase.structure import periodic_in
+
+    t, u = sympy.symbols("t u", real=True)
+    assert periodic_in([sympy.sin(t) ** 2 + sympy.cos(2 * t + u) * sympy.sin(u), sympy.Integer(3)], t)
+    assert periodic_in([sympy.cos(-t + sympy.pi / 3)], t)
+    assert not periodic_in([sympy.sin(t / 2)], t)  # period 4 pi
+    assert not periodic_in([t * sympy.sin(t)], t)  # t outside a sine
+    assert not periodic_in([sympy.sin(sympy.cos(t) + t)], t)  # an argument that is not k t + c
+    assert not periodic_in([sympy.sin(sympy.sqrt(2) * t)], t)  # irrational multiple
+
+
+def test_a_turn_and_a_half_more_travel_changes_nothing_but_the_work():
+    """+-360 deg travel holds nothing +-180 deg does not: the same value and bound, proven by periodicity.
+
+    A mutation check of the reduction: sigma_p of a planar arm whose second joint
+    turns at half rate (theta = q / 2) is not 2 pi-periodic in q; searching q over
+    one turn only would miss its maximum at q = +-2 pi (the arm stretched out), so the
+    reduction must not be claimed there, and the certified value must equal a
+    sampled search over the whole travel.
+    """
+    from conftest import build
+
+    def arm(rate: str, travel: str):
+        rows = [
+            dict(name="j1", joint="revolute", variable="q1", a="0.3", alpha="0", d="0", theta="q1",
+                 range=[f"-{travel}", travel], repeatability="10 urad"),
+            dict(name="j2", joint="revolute", variable="q2", a="0.2", alpha="0", d="0", theta=f"{rate}*q2 + pi",
+                 range=[f"-{travel}", travel], repeatability="10 urad"),
+        ]
+        return build(rows, name=f"arm-{rate.replace('/', '_')}-{travel.split()[0]}")
+
+    one, two = arm("1", "180 deg"), arm("1", "360 deg")
+    for which in "rp":
+        a, b = maximize_index(one, which), maximize_index(two, which)
+        assert a.certified and b.certified
+        assert (a.value, a.bound) == (b.value, b.bound)
+    half = arm("1/2", "360 deg")
+    r = maximize_index(half, "p")
+    Q = np.stack(np.meshgrid(np.linspace(-2 * np.pi, 2 * np.pi, 401), np.linspace(-2 * np.pi, 2 * np.pi, 401)), -1).reshape(-1, 2)
+    sampled = float(np.asarray(kinsens.sigma(half, Q))[1].max())
+    assert r.certified and r.bound >= sampled and r.value >= sampled * (1 - 1e-9)
+
+
 def test_symmetry_reduction_keeps_the_maximum(monkeypatch):
     from kinsens.analysis.worstcase import search as workspace
 
     chain = kinsens.load_chain("PPPP-Rz-Rt")
     reduced = workspace.maximize_index(chain, "p", "all-fine")
-    monkeypatch.setattr(workspace, "reduce_range", lambda lo, hi, shift, even: (lo, hi))
+    monkeypatch.setattr(workspace, "reduce_range", lambda lo, hi, shift, even, periodic=False: (lo, hi))
     full = workspace.maximize_index(chain, "p", "all-fine")
     assert reduced.certified and full.certified
     assert reduced.value == pytest.approx(full.value, rel=2e-6)

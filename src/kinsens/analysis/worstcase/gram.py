@@ -277,7 +277,7 @@ def _prepare_uncached(
     # compiled in nested harmonic form where shorter (tighter enclosures; derivatives taken before)
     point = compile_nested(gram, searched, chain, syms, deadline)
     box = compile_nested(gram + derivs, searched, chain, syms, deadline) if searched else None
-    symmetries = [struct.symmetry(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False)
+    symmetries = [struct.symmetry(v) if chain.stages[chain.variables.index(v)].joint == "revolute" else (False, False, False)
                   for v in searched]
     hessian = _gram_hessian(gram, derivs, searched, chain, syms, deadline, config)
     slack = None

@@ -118,9 +118,11 @@ class SymbolicGramPrep(Preparation):
     box_program : IntervalProgram or None
         Outputs the P entries, then k blocks of P derivatives ``dM/dq_j``;
         None when nothing is searched (method ``"constant"``).
-    symmetries : tuple of (bool, bool)
-        Per searched variable ``v``: ``(sigma(v + pi) == sigma(v), sigma(-v) == sigma(v))``,
-        proven on ``M`` (:func:`~kinsens.analysis.worstcase.structure.gram_symmetry`).
+    symmetries : tuple of (bool, bool, bool)
+        Per searched variable ``v``: ``(sigma(v + pi) == sigma(v), sigma(-v) == sigma(v),
+        sigma(v + 2 pi) == sigma(v))``, proven on ``M``
+        (:func:`~kinsens.analysis.worstcase.structure.gram_symmetry`,
+        :func:`~kinsens.analysis.worstcase.structure.periodic_in`).
     merged : tuple of (int, tuple of (int, int))
         ``(chain index of a searched variable u, ((chain index of w, sign), ...))``:
         u stands for ``u + sum sign_w w`` (sign +1: parallel axes turning alike,
@@ -140,7 +142,7 @@ class SymbolicGramPrep(Preparation):
     pairs: tuple[tuple[int, int], ...]
     point_program: IntervalProgram = field(compare=False, repr=False)
     box_program: IntervalProgram | None = field(compare=False, repr=False)
-    symmetries: tuple[tuple[bool, bool], ...]
+    symmetries: tuple[tuple[bool, bool, bool], ...]
     merged: tuple[tuple[int, tuple[tuple[int, int], ...]], ...]
     convex: tuple[bool, ...]
     hessian: SecondDerivatives | None = None

@@ -335,8 +335,8 @@ def maximize_prepared(
                     hi0[k] += max(sg * box[w, 0], sg * box[w, 1])
             # symmetries of the Gram matrix shrink the box without changing the maximum
             symmetries = prep.symmetries if isinstance(prep, SymbolicGramPrep) else ()
-            for k, (shift_pi, even) in enumerate(symmetries):
-                lo0[k], hi0[k] = reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even)
+            for k, (shift_pi, even, periodic) in enumerate(symmetries):
+                lo0[k], hi0[k] = reduce_range(float(lo0[k]), float(hi0[k]), shift_pi, even, periodic)
             revolute = np.array([chain.stages[i].joint == "revolute" for i in idx])
             # stop tolerance on the objective: F = sigma^2 (gram) or sigma (first order)
             tol = 1.6 * rtol if sq else 0.8 * rtol

@@ -6,8 +6,9 @@ proven symbolically (a size cap proves nothing, so it only loses a reduction):
 * rigid motions (:func:`rigid_stages`): the stages at or below the lowest
   active column move every frame it uses rigidly, so the Gram matrix does not
   depend on their variables;
-* symmetries (:func:`gram_symmetry`, :func:`reduce_range`): ``sigma(v + pi) = sigma(v)``
-  and ``sigma(-v) = sigma(v)`` shrink a variable's range to a period or a half;
+* symmetries (:func:`gram_symmetry`, :func:`periodic_in`, :func:`reduce_range`):
+  ``sigma(v + 2 pi) = sigma(v)``, ``sigma(v + pi) = sigma(v)`` and ``sigma(-v) = sigma(v)``
+  shrink a variable's range to a period or a half;
 * sums and differences (:func:`sum_sign`, :func:`merge_sums`): variables the
   Gram matrix holds only as ``u + v`` or ``u - v`` (parallel or antiparallel
   axes) are searched as one;
@@ -182,14 +183,42 @@ def gram_symmetry(gram: list[sympy.Expr], pairs: tuple[tuple[int, int], ...], m:
     return True
 
 
-def reduce_range(lo: float, hi: float, shift_pi: bool, even: bool) -> tuple[float, float]:
+def periodic_in(entries: Sequence[sympy.Expr], x: sympy.Symbol) -> bool:
+    """Whether every entry is 2 pi-periodic in *x*, proven from its structure.
+
+    It is when *x* occurs only inside sines and cosines whose argument is
+    ``k x + c`` with ``k`` a non-zero integer and ``c`` free of *x* (a revolute
+    stage's variable at rate +-1, or a sum of such angles): then
+    ``e(x + 2 pi) = e(x)`` term by term.  Anything else (``sin(x / 2)``, ``x``
+    outside a sine, a sine inside another function) is not claimed.
+    """
+    for e in entries:
+        if x not in e.free_symbols:
+            continue
+        holding = [a for a in e.atoms(sympy.sin, sympy.cos) if x in a.free_symbols]
+        for a in holding:
+            arg = sympy.expand(a.args[0])
+            k = arg.coeff(x)
+            if not (k.is_Integer and k != 0) or x in (arg - k * x).free_symbols:
+                return False
+        if x in e.xreplace({a: sympy.Dummy() for a in holding}).free_symbols:
+            return False
+    return True
+
+
+def reduce_range(lo: float, hi: float, shift_pi: bool, even: bool, periodic: bool = False) -> tuple[float, float]:
     """A sub-range of ``[lo, hi]`` (rad) over which sigma takes every value it takes on ``[lo, hi]``.
 
-    With ``sigma(v + pi) = sigma(v)`` every real v has an equivalent in any range
-    of length pi; with ``sigma(-v) = sigma(v)`` too, in ``[0, pi/2]``; with
-    evenness alone, ``v`` and ``-v`` are equivalent.  A reduced range is used
-    only when it lies inside the travel, so the returned maximizer is in range.
+    With ``sigma(v + 2 pi) = sigma(v)`` (*periodic*) a travel of a turn or more
+    is one turn: ``[-pi, pi]`` when the travel holds it, else ``[lo, lo + 2 pi]``
+    (so +-360 deg is searched as +-180 deg).  Then, with ``sigma(v + pi) = sigma(v)``
+    every real v has an equivalent in any range of length pi; with
+    ``sigma(-v) = sigma(v)`` too, in ``[0, pi/2]``; with evenness alone, ``v``
+    and ``-v`` are equivalent.  A reduced range is used only when it lies inside
+    the travel, so the returned maximizer is in range.
     """
+    if periodic and hi - lo >= 2.0 * math.pi:
+        lo, hi = (-math.pi, math.pi) if lo <= -math.pi and hi >= math.pi else (lo, lo + 2.0 * math.pi)
     half = 0.5 * math.pi
     if shift_pi and even and lo <= 0.0 and hi >= half:
         return 0.0, half
@@ -291,21 +320,23 @@ class StructureGram:
         self._pairs = tuple((a, b) for a in range(self._m) for b in range(a, self._m))
         self._entries = [gram[(columns[a], columns[b])] for a, b in self._pairs]
         self._syms = {s.variable: s.symbol for s in chain.stages}
-        self._symmetries: dict[str, tuple[bool, bool]] = {}
+        self._symmetries: dict[str, tuple[bool, bool, bool]] = {}
         self._sums: dict[tuple[str, str], int] = {}
 
-    def symmetry(self, v: str) -> tuple[bool, bool]:
-        """``(sigma(v + pi) == sigma(v), sigma(-v) == sigma(v))`` for variable *v*, proven on the
-        entries (:func:`gram_symmetry`; False where an entry hit a size cap)."""
+    def symmetry(self, v: str) -> tuple[bool, bool, bool]:
+        """``(sigma(v + pi) == sigma(v), sigma(-v) == sigma(v), sigma(v + 2 pi) == sigma(v))`` for
+        variable *v*, proven on the entries (:func:`gram_symmetry`, :func:`periodic_in`; False where
+        an entry hit a size cap)."""
         if v not in self._symmetries:
             entries = self._entries
             if any(e is None for e in entries):
-                self._symmetries[v] = (False, False)
+                self._symmetries[v] = (False, False, False)
             else:
                 x = self._syms[v]
                 ents = [e for e in entries if e is not None]
                 self._symmetries[v] = (gram_symmetry(ents, self._pairs, self._m, x, x + sympy.pi, self._config),
-                                       gram_symmetry(ents, self._pairs, self._m, x, -x, self._config))
+                                       gram_symmetry(ents, self._pairs, self._m, x, -x, self._config),
+                                       periodic_in(ents, x))
         return self._symmetries[v]
 
     def merge(self, vgram: list[sympy.Expr], searched: tuple[str, ...],
