@@ -122,16 +122,15 @@ def test_an_axis_holding_parameters_keys_the_reference_axis_of_its_joint_frame(f
     assert math.isfinite(float(np.asarray(kinsens.sigma(along_x, Q)).max()))
 
 
-def test_the_worst_case_preparation_of_one_reference_axis_is_not_reused_for_another(fresh, monkeypatch):
+def test_the_worst_case_preparation_of_one_reference_axis_is_not_reused_for_another(fresh):
     # the Gram preparations are symbolic in the parameters and keyed on the structure key: before the
     # key held the reference axis, the second chain's preparation was the first's (NaN constants)
-    from kinsens.analysis.worstcase import gram
+    from kinsens.analysis.worstcase import clear_caches
 
     oblique, along_x = stack("5", "5"), stack("0", "0")
     kinsens.worst_case(oblique)
     after = kinsens.worst_case(along_x)
-    monkeypatch.setattr(gram, "_PREP_CACHE", {})
-    monkeypatch.setattr(gram, "_GRAM_CACHE", {})
+    clear_caches()
     alone = kinsens.worst_case(along_x)
     assert after.certified and alone.certified
     np.testing.assert_allclose([after.sigma_r, after.sigma_p], [alone.sigma_r, alone.sigma_p], rtol=1e-12)

@@ -395,8 +395,9 @@ def test_gram_symmetries_found_and_proven():
     moving = tuple(r > 0 for r in chain.rho("all-fine"))
     prep = prepare_index(chain, "p", moving)
     assert prep.searched == ("theta_z", "theta_t")
-    # theta_z: pi-periodic and even (a sign flip of the y / x_fine columns); theta_t: both as well
-    assert prep.symmetries == ((True, True), (True, True))
+    # theta_z: pi-periodic and even (a sign flip of the y / x_fine columns); theta_t: both as well;
+    # both enter only through sines and cosines of themselves: 2 pi-periodic
+    assert prep.symmetries == ((True, True, True), (True, True, True))
 
 
 def test_gram_symmetry_rejects_what_does_not_hold():

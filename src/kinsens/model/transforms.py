@@ -22,9 +22,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import math
+
 import sympy
 
 __all__ = [
+    "expanded_terms",
+    "is_zero_by_expansion",
     "rot_x",
     "rot_y",
     "rot_z",
@@ -201,6 +205,54 @@ def is_negligible(e: sympy.Expr) -> bool:
     the geometric decisions of the D-H writer, whose constants are decimals.
     """
     return simp(e) == 0
+
+def expanded_terms(e: sympy.Basic, cap: int) -> int:
+    """Upper bound of the number of terms of ``expand(e)``, capped at ``cap + 1`` (a walk of the DAG)."""
+    memo: dict[sympy.Basic, int] = {}
+
+    def terms(x: sympy.Basic) -> int:
+        if x in memo:
+            return memo[x]
+        if x.is_Atom or isinstance(x, (sympy.sin, sympy.cos)):
+            n = 1
+        elif x.is_Add:
+            n = 0
+            for a in x.args:
+                n += terms(a)
+                if n > cap:
+                    break
+        elif x.is_Mul:
+            n = 1
+            for a in x.args:
+                n *= terms(a)
+                if n > cap:
+                    break
+        elif x.is_Pow and x.exp.is_Integer and x.exp > 0:
+            b = terms(x.base)
+            n = cap + 1 if b > 1 and int(x.exp) * math.log(b) > math.log(cap + 1) else b ** int(x.exp)
+        else:
+            n = 1
+        n = min(n, cap + 1)
+        memo[x] = n
+        return n
+
+    return terms(e)
+
+
+def is_zero_by_expansion(e: sympy.Expr, max_terms: int = 200) -> bool:
+    """Whether *e* is proven identically zero: a number that is zero, or an expansion to 0.
+
+    Expanded only when :func:`expanded_terms` bounds the result by *max_terms*
+    terms; past that nothing is proven (False).
+    """
+    if e == 0:
+        return True
+    if e.is_number:
+        return bool(e.is_zero)
+    if expanded_terms(e, max_terms) <= max_terms:
+        return sympy.expand(e) == 0
+    return False
+
 
 
 def _nice(c: sympy.Expr) -> bool:

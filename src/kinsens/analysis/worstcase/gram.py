@@ -48,7 +48,8 @@ from kinsens.analysis.worstcase.structure import (
     structure_gram,
     structure_hash,
 )
-from kinsens.analysis.worstcase.trig import compile_nested, count_exceeds, expanded_terms, is_zero, trig_canonical
+from kinsens.analysis.worstcase.trig import compile_nested, count_exceeds, expanded_terms, trig_canonical
+from kinsens.model.transforms import is_zero_by_expansion
 from kinsens.core.interval import compile_intervals
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import derive
@@ -189,7 +190,7 @@ def _prepare_uncached(
     stage_of = (lambda i: column_stages[i]) if column_stages else (lambda i: i)
     subs = {sym: exact_number(chain.parameters[sym.name]) for sym in chain.parameter_symbols}
     raw = [[rationalized(block[r, i], subs) for r in range(3)] for i in range(ncols) if going(stop)]
-    cols = tuple(i for i in range(ncols) if going(stop) and moving[i] and not all(is_zero(e) for e in raw[i]))
+    cols = tuple(i for i in range(ncols) if going(stop) and moving[i] and not all(is_zero_by_expansion(e) for e in raw[i]))
     joint = {s.symbol: s.variable for s in chain.stages}
     syms = {v: s for s, v in joint.items()}
     col_free: set[sympy.Symbol] = set()

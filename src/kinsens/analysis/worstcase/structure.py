@@ -33,7 +33,8 @@ from kinsens.analysis.worstcase import near
 from kinsens.analysis.worstcase.config import SearchConfig
 from kinsens.analysis.worstcase.derivatives import trig_diff
 from kinsens.analysis.worstcase.exact import fixed_value, rationalized
-from kinsens.analysis.worstcase.trig import TooLarge, canonical, canonical_or_none, is_zero, surely_nonzero
+from kinsens.analysis.worstcase.trig import TooLarge, canonical, canonical_or_none, surely_nonzero
+from kinsens.model.transforms import is_zero_by_expansion
 from kinsens.model.chain import Chain
 from kinsens.model.symbolic import OutOfTime
 
@@ -66,8 +67,12 @@ def going(stop: float) -> bool:
 
 
 def structure_hash(chain: Chain) -> Any:
-    """Key of the kinematic form (:meth:`Chain.structure_key`), with the error columns' layout."""
-    return (chain.structure_key(), tuple(st.error_slots for st in chain.stages))
+    """Key of the kinematic form: :meth:`Chain.structure_key`, the one key of every cache.
+
+    (The error columns' layout, ``error_slots``, follows from each stage's joint
+    and axis, which the key holds.)
+    """
+    return chain.structure_key()
 
 
 def gram_cap(exprs: Iterable[sympy.Expr], config: SearchConfig) -> int:
@@ -414,7 +419,7 @@ def structure_gram(
         return _GRAM_CACHE[key]
     ncols = block.shape[1]
     raw = [[rationalized(block[r, i], {}) for r in range(3)] for i in range(ncols)]
-    scols = tuple(i for i in range(ncols) if moving[i] and not all(is_zero(e) for e in raw[i]))
+    scols = tuple(i for i in range(ncols) if moving[i] and not all(is_zero_by_expansion(e) for e in raw[i]))
     low = min(column_stages[i] if column_stages else i for i in scols)
     dropped = {chain.stages[i].symbol: fixed_value(*chain.stages[i].range) for i in rigid_stages(chain, low)}
     columns = {i: sympy.Matrix([e.xreplace(dropped) for e in raw[i]]) for i in scols}

@@ -16,7 +16,8 @@ their algebra, with every step bounded by the caps of a
   ``cos(h x)``, ``sin(h x)`` and the nested harmonic form, where every
   variable occurs in few places, for tighter interval enclosures
   (:func:`compile_nested`);
-* :func:`is_zero` and :func:`surely_nonzero`: cheap identity tests.
+* :func:`surely_nonzero`: a cheap test that an expression is not identically zero
+  (the zero test by expansion is :func:`kinsens.model.transforms.is_zero_by_expansion`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 import sympy
 
+from kinsens.model.transforms import expanded_terms
 from kinsens.analysis.worstcase.config import DEFAULT_CONFIG, SearchConfig
 from kinsens.core.interval import Interval, IntervalProgram, compile_intervals
 from kinsens.model.chain import Chain
@@ -43,7 +45,6 @@ __all__ = [
     "expandable",
     "expanded_terms",
     "harmonics",
-    "is_zero",
     "nested",
     "poly",
     "pythagorean_remainder",
@@ -82,39 +83,6 @@ def count_exceeds(exprs: Iterable[sympy.Expr], factor: float, limit: float) -> b
         if total * factor > limit:
             return True
     return False
-
-
-def expanded_terms(e: sympy.Basic, cap: int) -> int:
-    """Upper bound of the number of terms of ``expand(e)``, capped at ``cap + 1`` (a walk of the DAG)."""
-    memo: dict[sympy.Basic, int] = {}
-
-    def terms(x: sympy.Basic) -> int:
-        if x in memo:
-            return memo[x]
-        if x.is_Atom or isinstance(x, (sympy.sin, sympy.cos)):
-            n = 1
-        elif x.is_Add:
-            n = 0
-            for a in x.args:
-                n += terms(a)
-                if n > cap:
-                    break
-        elif x.is_Mul:
-            n = 1
-            for a in x.args:
-                n *= terms(a)
-                if n > cap:
-                    break
-        elif x.is_Pow and x.exp.is_Integer and x.exp > 0:
-            b = terms(x.base)
-            n = cap + 1 if b > 1 and int(x.exp) * math.log(b) > math.log(cap + 1) else b ** int(x.exp)
-        else:
-            n = 1
-        n = min(n, cap + 1)
-        memo[x] = n
-        return n
-
-    return terms(e)
 
 
 def canonical(e: sympy.Expr, config: SearchConfig) -> sympy.Expr:
@@ -248,17 +216,6 @@ def trig_canonical(e: sympy.Expr, config: SearchConfig | None = None) -> sympy.E
         return canonical(e, config)
     except TooLarge:
         return e
-
-
-def is_zero(e: sympy.Expr) -> bool:
-    """Whether *e* is proven identically zero (a number that is zero, or a short expansion to 0)."""
-    if e == 0:
-        return True
-    if e.is_number:
-        return bool(e.is_zero)
-    if expanded_terms(e, 200) <= 200:
-        return sympy.expand(e) == 0
-    return False
 
 
 def surely_nonzero(e: sympy.Expr) -> bool:
