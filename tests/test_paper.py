@@ -68,7 +68,7 @@ def test_status_follows_the_comparison():
 def test_check_paper_cli_json(capsys):
     assert main(["check-paper", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert set(data) == {"chain", "checks"}
+    assert set(data) == {"chain", "checks", "units"}  # every JSON document has its units table (empty here)
     assert set(data["checks"]) == PINNED_CHECKS
 
 
