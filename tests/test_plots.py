@@ -446,3 +446,17 @@ def test_zero_based(capsys, tmp_path):
     assert fig.axes[0]._kinsens_mesh.norm.vmin == 0.0
     status, _, err = run(capsys, "plot", "PPPP-Rt-Rz", "--zero-based", "--out", str(tmp_path / "z.png"))
     assert status == 0, err
+
+
+@pytest.mark.parametrize("suffix", [".svg", ".pdf", ".png"])
+def test_the_same_figure_gives_the_same_bytes(tmp_path, capsys, suffix):
+    """docs/cli.md: no dates in the metadata, and SVG element ids from a fixed salt, not a random one."""
+    from kinsens.cli import main
+
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"map{k}{suffix}"
+        assert main(["plot", "PPPP-Rt-Rz", "--out", str(out)]) == 0
+        outs.append(out.read_bytes())
+    capsys.readouterr()
+    assert outs[0] == outs[1]

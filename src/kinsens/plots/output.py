@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -75,10 +76,12 @@ def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
     fmt = p.suffix.lower().lstrip(".")
     if not isinstance(fig.canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
-    # fixed metadata: the same figure gives the same bytes (no creation date in SVG/PDF)
+    # fixed metadata: the same figure gives the same bytes (no creation date in SVG/PDF; SVG's
+    # element ids from a fixed salt instead of a random one)
     meta: dict[str, Any] = {"png": {}, "svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}[fmt]
     try:
-        write_atomic(p, lambda fh: fig.savefig(fh, format=fmt, dpi=fig.dpi, metadata=meta))
+        with matplotlib.rc_context({"svg.hashsalt": "kinsens"}):
+            write_atomic(p, lambda fh: fig.savefig(fh, format=fmt, dpi=fig.dpi, metadata=meta))
     except OSError as exc:
         raise UsageError(f"cannot write {str(p)!r}: {exc.strerror or exc}") from None
     return p
