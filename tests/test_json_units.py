@@ -78,10 +78,18 @@ def test_the_walk_finds_a_number_without_a_unit():
     assert unitless_numbers(doc, list(SUFFIXES)) == []
 
 
-def _commands_with_json() -> set[str]:
+def _subcommands() -> dict:
+    """The parser's sub-commands: name -> its argparse parser."""
     parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    return {name for name, p in sub.choices.items() if any("--json" in a.option_strings for a in p._actions)}
+    return next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction").choices
+
+
+def _takes(command: str, option: str) -> bool:
+    return any(option in a.option_strings for a in _subcommands()[command]._actions)
+
+
+def _commands_with_json() -> set[str]:
+    return {name for name in _subcommands() if _takes(name, "--json")}
 
 
 #: Per command with --json: the arguments of one run (the run adds --json).
@@ -104,11 +112,8 @@ def test_every_command_with_json_is_walked():
 @pytest.mark.parametrize("command", sorted(RUNS))
 def test_every_json_document_states_its_units(command, units, capsys):
     argv = [*RUNS[command], "--json"]
-    parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    takes_units = any("--units" in a.option_strings for a in sub.choices[command]._actions)
     if units is not None:
-        if not takes_units:
+        if not _takes(command, "--units"):
             pytest.skip(f"{command} prints no figures in a chosen unit")
         argv += ["--units", units]
     main(argv)
@@ -142,9 +147,7 @@ PRINTS_FIGURES = {"sigma", "compare", "budget", "mc", "plot", "batch", "design",
 
 
 def test_every_command_that_prints_figures_takes_units():
-    parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    missing = [c for c in sorted(PRINTS_FIGURES) if not any("--units" in a.option_strings for a in sub.choices[c]._actions)]
+    missing = [c for c in sorted(PRINTS_FIGURES) if not _takes(c, "--units")]
     assert missing == []
 
 
